@@ -1,0 +1,15 @@
+"""insproc: post-processor for inertial navigation logs.
+
+Conventions used everywhere inside the package (readers convert to these at the boundary):
+
+* body frame: forward-right-down (FRD);
+* navigation frame: local north-east-down (NED);
+* ellipsoid: WGS84, geodetic latitude/longitude in radians, ellipsoidal height in metres;
+* attitude: ZYX Euler angles (yaw, pitch, roll) in radians, yaw clockwise from true north,
+  pitch nose-up positive, roll right-wing-down positive; quaternions are scalar-first and
+  rotate body vectors into the navigation frame;
+* a level IMU at rest measures specific force of about (0, 0, -9.8) m/s^2;
+* SI units and seconds; degrees appear only in files and on the terminal.
+"""
+
+__version__ = "0.1.0"

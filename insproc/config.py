@@ -1,0 +1,221 @@
+"""Configuration: IMU-grade presets, measurement defaults, TOML loading.
+
+Everything is a plain dataclass in SI units. A TOML file uses the user-facing units named in its
+keys (degrees, deg/sqrt(h), mg, ...) and is converted here, so the rest of the code only sees SI:
+
+    preset = "consumer"          # consumer | industrial | tactical | navigation
+
+    [imu]
+    gyro_arw_deg_sqrt_h = 0.6
+    accel_vrw_m_s_sqrt_h = 0.06
+    gyro_bias_sigma_deg_h = 200
+    gyro_bias_tau_s = 300        # inf (or omit) for a random walk
+    accel_bias_sigma_mg = 10
+    accel_bias_tau_s = 600
+    estimate_scale_factors = false
+
+    [gnss]
+    pos_sigma_m = [1.5, 1.5, 3.0]
+    vel_sigma_m_s = [0.1, 0.1, 0.2]
+    lever_arm_m = [0.0, 0.0, 0.0]
+
+    [filter]
+    gate_probability = 0.9999
+    output_rate_hz = 10
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InsprocError
+
+DEG = math.pi / 180.0
+G0 = 9.80665
+SQRT_HOUR = 60.0  # sqrt(3600 s)
+
+
+@dataclass
+class ImuModel:
+    """Stochastic error model of an IMU, SI units.
+
+    Biases are first-order Gauss-Markov processes with steady-state sigma ``*_bias_sigma`` and
+    correlation time ``*_bias_tau_s``; an infinite time constant makes them random walks whose
+    driving density is ``*_bias_rw`` instead. Scale factors (dimensionless) are random constants.
+    """
+
+    gyro_arw: float  #: angle random walk, rad/sqrt(s)
+    accel_vrw: float  #: velocity random walk, m/s/sqrt(s)
+    gyro_bias_sigma: float  #: initial (and steady-state) gyro bias sigma, rad/s
+    accel_bias_sigma: float  #: initial (and steady-state) accelerometer bias sigma, m/s^2
+    gyro_bias_tau_s: float = 300.0
+    accel_bias_tau_s: float = 600.0
+    gyro_bias_rw: float = 0.0  #: rad/s/sqrt(s), used when gyro_bias_tau_s is infinite
+    accel_bias_rw: float = 0.0  #: m/s^2/sqrt(s), used when accel_bias_tau_s is infinite
+    gyro_scale_sigma: float = 5e-3
+    accel_scale_sigma: float = 5e-3
+    estimate_scale_factors: bool = False
+
+    def gyro_bias_driving_psd(self) -> float:
+        """Power spectral density of the white noise driving the gyro bias, (rad/s)^2/s."""
+        return _bias_driving_psd(self.gyro_bias_sigma, self.gyro_bias_tau_s, self.gyro_bias_rw)
+
+    def accel_bias_driving_psd(self) -> float:
+        """Power spectral density of the white noise driving the accel bias, (m/s^2)^2/s."""
+        return _bias_driving_psd(self.accel_bias_sigma, self.accel_bias_tau_s, self.accel_bias_rw)
+
+
+def _bias_driving_psd(sigma: float, tau: float, rw: float) -> float:
+    if math.isinf(tau):
+        return rw * rw
+    return 2.0 * sigma * sigma / tau
+
+
+def _preset(arw_deg_sqrt_h, vrw_m_s_sqrt_h, gyro_bias_deg_h, accel_bias_mg, gtau, atau):
+    return ImuModel(
+        gyro_arw=arw_deg_sqrt_h * DEG / SQRT_HOUR,
+        accel_vrw=vrw_m_s_sqrt_h / SQRT_HOUR,
+        gyro_bias_sigma=gyro_bias_deg_h * DEG / 3600.0,
+        accel_bias_sigma=accel_bias_mg * 1e-3 * G0,
+        gyro_bias_tau_s=gtau,
+        accel_bias_tau_s=atau,
+    )
+
+
+#: Named IMU grades. Consumer is a flight-controller MEMS IMU as mounted on a vibrating vehicle
+#: (noise densities several times the datasheet's); the others follow typical datasheets.
+IMU_PRESETS: dict[str, ImuModel] = {
+    "consumer": _preset(0.6, 0.06, 360.0, 20.0, 300.0, 600.0),
+    "industrial": _preset(0.15, 0.03, 10.0, 2.0, 600.0, 1200.0),
+    "tactical": _preset(0.05, 0.02, 1.0, 0.3, 1800.0, 3600.0),
+    "navigation": _preset(0.002, 0.003, 0.01, 0.025, 3600.0, 3600.0),
+}
+
+
+@dataclass
+class GnssConfig:
+    """GNSS measurement defaults, used where the log gives no accuracy figures."""
+
+    pos_sigma_m: np.ndarray = field(default_factory=lambda: np.array([1.5, 1.5, 3.0]))
+    vel_sigma_m_s: np.ndarray = field(default_factory=lambda: np.array([0.15, 0.15, 0.25]))
+    lever_arm_m: np.ndarray = field(default_factory=lambda: np.zeros(3))  #: antenna in body FRD
+    use_velocity: bool = True
+    #: floor under the sigmas a receiver reports (receivers are optimistic), m and m/s
+    min_pos_sigma_m: float = 0.3
+    min_vel_sigma_m_s: float = 0.05
+
+
+@dataclass
+class FilterConfig:
+    """Forward filter and output settings."""
+
+    gate_probability: float = 0.9999  #: chi-square probability inside which innovations pass
+    output_rate_hz: float = 10.0
+    smooth: bool = True
+    #: initial 1-sigma of the error state beyond what alignment gives
+    init_pos_sigma_m: float = 5.0
+    init_vel_sigma_m_s: float = 0.5
+    #: speed above which GNSS course may seed the heading when nothing better exists, m/s
+    course_min_speed_m_s: float = 3.0
+    #: an IMU gap longer than this many nominal intervals is reported
+    gap_factor: float = 5.0
+    #: maximum interval over which the error covariance is propagated in one step, s
+    max_propagation_step_s: float = 0.05
+
+
+@dataclass
+class Config:
+    preset: str = "consumer"
+    imu: ImuModel = field(default_factory=lambda: dataclasses.replace(IMU_PRESETS["consumer"]))
+    gnss: GnssConfig = field(default_factory=GnssConfig)
+    filter: FilterConfig = field(default_factory=FilterConfig)
+
+    def as_dict(self) -> dict:
+        """Plain-JSON view (for summary.json)."""
+        def conv(o):
+            if isinstance(o, np.ndarray):
+                return o.tolist()
+            if isinstance(o, float) and math.isinf(o):
+                return "inf"
+            if isinstance(o, dict):
+                return {k: conv(v) for k, v in o.items()}
+            return o
+        return conv(dataclasses.asdict(self))
+
+
+def preset_imu(name: str) -> ImuModel:
+    try:
+        return dataclasses.replace(IMU_PRESETS[name])
+    except KeyError:
+        raise InsprocError(
+            f"unknown IMU preset '{name}'; choose one of {', '.join(IMU_PRESETS)}") from None
+
+
+# TOML key -> (dataclass attribute, factor from file units to SI)
+_IMU_KEYS = {
+    "gyro_arw_deg_sqrt_h": ("gyro_arw", DEG / SQRT_HOUR),
+    "accel_vrw_m_s_sqrt_h": ("accel_vrw", 1.0 / SQRT_HOUR),
+    "gyro_bias_sigma_deg_h": ("gyro_bias_sigma", DEG / 3600.0),
+    "accel_bias_sigma_mg": ("accel_bias_sigma", 1e-3 * G0),
+    "gyro_bias_tau_s": ("gyro_bias_tau_s", 1.0),
+    "accel_bias_tau_s": ("accel_bias_tau_s", 1.0),
+    "gyro_bias_rw_deg_h_sqrt_h": ("gyro_bias_rw", DEG / 3600.0 / SQRT_HOUR),
+    "accel_bias_rw_mg_sqrt_h": ("accel_bias_rw", 1e-3 * G0 / SQRT_HOUR),
+    "gyro_scale_sigma_ppm": ("gyro_scale_sigma", 1e-6),
+    "accel_scale_sigma_ppm": ("accel_scale_sigma", 1e-6),
+    "estimate_scale_factors": ("estimate_scale_factors", None),
+}
+_GNSS_KEYS = {
+    "pos_sigma_m": ("pos_sigma_m", 1.0),
+    "vel_sigma_m_s": ("vel_sigma_m_s", 1.0),
+    "lever_arm_m": ("lever_arm_m", 1.0),
+    "use_velocity": ("use_velocity", None),
+    "min_pos_sigma_m": ("min_pos_sigma_m", 1.0),
+    "min_vel_sigma_m_s": ("min_vel_sigma_m_s", 1.0),
+}
+_FILTER_KEYS = {f.name: (f.name, None) for f in dataclasses.fields(FilterConfig)}
+
+
+def _apply(section: dict, target, keys: dict, path: str, name: str) -> None:
+    for key, value in section.items():
+        if key not in keys:
+            raise InsprocError(
+                f"{path}: unknown key '{key}' in [{name}]; known keys: {', '.join(keys)}")
+        attr, factor = keys[key]
+        current = getattr(target, attr)
+        if isinstance(current, np.ndarray):
+            arr = np.asarray(value, dtype=float)
+            if arr.shape != current.shape:
+                raise InsprocError(f"{path}: [{name}] {key} needs {current.size} numbers")
+            value = arr * factor
+        elif factor is not None:
+            value = float(value) * factor
+        setattr(target, attr, value)
+
+
+def load_config(path: str | Path | None = None, preset: str | None = None) -> Config:
+    """Defaults, then the preset named in the file (or ``preset``), then the file's overrides."""
+    data: dict = {}
+    if path is not None:
+        try:
+            with open(path, "rb") as fh:
+                data = tomllib.load(fh)
+        except FileNotFoundError:
+            raise InsprocError(f"{path}: config file not found") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise InsprocError(f"{path}: not valid TOML ({exc}); fix the syntax") from None
+    name = preset or data.get("preset", "consumer")
+    cfg = Config(preset=name, imu=preset_imu(name))
+    unknown = set(data) - {"preset", "imu", "gnss", "filter"}
+    if unknown:
+        raise InsprocError(f"{path}: unknown section(s) {sorted(unknown)}; use imu, gnss, filter")
+    _apply(data.get("imu", {}), cfg.imu, _IMU_KEYS, str(path), "imu")
+    _apply(data.get("gnss", {}), cfg.gnss, _GNSS_KEYS, str(path), "gnss")
+    _apply(data.get("filter", {}), cfg.filter, _FILTER_KEYS, str(path), "filter")
+    return cfg

@@ -1,0 +1,220 @@
+"""The one in-memory log model that every reader produces and every algorithm consumes.
+
+All streams are in insproc's conventions (see :mod:`insproc`): body FRD, navigation NED, WGS84,
+SI units, radians, seconds on a single clock. A reader converts at the boundary and records, in
+:attr:`Log.assumptions`, every convention it had to assume (for example "GPS altitude is above mean
+sea level; converted to ellipsoidal height with the EGM96 geoid offset") and, in
+:attr:`Log.warnings`, every oddity it found (dropped records, clock jumps, units that looked wrong).
+Nothing is silently dropped: readers count what they discard in :attr:`Log.dropped`.
+
+Arrays are float64 numpy arrays; per-sample vectors are shaped ``(N, 3)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+def _check_time(name: str, time_s: np.ndarray, n: int) -> None:
+    if time_s.ndim != 1 or time_s.shape[0] != n:
+        raise ValueError(f"{name}: time_s must have shape ({n},), got {time_s.shape}")
+
+
+@dataclass
+class ImuData:
+    """Inertial samples in the body frame (FRD).
+
+    Either rates or increments, as :attr:`increments` says:
+
+    * rates: ``gyro`` is angular rate in rad/s, ``accel`` is specific force in m/s^2, both
+      sampled at ``time_s``;
+    * increments: ``gyro`` is delta-angle in rad and ``accel`` is delta-velocity in m/s, each
+      integrated over the interval that *ends* at ``time_s``.
+
+    ``time_s`` is strictly increasing after a reader has finished with it.
+    """
+
+    time_s: np.ndarray
+    gyro: np.ndarray
+    accel: np.ndarray
+    increments: bool = False
+    name: str = "imu"
+
+    def __post_init__(self) -> None:
+        n = len(self.time_s)
+        _check_time(self.name, self.time_s, n)
+        if self.gyro.shape != (n, 3) or self.accel.shape != (n, 3):
+            raise ValueError(f"{self.name}: gyro and accel must have shape ({n}, 3)")
+
+    def __len__(self) -> int:
+        return len(self.time_s)
+
+    @property
+    def rate_hz(self) -> float:
+        """Median sample rate in Hz."""
+        if len(self.time_s) < 2:
+            return 0.0
+        return float(1.0 / np.median(np.diff(self.time_s)))
+
+    def rates(self) -> tuple[np.ndarray, np.ndarray]:
+        """Angular rate (rad/s) and specific force (m/s^2) at each sample.
+
+        Increments are divided by their own interval; the first increment uses the median
+        interval, since the interval before the first sample is unknown.
+        """
+        if not self.increments:
+            return self.gyro, self.accel
+        dt = self.sample_intervals()
+        return self.gyro / dt[:, None], self.accel / dt[:, None]
+
+    def sample_intervals(self) -> np.ndarray:
+        """Interval in seconds that ends at each sample; the first uses the median interval."""
+        dt = np.empty(len(self.time_s))
+        if len(self.time_s) > 1:
+            dt[1:] = np.diff(self.time_s)
+            dt[0] = np.median(dt[1:])
+        else:
+            dt[:] = 0.0
+        return dt
+
+
+@dataclass
+class GnssData:
+    """GNSS receiver solutions.
+
+    ``lla``: (N, 3) geodetic latitude (rad), longitude (rad), ellipsoidal height (m).
+    ``vel_ned``: (N, 3) m/s or ``None``. ``pos_sigma_ned`` / ``vel_sigma_ned``: (N, 3) 1-sigma
+    in m and m/s, ``None`` when the log gives no accuracy. ``fix_type``: 0 no fix, 1 dead
+    reckoning / time only, 2 2D, 3 3D, 4 DGPS, 5 RTK float, 6 RTK fixed (MAVLink
+    GPS_FIX_TYPE numbering, shifted so that 3 means a 3D fix); ``None`` when unknown.
+    Rows without a usable fix are kept (for ``info``) and marked by ``fix_type < 3`` or NaN.
+    """
+
+    time_s: np.ndarray
+    lla: np.ndarray
+    vel_ned: np.ndarray | None = None
+    pos_sigma_ned: np.ndarray | None = None
+    vel_sigma_ned: np.ndarray | None = None
+    fix_type: np.ndarray | None = None
+    num_sats: np.ndarray | None = None
+    heading_rad: np.ndarray | None = None
+    heading_sigma_rad: np.ndarray | None = None
+    name: str = "gnss"
+
+    def __post_init__(self) -> None:
+        n = len(self.time_s)
+        _check_time(self.name, self.time_s, n)
+        if self.lla.shape != (n, 3):
+            raise ValueError(f"{self.name}: lla must have shape ({n}, 3)")
+
+    def __len__(self) -> int:
+        return len(self.time_s)
+
+    def usable(self) -> np.ndarray:
+        """Boolean mask of rows that hold a finite 3D (or better) fix."""
+        ok = np.all(np.isfinite(self.lla), axis=1)
+        if self.fix_type is not None:
+            ok &= self.fix_type >= 3
+        return ok
+
+
+@dataclass
+class BaroData:
+    """Barometric altitude (m, above the pressure reference, positive up) and pressure (Pa)."""
+
+    time_s: np.ndarray
+    alt_m: np.ndarray
+    pressure_pa: np.ndarray | None = None
+    name: str = "baro"
+
+    def __len__(self) -> int:
+        return len(self.time_s)
+
+
+@dataclass
+class MagData:
+    """Magnetic field in the body frame (FRD), tesla, calibration offsets already applied when
+    :attr:`calibrated` is true."""
+
+    time_s: np.ndarray
+    field_t: np.ndarray
+    calibrated: bool = False
+    name: str = "mag"
+
+    def __len__(self) -> int:
+        return len(self.time_s)
+
+
+@dataclass
+class OdometryData:
+    """Wheel odometry: velocity of the odometry frame expressed in the body frame (FRD), m/s."""
+
+    time_s: np.ndarray
+    vel_body: np.ndarray
+    name: str = "odometry"
+
+    def __len__(self) -> int:
+        return len(self.time_s)
+
+
+@dataclass
+class Trajectory:
+    """A trajectory that is not ours: the onboard estimator's output, or simulator truth.
+
+    Any of ``lla`` (N, 3: lat rad, lon rad, height m), ``vel_ned`` (N, 3, m/s) and ``euler``
+    (N, 3: roll, pitch, yaw in rad) may be ``None`` when the source lacks it.
+    """
+
+    time_s: np.ndarray
+    lla: np.ndarray | None = None
+    vel_ned: np.ndarray | None = None
+    euler: np.ndarray | None = None
+    name: str = "reference"
+
+    def __len__(self) -> int:
+        return len(self.time_s)
+
+
+@dataclass
+class Log:
+    """Everything a reader found in one log file, in insproc's frames and units."""
+
+    source: str
+    format: str
+    imu: ImuData | None = None
+    other_imus: list[ImuData] = field(default_factory=list)
+    gnss: GnssData | None = None
+    baro: BaroData | None = None
+    mag: MagData | None = None
+    odometry: OdometryData | None = None
+    reference: Trajectory | None = None
+    truth: Trajectory | None = None
+    metadata: dict = field(default_factory=dict)
+    assumptions: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+    dropped: dict[str, int] = field(default_factory=dict)
+
+    def streams(self) -> dict[str, object]:
+        """Sensor streams present, by name."""
+        out: dict[str, object] = {}
+        for s in [self.imu, *self.other_imus, self.gnss, self.baro, self.mag, self.odometry,
+                  self.reference, self.truth]:
+            if s is not None:
+                out[s.name] = s
+        return out
+
+    def time_span(self) -> tuple[float, float]:
+        """First and last time stamp over all streams, seconds."""
+        t0, t1 = np.inf, -np.inf
+        for s in self.streams().values():
+            t = s.time_s
+            if len(t):
+                t0, t1 = min(t0, float(t[0])), max(t1, float(t[-1]))
+        return t0, t1
+
+    def note_dropped(self, what: str, count: int) -> None:
+        """Count records discarded for reason ``what`` (shown by ``insproc info``)."""
+        if count:
+            self.dropped[what] = self.dropped.get(what, 0) + int(count)

@@ -1,0 +1,1 @@
+"""Physics and geometry: Earth model, attitude algebra, strapdown mechanization. No I/O, no filter."""

@@ -1,0 +1,101 @@
+"""Attitude algebra.
+
+Quaternions are scalar-first ``[w, x, y, z]`` and rotate body (FRD) vectors into the navigation
+frame (NED): ``v_n = C(q) v_b``. Euler angles are ZYX: yaw about D, then pitch about the new
+right axis, then roll about forward; arrays of Euler angles are ordered ``(roll, pitch, yaw)``.
+
+The conversions at the edges use :mod:`scipy.spatial.transform`; the small compiled helpers are
+for the numba kernels, which cannot call scipy.
+"""
+
+import numpy as np
+from numba import njit
+from scipy.spatial.transform import Rotation
+
+
+def rotation_from_euler(euler):
+    """scipy Rotation (body to NED) from (..., 3) roll, pitch, yaw in radians."""
+    euler = np.asarray(euler, dtype=float)
+    return Rotation.from_euler("ZYX", euler[..., ::-1])
+
+
+def euler_from_rotation(rot):
+    """(..., 3) roll, pitch, yaw in radians from a scipy Rotation (body to NED); yaw in (-pi, pi]."""
+    return rot.as_euler("ZYX")[..., ::-1]
+
+
+def quat_from_euler(euler):
+    """Scalar-first quaternion(s) (body to NED) from roll, pitch, yaw in radians."""
+    return quat_from_rotation(rotation_from_euler(euler))
+
+
+def euler_from_quat(q):
+    """Roll, pitch, yaw (rad) from scalar-first quaternion(s)."""
+    return euler_from_rotation(rotation_from_quat(q))
+
+
+def quat_from_rotation(rot):
+    """Scalar-first quaternion(s) from a scipy Rotation."""
+    return np.roll(rot.as_quat(), 1, axis=-1)
+
+
+def rotation_from_quat(q):
+    """scipy Rotation from scalar-first quaternion(s)."""
+    return Rotation.from_quat(np.roll(np.asarray(q, dtype=float), -1, axis=-1))
+
+
+def wrap_angle(a):
+    """Wrap angles (rad) to (-pi, pi]."""
+    return -((-np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi)
+
+
+@njit(cache=True)
+def skew(v):
+    """Cross-product matrix: ``skew(a) @ b == cross(a, b)``."""
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+@njit(cache=True)
+def quat_multiply(p, q):
+    """Hamilton product ``p * q`` of scalar-first quaternions."""
+    return np.array([
+        p[0] * q[0] - p[1] * q[1] - p[2] * q[2] - p[3] * q[3],
+        p[0] * q[1] + p[1] * q[0] + p[2] * q[3] - p[3] * q[2],
+        p[0] * q[2] - p[1] * q[3] + p[2] * q[0] + p[3] * q[1],
+        p[0] * q[3] + p[1] * q[2] - p[2] * q[1] + p[3] * q[0],
+    ])
+
+
+@njit(cache=True)
+def quat_from_rotvec(v):
+    """Quaternion of the rotation vector ``v`` (rad), accurate for tiny angles too."""
+    a2 = v[0] * v[0] + v[1] * v[1] + v[2] * v[2]
+    if a2 < 1e-12:
+        # Taylor series: keeps full precision for the micro-radian increments of one IMU sample.
+        s = 0.5 - a2 / 48.0
+        c = 1.0 - a2 / 8.0 + a2 * a2 / 384.0
+    else:
+        a = np.sqrt(a2)
+        s = np.sin(0.5 * a) / a
+        c = np.cos(0.5 * a)
+    return np.array([c, s * v[0], s * v[1], s * v[2]])
+
+
+@njit(cache=True)
+def quat_to_dcm(q):
+    """Direction cosine matrix of a unit scalar-first quaternion (body to navigation)."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    return np.array([
+        [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)],
+        [2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x)],
+        [2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)],
+    ])
+
+
+@njit(cache=True)
+def quat_normalize(q):
+    """Unit quaternion with non-negative scalar part."""
+    n = np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    if q[0] < 0.0:
+        n = -n
+    return q / n
