@@ -1,0 +1,1 @@
+"""Writers: solution files (CSV, MCAP, JSON summary, reports). They read only insproc.solution."""

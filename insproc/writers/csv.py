@@ -1,0 +1,77 @@
+"""solution.csv: one row per output epoch, degrees at this edge, everything else SI.
+
+Columns, in order: time and state (``time_s, lat_deg, lon_deg, alt_m, vn_m_s, ve_m_s, vd_m_s,
+roll_deg, pitch_deg, yaw_deg``), their 1-sigma (``sigma_n_m ... sigma_yaw_deg``), the estimated
+biases and their sigmas, then any extra states. ``alt_m`` is the height the log's GNSS gives
+(ellipsoidal unless the reader said otherwise); yaw is in [0, 360).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ..solution import NavSolution
+
+STATE_COLS = ["time_s", "lat_deg", "lon_deg", "alt_m", "vn_m_s", "ve_m_s", "vd_m_s",
+              "roll_deg", "pitch_deg", "yaw_deg"]
+SIGMA_COLS = ["sigma_n_m", "sigma_e_m", "sigma_d_m", "sigma_vn_m_s", "sigma_ve_m_s",
+              "sigma_vd_m_s", "sigma_roll_deg", "sigma_pitch_deg", "sigma_yaw_deg"]
+BIAS_COLS = ["accel_bias_x_m_s2", "accel_bias_y_m_s2", "accel_bias_z_m_s2",
+             "gyro_bias_x_rad_s", "gyro_bias_y_rad_s", "gyro_bias_z_rad_s"]
+BIAS_SIGMA_COLS = ["sigma_" + c for c in BIAS_COLS]
+
+
+def solution_table(sol: NavSolution) -> pd.DataFrame:
+    """The solution as a table in the solution.csv layout."""
+    yaw = np.degrees(sol.euler[:, 2]) % 360.0
+    cols = {
+        "time_s": sol.time_s,
+        "lat_deg": np.degrees(sol.lla[:, 0]),
+        "lon_deg": np.degrees(sol.lla[:, 1]),
+        "alt_m": sol.lla[:, 2],
+        "vn_m_s": sol.vel_ned[:, 0], "ve_m_s": sol.vel_ned[:, 1], "vd_m_s": sol.vel_ned[:, 2],
+        "roll_deg": np.degrees(sol.euler[:, 0]), "pitch_deg": np.degrees(sol.euler[:, 1]),
+        "yaw_deg": yaw,
+    }
+    sig = np.hstack([sol.pos_sigma_ned, sol.vel_sigma_ned, np.degrees(sol.euler_sigma)])
+    cols.update(dict(zip(SIGMA_COLS, sig.T)))
+    cols.update(dict(zip(BIAS_COLS, np.hstack([sol.accel_bias, sol.gyro_bias]).T)))
+    cols.update(dict(zip(BIAS_SIGMA_COLS,
+                         np.hstack([sol.accel_bias_sigma, sol.gyro_bias_sigma]).T)))
+    for name, values in sol.extra.items():
+        values = values.reshape(len(sol), -1)
+        for i in range(values.shape[1]):
+            cols[f"{name}_{i}"] = values[:, i]
+            cols[f"sigma_{name}_{i}"] = sol.extra_sigma[name].reshape(len(sol), -1)[:, i]
+    return pd.DataFrame(cols)
+
+
+def write_solution_csv(sol: NavSolution, path: str | Path) -> None:
+    """Write ``sol`` to ``path`` (the caller makes the write atomic)."""
+    solution_table(sol).to_csv(path, index=False, float_format="%.10g")
+
+
+def read_solution_csv(path: str | Path, label: str = "smoothed") -> NavSolution:
+    """Read a solution.csv back (extra states and the full position covariance are not kept;
+    the covariance is rebuilt diagonal from the sigmas)."""
+    df = pd.read_csv(path)
+    deg = np.radians
+    pos_sigma = df[SIGMA_COLS[0:3]].to_numpy(float)
+    return NavSolution(
+        label=label,
+        time_s=df["time_s"].to_numpy(float),
+        lla=np.column_stack([deg(df["lat_deg"]), deg(df["lon_deg"]), df["alt_m"]]),
+        vel_ned=df[["vn_m_s", "ve_m_s", "vd_m_s"]].to_numpy(float),
+        euler=deg(df[["roll_deg", "pitch_deg", "yaw_deg"]].to_numpy(float)),
+        pos_sigma_ned=pos_sigma,
+        vel_sigma_ned=df[SIGMA_COLS[3:6]].to_numpy(float),
+        euler_sigma=deg(df[SIGMA_COLS[6:9]].to_numpy(float)),
+        accel_bias=df[BIAS_COLS[0:3]].to_numpy(float),
+        gyro_bias=df[BIAS_COLS[3:6]].to_numpy(float),
+        accel_bias_sigma=df[BIAS_SIGMA_COLS[0:3]].to_numpy(float),
+        gyro_bias_sigma=df[BIAS_SIGMA_COLS[3:6]].to_numpy(float),
+        pos_cov_ned=np.einsum("ni,ij->nij", pos_sigma**2, np.eye(3)),
+    )
