@@ -1,0 +1,297 @@
+"""Forward closed-loop error-state EKF (loosely coupled).
+
+The filter steps through *epochs*: IMU sample indices at which something happens (a measurement,
+an output time). Between epochs the compiled kernel :func:`.error_model.propagate` mechanizes
+every IMU sample and propagates the covariance; at an epoch each measurement is gated by its
+normalized innovation squared against the chi-square quantile and, if accepted, applied with a
+Joseph-form update; the accumulated error estimate is then fed back into the nominal state and
+the error state reset to zero.
+
+What the RTS smoother needs (prior and posterior covariance, transition, correction and nominal
+state at every epoch) is kept in an :class:`EpochStore`, in memory or, for long logs, in numpy
+memmaps on disk.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit
+from scipy.stats import chi2
+
+from ..errors import FilterDivergedError
+from ..nav.strapdown import NAV_SIZE, make_nav_state
+from ..solution import InnovationRecord
+from .error_model import IMU_CORR_SIZE, StateLayout, apply_correction, propagate
+from .measurements import N_PARAMS, Measurement, residual_kernel
+
+#: above this many bytes the epoch store goes to disk
+MEMMAP_THRESHOLD_BYTES = 1.5e9
+
+
+@dataclass
+class InitialState:
+    """Where the filter starts: nominal state and its uncertainty at ``time_s``."""
+
+    time_s: float
+    lla: np.ndarray  #: lat rad, lon rad, h m
+    vel_ned: np.ndarray
+    quat: np.ndarray  #: scalar-first, body to NED
+    P0: np.ndarray  #: initial error covariance (layout.size square)
+    imu_corr: np.ndarray = field(default_factory=lambda: np.zeros(IMU_CORR_SIZE))
+    aux: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+
+class EpochStore:
+    """Per-epoch arrays for the smoother; memmapped in a temporary folder when large."""
+
+    def __init__(self, n_epochs: int, n_states: int, n_aux: int, in_memory: bool | None = None):
+        per_epoch = 8 * (3 * n_states * n_states + n_states + NAV_SIZE + IMU_CORR_SIZE + n_aux)
+        total = per_epoch * n_epochs
+        self.on_disk = (total > MEMMAP_THRESHOLD_BYTES) if in_memory is None else not in_memory
+        self._tmpdir = tempfile.mkdtemp(prefix="insproc-") if self.on_disk else None
+        shapes = {"p_prior": (n_epochs, n_states, n_states),
+                  "p_post": (n_epochs, n_states, n_states),
+                  "phi": (n_epochs, n_states, n_states), "dx": (n_epochs, n_states),
+                  "nav": (n_epochs, NAV_SIZE), "corr": (n_epochs, IMU_CORR_SIZE),
+                  "aux": (n_epochs, n_aux)}
+        for name, shape in shapes.items():
+            if self.on_disk:
+                arr = np.lib.format.open_memmap(os.path.join(self._tmpdir, name + ".npy"),
+                                                mode="w+", dtype=np.float64, shape=shape)
+            else:
+                arr = np.empty(shape)
+            setattr(self, name, arr)
+        self.nbytes = total
+
+    def close(self) -> None:
+        """Release the arrays and remove the disk files."""
+        if self._tmpdir is not None:
+            import shutil
+
+            for name in ("p_prior", "p_post", "phi", "dx", "nav", "corr", "aux"):
+                setattr(self, name, None)
+            shutil.rmtree(self._tmpdir, ignore_errors=True)
+            self._tmpdir = None
+
+
+@dataclass
+class ForwardRun:
+    """Everything the forward pass produced."""
+
+    epoch_time_s: np.ndarray
+    epoch_index: np.ndarray  #: IMU sample index of each epoch
+    is_output: np.ndarray  #: epochs that are output epochs
+    store: EpochStore
+    layout: StateLayout
+    innovations: dict[str, InnovationRecord]
+    stats: dict
+
+
+@njit(cache=True)
+def kalman_update(P, dx, y, H, R, gate):
+    """Gate and apply one measurement, in place on ``P`` and ``dx``.
+
+    ``y`` is predicted minus measured at the nominal state, ``H`` its Jacobian; earlier updates
+    of this epoch are in ``dx``. Returns (NIS, accepted, residual, innovation covariance); the
+    NIS is NaN when the innovation covariance is singular. Joseph form keeps P symmetric
+    positive definite.
+    """
+    z = y - H @ dx
+    pht = P @ H.T
+    S = H @ pht + R
+    try:
+        s_inv = np.linalg.inv(S)
+    except Exception:  # numba raises a generic error for a singular matrix
+        return np.nan, False, z, S
+    nis = z @ s_inv @ z
+    if not nis <= gate:
+        return nis, False, z, S
+    K = pht @ s_inv
+    dx += K @ z
+    ikh = np.eye(P.shape[0]) - K @ H
+    P[:, :] = ikh @ P @ ikh.T + K @ R @ K.T
+    P[:, :] = 0.5 * (P + P.T)
+    return nis, True, z, S
+
+
+def build_epochs(t_imu: np.ndarray, i_start: int, measurements: list[Measurement],
+                 output_times: np.ndarray):
+    """Epoch sample indices, output flags, and for each measurement the epoch of each sample.
+
+    A measurement is attached to the IMU sample nearest its time; samples outside the IMU span
+    processed by the filter get epoch -1 (not used, counted).
+    """
+    t_first, t_last = t_imu[i_start], t_imu[-1]
+
+    def nearest(times):
+        idx = np.clip(np.searchsorted(t_imu, times), 1, len(t_imu) - 1)
+        left_closer = (times - t_imu[idx - 1]) < (t_imu[idx] - times)
+        idx = idx - left_closer
+        inside = (times >= t_first) & (times <= t_last)
+        return np.where(inside, np.maximum(idx, i_start), -1)
+
+    meas_idx = [nearest(m.time_s) for m in measurements]
+    out_idx = nearest(output_times)
+    out_idx = out_idx[out_idx >= 0]
+    all_idx = np.concatenate([[i_start, len(t_imu) - 1], out_idx, *[i[i >= 0] for i in meas_idx]])
+    epochs = np.unique(all_idx)
+    is_output = np.isin(epochs, out_idx)
+    meas_epoch = [np.where(i >= 0, np.searchsorted(epochs, i), -1) for i in meas_idx]
+    return epochs, is_output, meas_epoch
+
+
+@njit(cache=True)
+def _forward_epochs(k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes, m_t, m_val,
+                    m_sig, m_dim, params, gates, nav, corr, aux, P, noise, max_step, n_imu,
+                    scale, st_phi, st_p_prior, st_p_post, st_dx, st_nav, st_corr, st_aux,
+                    rec_nu, rec_s, rec_nis, rec_ok):
+    """Epochs ``k0 .. k1-1`` of the forward filter; state arrays are updated in place.
+
+    Returns -1 on success, or the epoch at which the covariance stopped being positive definite
+    (or the state became non-finite).
+    """
+    n = P.shape[0]
+    phi = np.eye(n)
+    dx = np.zeros(n)
+    omega_b = np.zeros(3)
+    for k in range(k0, k1):
+        i_e = epochs[k]
+        if k > 0:
+            propagate(nav, corr, dtheta, dvel, dt, epochs[k - 1] + 1, i_e + 1, P, phi, noise,
+                      max_step, n_imu, scale)
+            for j in range(3):
+                omega_b[j] = (dtheta[i_e, j] / dt[i_e] - corr[3 + j]) / (1.0 + corr[9 + j])
+        else:
+            phi[:, :] = np.eye(n)
+        st_phi[k] = phi
+        st_p_prior[k] = P
+        dx[:] = 0.0
+        for p in range(starts[k], starts[k + 1]):
+            r = rows[p]
+            c = codes[p]
+            d = m_dim[p]
+            y, H, R = residual_kernel(c, m_val[r], m_sig[r], m_t[r] - t_imu[i_e], params[c],
+                                      nav, omega_b, n)
+            nis, ok, z, S = kalman_update(P, dx, y, H, R, gates[c])
+            if not np.isfinite(nis):
+                return k
+            for a in range(d):
+                rec_nu[r, a] = -z[a]
+                for b in range(d):
+                    rec_s[r, a, b] = S[a, b]
+            rec_nis[r] = nis
+            rec_ok[r] = ok
+        if starts[k + 1] > starts[k]:
+            apply_correction(nav, corr, aux, dx, n_imu, scale)
+            for i in range(n):
+                if not (P[i, i] > 0.0):
+                    return k
+            for i in range(nav.shape[0]):
+                if not np.isfinite(nav[i]):
+                    return k
+        st_dx[k] = dx
+        st_p_post[k] = P
+        st_nav[k] = nav
+        st_corr[k] = corr
+        st_aux[k] = aux
+    return -1
+
+
+def run_forward(t_imu, dt, dtheta, dvel, init: InitialState, measurements: list[Measurement],
+                layout: StateLayout, noise: np.ndarray, output_times: np.ndarray,
+                gate_probability: float = 0.9999, max_step: float = 0.05,
+                progress=None, in_memory: bool | None = None) -> ForwardRun:
+    """Run the forward filter from ``init`` to the end of the IMU data.
+
+    ``t_imu``, ``dt``, ``dtheta``, ``dvel``: IMU increments (each ending at ``t_imu``), body FRD.
+    ``progress``: optional callable taking the fraction done, called now and then.
+    """
+    wall0 = time.perf_counter()
+    i_start = int(np.searchsorted(t_imu, init.time_s))
+    if i_start >= len(t_imu) - 1:
+        raise FilterDivergedError(f"filter start time {init.time_s:.2f} s is after the IMU data")
+    epochs, is_output, meas_epoch = build_epochs(t_imu, i_start, measurements, output_times)
+    n_ep, n = len(epochs), layout.size
+    store = EpochStore(n_ep, n, len(layout.aux), in_memory)
+
+    # Flatten every measurement sample into one table; the schedule lists its rows per epoch.
+    sizes = [len(m) for m in measurements]
+    offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+    total = int(offsets[-1])
+    m_t = np.concatenate([m.time_s for m in measurements]) if total else np.zeros(0)
+    m_val = np.zeros((total, 3))
+    m_sig = np.ones((total, 3))
+    codes_by_row = np.zeros(total, np.int64)
+    dim_by_row = np.zeros(total, np.int64)
+    n_codes = max([m.code for m in measurements], default=0) + 1
+    params = np.zeros((n_codes, N_PARAMS))
+    gates = np.zeros(n_codes)
+    for m, o in zip(measurements, offsets):
+        m_val[o:o + len(m), :m.dim] = m.values
+        m_sig[o:o + len(m), :m.dim] = m.sigma
+        codes_by_row[o:o + len(m)] = m.code
+        dim_by_row[o:o + len(m)] = m.dim
+        params[m.code] = m.params
+        gates[m.code] = chi2.ppf(gate_probability, m.dim)
+    ep_by_row = np.concatenate(meas_epoch) if total else np.zeros(0, np.int64)
+    valid = np.flatnonzero(ep_by_row >= 0)
+    rows = valid[np.argsort(ep_by_row[valid], kind="stable")]
+    starts = np.searchsorted(ep_by_row[rows], np.arange(n_ep + 1)).astype(np.int64)
+    rec_nu = np.full((total, 3), np.nan)
+    rec_s = np.full((total, 3, 3), np.nan)
+    rec_nis = np.full(total, np.nan)
+    rec_ok = np.zeros(total, np.bool_)
+
+    nav = make_nav_state(init.lla, init.vel_ned, init.quat)
+    corr = init.imu_corr.astype(float).copy()
+    aux = init.aux.astype(float).copy()
+    P = init.P0.astype(float).copy()
+    chunk = max(1, n_ep // 50)
+    for k0 in range(0, n_ep, chunk):
+        k1 = min(n_ep, k0 + chunk)
+        bad = _forward_epochs(
+            k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes_by_row[rows], m_t, m_val, m_sig, dim_by_row[rows], params, gates, nav,
+            corr, aux, P, noise, max_step, layout.n_imu, layout.scale_factors,
+            np.asarray(store.phi), np.asarray(store.p_prior), np.asarray(store.p_post),
+            np.asarray(store.dx), np.asarray(store.nav), np.asarray(store.corr),
+            np.asarray(store.aux), rec_nu, rec_s, rec_nis, rec_ok)
+        if bad >= 0:
+            raise FilterDivergedError(
+                f"covariance stopped being positive definite at t={t_imu[epochs[bad]]:.3f} s "
+                "(filter diverged); check the IMU units/preset and the GNSS sigmas")
+        if progress is not None:
+            progress(k1 / n_ep)
+    try:
+        np.linalg.cholesky(P)
+    except np.linalg.LinAlgError:
+        raise FilterDivergedError("final covariance is not positive definite; the filter "
+                                  "diverged (check IMU units, preset and GNSS sigmas)") from None
+
+    innovations, updates = {}, {}
+    for m, o in zip(measurements, offsets):
+        sl = slice(o, o + len(m))
+        attempted = ep_by_row[sl] >= 0
+        ok = rec_ok[sl]
+        innovations[m.name] = InnovationRecord(
+            name=m.name, components=list(m.components), unit=m.unit,
+            time_s=m.time_s[attempted], innovation=rec_nu[sl][attempted, :m.dim],
+            innovation_cov=rec_s[sl][attempted, :m.dim, :m.dim], nis=rec_nis[sl][attempted],
+            accepted=ok[attempted])
+        updates[m.name] = {"used": int(ok.sum()), "rejected": int((attempted & ~ok).sum()),
+                           "outside_imu_span": int((~attempted).sum())}
+    stats = {
+        "epochs": int(n_ep),
+        "imu_samples_processed": int(epochs[-1] - i_start),
+        "start_time_s": float(t_imu[i_start]),
+        "end_time_s": float(t_imu[-1]),
+        "epoch_store_bytes": int(store.nbytes),
+        "epoch_store_on_disk": bool(store.on_disk),
+        "forward_wall_s": time.perf_counter() - wall0,
+        "updates": updates,
+    }
+    return ForwardRun(t_imu[epochs], epochs, is_output, store, layout, innovations, stats)

@@ -1,0 +1,154 @@
+"""Measurement models: one small class per aiding source.
+
+Each model holds its samples (time, values, 1-sigma) and, for sample ``j``, returns the residual
+``y = predicted - measured`` (estimate minus measurement), its Jacobian ``H`` with respect to the
+error state (estimate minus truth, see :mod:`.error_model`), and the noise covariance ``R``, so
+that ``y ≈ H dx - noise``. The filter logs the innovation as measurement minus prediction.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from numba import njit
+
+from ..nav.attitude import skew as _skew
+from ..nav.earth import A, E2, OMEGA_IE
+from .error_model import quat_to_dcm_njit
+
+N_PARAMS = 8
+
+
+class Measurement:
+    """Base: samples at ``time_s`` with per-sample 1-sigma ``sigma`` (M, dim).
+
+    ``code`` selects the compiled residual function in :func:`residual_kernel`; ``params`` are
+    the model's constants (up to :data:`N_PARAMS` numbers, e.g. a lever arm).
+    """
+
+    name = "measurement"
+    components: list[str] = []
+    unit = ""
+    code = -1
+
+    def __init__(self, time_s: np.ndarray, values: np.ndarray, sigma: np.ndarray):
+        self.time_s = np.asarray(time_s, dtype=float)
+        self.values = np.asarray(values, dtype=float)
+        self.sigma = np.asarray(sigma, dtype=float)
+
+    @property
+    def dim(self) -> int:
+        return self.values.shape[1]
+
+    @property
+    def params(self) -> np.ndarray:
+        return np.zeros(N_PARAMS)
+
+    def __len__(self) -> int:
+        return len(self.time_s)
+
+    def residual(self, j: int, nav: np.ndarray, omega_b: np.ndarray, t_epoch: float,
+                 n_states: int):
+        """(y, H, R) for sample ``j`` given the nominal state at ``t_epoch``; ``omega_b`` is
+        the corrected body rate (rad/s) of the last IMU interval."""
+        val = np.zeros(3)
+        sig = np.ones(3)
+        val[:self.dim] = self.values[j]
+        sig[:self.dim] = self.sigma[j]
+        return residual_kernel(self.code, val, sig, self.time_s[j] - t_epoch, self.params,
+                               nav, omega_b, n_states)
+
+
+@njit(cache=True)
+def _gnss_position(lla_meas, sigma, dt_meas, lever, nav, n_states):
+    c = quat_to_dcm_njit(nav[6:10])
+    l_n = c @ lever
+    lat, h = lla_meas[0], lla_meas[2]
+    sl = np.sin(lat)
+    w = 1.0 - E2 * sl * sl
+    r_n = A / np.sqrt(w)
+    r_m = r_n * (1.0 - E2) / w
+    dlon = (nav[1] - lla_meas[1] + np.pi) % (2.0 * np.pi) - np.pi
+    y = np.empty(3)
+    y[0] = (nav[0] - lat) * (r_m + h) + l_n[0] + nav[3] * dt_meas
+    y[1] = dlon * (r_n + h) * np.cos(lat) + l_n[1] + nav[4] * dt_meas
+    y[2] = -(nav[2] - h) + l_n[2] + nav[5] * dt_meas
+    H = np.zeros((3, n_states))
+    for i in range(3):
+        H[i, i] = 1.0
+    H[:, 6:9] = -_skew(l_n)
+    return y, H, np.diag(sigma**2)
+
+
+@njit(cache=True)
+def _gnss_velocity(vel_meas, sigma, lever, nav, omega_b, n_states):
+    c = quat_to_dcm_njit(nav[6:10])
+    l_n = c @ lever
+    lat, h, vn, ve = nav[0], nav[2], nav[3], nav[4]
+    sl, cl = np.sin(lat), np.cos(lat)
+    w = 1.0 - E2 * sl * sl
+    r_n = A / np.sqrt(w) + h
+    r_m = A * (1.0 - E2) / (w * np.sqrt(w)) + h
+    w_in = np.array([OMEGA_IE * cl + ve / r_n, -vn / r_m, -OMEGA_IE * sl - ve * sl / cl / r_n])
+    rot = c @ np.cross(omega_b, lever)
+    y = nav[3:6] + rot - np.cross(w_in, l_n) - vel_meas
+    H = np.zeros((3, n_states))
+    for i in range(3):
+        H[i, 3 + i] = 1.0
+    H[:, 6:9] = -_skew(rot)
+    H[:, 12:15] = c @ _skew(lever)
+    return y, H, np.diag(sigma**2)
+
+
+class GnssPosition(Measurement):
+    """GNSS antenna position; ``values`` are (lat rad, lon rad, h m), ``sigma`` NED metres.
+
+    The antenna sits at ``lever_arm`` (body FRD, m) from the IMU. A measurement taken between
+    IMU samples is compared with the state extrapolated by its velocity over the offset.
+    """
+
+    name = "gnss_pos"
+    components = ["north", "east", "down"]
+    unit = "m"
+    code = 0
+
+    def __init__(self, time_s, lla, sigma, lever_arm):
+        super().__init__(time_s, lla, sigma)
+        self.lever_arm = np.asarray(lever_arm, dtype=float)
+
+    @property
+    def params(self):
+        p = np.zeros(N_PARAMS)
+        p[0:3] = self.lever_arm
+        return p
+
+
+class GnssVelocity(Measurement):
+    """GNSS antenna velocity, NED m/s, with the lever-arm rotation term."""
+
+    name = "gnss_vel"
+    components = ["north", "east", "down"]
+    unit = "m/s"
+    code = 1
+
+    def __init__(self, time_s, vel_ned, sigma, lever_arm):
+        super().__init__(time_s, vel_ned, sigma)
+        self.lever_arm = np.asarray(lever_arm, dtype=float)
+
+    @property
+    def params(self):
+        p = np.zeros(N_PARAMS)
+        p[0:3] = self.lever_arm
+        return p
+
+
+@njit(cache=True)
+def residual_kernel(code, val, sig, dt_meas, params, nav, omega_b, n_states):
+    """Dispatch to the residual function of measurement type ``code``.
+
+    ``val``/``sig`` are padded to 3 entries; ``dt_meas`` is measurement time minus epoch time.
+    Returns (y, H, R) with y = predicted - measured.
+    """
+    if code == 0:
+        return _gnss_position(val, sig, dt_meas, params[0:3], nav, n_states)
+    return _gnss_velocity(val, sig, params[0:3], nav, omega_b, n_states)

@@ -1,0 +1,48 @@
+"""Turn filter states and covariances into :class:`insproc.solution.NavSolution` rows."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..nav.attitude import euler_from_quat
+from ..solution import NavSolution
+from .error_model import ATT, BA, BG, POS, SA, SG, VEL, StateLayout
+
+
+def attitude_error_to_euler(euler: np.ndarray, p_att: np.ndarray) -> np.ndarray:
+    """Covariance of (roll, pitch, yaw) errors from that of the nav-frame attitude error psi.
+
+    A small rotation psi applied in NED changes ZYX angles by ``d = E^-1 psi`` with
+    ``E = [z, Rz(yaw) y, Rz(yaw) Ry(pitch) x]`` acting on (dyaw, dpitch, droll).
+    """
+    pitch, yaw = euler[:, 1], euler[:, 2]
+    cy, sy, cp, sp = np.cos(yaw), np.sin(yaw), np.cos(pitch), np.sin(pitch)
+    n = len(euler)
+    e = np.zeros((n, 3, 3))  # columns act on (droll, dpitch, dyaw)
+    e[:, :, 0] = np.stack([cy * cp, sy * cp, -sp], axis=-1)
+    e[:, :, 1] = np.stack([-sy, cy, np.zeros(n)], axis=-1)
+    e[:, 2, 2] = 1.0
+    j = np.linalg.inv(e)
+    return np.einsum("nij,njk,nlk->nil", j, p_att, j)
+
+
+def solution_from_states(label, time_s, nav, corr, aux, P, layout: StateLayout) -> NavSolution:
+    """NavSolution from nominal states (N, 10), IMU corrections (N, 12), aux (N, k), P (N, n, n)."""
+    euler = euler_from_quat(nav[:, 6:10])
+    diag = np.sqrt(np.maximum(np.einsum("nii->ni", P), 0.0))
+    eul_cov = attitude_error_to_euler(euler, P[:, ATT, ATT])
+    extra, extra_sigma = {}, {}
+    if layout.scale_factors:
+        extra["accel_scale"], extra_sigma["accel_scale"] = corr[:, 6:9], diag[:, SA]
+        extra["gyro_scale"], extra_sigma["gyro_scale"] = corr[:, 9:12], diag[:, SG]
+    for i, a in enumerate(layout.aux):
+        extra[a.name] = aux[:, i:i + 1]
+        extra_sigma[a.name] = diag[:, layout.n_imu + i:layout.n_imu + i + 1]
+    return NavSolution(
+        label=label, time_s=np.asarray(time_s, float), lla=nav[:, 0:3].copy(),
+        vel_ned=nav[:, 3:6].copy(), euler=euler, pos_sigma_ned=diag[:, POS],
+        vel_sigma_ned=diag[:, VEL],
+        euler_sigma=np.sqrt(np.maximum(np.einsum("nii->ni", eul_cov), 0.0)),
+        accel_bias=corr[:, 0:3].copy(), gyro_bias=corr[:, 3:6].copy(),
+        accel_bias_sigma=diag[:, BA], gyro_bias_sigma=diag[:, BG],
+        pos_cov_ned=P[:, POS, POS].copy(), extra=extra, extra_sigma=extra_sigma)
