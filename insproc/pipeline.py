@@ -1,0 +1,185 @@
+"""The one place that wires a run together: log -> alignment -> forward filter -> smoother.
+
+Nothing here knows about file formats (the CLI reads the log and writes the outputs), and nothing
+here does navigation mathematics (that lives in :mod:`insproc.nav` and :mod:`insproc.estimation`).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .config import Config
+from .errors import InsprocError, LogFormatError
+from .estimation import error_model
+from .estimation.ekf import InitialState, run_forward
+from .estimation.measurements import GnssPosition, GnssVelocity, Measurement
+from .estimation.output import solution_from_states
+from .estimation.smoother import smooth
+from .log import GnssData, ImuData, Log
+from .nav.attitude import quat_from_euler
+from .nav.strapdown import imu_increments
+from .solution import RunResult
+
+
+@dataclass
+class SolveOptions:
+    """Per-run choices that are not part of the sensor configuration."""
+
+    heading_source: str = "auto"
+    initial_yaw: float | None = None  #: rad
+    initial_yaw_sigma: float | None = None  #: rad
+    alignment: object | None = None  #: a precomputed insproc.estimation.align.Alignment
+    gnss_outages: list[tuple[float, float]] = field(default_factory=list)  #: (start_s, dur_s)
+    progress: object | None = None  #: callable(stage: str, fraction: float)
+
+
+def require_streams(log: Log) -> tuple[ImuData, GnssData]:
+    """The IMU and GNSS streams that ``solve`` needs, or a one-line error naming what is missing."""
+    if log.imu is None or len(log.imu) < 10:
+        hint = next((w for w in log.warnings if "IMU" in w), "")
+        raise LogFormatError(
+            f"{log.source}: no IMU samples in this {log.format} log; solve needs an IMU stream"
+            + (f" ({hint})" if hint else ""))
+    if log.gnss is None or not log.gnss.usable().any():
+        raise LogFormatError(
+            f"{log.source}: no usable GNSS fixes in this log; solve needs GNSS positions "
+            "(a 3D fix) to bound the inertial drift")
+    return log.imu, log.gnss
+
+
+def imu_gap_warnings(t_imu: np.ndarray, dt: np.ndarray, gap_factor: float) -> list[str]:
+    """Report IMU gaps longer than ``gap_factor`` nominal intervals; they are bridged by the
+    mechanization (one long increment) and the covariance grows over them accordingly."""
+    nominal = float(np.median(dt))
+    gaps = np.flatnonzero(dt > gap_factor * nominal)
+    if len(gaps) == 0:
+        return []
+    worst = gaps[np.argmax(dt[gaps])]
+    return [f"IMU has {len(gaps)} gap(s) longer than {gap_factor:g} sample intervals "
+            f"(largest {dt[worst]:.3f} s ending at t={t_imu[worst]:.3f} s); they are bridged "
+            "as single increments and the covariance grows across them"]
+
+
+def gnss_measurements(gnss: GnssData, config: Config,
+                      outages: list[tuple[float, float]]) -> list[Measurement]:
+    """GNSS position (and velocity) measurement models from the usable fixes."""
+    ok = gnss.usable()
+    for start, duration in outages:
+        ok &= ~((gnss.time_s >= start) & (gnss.time_s < start + duration))
+    g = config.gnss
+    n = int(ok.sum())
+    if gnss.pos_sigma_ned is not None:
+        pos_sig = np.where(np.isfinite(gnss.pos_sigma_ned[ok]), gnss.pos_sigma_ned[ok],
+                           g.pos_sigma_m)
+        pos_sig = np.maximum(pos_sig, g.min_pos_sigma_m)
+    else:
+        pos_sig = np.tile(g.pos_sigma_m, (n, 1))
+    out: list[Measurement] = [GnssPosition(gnss.time_s[ok], gnss.lla[ok], pos_sig, g.lever_arm_m)]
+    if g.use_velocity and gnss.vel_ned is not None:
+        vel_ok = ok & np.all(np.isfinite(gnss.vel_ned), axis=1)
+        if gnss.vel_sigma_ned is not None:
+            vs = gnss.vel_sigma_ned[vel_ok]
+            vel_sig = np.maximum(np.where(np.isfinite(vs), vs, g.vel_sigma_m_s),
+                                 g.min_vel_sigma_m_s)
+        else:
+            vel_sig = np.tile(g.vel_sigma_m_s, (int(vel_ok.sum()), 1))
+        out.append(GnssVelocity(gnss.time_s[vel_ok], gnss.vel_ned[vel_ok], vel_sig,
+                                g.lever_arm_m))
+    return out
+
+
+def initial_state(alignment, gnss: GnssData, config: Config,
+                  layout: error_model.StateLayout) -> InitialState:
+    """Filter start from an alignment result and the GNSS fix at (or next to) its epoch."""
+    ok = gnss.usable()
+    t, lla = gnss.time_s[ok], gnss.lla[ok]
+    t0 = float(alignment.time_s)
+    if alignment.stationary:
+        # at rest, any fix of the rest period is where we are: take the nearest one
+        j = int(np.argmin(np.abs(t - t0)))
+        pos = lla[j]
+    else:
+        if t0 < t[0] - 1.0 or t0 > t[-1] + 1.0:
+            raise InsprocError(f"alignment epoch t={t0:.2f} s is outside the GNSS data")
+        pos = np.array([np.interp(t0, t, lla[:, i]) for i in range(3)])
+    f = config.filter
+    g_sig = np.nanmedian(gnss.pos_sigma_ned[ok], axis=0) if gnss.pos_sigma_ned is not None \
+        else config.gnss.pos_sigma_m
+    pos_sigma = np.maximum(np.asarray(g_sig, float), 0.5) * 1.5
+    vel_sigma = 0.05 if alignment.stationary else f.init_vel_sigma_m_s
+    roll_s, pitch_s, yaw_s = np.asarray(alignment.euler_sigma, float)
+    level = max(roll_s, pitch_s)
+    att_sigma = np.array([level, level, yaw_s])
+    P0 = error_model.initial_covariance(
+        layout, pos_sigma, vel_sigma, att_sigma, config.imu,
+        accel_bias_sigma=getattr(alignment, "accel_bias_sigma", None),
+        gyro_bias_sigma=getattr(alignment, "gyro_bias_sigma", None))
+    corr = np.zeros(error_model.IMU_CORR_SIZE)
+    corr[0:3] = alignment.accel_bias
+    corr[3:6] = alignment.gyro_bias
+    return InitialState(time_s=t0, lla=np.asarray(pos, float),
+                        vel_ned=np.asarray(alignment.vel_ned, float),
+                        quat=quat_from_euler(np.asarray(alignment.euler, float)), P0=P0,
+                        imu_corr=corr, aux=np.zeros(len(layout.aux)))
+
+
+def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunResult:
+    """Align, run the forward filter and (unless configured off) the smoother on ``log``."""
+    from .estimation.align import align
+
+    options = options or SolveOptions()
+    wall0 = time.perf_counter()
+    imu, gnss = require_streams(log)
+    warnings = list(log.warnings)
+    t_imu, dt, dtheta, dvel = imu_increments(imu)
+    warnings += imu_gap_warnings(t_imu, dt, config.filter.gap_factor)
+
+    alignment = options.alignment
+    if alignment is None:
+        alignment = align(log, config.imu, heading_source=options.heading_source,
+                          initial_yaw=options.initial_yaw,
+                          initial_yaw_sigma=options.initial_yaw_sigma)
+    warnings += list(getattr(alignment, "warnings", []))
+    layout = error_model.StateLayout(scale_factors=config.imu.estimate_scale_factors)
+    init = initial_state(alignment, gnss, config, layout)
+    measurements = gnss_measurements(gnss, config, options.gnss_outages)
+
+    rate = config.filter.output_rate_hz
+    if not rate > 0:
+        raise InsprocError(f"output rate must be positive, got {rate}")
+    output_times = np.arange(init.time_s, t_imu[-1] + 1e-9, 1.0 / rate)
+
+    def stage(name):
+        if options.progress is None:
+            return None
+        return lambda frac: options.progress(name, frac)
+
+    run = run_forward(t_imu, dt, dtheta, dvel, init, measurements, layout,
+                      error_model.noise_vector(config.imu, layout), output_times,
+                      gate_probability=config.filter.gate_probability,
+                      max_step=config.filter.max_propagation_step_s, progress=stage("forward"))
+    try:
+        sel = np.flatnonzero(run.is_output)
+        st = run.store
+        times = run.epoch_time_s[sel]
+        forward = solution_from_states("forward", times, np.asarray(st.nav[sel]),
+                                       np.asarray(st.corr[sel]), np.asarray(st.aux[sel]),
+                                       np.asarray(st.p_post[sel]), layout)
+        smoothed = None
+        if config.filter.smooth:
+            t_s = time.perf_counter()
+            nav, corr, aux, P = smooth(run)
+            smoothed = solution_from_states("smoothed", times, nav, corr, aux, P, layout)
+            run.stats["smoother_wall_s"] = time.perf_counter() - t_s
+    finally:
+        run.store.close()
+
+    run.stats["imu_rate_hz"] = imu.rate_hz
+    run.stats["duration_s"] = float(t_imu[-1] - init.time_s)
+    run.stats["wall_s"] = time.perf_counter() - wall0
+    align_dict = alignment.to_json_dict() if hasattr(alignment, "to_json_dict") else {}
+    return RunResult(forward=forward, smoothed=smoothed, innovations=run.innovations,
+                     stats=run.stats, alignment=align_dict, warnings=warnings)
