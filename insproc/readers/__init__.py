@@ -26,6 +26,10 @@ class ReadOptions:
     #: roll, pitch, yaw (deg) of the IMU sensor frame relative to the body FRD frame;
     #: samples are rotated into the body frame after reading
     imu_rotation_deg: tuple[float, float, float] | None = None
+    #: unit the log's accelerometer really stores ("g", "mg", "m/s^2"); None trusts the reader
+    accel_unit: str | None = None
+    #: unit the log's gyro really stores ("deg/s", "rad/s"); None trusts the reader
+    gyro_unit: str | None = None
 
 
 def read_log(path: str | Path, options: ReadOptions | None = None) -> Log:
@@ -41,6 +45,11 @@ def read_log(path: str | Path, options: ReadOptions | None = None) -> Log:
     log = reader(path, options)
     if options.imu_rotation_deg is not None:
         apply_imu_rotation(log, options.imu_rotation_deg)
+    from ..sanity import apply_imu_units, check_log
+
+    if options.accel_unit is not None or options.gyro_unit is not None:
+        apply_imu_units(log, options.accel_unit, options.gyro_unit)
+    check_log(log)
     return log
 
 

@@ -84,7 +84,7 @@ def read_csv_folder(path: Path, options=None) -> Log:
         arr = g.to_numpy(dtype=float)
         arr = clean_time(arr, log, str(gnss_path))
         g = pd.DataFrame(arr, columns=g.columns)
-        lla = g[LLA_COLS].to_numpy(dtype=float)
+        lla = g[LLA_COLS].to_numpy(dtype=float, copy=True)  # writable: radians in place
         lla[:, :2] = np.radians(lla[:, :2])
         fix = g["fix_type"].to_numpy(dtype=float) if "fix_type" in g.columns else None
         log.gnss = GnssData(
@@ -93,9 +93,7 @@ def read_csv_folder(path: Path, options=None) -> Log:
             vel_sigma_ned=_cols(g, VEL_SIGMA_COLS),
             fix_type=None if fix is None else np.nan_to_num(fix).astype(int),
             num_sats=g["num_sats"].to_numpy(dtype=float) if "num_sats" in g.columns else None)
-        bad = int((~log.gnss.usable()).sum())
-        if bad:
-            log.warnings.append(f"{gnss_path}: {bad} GNSS rows without a usable 3D fix are ignored")
+        # rows without a usable fix are counted by insproc.sanity.check_log for every format
 
     baro_path = folder / "baro.csv"
     if baro_path.exists():
