@@ -202,9 +202,9 @@ def quietest_window(imu: ImuData, window_s: float = QUIET_WINDOW_S) -> QuietWind
     a = accel[:m].reshape(k, per_window, 3)
     # window variance from the first two moments: one pass, and precise enough for windows of
     # a few hundred samples with noise far above 1e-7 of gravity
-    mean_a = a.mean(axis=1)
-    var_a = np.maximum(np.einsum("kij,kij->kj", a, a) / per_window - mean_a**2, 0.0)
-    with np.errstate(invalid="ignore", divide="ignore"):
+    with np.errstate(invalid="ignore", divide="ignore"):  # NaN windows are discarded below
+        mean_a = a.mean(axis=1)
+        var_a = np.maximum(np.einsum("kij,kij->kj", a, a) / per_window - mean_a**2, 0.0)
         score = np.sqrt(var_a).sum(axis=1) / np.linalg.norm(mean_a, axis=1)
     # NaN anywhere in a window (accelerometer or gyro) disqualifies it
     gyro_sum = gyro[:m].reshape(k, per_window * 3).sum(axis=1)
@@ -238,6 +238,10 @@ def check_log(log: Log) -> None:
             warnings += _check_accel_units(log.imu, quiet)
             warnings += _check_gravity_axis(log.imu, quiet)
             warnings += _check_gyro_units(log.imu, quiet)
+        elif len(log.imu) >= 2:
+            warnings.append(f"{log.imu.name}: the accelerometer has no stretch of finite, nonzero "
+                            "samples (all zero or NaN): the sensor or the reader failed, and "
+                            "the log cannot be used for mechanization")
         warnings += _check_saturation(log.imu, quiet)
         warnings += _check_imu_time(log.imu)
     if log.gnss is not None:
