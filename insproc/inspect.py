@@ -15,7 +15,7 @@ import math
 import numpy as np
 
 from .log import GnssData, ImuData, Log, Trajectory
-from .sanity import find_gaps, find_time_jumps, quietest_window
+from .sanity import counted, find_gaps, find_time_jumps, median_interval, quietest_window
 
 #: a GNSS outage: no usable fix for longer than this (and than OUTAGE_FACTOR median intervals)
 OUTAGE_MIN_S = 1.0
@@ -95,14 +95,13 @@ def _all_streams(log: Log):
 def _stream_summary(kind: str, stream, primary: bool) -> dict:
     t = np.asarray(stream.time_s, dtype=float)
     n = len(t)
-    dt = np.diff(t)
-    positive = dt[dt > 0]
+    dt = median_interval(t)
     gaps = find_gaps(t)
     jumps = find_time_jumps(t)
     out = {
         "kind": kind,
         "samples": n,
-        "rate_hz": float(1.0 / np.median(positive)) if len(positive) else None,
+        "rate_hz": 1.0 / dt if np.isfinite(dt) else None,
         "start_s": float(t[0]) if n else None,
         "end_s": float(t[-1]) if n else None,
         "gaps": {"count": gaps.count, "largest_s": gaps.largest_s,
@@ -172,22 +171,21 @@ def _gnss_fix_summary(gnss: GnssData) -> dict:
 
 
 def _gnss_outages(t: np.ndarray, usable: np.ndarray) -> dict:
-    """Periods after the first 3D fix with no usable fix for longer than the outage limit,
+    """Periods after the first 3D fix with no usable fix for longer than ``limit_s``,
     including a loss that lasts to the end of the stream."""
+    limit = max(OUTAGE_MIN_S, float(np.nan_to_num(OUTAGE_FACTOR * median_interval(t))))
+    out = {"count": 0, "longest_s": 0.0, "longest_at_s": None, "total_s": 0.0, "limit_s": limit}
     good = t[usable]
-    if len(good) == 0 or len(t) < 2:
-        return {"count": 0, "longest_s": 0.0, "longest_at_s": None}
-    dt = np.diff(t)
-    limit = max(OUTAGE_MIN_S, OUTAGE_FACTOR * float(np.median(dt[dt > 0])) if (dt > 0).any()
-                else OUTAGE_MIN_S)
+    if len(good) == 0:
+        return out
+    # time from each usable fix to the next one (the last to the end of the stream)
     spans = np.diff(np.append(good, t[-1]))
-    starts = good
     is_out = spans > limit
-    if not is_out.any():
-        return {"count": 0, "longest_s": 0.0, "longest_at_s": None}
-    i = int(np.argmax(np.where(is_out, spans, -np.inf)))
-    return {"count": int(is_out.sum()), "longest_s": float(spans[i]),
-            "longest_at_s": float(starts[i]), "limit_s": limit}
+    if is_out.any():
+        i = int(np.argmax(np.where(is_out, spans, -np.inf)))
+        out.update(count=int(is_out.sum()), longest_s=float(spans[i]),
+                   longest_at_s=float(good[i]), total_s=float(spans[is_out].sum()))
+    return out
 
 
 def _fix_timeline(t: np.ndarray, fix: np.ndarray) -> list[dict]:
@@ -259,12 +257,13 @@ def _gaps_text(stream: dict) -> str:
     g, j = stream["gaps"], stream["time_jumps"]
     parts = []
     if g["count"]:
-        parts.append(f"{g['count']} gaps (largest {g['largest_s']:.3g} s at t={_t(g['largest_at_s'])})")
+        parts.append(f"{counted(g['count'], 'gap')} (largest {g['largest_s']:.3g} s at "
+                     f"t={_t(g['largest_at_s'])})")
     if j["forward"]:
-        parts.append(f"{j['forward']} time jumps (largest {j['largest_s']:.4g} s at "
+        parts.append(f"{counted(j['forward'], 'time jump')} (largest {j['largest_s']:.4g} s at "
                      f"t={_t(j['largest_at_s'])})")
     if j["not_increasing"]:
-        parts.append(f"{j['not_increasing']} non-increasing time steps")
+        parts.append(f"{counted(j['not_increasing'], 'non-increasing time step')}")
     return "; ".join(parts) if parts else "no gaps"
 
 
@@ -339,6 +338,7 @@ def format_summary(summary: dict) -> str:
     lines += ["", f"Dropped records: {summary['dropped_total']:,}" if summary["dropped"]
               else "Dropped records: none"]
     lines += [f"  {what}: {count:,}" for what, count in summary["dropped"].items()]
-    lines.append(f"Warnings: {len(summary['warnings'])}" if summary["warnings"] else "Warnings: none")
+    lines.append(f"Warnings: {len(summary['warnings'])}" if summary["warnings"]
+                 else "Warnings: none")
     lines += [f"  ! {w}" for w in summary["warnings"]]
     return "\n".join(lines)

@@ -223,6 +223,11 @@ def quietest_window(imu: ImuData, window_s: float = QUIET_WINDOW_S) -> QuietWind
 # the checks
 
 
+def counted(n: int, noun: str) -> str:
+    """``"1 gap"``, ``"3 gaps"``."""
+    return f"{n} {noun}" + ("" if n == 1 else "s")
+
+
 def check_log(log: Log) -> None:
     """Append a plain, actionable warning to ``log.warnings`` for every problem found.
 
@@ -261,7 +266,8 @@ def _check_imu_rate(log: Log) -> list[str]:
     faster = [(i, o.rate_hz) for i, o in enumerate(log.other_imus) if o.rate_hz > rate]
     if faster:
         i, r = max(faster, key=lambda x: x[1])
-        msg += f"; the log has a faster IMU ({log.other_imus[i].name}, {r:.0f} Hz): choose it with --imu"
+        msg += (f"; the log has a faster IMU ({log.other_imus[i].name}, {r:.0f} Hz): choose it "
+                "with --imu N (its instance number)")
     else:
         msg += "; log the IMU faster (e.g. ArduPilot fast IMU logging, a higher ULog rate)"
     return [msg]
@@ -373,10 +379,11 @@ def _check_saturation(imu: ImuData, quiet: QuietWindow | None) -> list[str]:
     # thresholds in the stored unit: gravity as the accelerometer reads it, and for
     # increments the rate thresholds times the median interval
     dt = median_interval(imu.time_s) if imu.increments else 1.0
-    g = quiet.gravity_magnitude if quiet is not None else STANDARD_GRAVITY * dt
+    g = quiet.gravity_magnitude if quiet is not None else STANDARD_GRAVITY
     out = []
     for sensor, data, limit, unit in (
-            ("accelerometer", imu.accel, SATURATION_ACCEL_G * g, "m/s" if imu.increments else "m/s^2"),
+            ("accelerometer", imu.accel, SATURATION_ACCEL_G * g * dt,
+             "m/s" if imu.increments else "m/s^2"),
             ("gyro", imu.gyro, SATURATION_GYRO_RAD_S * dt, "rad" if imu.increments else "rad/s")):
         found = [(axis, *_saturated_runs(data[:, axis], limit)) for axis in range(3)]
         found = [f for f in found if f[1]]
@@ -384,8 +391,10 @@ def _check_saturation(imu: ImuData, quiet: QuietWindow | None) -> list[str]:
             continue
         samples = sum(f[1] for f in found)
         runs = sum(f[2] for f in found)
-        axes = ", ".join(f"{'XYZ'[a]} at {v:+.4g} {unit} ({s} samples)" for a, s, _, v in found)
-        out.append(f"{imu.name}: {sensor} saturated: {samples} samples in {runs} runs of "
+        axes = ", ".join(f"{'XYZ'[a]} at {v:+.4g} {unit} ({counted(s, 'sample')})"
+                         for a, s, _, v in found)
+        out.append(f"{imu.name}: {sensor} saturated: {counted(samples, 'sample')} in "
+                   f"{counted(runs, 'run')} of "
                    f"identical extreme values ({axes}); the true motion exceeded the sensor "
                    "range there, so the solution is wrong during those intervals; raise the "
                    "sensor range or reduce vibration")
@@ -397,20 +406,22 @@ def _check_imu_time(imu: ImuData) -> list[str]:
     med = median_interval(imu.time_s)
     gaps = find_gaps(imu.time_s)
     if gaps.count:
-        out.append(f"{imu.name}: {gaps.count} gaps in the samples (intervals over "
+        out.append(f"{imu.name}: {counted(gaps.count, 'gap')} in the samples (intervals over "
                    f"{GAP_FACTOR:g}x the {med * 1e3:.3g} ms median), {gaps.total_s:.3g} s in all; "
                    f"largest {gaps.largest_s:.3g} s at t={gaps.largest_at_s:.3f} s; the INS "
                    "coasts across gaps, so errors grow there; check the logging (storage "
                    "speed, log rate)")
     jumps = find_time_jumps(imu.time_s)
     if jumps.forward:
-        out.append(f"{imu.name}: {jumps.forward} clock jumps or logging pauses (intervals over "
-                   f"{_jump_threshold(med):.3g} s); largest {jumps.largest_s:.4g} s at "
-                   f"t={jumps.largest_at_s:.3f} s; the solution restarts its error growth "
-                   "across each; process the pieces separately if it diverges there")
+        out.append(f"{imu.name}: {counted(jumps.forward, 'clock jump')} or logging pauses "
+                   f"(intervals over {_jump_threshold(med):.3g} s); largest "
+                   f"{jumps.largest_s:.4g} s at t={jumps.largest_at_s:.3f} s; the INS has no "
+                   "data across each, so expect a step in the solution there; process the "
+                   "pieces separately if it diverges")
     if jumps.not_increasing:
-        out.append(f"{imu.name}: time does not increase {jumps.not_increasing} times (first "
-                   f"at t={jumps.first_not_increasing_at_s:.3f} s); this is a reader bug, "
+        out.append(f"{imu.name}: time does not increase "
+                   f"{counted(jumps.not_increasing, 'time')} (first at "
+                   f"t={jumps.first_not_increasing_at_s:.3f} s); this is a reader bug, "
                    "please report it with the log")
     return out
 

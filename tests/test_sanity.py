@@ -165,7 +165,18 @@ def test_saturated_samples_are_counted():
     (wa,) = warnings_of(log, "accelerometer saturated")
     assert "14 samples in 2 runs" in wa
     (wg,) = warnings_of(log, "gyro saturated")
-    assert "50 samples in 1 runs" in wg and "+34.9" in wg
+    assert "50 samples in 1 run of" in wg and "+34.9" in wg
+
+
+def test_saturated_increments_are_counted():
+    t, gyro, accel = still_imu(duration_s=10.0)
+    dt = 1 / 400.0
+    accel[2000:2020, 1] = 8 * 9.80665
+    log = memory_log(t, gyro * dt, accel * dt, increments=True)
+    check_log(log)
+    (w,) = warnings_of(log, "accelerometer saturated")
+    assert "20 samples in 1 run of" in w and "m/s (" in w
+    assert not warnings_of(log, "gyro saturated")
 
 
 def test_strong_unclipped_motion_is_not_saturation():
@@ -191,8 +202,8 @@ def test_gaps_and_clock_jumps_are_counted_and_located():
     largest, at = re.search(r"largest ([\d.]+) s at t=([\d.]+) s", wg).groups()
     assert float(largest) == pytest.approx(0.2525, abs=1e-3)
     assert float(at) == pytest.approx(19.9975, abs=1e-3)
-    (wj,) = warnings_of(log, "clock jumps")
-    assert "1 clock jumps" in wj
+    (wj,) = warnings_of(log, "clock jump")
+    assert "1 clock jump or" in wj
     assert float(re.search(r"at t=([\d.]+) s", wj).group(1)) == pytest.approx(39.9975, abs=1e-3)
 
     gaps = find_gaps(t[keep])
@@ -207,7 +218,7 @@ def test_non_increasing_time_in_memory_is_reported():
     t[100] = t[99]
     log = memory_log(t, gyro, accel)
     check_log(log)
-    assert warnings_of(log, "time does not increase 1 times")
+    assert warnings_of(log, "time does not increase 1 time (")
 
 
 def test_gnss_without_fix_is_counted():
