@@ -278,11 +278,11 @@ def _check_accel_units(imu: ImuData, quiet: QuietWindow) -> list[str]:
     where = f"t={quiet.start_s:.1f}-{quiet.end_s:.1f} s"
     for unit, lo, hi in (("g", 0.5, 2.0), ("mg", 500.0, 2000.0)):
         if lo < mag < hi:
-            return [f"{imu.name}: accelerometer reads gravity as {mag:.3g} in its stillest "
+            return [f"{imu.name}: accelerometer reads gravity as {mag:.4g} in its stillest "
                     f"window ({where}), which looks like {unit}, not m/s^2; read the log with "
                     f"--accel-unit {unit}"]
     if not 7.0 < mag < 13.0:
-        return [f"{imu.name}: accelerometer reads gravity as {mag:.3g} m/s^2 in its stillest "
+        return [f"{imu.name}: accelerometer reads gravity as {mag:.4g} m/s^2 in its stillest "
                 f"window ({where}), expected about 9.8; the accelerometer scale is wrong "
                 f"(if the log stores g or mg use --accel-unit g or mg; if you already gave "
                 "--accel-unit, remove it)"]
