@@ -126,3 +126,37 @@ def test_smoother_beats_forward_filter_at_the_start():
     assert np.sqrt((e_s[first, 0:3] ** 2).mean()) < 0.6 * np.sqrt((e_f[first, 0:3] ** 2).mean())
     # and its covariance says so: smoothed sigmas never exceed forward ones
     assert np.all(np.einsum("nii->ni", P_s) <= np.einsum("nii->ni", P) * (1 + 1e-9) + 1e-18)
+
+
+def test_lower_rate_covariance_propagation_costs_no_accuracy():
+    """Propagating P every 50 ms instead of every IMU sample changes nothing that matters."""
+    rng = np.random.default_rng(5)
+    case = stationary_case(rng, duration=60.0)
+    t, dt, dth, dv, init, meas, layout, truth = case
+    noise = em.noise_vector(IMU, layout)
+    results = []
+    for step in (0.05, 0.0):  # 0.0: every sample
+        run = ekf.run_forward(t, dt, dth, dv, init, meas, layout, noise, np.arange(0, 60, 1.0),
+                              max_step=step)
+        sel = np.flatnonzero(run.is_output)
+        results.append((np.array(run.store.nav[sel]), np.array(run.store.p_post[sel])))
+    (nav_a, p_a), (nav_b, p_b) = results
+    sig_a, sig_b = np.sqrt(np.einsum("nii->ni", p_a)), np.sqrt(np.einsum("nii->ni", p_b))
+    assert np.allclose(sig_a, sig_b, rtol=0.02)
+    pos_diff = earth.lla_difference_ned(nav_a[:, :3], nav_b[:, :3])
+    assert np.abs(pos_diff).max() < 0.02 * sig_b[:, 0:3].min()
+
+
+def test_epoch_store_on_disk_gives_the_same_answer():
+    rng = np.random.default_rng(2)
+    t, dt, dth, dv, init, meas, layout, truth = stationary_case(rng, duration=20.0)
+    noise = em.noise_vector(IMU, layout)
+    out = []
+    for in_memory in (True, False):
+        run = ekf.run_forward(t, dt, dth, dv, init, meas, layout, noise, np.arange(0, 20, 0.5),
+                              in_memory=in_memory)
+        assert run.store.on_disk is (not in_memory)
+        nav, corr, aux, P = smoother.smooth(run)
+        run.store.close()
+        out.append((nav, P))
+    assert np.array_equal(out[0][0], out[1][0]) and np.array_equal(out[0][1], out[1][1])
