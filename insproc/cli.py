@@ -5,6 +5,7 @@ from __future__ import annotations
 import sys
 
 import click
+import numpy as np
 
 from . import __version__
 from .errors import InsprocError
@@ -60,6 +61,166 @@ def reader_options(f):
     f = click.option("--imu", type=int, default=None, metavar="N",
                      help="which IMU instance to use (0-based); default: the best one")(f)
     return f
+
+
+def _triple(text: str | None, option: str):
+    if text is None:
+        return None
+    try:
+        values = [float(x) for x in text.split(",")]
+    except ValueError:
+        values = []
+    if len(values) != 3:
+        raise InsprocError(f"{option} '{text}': give three comma-separated numbers, e.g. 0,0,-0.2")
+    return values
+
+
+def _outages(values):
+    out = []
+    for text in values:
+        try:
+            start, duration = (float(x) for x in text.split(","))
+        except ValueError:
+            raise InsprocError(
+                f"--gnss-outage '{text}': give START,DURATION in seconds, e.g. 120,60") from None
+        out.append((start, duration))
+    return out
+
+
+class _Progress:
+    """A progress bar per stage on stderr, shown only on a terminal."""
+
+    def __init__(self, enabled: bool):
+        self.enabled = enabled and sys.stderr.isatty()
+        self._bar = None
+        self._stage = None
+        self._done = 0
+
+    def __call__(self, stage: str, fraction: float):
+        if not self.enabled:
+            return
+        if stage != self._stage:
+            self.close()
+            self._bar = click.progressbar(length=1000, label=f"{stage:>9}", file=sys.stderr)
+            self._bar.__enter__()
+            self._stage, self._done = stage, 0
+        step = int(fraction * 1000) - self._done
+        if step > 0:
+            self._bar.update(step)
+            self._done += step
+
+    def close(self):
+        if self._bar is not None:
+            self._bar.__exit__(None, None, None)
+            self._bar = None
+
+
+@cli.command()
+@click.argument("log_path", metavar="LOG", type=click.Path(path_type=str))
+@click.option("-o", "--output", "outdir", default=None, metavar="OUTDIR",
+              help="output folder (default: LOG's name + '-insproc' in the current folder)")
+@click.option("--force", is_flag=True, help="replace an existing output folder")
+@click.option("--no-smooth", is_flag=True, help="forward filter only, no RTS smoother")
+@click.option("--rate", type=float, default=None, metavar="HZ",
+              help="output rate in Hz (default 10, or the config file's)")
+@click.option("--preset", default=None, help="IMU grade: consumer, industrial, tactical, navigation")
+@click.option("--config", "config_path", default=None, metavar="TOML", help="configuration file")
+@click.option("--lever-arm", default=None, metavar="X,Y,Z",
+              help="GNSS antenna position in the body frame (FRD), metres")
+@click.option("--heading-source", default="auto",
+              type=click.Choice(["auto", "gnss-dual", "mag", "gyrocompass", "motion"]))
+@click.option("--initial-yaw", type=float, default=None, metavar="DEG",
+              help="initial heading, degrees clockwise from true north")
+@click.option("--initial-yaw-sigma", type=float, default=None, metavar="DEG",
+              help="1-sigma of --initial-yaw in degrees (default 5)")
+@click.option("--align", "align_path", default=None, metavar="FILE",
+              help="use this alignment (JSON written by `insproc align -o`)")
+@click.option("--gnss-outage", multiple=True, metavar="START,DURATION",
+              help="drop GNSS over [START, START+DURATION) seconds to test outages; repeatable")
+@click.option("--mcap-flavor", type=click.Choice(["foxglove", "ros2"]), default="foxglove",
+              help="solution.mcap message types: Foxglove JSON schemas or ROS 2 messages")
+@click.option("-q", "--quiet", is_flag=True, help="no progress bars or summary")
+@reader_options
+def solve(log_path, outdir, force, no_smooth, rate, preset, config_path, lever_arm,
+          heading_source, initial_yaw, initial_yaw_sigma, align_path, gnss_outage, mcap_flavor,
+          quiet, **read_kw):
+    """Align, run the forward EKF and the RTS smoother on LOG; write solution files."""
+    import json
+    import math
+    import time
+    from pathlib import Path
+
+    from .config import load_config
+    from .pipeline import SolveOptions
+    from .pipeline import solve as run_solve
+    from .readers import read_log
+    from .writers.run import write_run
+
+    wall0 = time.perf_counter()
+    config = load_config(config_path, preset)
+    if rate is not None:
+        config.filter.output_rate_hz = rate
+    if no_smooth:
+        config.filter.smooth = False
+    arm = _triple(lever_arm, "--lever-arm")
+    if arm is not None:
+        config.gnss.lever_arm_m = np.asarray(arm)
+    outdir = Path(outdir) if outdir else Path(Path(log_path).name.split(".")[0] + "-insproc")
+    if outdir.exists() and any(outdir.iterdir()) and not force:
+        raise InsprocError(f"{outdir}: output folder exists and is not empty; "
+                           "use --force to replace it or -o to choose another")
+    alignment = None
+    if align_path is not None:
+        from .estimation.align import Alignment
+
+        try:
+            with open(align_path) as fh:
+                alignment = Alignment.from_json_dict(json.load(fh))
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise InsprocError(f"{align_path}: not a readable alignment file ({exc}); "
+                               "write one with `insproc align LOG -o FILE`") from None
+    progress = _Progress(not quiet)
+    log = read_log(log_path, read_options(**read_kw))
+    options = SolveOptions(
+        heading_source=heading_source,
+        initial_yaw=None if initial_yaw is None else math.radians(initial_yaw),
+        initial_yaw_sigma=math.radians(initial_yaw_sigma if initial_yaw_sigma is not None
+                                       else 5.0) if initial_yaw is not None else None,
+        alignment=alignment, gnss_outages=_outages(gnss_outage), progress=progress)
+    try:
+        result = run_solve(log, config, options)
+    finally:
+        progress.close()
+    result.stats["total_wall_s"] = time.perf_counter() - wall0
+    files = write_run(result, log, outdir, force=force, mcap_flavor=mcap_flavor,
+                      config_dict=config.as_dict(), input_path=log_path)
+    if not quiet:
+        click.echo(format_solve_summary(result, outdir, files, time.perf_counter() - wall0))
+
+
+def format_solve_summary(result, outdir, files, wall_s) -> str:
+    """The few lines printed after a run."""
+    import math
+
+    best = result.best
+    st = result.stats
+    lines = [f"processed {st['duration_s']:.1f} s of IMU data at {st['imu_rate_hz']:.0f} Hz "
+             f"({st['imu_samples_processed']} samples, {st['epochs']} filter epochs)"]
+    al = result.alignment
+    if al:
+        lines.append(f"alignment at t={al.get('time_s', float('nan')):.2f} s: heading from "
+                     f"{al.get('heading_source', '?')}, yaw {al.get('yaw_deg', float('nan')):.1f}"
+                     f" +/- {al.get('sigma_yaw_deg', float('nan')):.1f} deg")
+    for name, u in st["updates"].items():
+        lines.append(f"{name:>10}: {u['used']} used, {u['rejected']} rejected by the gate")
+    s_pos = best.pos_sigma_ned[-1]
+    s_att = [math.degrees(x) for x in best.euler_sigma[-1]]
+    lines.append(f"final 1-sigma ({best.label}): position N/E/D {s_pos[0]:.2f}/{s_pos[1]:.2f}/"
+                 f"{s_pos[2]:.2f} m, roll/pitch/yaw {s_att[0]:.2f}/{s_att[1]:.2f}/{s_att[2]:.2f} deg")
+    for w in result.warnings:
+        lines.append(f"warning: {w}")
+    lines.append(f"wrote {', '.join(p.name for p in files)} to {outdir}/ in {wall_s:.1f} s")
+    return "\n".join(lines)
 
 
 def main():
