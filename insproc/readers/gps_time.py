@@ -22,15 +22,26 @@ def gps_seconds(week, ms_of_week) -> np.ndarray:
     return np.asarray(week, dtype=float) * SECONDS_PER_WEEK + np.asarray(ms_of_week) * 1e-3
 
 
-def gps_to_utc(gps_s: float) -> datetime:
-    """UTC time of ``gps_s`` seconds since the GPS epoch (leap seconds since 2012 applied;
-    earlier times are assumed to be after the 15-s leap second of 2009)."""
-    t = GPS_EPOCH + timedelta(seconds=float(gps_s))
+def leap_seconds(utc: datetime) -> int:
+    """GPS - UTC in seconds at ``utc`` (table from 2012 on; earlier dates get 15, the value
+    from 2009)."""
     leap = 15
     for start, offset in _LEAP_SECONDS:
-        if t - timedelta(seconds=offset) >= start:
+        if utc >= start:
             leap = offset
-    return t - timedelta(seconds=leap)
+    return leap
+
+
+def gps_to_utc(gps_s: float) -> datetime:
+    """UTC time of ``gps_s`` seconds since the GPS epoch."""
+    t = GPS_EPOCH + timedelta(seconds=float(gps_s))
+    return t - timedelta(seconds=leap_seconds(t - timedelta(seconds=18)))
+
+
+def unix_to_gps_seconds(unix_s: float) -> float:
+    """Seconds since the GPS epoch of a UNIX (UTC) time stamp in seconds."""
+    utc = datetime.fromtimestamp(float(unix_s), tz=timezone.utc)
+    return float(unix_s) - GPS_EPOCH.timestamp() + leap_seconds(utc)
 
 
 def log_clock_offset(log_time_s: np.ndarray, gps_s: np.ndarray) -> float | None:
