@@ -56,8 +56,11 @@ class _Messages:
         one (newer firmware), else one instance per name (``IMU``, ``IMU2``, ``IMU3``)."""
         base = self.get(names[0])
         if base is not None and "I" in base:
+            found = np.unique(base["I"])
+            if len(found) == 1:
+                return {int(found[0]): base}
             out = {}
-            for inst in np.unique(base["I"]):
+            for inst in found:
                 keep = base["I"] == inst
                 out[int(inst)] = {k: v[keep] for k, v in base.items()}
             return out

@@ -60,52 +60,48 @@ def scan_records(buf):
     offsets = np.empty(cap, dtype=np.int64)
     types = np.empty(cap, dtype=np.uint8)
     count = 0
-    skipped = 0
-    truncated = 0
-    resyncing = False
+    covered = 0  # bytes inside accepted records
+    last_end = 0
     pos = 0
     while pos + 3 <= n:
         if buf[pos] == HEAD1 and buf[pos + 1] == HEAD2:
             t = buf[pos + 2]
-            length = lengths[t]
-            if length >= 3:
-                end = pos + length
-                if end > n:
-                    # a record cut off by the end of the file
-                    truncated = n - pos
-                    pos = n
-                    break
-                # after corruption, accept a header only if another record (or the end of
-                # the file) follows it, so that 0xA3 0x95 inside payload bytes is not taken
-                # for a record start
-                ok = True
-                if resyncing and end + 2 <= n:
-                    ok = buf[end] == HEAD1 and buf[end + 1] == HEAD2
-                if ok:
-                    if t == FMT_TYPE:
-                        new_type = buf[pos + 3]
-                        new_len = buf[pos + 4]
-                        if new_type != FMT_TYPE and new_len >= 3:
-                            lengths[new_type] = new_len
-                    if count == cap:
-                        cap *= 2
-                        grown_o = np.empty(cap, dtype=np.int64)
-                        grown_t = np.empty(cap, dtype=np.uint8)
-                        grown_o[:count] = offsets[:count]
-                        grown_t[:count] = types[:count]
-                        offsets, types = grown_o, grown_t
-                    offsets[count] = pos
-                    types[count] = t
-                    count += 1
-                    pos = end
-                    resyncing = False
-                    continue
-        skipped += 1
+            end = pos + lengths[t]
+            # accept a record only if another record (or the end of the file) follows it, so
+            # that 0xA3 0x95 inside corrupt bytes is not taken for a record start; a good
+            # record just before corruption is lost instead (and counted), which is safer
+            # than letting garbage values into a sensor stream
+            if lengths[t] >= 3 and end <= n and (
+                    end + 2 > n or (buf[end] == HEAD1 and buf[end + 1] == HEAD2)):
+                if t == FMT_TYPE:
+                    new_type = buf[pos + 3]
+                    new_len = buf[pos + 4]
+                    if new_type != FMT_TYPE and new_len >= 3:
+                        lengths[new_type] = new_len
+                if count == cap:
+                    cap *= 2
+                    grown_o = np.empty(cap, dtype=np.int64)
+                    grown_t = np.empty(cap, dtype=np.uint8)
+                    grown_o[:count] = offsets[:count]
+                    grown_t[:count] = types[:count]
+                    offsets, types = grown_o, grown_t
+                offsets[count] = pos
+                types[count] = t
+                count += 1
+                covered += end - pos
+                pos = end
+                last_end = end
+                continue
         pos += 1
-        resyncing = True
-    if pos < n:
-        # fewer than 3 bytes left: a header cut off by the end of the file
-        truncated += n - pos
+    # a final record cut off by the end of the file: a header (or its first bytes) right
+    # after the last good record that declares more bytes than are left
+    tail = n - last_end
+    truncated = 0
+    if tail > 0 and buf[last_end] == HEAD1:
+        if tail == 1 or (buf[last_end + 1] == HEAD2 and (
+                tail == 2 or lengths[buf[last_end + 2]] > tail)):
+            truncated = tail
+    skipped = n - covered - truncated
     return offsets[:count], types[:count], lengths, skipped, truncated
 
 
@@ -217,7 +213,10 @@ class DataFlashRecords:
             values = rec[col]
             if values.dtype.kind in "iuf" and values.ndim == 1:
                 values = values.astype(np.float64)
-                if col in fmt.scales:
-                    values *= fmt.scales[col]
+                scale = fmt.scales.get(col)
+                if scale is not None and 0.0 < scale < 1.0:
+                    values /= 1.0 / scale  # dividing by 100 or 1e7 rounds better (as pymavlink)
+                elif scale is not None:
+                    values *= scale
             out[col] = values
         return out
