@@ -14,6 +14,7 @@ from insproc.readers import ReadOptions, read_log
 from insproc.readers.dataflash import NO_IMU_WARNING, read_dataflash
 from insproc.readers.dataflash_decode import DataFlashRecords
 from insproc.readers.dataflash_synth import build_log, message_format
+from tests.bad_files import empty_and_noise_files
 
 DATA = Path(__file__).parent / "data"
 COPTER = DATA / "copter-3.3-log171.bin"
@@ -248,13 +249,9 @@ def test_overwritten_bytes_lose_few_records(tmp_path):
 
 
 def test_empty_and_garbage_files(tmp_path):
-    empty = tmp_path / "empty.bin"
-    empty.write_bytes(b"")
+    empty, noise = empty_and_noise_files(tmp_path, ".bin", noise_bytes=50_000, seed=3)
     with pytest.raises(LogFormatError, match="empty"):
         read_dataflash(empty, ReadOptions())
-    noise = tmp_path / "noise.bin"
-    noise.write_bytes(np.random.default_rng(3).integers(0, 256, 50_000, dtype=np.uint8)
-                      .tobytes())
     with pytest.raises(LogFormatError, match="no DataFlash records"):
         read_dataflash(noise, ReadOptions())
     with pytest.raises(LogFormatError):

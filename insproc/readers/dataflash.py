@@ -17,6 +17,7 @@ the boot time in ``T``; that is recognised by the presence of ``Week`` and ``T``
 from __future__ import annotations
 
 import re
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -26,7 +27,7 @@ from ..log import BaroData, GnssData, ImuData, Log, MagData, Trajectory
 from ..nav.attitude import wrap_angle
 from ..nav.earth import ned_to_lla
 from .clean import clean_time
-from .dataflash_decode import DataFlashRecords
+from .dataflash_decode import Columns, DataFlashRecords
 from .gps_time import gps_seconds, gps_to_utc, log_clock_offset
 
 FORMAT_NAME = "ArduPilot DataFlash"
@@ -44,14 +45,14 @@ class _Messages:
 
     def __init__(self, records: DataFlashRecords):
         self.records = records
-        self._cache: dict[str, dict | None] = {}
+        self._cache: dict[str, Columns | None] = {}
 
-    def get(self, name: str) -> dict[str, np.ndarray] | None:
+    def get(self, name: str) -> Columns | None:
         if name not in self._cache:
             self._cache[name] = self.records.columns(name)
         return self._cache[name]
 
-    def instances(self, names: list[str]) -> dict[int, dict[str, np.ndarray]]:
+    def instances(self, names: list[str]) -> dict[int, Columns]:
         """Instances of a sensor message: split by the ``I`` column when the first name has
         one (newer firmware), else one instance per name (``IMU``, ``IMU2``, ``IMU3``)."""
         base = self.get(names[0])
@@ -61,13 +62,12 @@ class _Messages:
                 return {int(found[0]): base}
             out = {}
             for inst in found:
-                keep = base["I"] == inst
-                out[int(inst)] = {k: v[keep] for k, v in base.items()}
+                out[int(inst)] = base.subset(base["I"] == inst)
             return out
         return {i: cols for i, name in enumerate(names) if (cols := self.get(name)) is not None}
 
 
-def message_time_s(cols: dict[str, np.ndarray]) -> np.ndarray | None:
+def message_time_s(cols: Mapping) -> np.ndarray | None:
     """Log clock (s since boot) of each record of one message, or None when it has no time."""
     if "T" in cols and "Week" in cols:  # old GPS layout: TimeMS is GPS ms of week
         return cols["T"] * 1e-3
@@ -78,7 +78,7 @@ def message_time_s(cols: dict[str, np.ndarray]) -> np.ndarray | None:
     return None
 
 
-def _first(cols: dict, *names: str) -> np.ndarray | None:
+def _first(cols: Mapping, *names: str) -> np.ndarray | None:
     for n in names:
         if n in cols:
             return cols[n]
@@ -136,7 +136,7 @@ def _note_damage(records: DataFlashRecords, log: Log) -> None:
                             + ", ".join(sorted(records.undecodable)))
 
 
-def _strings(cols: dict | None, name: str) -> list[str]:
+def _strings(cols: Mapping | None, name: str) -> list[str]:
     if cols is None or name not in cols:
         return []
     return [v.split(b"\x00", 1)[0].decode("ascii", "replace") for v in cols[name]]
@@ -191,7 +191,7 @@ def _field_units(msgs: _Messages) -> dict[str, dict[str, tuple[str, float]]]:
     return out
 
 
-def _imu_health(cols: dict) -> float:
+def _imu_health(cols: Mapping) -> float:
     """Fraction of samples with gyro and accel healthy (1 when the log has no flags)."""
     gh, ah = _first(cols, "GH", "GyHlt"), _first(cols, "AH", "AcHlt")
     ok = np.ones(len(cols["GyrX"]), dtype=bool)
@@ -201,7 +201,7 @@ def _imu_health(cols: dict) -> float:
     return float(ok.mean()) if len(ok) else 0.0
 
 
-def _imu_error_growth(cols: dict) -> float:
+def _imu_error_growth(cols: Mapping) -> float:
     growth = 0.0
     for err in (_first(cols, "ErrG", "EG"), _first(cols, "ErrA", "EA")):
         if err is not None and len(err):
@@ -342,8 +342,7 @@ def _gnss_sigmas(msgs: _Messages, inst: int, t: np.ndarray, log: Log):
         ubx = msgs.get("UBX3")
         if ubx is None:
             return nan3, nan3
-        keep = ubx["Instance"] == inst
-        ubx = {k: v[keep] for k, v in ubx.items()}
+        ubx = ubx.subset(ubx["Instance"] == inst)
         idx = _match_nearest(message_time_s(ubx), t, 0.1)
         h, v, s = (_gathered(ubx[c], idx) for c in ("hAcc", "vAcc", "sAcc"))
         source = "UBX3 hAcc/vAcc/sAcc"
@@ -353,7 +352,7 @@ def _gnss_sigmas(msgs: _Messages, inst: int, t: np.ndarray, log: Log):
     return np.column_stack([h, h, v]), np.column_stack([s, s, s])
 
 
-def _gps_clock(gps: dict, t: np.ndarray, log: Log) -> None:
+def _gps_clock(gps: Mapping, t: np.ndarray, log: Log) -> None:
     """GPS time (week, ms of week) to log clock offset, stored in ``log.metadata``."""
     week = _first(gps, "GWk", "Week")
     ms = _first(gps, "GMS") if "GMS" in gps else gps.get("TimeMS")
@@ -447,8 +446,7 @@ def _read_reference(msgs: _Messages, undulation: float | None, log: Log) -> Traj
         name, label = found
         ekf = msgs.get(name)
         if "C" in ekf:  # EKF3 / newer EKF2: one row per core; report core 0
-            core = ekf["C"] == ekf["C"].min()
-            ekf = {k: v[core] for k, v in ekf.items()}
+            ekf = ekf.subset(ekf["C"] == ekf["C"].min())
         t = message_time_s(ekf)
         euler = np.radians(np.column_stack([ekf["Roll"], ekf["Pitch"], ekf["Yaw"]]))
         vel = np.column_stack([ekf["VN"], ekf["VE"], ekf["VD"]])

@@ -18,6 +18,7 @@ Decoding happens in two vectorized steps instead of pymavlink's per-message loop
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -199,24 +200,53 @@ class DataFlashRecords:
     def has(self, name: str) -> bool:
         return self.count(name) > 0 and self.formats[name].dtype is not None
 
-    def columns(self, name: str) -> dict[str, np.ndarray] | None:
-        """Every column of message ``name``: numeric columns as float64 (scaled), string
-        columns as ``bytes`` arrays, arrays (format ``a``) as int arrays. ``None`` when the
-        log holds no decodable record of that type."""
+    def columns(self, name: str) -> Columns | None:
+        """Every column of message ``name`` (decoded lazily, see :class:`Columns`), or
+        ``None`` when the log holds no decodable record of that type."""
         if not self.has(name):
             return None
         fmt = self.formats[name]
         block = self._raw_fields(fmt.type_id, fmt.length - 3)
-        rec = block.view(fmt.dtype)[:, 0]
-        out: dict[str, np.ndarray] = {}
-        for col in fmt.dtype.names:
-            values = rec[col]
-            if values.dtype.kind in "iuf" and values.ndim == 1:
-                values = values.astype(np.float64)
-                scale = fmt.scales.get(col)
-                if scale is not None and 0.0 < scale < 1.0:
-                    values /= 1.0 / scale  # dividing by 100 or 1e7 rounds better (as pymavlink)
-                elif scale is not None:
-                    values *= scale
-            out[col] = values
-        return out
+        return Columns(block.view(fmt.dtype)[:, 0], fmt.scales)
+
+
+class Columns(Mapping):
+    """Column name -> values of one message type, each column decoded on first access:
+    numbers as float64 scaled to pymavlink's units, strings as ``bytes`` arrays, arrays
+    (format ``a``) as int arrays."""
+
+    def __init__(self, records: np.ndarray, scales: dict[str, float]):
+        self._records = records
+        self._scales = scales
+        self._decoded: dict[str, np.ndarray] = {}
+
+    def __getitem__(self, col: str) -> np.ndarray:
+        if col not in self._decoded:
+            if col not in self._records.dtype.names:
+                raise KeyError(col)
+            self._decoded[col] = _decoded_column(self._records[col], self._scales.get(col))
+        return self._decoded[col]
+
+    def __contains__(self, col) -> bool:
+        return col in self._records.dtype.names
+
+    def __iter__(self):
+        return iter(self._records.dtype.names)
+
+    def __len__(self) -> int:
+        return len(self._records.dtype.names)
+
+    def subset(self, rows: np.ndarray) -> Columns:
+        """The same columns for the records selected by ``rows`` (mask or indices)."""
+        return Columns(self._records[rows], self._scales)
+
+
+def _decoded_column(values: np.ndarray, scale: float | None) -> np.ndarray:
+    if values.dtype.kind not in "iuf" or values.ndim != 1:
+        return values
+    values = values.astype(np.float64)
+    if scale is not None and 0.0 < scale < 1.0:
+        values /= 1.0 / scale  # dividing by 100 or 1e7 rounds better (as pymavlink does)
+    elif scale is not None:
+        values *= scale
+    return values

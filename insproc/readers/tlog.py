@@ -48,8 +48,8 @@ _IMU_MESSAGES = {
     "SCALED_IMU3": (STANDARD_GRAVITY * 1e-3, 1e-3, 1e-7),
 }
 _IMU_FIELDS = ["xacc", "yacc", "zacc", "xgyro", "ygyro", "zgyro", "xmag", "ymag", "zmag"]
-_WANTED = [*_IMU_MESSAGES, "GPS_RAW_INT", "GLOBAL_POSITION_INT", "ATTITUDE", "SCALED_PRESSURE",
-           "SIMSTATE", "HEARTBEAT", "STATUSTEXT", "SYSTEM_TIME"]
+_WANTED = {*_IMU_MESSAGES, "GPS_RAW_INT", "GLOBAL_POSITION_INT", "ATTITUDE", "SCALED_PRESSURE",
+           "SIMSTATE", "HEARTBEAT", "STATUSTEXT", "SYSTEM_TIME"}
 
 
 def pressure_altitude_m(pressure_pa: np.ndarray) -> np.ndarray:
@@ -69,18 +69,20 @@ def _collect(path: Path):
     bad = 0
     try:
         while True:
-            msg = conn.recv_match(type=_WANTED)
+            # recv_msg, not recv_match(type=...): the latter's fast skipping hides bad data
+            msg = conn.recv_msg()
             if msg is None:
                 break
             kind = msg.get_type()
             if kind == "BAD_DATA":
                 bad += 1
                 continue
+            if kind not in _WANTED:
+                continue
             rows[kind].append((msg._timestamp, msg.get_srcSystem(), msg.to_dict()))
     finally:
         conn.close()
-    errors = int(getattr(conn.mav, "total_receive_errors", 0)) + bad
-    return rows, errors
+    return rows, bad
 
 
 def _vehicle_system(rows: dict) -> int | None:
@@ -126,7 +128,7 @@ def read_tlog(path: Path, options) -> Log:
     if not rows:
         raise LogFormatError(f"{path}: no MAVLink messages found; not a telemetry log (.tlog)")
     log = Log(source=str(path), format=FORMAT_NAME)
-    log.note_dropped("MAVLink: packets with bad CRC or framing", errors)
+    log.note_dropped("MAVLink: bad data (CRC or framing errors)", errors)
     sysid = _vehicle_system(rows)
     if sysid is not None:
         rows = {k: [e for e in v if e[1] == sysid] for k, v in rows.items()}
