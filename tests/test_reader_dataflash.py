@@ -311,3 +311,13 @@ def test_synthetic_gps_fix_and_velocity(tmp_path):
     np.testing.assert_allclose(np.degrees(g.lla[5, :2]), [47.5, 8.5], atol=1e-7)
     assert g.pos_sigma_ned is None  # no GPA, no UBX3
     assert log.reference is None and log.baro is None
+
+
+def test_untimed_imu_is_ignored_with_a_warning(tmp_path):
+    untimed = message_format(20, "IMU", "ffffff", "GyrX,GyrY,GyrZ,AccX,AccY,AccZ")
+    path = tmp_path / "untimed.bin"
+    path.write_bytes(build_log([(untimed, {"AccZ": np.full(50, -9.8)}, np.arange(50.0))]))
+    log = read_log(path)
+    assert log.imu is None
+    assert "IMU messages have no time stamp (TimeUS/TimeMS); ignored" in log.warnings
+    assert NO_IMU_WARNING not in log.warnings  # IMU logging was on; the layout is the problem

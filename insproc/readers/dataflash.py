@@ -43,14 +43,23 @@ _LOW_IMU_RATE_HZ = 100.0
 class _Messages:
     """Decoded columns per message name, decoded once on first use."""
 
-    def __init__(self, records: DataFlashRecords):
+    def __init__(self, records: DataFlashRecords, log: Log):
         self.records = records
+        self._log = log
         self._cache: dict[str, Columns | None] = {}
 
-    def get(self, name: str) -> Columns | None:
+    def get(self, name: str, timed: bool = True) -> Columns | None:
+        """Columns of message ``name``; with ``timed``, None (and a warning) when the
+        message has no time column (very old firmware), since it cannot be placed in time."""
         if name not in self._cache:
             self._cache[name] = self.records.columns(name)
-        return self._cache[name]
+        cols = self._cache[name]
+        if timed and cols is not None and message_time_s(cols) is None:
+            warning = f"{name} messages have no time stamp (TimeUS/TimeMS); ignored"
+            if warning not in self._log.warnings:
+                self._log.warnings.append(warning)
+            return None
+        return cols
 
     def instances(self, names: list[str]) -> dict[int, Columns]:
         """Instances of a sensor message: split by the ``I`` column when the first name has
@@ -104,7 +113,7 @@ def read_dataflash(path: Path, options) -> Log:
     log.assumptions.append("times are the autopilot's clock since boot (TimeUS, or TimeMS in "
                            "old logs), in seconds")
     _note_damage(records, log)
-    msgs = _Messages(records)
+    msgs = _Messages(records, log)
     _read_metadata(msgs, log)
 
     log.imu, log.other_imus = _read_imus(msgs, options, log)
@@ -143,9 +152,9 @@ def _strings(cols: Mapping | None, name: str) -> list[str]:
 
 
 def _read_metadata(msgs: _Messages, log: Log) -> None:
-    texts = _strings(msgs.get("MSG"), "Message")
+    texts = _strings(msgs.get("MSG", timed=False), "Message")
     log.metadata["messages"] = texts[:100]
-    firmware = (_strings(msgs.get("VER"), "FWS") or [None])[0]
+    firmware = (_strings(msgs.get("VER", timed=False), "FWS") or [None])[0]
     if not firmware:
         firmware = next((t for t in texts if re.search(r"(Ardu\w+|APM:\w+) V\d", t)), None)
     if firmware:
@@ -153,7 +162,7 @@ def _read_metadata(msgs: _Messages, log: Log) -> None:
         kind = re.search(r"(Copter|Plane|Rover|Sub|Tracker|Blimp|Heli)", firmware)
         if kind:
             log.metadata["vehicle_type"] = kind.group(1)
-    parm = msgs.get("PARM")
+    parm = msgs.get("PARM", timed=False)
     if parm is not None:
         log.metadata["parameters"] = dict(zip(_strings(parm, "Name"),
                                               parm["Value"].tolist()))
@@ -170,7 +179,7 @@ def _read_metadata(msgs: _Messages, log: Log) -> None:
 def _field_units(msgs: _Messages) -> dict[str, dict[str, tuple[str, float]]]:
     """(unit label, multiplier) of the columns of the messages we read, from FMTU + UNIT +
     MULT (newer logs); multiplier 0 means "no multiplier"."""
-    fmtu, unit, mult = msgs.get("FMTU"), msgs.get("UNIT"), msgs.get("MULT")
+    fmtu, unit, mult = msgs.get("FMTU", timed=False), msgs.get("UNIT", timed=False), msgs.get("MULT", timed=False)
     if fmtu is None or unit is None:
         return {}
     labels = {chr(int(i) & 0xFF): lab for i, lab in zip(unit["Id"], _strings(unit, "Label"))}
@@ -212,7 +221,8 @@ def _imu_error_growth(cols: Mapping) -> float:
 def _read_imus(msgs: _Messages, options, log: Log) -> tuple[ImuData | None, list[ImuData]]:
     instances = msgs.instances(["IMU", "IMU2", "IMU3"])
     if not instances:
-        log.warnings.append(NO_IMU_WARNING)
+        if not any(msgs.records.count(n) for n in ("IMU", "IMU2", "IMU3")):
+            log.warnings.append(NO_IMU_WARNING)
         return None, []
     streams, scores = {}, {}
     for inst, cols in instances.items():

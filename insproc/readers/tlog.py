@@ -34,6 +34,7 @@ FORMAT_NAME = "MAVLink telemetry log"
 STANDARD_GRAVITY = 9.80665  # ArduPilot's GRAVITY_MSS, used to scale mg
 MIN_STRAPDOWN_RATE_HZ = 50.0
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
+MAV_AUTOPILOT_INVALID = 8
 MAV_TYPE_GCS = 6
 UINT16_UNKNOWN = 65535
 #: MAVLink GPS_FIX_TYPE -> GnssData.fix_type (STATIC counts as 3D, PPP as DGPS-grade)
@@ -105,12 +106,17 @@ class _Table:
         self.receive_s = np.array([e[0] for e in entries], dtype=float)
         self._entries = entries
         if boot_field:
-            self.boot_s = self.column(boot_field) * boot_scale
+            boot = self.column(boot_field) * boot_scale
+            # time_usec may be UNIX time on some autopilots: only small values are boot times
+            self.boot_s = np.where(boot < 1e9, boot, np.nan)
         else:
             self.boot_s = np.full(len(entries), np.nan)
 
     def __len__(self) -> int:
         return len(self._entries)
+
+    def strings(self, name: str) -> list[str]:
+        return [str(e[2].get(name, "")) for e in self._entries]
 
     def column(self, name: str) -> np.ndarray:
         return np.array([e[2].get(name, np.nan) for e in self._entries], dtype=float)
@@ -188,17 +194,21 @@ def _metadata(tables: dict, log: Log) -> None:
 
     hb = tables.get("HEARTBEAT")
     if hb is not None:
-        autopilot = int(np.nanmedian(hb.column("autopilot")))
-        vtype = int(np.nanmedian(hb.column("type")))
-        log.metadata["autopilot_id"] = autopilot
+        # the flight controller's heartbeat; gimbals, cameras etc. send MAV_AUTOPILOT_INVALID
+        autopilots = hb.column("autopilot")
+        flight = autopilots != MAV_AUTOPILOT_INVALID
         enums = mavutil.mavlink.enums
-        if autopilot in enums["MAV_AUTOPILOT"]:
-            log.metadata["autopilot"] = enums["MAV_AUTOPILOT"][autopilot].name
-        if vtype in enums["MAV_TYPE"]:
-            log.metadata["vehicle_type"] = enums["MAV_TYPE"][vtype].name
+        if flight.any():
+            autopilot = int(np.median(autopilots[flight]))
+            vtype = int(np.median(hb.column("type")[flight]))
+            log.metadata["autopilot_id"] = autopilot
+            if autopilot in enums["MAV_AUTOPILOT"]:
+                log.metadata["autopilot"] = enums["MAV_AUTOPILOT"][autopilot].name
+            if vtype in enums["MAV_TYPE"]:
+                log.metadata["vehicle_type"] = enums["MAV_TYPE"][vtype].name
     st = tables.get("STATUSTEXT")
     if st is not None:
-        texts = [e[2].get("text", "") for e in st._entries]
+        texts = st.strings("text")
         log.metadata["messages"] = texts[:100]
         fw = next((t for t in texts if "Ardu" in t and " V" in t), None)
         if fw:
