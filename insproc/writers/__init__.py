@@ -1,0 +1,1 @@
+"""Writers: turn a :class:`insproc.log.Log` back into files."""

@@ -1,0 +1,334 @@
+"""Write a :class:`insproc.log.Log` as an insproc CSV log folder (the layout
+:mod:`insproc.readers.csv` reads): ``imu.csv``, ``gnss.csv``, optional ``baro.csv``,
+``mag.csv``, ``odometry.csv``, ``reference.csv`` and ``truth.csv`` (the truth with, when the
+log's metadata holds them, the true sensor biases as ``accel_bias_{x,y,z}_m_s2`` and
+``gyro_bias_{x,y,z}_rad_s`` columns, the same names ``solution.csv`` uses).
+
+Numbers are formatted by a compiled kernel (a 1-hour 400 Hz IMU file is ten million numbers;
+``numpy.savetxt`` needs tens of seconds for that on a small machine). IMU values keep 16
+significant digits, so increments read back to about 1e-16 relative.
+"""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+from numba import njit
+
+from ..errors import InsprocError
+from ..log import Log, Trajectory
+from ..readers.csv import (EULER_COLS, INC_COLS, LLA_COLS, POS_SIGMA_COLS, RATE_COLS,
+                           VEL_COLS, VEL_SIGMA_COLS)
+
+TIME_FMT = "%.9f"
+IMU_FMT = "%.15e"
+ACCEL_BIAS_COLS = ["accel_bias_x_m_s2", "accel_bias_y_m_s2", "accel_bias_z_m_s2"]
+GYRO_BIAS_COLS = ["gyro_bias_x_rad_s", "gyro_bias_y_rad_s", "gyro_bias_z_rad_s"]
+_ROWS_PER_CHUNK = 100_000
+
+
+# ----------------------------------------------------------------------------------------------
+# Fast number formatting
+# ----------------------------------------------------------------------------------------------
+
+def _parse_format(fmt: str) -> tuple[int, int]:
+    """'%.9f' -> (0, 9) fixed-point decimals; '%.16e' -> (1, 16) significant digits."""
+    if not (fmt.startswith("%.") and fmt[-1] in "fe"):
+        raise ValueError(f"unsupported number format {fmt!r}; use '%.Nf' or '%.Ne'")
+    digits = int(fmt[2:-1])
+    if fmt[-1] == "e":
+        if not 1 <= digits + 1 <= 16:
+            raise ValueError(f"{fmt!r}: at most 15 digits after the point")
+        return 1, digits + 1
+    if not 0 <= digits <= 15:
+        raise ValueError(f"{fmt!r}: at most 15 decimals")
+    return 0, digits
+
+
+@njit(cache=True)
+def _put_uint(buf, pos, v, width):
+    """Write non-negative integer ``v`` as decimal, zero-padded to ``width`` (0: natural)."""
+    n = 1
+    x = v
+    while x >= 10:
+        x //= 10
+        n += 1
+    if n < width:
+        n = width
+    for i in range(n - 1, -1, -1):
+        buf[pos + i] = 48 + v % 10
+        v //= 10
+    return pos + n
+
+
+@njit(cache=True)
+def _put_word(buf, pos, word):
+    for i in range(len(word)):
+        buf[pos + i] = word[i]
+    return pos + len(word)
+
+
+_POW10 = np.array([10.0 ** k for k in range(19)])
+
+
+@njit(cache=True)
+def _format_rows(data, kinds, digits, pow10):
+    """Rows of ``data`` as comma-separated ASCII lines: column j fixed-point with digits[j]
+    decimals (kind 0) or scientific with digits[j] significant digits (kind 1)."""
+    n, m = data.shape
+    buf = np.empty(n * m * 28 + n, dtype=np.uint8)
+    nan_w = np.array([110, 97, 110], dtype=np.uint8)
+    inf_w = np.array([105, 110, 102], dtype=np.uint8)
+    pos = 0
+    for r in range(n):
+        for j in range(m):
+            if j:
+                buf[pos] = 44  # ','
+                pos += 1
+            x = data[r, j]
+            if np.isnan(x):
+                pos = _put_word(buf, pos, nan_w)
+                continue
+            if x < 0.0 or (x == 0.0 and np.signbit(x)):
+                buf[pos] = 45  # '-'
+                pos += 1
+                x = -x
+            if np.isinf(x):
+                pos = _put_word(buf, pos, inf_w)
+                continue
+            d = digits[j]
+            if kinds[j] == 0:
+                v = np.int64(np.round(x * pow10[d]))
+                scale = np.int64(pow10[d])
+                pos = _put_uint(buf, pos, v // scale, 0)
+                if d:
+                    buf[pos] = 46  # '.'
+                    pos = _put_uint(buf, pos + 1, v % scale, d)
+            else:
+                e = 0
+                mant = np.int64(0)
+                if x > 0.0:
+                    e = int(np.floor(np.log10(x)))
+                    mant = np.int64(np.round(x / 10.0 ** e * pow10[d - 1]))
+                    if mant >= np.int64(pow10[d]):  # rounds up to the next power of ten
+                        e += 1
+                        mant = np.int64(pow10[d - 1])
+                    elif mant < np.int64(pow10[d - 1]):
+                        e -= 1
+                        mant = np.int64(np.round(x / 10.0 ** e * pow10[d - 1]))
+                lead = np.int64(pow10[d - 1])
+                pos = _put_uint(buf, pos, mant // lead, 0)
+                if d > 1:
+                    buf[pos] = 46
+                    pos = _put_uint(buf, pos + 1, mant % lead, d - 1)
+                buf[pos] = 101  # 'e'
+                buf[pos + 1] = 45 if e < 0 else 43
+                pos = _put_uint(buf, pos + 2, abs(e), 2)
+        buf[pos] = 10
+        pos += 1
+    return buf[:pos]
+
+
+def write_table(path: Path, columns: list[str], data: np.ndarray, formats: list[str]) -> None:
+    """Write ``data`` (N, len(columns)) as a CSV file with a header row."""
+    spec = [_parse_format(f) for f in formats]
+    kinds = np.array([k for k, _ in spec], dtype=np.int64)
+    digits = np.array([d for _, d in spec], dtype=np.int64)
+    data = np.asarray(data, dtype=float)
+    with open(path, "wb") as fh:
+        fh.write((",".join(columns) + "\n").encode())
+        for k in range(0, len(data), _ROWS_PER_CHUNK):
+            chunk = np.ascontiguousarray(data[k:k + _ROWS_PER_CHUNK])
+            fh.write(_format_rows(chunk, kinds, digits, _POW10).tobytes())
+
+
+# ----------------------------------------------------------------------------------------------
+# Streams to files
+# ----------------------------------------------------------------------------------------------
+
+class _Table:
+    """Columns collected for one file: names, (N,) arrays, formats."""
+
+    def __init__(self, time_s):
+        self.names, self.arrays, self.formats = ["time_s"], [np.asarray(time_s)], [TIME_FMT]
+
+    def add(self, names, values, fmt):
+        if values is None:
+            return
+        values = np.asarray(values, dtype=float).reshape(len(self.arrays[0]), -1)
+        self.names += names
+        self.arrays += list(values.T)
+        self.formats += [fmt] * len(names)
+
+    def write(self, path: Path):
+        write_table(path, self.names, np.column_stack(self.arrays), self.formats)
+
+
+def _trajectory_table(traj: Trajectory, stride: int) -> _Table:
+    sl = slice(None, None, stride)
+    tab = _Table(traj.time_s[sl])
+    if traj.lla is not None:
+        tab.add(LLA_COLS[:2], np.degrees(traj.lla[sl, :2]), "%.12f")
+        tab.add(LLA_COLS[2:], traj.lla[sl, 2], "%.6f")
+    tab.add(VEL_COLS, None if traj.vel_ned is None else traj.vel_ned[sl], "%.9f")
+    tab.add(EULER_COLS, None if traj.euler is None else np.degrees(traj.euler[sl]), "%.10f")
+    return tab
+
+
+def write_csv_folder(log: Log, folder: str | Path, truth_stride: int = 1) -> list[Path]:
+    """Write every stream of ``log`` into the existing ``folder``; returns the files written.
+
+    ``truth_stride`` keeps every n-th truth row (the truth is at the IMU rate in simulated logs).
+    """
+    folder = Path(folder)
+    written = []
+    if log.imu is None:
+        raise InsprocError(f"{log.source}: no IMU stream to write")
+    imu = log.imu
+    tab = _Table(imu.time_s)
+    cols = INC_COLS if imu.increments else RATE_COLS
+    tab.add(cols[:3], imu.gyro, IMU_FMT)
+    tab.add(cols[3:], imu.accel, IMU_FMT)
+    tab.write(folder / "imu.csv")
+    written.append(folder / "imu.csv")
+    if log.gnss is not None:
+        g = log.gnss
+        tab = _Table(g.time_s)
+        tab.add(LLA_COLS[:2], np.degrees(g.lla[:, :2]), "%.12f")
+        tab.add(LLA_COLS[2:], g.lla[:, 2], "%.6f")
+        tab.add(VEL_COLS, g.vel_ned, "%.6f")
+        tab.add(POS_SIGMA_COLS, g.pos_sigma_ned, "%.6f")
+        tab.add(VEL_SIGMA_COLS, g.vel_sigma_ned, "%.6f")
+        tab.add(["fix_type"], g.fix_type, "%.0f")
+        tab.add(["num_sats"], g.num_sats, "%.0f")
+        tab.write(folder / "gnss.csv")
+        written.append(folder / "gnss.csv")
+    if log.baro is not None:
+        tab = _Table(log.baro.time_s)
+        tab.add(["alt_m"], log.baro.alt_m, "%.6f")
+        tab.add(["pressure_pa"], log.baro.pressure_pa, "%.4f")
+        tab.write(folder / "baro.csv")
+        written.append(folder / "baro.csv")
+    if log.mag is not None:
+        tab = _Table(log.mag.time_s)
+        tab.add(["mag_x_t", "mag_y_t", "mag_z_t"], log.mag.field_t, "%.10e")
+        tab.write(folder / "mag.csv")
+        written.append(folder / "mag.csv")
+    if log.odometry is not None:
+        tab = _Table(log.odometry.time_s)
+        tab.add(["v_forward_m_s"], log.odometry.vel_body[:, 0], "%.9f")
+        tab.write(folder / "odometry.csv")
+        written.append(folder / "odometry.csv")
+    if log.reference is not None:
+        _trajectory_table(log.reference, 1).write(folder / "reference.csv")
+        written.append(folder / "reference.csv")
+    if log.truth is not None:
+        tab = _trajectory_table(log.truth, truth_stride)
+        n = len(log.truth)
+        for key, names in (("true_accel_bias", ACCEL_BIAS_COLS),
+                           ("true_gyro_bias", GYRO_BIAS_COLS)):
+            bias = log.metadata.get(key)
+            if bias is not None and np.shape(bias) == (n, 3):
+                tab.add(names, np.asarray(bias)[::truth_stride], "%.12e")
+        tab.write(folder / "truth.csv")
+        written.append(folder / "truth.csv")
+    return written
+
+
+def write_csv_log(log: Log, outdir: str | Path, force: bool = False,
+                  readme: str | None = None, truth_stride: int = 1) -> list[Path]:
+    """Write ``log`` as a CSV log folder ``outdir``, atomically.
+
+    Everything is written into a temporary folder beside ``outdir`` and renamed into place at
+    the end, so an interrupted run leaves no half-written log. An existing ``outdir`` is
+    replaced only with ``force``. ``readme`` (text) goes to ``README.txt`` in the folder.
+    """
+    outdir = Path(outdir)
+    if outdir.exists() and not force:
+        raise InsprocError(f"{outdir}: already exists; choose another folder or use --force "
+                           "to replace it")
+    if outdir.exists() and not outdir.is_dir():
+        raise InsprocError(f"{outdir}: exists and is not a folder; remove it or choose another")
+    parent = outdir.absolute().parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{outdir.name}.", suffix=".partial", dir=parent))
+    except OSError as exc:
+        raise InsprocError(f"{outdir}: cannot create the output folder ({exc.strerror})") from None
+    try:
+        written = write_csv_folder(log, tmp, truth_stride)
+        if readme is not None:
+            (tmp / "README.txt").write_text(readme)
+            written.append(tmp / "README.txt")
+        old = None
+        if outdir.exists():
+            old = parent / f"{tmp.name}.old"
+            outdir.rename(old)
+        tmp.rename(outdir)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return [outdir / p.name for p in written]
+
+
+def folder_readme(log: Log, command: str = "", truth_stride: int = 1) -> str:
+    """Plain-text description of the CSV folder written for ``log`` (for README.txt)."""
+    sim = log.metadata.get("simulation")
+    lines = [f"insproc CSV log: {log.source}", ""]
+    if command:
+        lines += ["Generated by:", f"    {command}", ""]
+    if sim:
+        lat, lon, h = sim["start_lla"]
+        lines += [
+            f"Simulated scenario '{sim['scenario']}', {sim['duration_s']:g} s, starting at "
+            f"lat {np.degrees(lat):.6f} deg, lon {np.degrees(lon):.6f} deg, "
+            f"h {h:.1f} m (WGS84 ellipsoidal).",
+            "The truth is exact (analytic trajectory, sensor outputs from the physics, "
+            "Gauss-Legendre quadrature); only the sensor errors are random.", ""]
+        m = sim.get("imu_model")
+        if m:
+            lines += [
+                "IMU errors (1-sigma): gyro white noise "
+                f"{np.degrees(m['gyro_arw']) * 60:.3g} deg/sqrt(h), accel white noise "
+                f"{m['accel_vrw'] * 60:.3g} m/s/sqrt(h); biases Gauss-Markov with sigma "
+                f"{np.degrees(m['gyro_bias_sigma']) * 3600:.3g} deg/h, tau "
+                f"{m['gyro_bias_tau_s']:g} s (gyro) and {m['accel_bias_sigma'] * 1e3 / 9.80665:.3g}"
+                f" mg, tau {m['accel_bias_tau_s']:g} s (accel)"
+                + (", random scale factors" if sim.get("scale_factors") else "") + ".", ""]
+        else:
+            lines += ["IMU: perfect (no errors).", ""]
+        g = sim.get("gnss_model")
+        if g:
+            lines += [
+                f"GNSS: {sim['gnss_rate_hz']:g} Hz, antenna at {tuple(g['lever_arm_m'])} m "
+                f"(body FRD), white position noise {tuple(g['pos_sigma_m'])} m and velocity "
+                f"noise {tuple(g['vel_sigma_m_s'])} m/s (N, E, D)"
+                + (f", outages {[tuple(o) for o in g['outages']]} (start, duration s)"
+                   if g["outages"] else "") + ".", ""]
+    inc = log.imu is not None and log.imu.increments
+    lines += [
+        "Files (all times on one clock, seconds; body frame FRD, navigation frame NED):",
+        "  imu.csv    time_s, " + (", ".join(INC_COLS) + "  (delta-angle rad and delta-velocity"
+                                   " m/s over the interval ending at time_s)" if inc else
+                                   ", ".join(RATE_COLS) + "  (rates at time_s)"),
+    ]
+    if log.gnss is not None:
+        lines.append("  gnss.csv   time_s, lat_deg, lon_deg, alt_m (ellipsoidal), vn/ve/vd_m_s, "
+                     "sigma_n/e/d_m, sigma_vn/ve/vd_m_s, fix_type, num_sats")
+    if log.baro is not None:
+        lines.append("  baro.csv   time_s, alt_m")
+    if log.mag is not None:
+        lines.append("  mag.csv    time_s, mag_x_t, mag_y_t, mag_z_t (tesla, body FRD)")
+    if log.truth is not None:
+        rate = log.imu.rate_hz / truth_stride if log.imu is not None else 0.0
+        lines.append(f"  truth.csv  time_s, lat_deg, lon_deg, alt_m, vn/ve/vd_m_s, roll/pitch/"
+                     f"yaw_deg of the IMU at {rate:g} Hz"
+                     + (", and the true biases accel_bias_*_m_s2, gyro_bias_*_rad_s"
+                        if "true_gyro_bias" in log.metadata else ""))
+    lines += ["", "Read it with: insproc solve <this folder> -o OUTDIR", ""]
+    return "\n".join(lines)
