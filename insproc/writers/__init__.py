@@ -1,1 +1,1 @@
-"""Writers: solution files (CSV, MCAP, JSON summary, reports). They read only insproc.solution."""
+"""Writers: solution files (CSV, MCAP, JSON summary, reports), and logs back to CSV folders."""
