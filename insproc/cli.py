@@ -62,3 +62,58 @@ def main():
 
 if __name__ == "__main__":
     main()
+
+
+def _parse_window(text):
+    try:
+        start, end = (float(x) for x in text.split(","))
+    except ValueError:
+        raise InsprocError(f"--window '{text}': give START,END in seconds, e.g. 5,25") from None
+    return start, end
+
+
+@cli.command("align")
+@click.argument("log_path", metavar="LOG", type=click.Path())
+@reader_options
+@click.option("--json", "as_json", is_flag=True, help="print the result as JSON")
+@click.option("-o", "output", type=click.Path(), default=None, metavar="FILE",
+              help="write the JSON result to FILE (for solve --align FILE)")
+@click.option("--preset", default=None, help="IMU preset: consumer, industrial, tactical, navigation")
+@click.option("--config", "config_path", type=click.Path(), default=None, metavar="TOML",
+              help="configuration file (IMU noise model and more)")
+@click.option("--heading-source", default="auto", show_default=True,
+              type=click.Choice(["auto", "gnss-dual", "mag", "gyrocompass", "motion"]),
+              help="where the heading comes from")
+@click.option("--initial-yaw", type=float, default=None, metavar="DEG",
+              help="heading given by the user, degrees clockwise from true north")
+@click.option("--initial-yaw-sigma", type=float, default=None, metavar="DEG",
+              help="1-sigma of --initial-yaw, degrees (default 10)")
+@click.option("--window", default=None, metavar="START,END",
+              help="align on this period (seconds on the log clock) instead of the detected one")
+def align_command(log_path, imu, imu_rotation, as_json, output, preset, config_path,
+                  heading_source, initial_yaw, initial_yaw_sigma, window):
+    """Find the stationary periods, level, find the heading and the initial sensor errors."""
+    import json
+    import math
+    import os
+    import tempfile
+
+    from .config import load_config
+    from .estimation.align import align, format_alignment
+    from .readers import read_log
+
+    win = _parse_window(window) if window else None
+    cfg = load_config(config_path, preset)
+    log = read_log(log_path, read_options(imu=imu, imu_rotation=imu_rotation))
+    al = align(log, cfg.imu, heading_source=heading_source,
+               initial_yaw=None if initial_yaw is None else math.radians(initial_yaw),
+               initial_yaw_sigma=None if initial_yaw_sigma is None
+               else math.radians(initial_yaw_sigma), window=win)
+    text = json.dumps(al.to_json_dict(), indent=2)
+    if output:
+        folder = os.path.dirname(os.path.abspath(output))
+        fd, tmp = tempfile.mkstemp(prefix=".align-", suffix=".json", dir=folder)
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text + "\n")
+        os.replace(tmp, output)
+    click.echo(text if as_json else format_alignment(al))
