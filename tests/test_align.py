@@ -212,9 +212,7 @@ def test_in_motion_heading_without_stationary_period(offset_deg, preset):
 
     log = moving_log(rng, model, dur, yaw_fn, vel_fn)
     assert detect_stationary(log.imu, log.gnss) == []
-    t0 = time.perf_counter()
     al = align(log, model)
-    elapsed = time.perf_counter() - t0
     assert al.heading_source == "motion" and not al.stationary and al.window is None
     truth = float(yaw_fn(np.array([al.time_s]))[0])
     err = _check_within(al.euler[2], truth, al.euler_sigma[2])
@@ -225,7 +223,9 @@ def test_in_motion_heading_without_stationary_period(offset_deg, preset):
         assert any("in-motion heading sigma" in w for w in al.warnings)
     assert abs(al.euler[0]) < 4 * DEG and abs(al.euler[1]) < 4 * DEG
     assert np.linalg.norm(al.vel_ned[:2] - vel_fn(np.array([al.time_s]))[0, :2]) < 0.5
-    assert elapsed < 20.0  # includes the first numba compilation when there is no cache
+    t0 = time.perf_counter()
+    align(log, model)  # compiled by now: 40 s at 100 Hz with 16 hypotheses
+    assert time.perf_counter() - t0 < 3.0
 
 
 def test_in_motion_after_stationary_window_consumer():
