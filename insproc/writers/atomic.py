@@ -1,0 +1,91 @@
+"""Atomic output: a crash or Ctrl-C never leaves a half-written file under its final name.
+
+An output folder is built in a hidden temporary sibling (same filesystem, so the final move is
+a rename) and moved into place only when everything in it has been written. A single file is
+written to a temporary sibling and moved with :func:`os.replace`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+
+from ..errors import InsprocError
+
+
+def prepare_output_dir(outdir: str | Path, force: bool = False) -> Path:
+    """Check that ``outdir`` may be written; return it as a Path.
+
+    An existing non-empty folder is refused unless ``force``; nothing is changed on disk, so a
+    command can call this before a long computation and fail early.
+    """
+    outdir = Path(outdir)
+    if outdir.exists() and not outdir.is_dir():
+        raise InsprocError(f"{outdir}: exists and is not a folder; choose another output folder")
+    if outdir.is_dir() and any(outdir.iterdir()) and not force:
+        raise InsprocError(
+            f"{outdir}: output folder exists and is not empty; choose another one or pass "
+            f"--force to replace it")
+    return outdir
+
+
+@contextlib.contextmanager
+def output_dir(outdir: str | Path, force: bool = False) -> Iterator[Path]:
+    """Context manager yielding a temporary folder; on success it becomes ``outdir``.
+
+    Any exception (KeyboardInterrupt included) removes the temporary folder and leaves an
+    existing ``outdir`` untouched. With ``force`` an existing ``outdir`` is replaced as a whole:
+    old files that the new run does not write do not linger.
+    """
+    outdir = prepare_output_dir(outdir, force)
+    outdir.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{outdir.name}.tmp-", dir=outdir.parent))
+    try:
+        yield tmp
+        _commit_dir(tmp, outdir)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def _commit_dir(tmp: Path, outdir: Path) -> None:
+    # mkdtemp/mkstemp create private (0700/0600) entries; give the results normal permissions.
+    os.chmod(tmp, 0o777 & ~_umask())
+    old = None
+    if outdir.exists():
+        # Move the old folder aside first: rename cannot replace a non-empty folder. If we are
+        # killed between the two renames the old results survive under the hidden name.
+        old = Path(tempfile.mkdtemp(prefix=f".{outdir.name}.old-", dir=outdir.parent))
+        os.rmdir(old)
+        os.rename(outdir, old)
+    os.rename(tmp, outdir)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def atomic_file(path: str | Path) -> Iterator[Path]:
+    """Context manager yielding a temporary path next to ``path``; on success it replaces
+    ``path`` (os.replace), on any exception it is deleted."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.tmp-", dir=path.parent)
+    os.close(fd)
+    tmp = Path(tmp_name)
+    try:
+        yield tmp
+        os.chmod(tmp, 0o666 & ~_umask())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise

@@ -1,0 +1,558 @@
+"""solution.mcap: the solution for Foxglove (JSON + jsonschema) or for ROS 2 (CDR).
+
+Foxglove flavor (opens with no setup):
+
+* ``/insproc/<label>/fix``   foxglove.LocationFix, for the Map panel; ``position_covariance``
+  is the ENU (row-major) form of our NED position covariance, type 3 (known);
+* ``/insproc/<label>/pose``  foxglove.PoseInFrame in the local ENU frame ``map`` (origin: the
+  first epoch of the best solution; written to the ``insproc`` metadata record);
+* ``/insproc/<label>/tf``    foxglove.FrameTransform ``map`` -> ``<label>_body`` (body FLU);
+* ``/insproc/<label>/state`` insproc.NavState: position, NED velocity, attitude in degrees,
+  sigmas and biases, for the Plot panel;
+* ``/insproc/innovations/<name>`` insproc.Innovation: innovation, its sigma, NIS and 95% band;
+* ``/reference/fix``, ``/reference/pose``, ``/reference/tf``, ``/reference/state``: the onboard
+  estimator, when the log had one.
+
+ROS 2 flavor (for ``ros2 bag play``): ``/insproc/<label>/fix`` sensor_msgs/msg/NavSatFix and
+``/insproc/<label>/odom`` nav_msgs/msg/Odometry (pose in ``map`` ENU, twist in the body FLU
+frame ``base_link``), the same for ``/reference/...``; CDR little-endian, ros2msg schemas.
+Innovations have no standard ROS message and are left out of that flavor.
+
+``<label>`` is ``smoothed`` and ``forward``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+from mcap.writer import CompressionType, Writer
+from scipy.stats import chi2
+
+from .. import __version__
+from ..log import Trajectory
+from ..nav.attitude import rotation_from_euler
+from ..nav.earth import lla_to_ned
+from ..solution import InnovationRecord, NavSolution, RunResult
+from .frames import FRD_TO_FLU, cov_ned_to_enu, local_enu, quat_xyzw_flu_enu, stamp
+
+MAP_FRAME = "map"
+
+# --- JSON schemas -------------------------------------------------------------------------
+
+_NUM = {"type": "number"}
+_NUM_OR_NULL = {"type": ["number", "null"]}
+TIME_SCHEMA = {"type": "object", "title": "time",
+               "properties": {"sec": {"type": "integer", "minimum": 0},
+                              "nsec": {"type": "integer", "minimum": 0, "maximum": 999_999_999}},
+               "required": ["sec", "nsec"]}
+VECTOR3_SCHEMA = {"type": "object", "title": "foxglove.Vector3",
+                  "properties": {k: _NUM for k in "xyz"}, "required": list("xyz")}
+QUATERNION_SCHEMA = {"type": "object", "title": "foxglove.Quaternion",
+                     "properties": {k: _NUM for k in "xyzw"}, "required": list("xyzw")}
+
+
+def _obj(title, properties, required=None, description=None):
+    schema = {"title": title, "type": "object", "properties": properties,
+              "required": list(properties) if required is None else required}
+    if description:
+        schema["description"] = description
+    return schema
+
+
+LOCATION_FIX_SCHEMA = _obj("foxglove.LocationFix", {
+    "timestamp": TIME_SCHEMA,
+    "frame_id": {"type": "string"},
+    "latitude": _NUM, "longitude": _NUM, "altitude": _NUM,
+    "position_covariance": {"type": "array", "items": _NUM, "minItems": 9, "maxItems": 9},
+    "position_covariance_type": {"type": "integer", "enum": [0, 1, 2, 3]},
+}, description="A navigation satellite fix (here: the insproc solution); covariance ENU, m^2")
+
+POSE_IN_FRAME_SCHEMA = _obj("foxglove.PoseInFrame", {
+    "timestamp": TIME_SCHEMA,
+    "frame_id": {"type": "string"},
+    "pose": _obj("foxglove.Pose", {"position": VECTOR3_SCHEMA, "orientation": QUATERNION_SCHEMA}),
+})
+
+FRAME_TRANSFORM_SCHEMA = _obj("foxglove.FrameTransform", {
+    "timestamp": TIME_SCHEMA,
+    "parent_frame_id": {"type": "string"},
+    "child_frame_id": {"type": "string"},
+    "translation": VECTOR3_SCHEMA,
+    "rotation": QUATERNION_SCHEMA,
+})
+
+
+def _num_obj(title, keys):
+    return _obj(title, {k: _NUM_OR_NULL for k in keys}, required=[])
+
+
+NAV_STATE_SCHEMA = _obj("insproc.NavState", {
+    "timestamp": TIME_SCHEMA,
+    "source": {"type": "string"},
+    "latitude_deg": _NUM_OR_NULL, "longitude_deg": _NUM_OR_NULL, "altitude_m": _NUM_OR_NULL,
+    "position_ned_m": _num_obj("position NED from the map origin, m", ["north", "east", "down"]),
+    "velocity_ned_m_s": _num_obj("velocity NED, m/s", ["north", "east", "down"]),
+    "speed_horizontal_m_s": _NUM_OR_NULL,
+    "attitude_deg": _num_obj("ZYX Euler angles, degrees, yaw in [0, 360)",
+                             ["roll", "pitch", "yaw"]),
+    "sigma": _num_obj("1-sigma", ["north_m", "east_m", "down_m", "vn_m_s", "ve_m_s", "vd_m_s",
+                                  "roll_deg", "pitch_deg", "yaw_deg"]),
+    "accel_bias_m_s2": _num_obj("body FRD", list("xyz")),
+    "accel_bias_sigma_m_s2": _num_obj("body FRD", list("xyz")),
+    "gyro_bias_deg_h": _num_obj("body FRD", list("xyz")),
+    "gyro_bias_sigma_deg_h": _num_obj("body FRD", list("xyz")),
+}, required=["timestamp", "source"], description="insproc navigation state (NED, body FRD)")
+
+INNOVATION_SCHEMA = _obj("insproc.Innovation", {
+    "timestamp": TIME_SCHEMA,
+    "measurement": {"type": "string"},
+    "unit": {"type": "string"},
+    "components": {"type": "array", "items": {"type": "string"}},
+    "innovation": {"type": "array", "items": _NUM_OR_NULL},
+    "sigma": {"type": "array", "items": _NUM_OR_NULL},
+    "normalized": {"type": "array", "items": _NUM_OR_NULL},
+    "nis": _NUM_OR_NULL,
+    "nis_lower_95": _NUM,
+    "nis_upper_95": _NUM,
+    "accepted": {"type": "boolean"},
+}, description="measurement minus prediction, its predicted sigma (sqrt diag S) and the NIS")
+
+JSON_SCHEMAS = {s["title"]: s for s in [LOCATION_FIX_SCHEMA, POSE_IN_FRAME_SCHEMA,
+                                         FRAME_TRANSFORM_SCHEMA, NAV_STATE_SCHEMA,
+                                         INNOVATION_SCHEMA]}
+
+
+# --- shared -------------------------------------------------------------------------------
+
+def _compression() -> CompressionType:
+    """zstd when its module is installed, else lz4, else none (the reader needs the same)."""
+    try:
+        import zstandard  # noqa: F401
+        return CompressionType.ZSTD
+    except ImportError:
+        pass
+    try:
+        import lz4.frame  # noqa: F401
+        return CompressionType.LZ4
+    except ImportError:
+        return CompressionType.NONE
+
+
+def _clean(values: np.ndarray) -> list:
+    """Nested lists with NaN/inf as None (JSON has no NaN)."""
+    arr = np.asarray(values, dtype=float)
+    out = arr.astype(object)
+    out[~np.isfinite(arr)] = None
+    return out.tolist()
+
+
+class _Messages:
+    """Collects messages of all channels, then writes them in time order."""
+
+    def __init__(self, writer: Writer):
+        self.writer = writer
+        self.schema_ids: dict[str, int] = {}
+        self.counts: dict[str, int] = {}
+        self.times: list[np.ndarray] = []
+        self.channels: list[int] = []
+        self.payloads: list[list[bytes]] = []
+
+    def schema(self, name: str, encoding: str, data: bytes) -> int:
+        if name not in self.schema_ids:
+            self.schema_ids[name] = self.writer.register_schema(name, encoding, data)
+        return self.schema_ids[name]
+
+    def add(self, topic: str, schema_id: int, encoding: str, log_ns: np.ndarray,
+            payloads: list[bytes], metadata: dict | None = None) -> None:
+        if not payloads:
+            return
+        cid = self.writer.register_channel(topic, encoding, schema_id, metadata or {})
+        self.times.append(np.asarray(log_ns, dtype=np.int64))
+        self.channels.append(cid)
+        self.payloads.append(payloads)
+        self.counts[topic] = len(payloads)
+
+    def flush(self) -> None:
+        if not self.times:
+            return
+        t = np.concatenate(self.times)
+        ch = np.concatenate([np.full(len(p), i) for i, p in enumerate(self.payloads)])
+        idx = np.concatenate([np.arange(len(p)) for p in self.payloads])
+        seq = np.zeros(len(self.payloads), dtype=np.int64)
+        for k in np.argsort(t, kind="stable"):
+            c = ch[k]
+            self.writer.add_message(self.channels[c], log_time=int(t[k]),
+                                    data=self.payloads[c][idx[k]], publish_time=int(t[k]),
+                                    sequence=int(seq[c]))
+            seq[c] += 1
+
+
+def write_solution_mcap(result: RunResult, path: str | Path, flavor: str = "foxglove",
+                        reference: Trajectory | None = None) -> dict[str, int]:
+    """Write ``solution.mcap``; return the number of messages per topic.
+
+    ``flavor``: ``"foxglove"`` (JSON) or ``"ros2"`` (CDR). ``reference``: the onboard
+    estimator's trajectory (``Log.reference``), written under ``/reference``.
+    """
+    if flavor not in ("foxglove", "ros2"):
+        raise ValueError(f"mcap flavor must be 'foxglove' or 'ros2', not {flavor!r}")
+    origin = _origin(result)
+    with open(path, "wb") as f:
+        writer = Writer(f, compression=_compression())
+        writer.start(profile="ros2" if flavor == "ros2" else "", library=f"insproc {__version__}")
+        writer.add_metadata("insproc", {
+            "version": __version__, "flavor": flavor, "map_frame": f"{MAP_FRAME} (local ENU)",
+            "map_origin_lat_deg": repr(math.degrees(origin[0])),
+            "map_origin_lon_deg": repr(math.degrees(origin[1])),
+            "map_origin_alt_m": repr(float(origin[2]))})
+        msgs = _Messages(writer)
+        sols = [s for s in (result.smoothed, result.forward) if s is not None]
+        if flavor == "foxglove":
+            for sol in sols:
+                _json_solution(msgs, sol, origin)
+            for rec in result.innovations.values():
+                _json_innovations(msgs, rec)
+            if reference is not None:
+                _json_reference(msgs, reference, origin)
+        else:
+            for sol in sols:
+                _ros2_solution(msgs, sol, origin)
+            if reference is not None:
+                _ros2_reference(msgs, reference, origin)
+        msgs.flush()
+        writer.finish()
+    return msgs.counts
+
+
+def _origin(result: RunResult) -> np.ndarray:
+    lla = result.best.lla
+    ok = np.all(np.isfinite(lla), axis=1)
+    return lla[np.argmax(ok)] if ok.any() else np.zeros(3)
+
+
+# --- Foxglove JSON ------------------------------------------------------------------------
+
+def _json_schema_id(msgs: _Messages, schema: dict) -> int:
+    return msgs.schema(schema["title"], "jsonschema", json.dumps(schema).encode())
+
+
+def _dumps(objs: list[dict]) -> list[bytes]:
+    return [json.dumps(o, allow_nan=False, separators=(",", ":")).encode() for o in objs]
+
+
+def _stamps(time_s):
+    sec, nsec, ns = stamp(time_s)
+    return [{"sec": s, "nsec": n} for s, n in zip(sec.tolist(), nsec.tolist())], ns
+
+
+def _json_fix(msgs, topic, time_s, lla, cov_ned, frame_id):
+    ok = np.all(np.isfinite(lla), axis=1)
+    ts, ns = _stamps(time_s[ok])
+    lat, lon = np.degrees(lla[ok, 0]).tolist(), np.degrees(lla[ok, 1]).tolist()
+    alt = lla[ok, 2].tolist()
+    if cov_ned is None:
+        cov, ctype = [[0.0] * 9] * int(ok.sum()), 0
+    else:
+        cov_enu = cov_ned_to_enu(cov_ned[ok]).reshape(-1, 9)
+        cov_enu[~np.all(np.isfinite(cov_enu), axis=1)] = 0.0
+        cov, ctype = cov_enu.tolist(), 3
+    objs = [{"timestamp": t, "frame_id": frame_id, "latitude": a, "longitude": o, "altitude": h,
+             "position_covariance": c, "position_covariance_type": ctype}
+            for t, a, o, h, c in zip(ts, lat, lon, alt, cov)]
+    msgs.add(topic, _json_schema_id(msgs, LOCATION_FIX_SCHEMA), "json", ns, _dumps(objs))
+
+
+def _xyz(rows, keys="xyz"):
+    return [dict(zip(keys, r)) for r in rows]
+
+
+def _json_pose(msgs, prefix, child_frame, time_s, lla, euler, origin):
+    ok = np.all(np.isfinite(lla), axis=1) & np.all(np.isfinite(euler), axis=1)
+    ts, ns = _stamps(time_s[ok])
+    pos = _xyz(local_enu(lla[ok], origin).tolist())
+    quat = _xyz(quat_xyzw_flu_enu(euler[ok]).tolist(), "xyzw")
+    poses = [{"timestamp": t, "frame_id": MAP_FRAME, "pose": {"position": p, "orientation": q}}
+             for t, p, q in zip(ts, pos, quat)]
+    msgs.add(f"{prefix}/pose", _json_schema_id(msgs, POSE_IN_FRAME_SCHEMA), "json", ns,
+             _dumps(poses))
+    tfs = [{"timestamp": t, "parent_frame_id": MAP_FRAME, "child_frame_id": child_frame,
+            "translation": p, "rotation": q} for t, p, q in zip(ts, pos, quat)]
+    msgs.add(f"{prefix}/tf", _json_schema_id(msgs, FRAME_TRANSFORM_SCHEMA), "json", ns,
+             _dumps(tfs))
+
+
+def nav_state_objects(source: str, time_s, lla=None, vel_ned=None, euler=None, origin=None,
+                      sol: NavSolution | None = None) -> tuple[list[dict], np.ndarray]:
+    """insproc.NavState messages as dicts, and their log times in ns (any part may be None)."""
+    ts, ns = _stamps(time_s)
+    n = len(ts)
+    cols: dict[str, list] = {}
+    if lla is not None:
+        cols["latitude_deg"] = _clean(np.degrees(lla[:, 0]))
+        cols["longitude_deg"] = _clean(np.degrees(lla[:, 1]))
+        cols["altitude_m"] = _clean(lla[:, 2])
+        cols["position_ned_m"] = _xyz(_clean(lla_to_ned(lla, origin)), ["north", "east", "down"])
+    if vel_ned is not None:
+        cols["velocity_ned_m_s"] = _xyz(_clean(vel_ned), ["north", "east", "down"])
+        cols["speed_horizontal_m_s"] = _clean(np.hypot(vel_ned[:, 0], vel_ned[:, 1]))
+    if euler is not None:
+        deg = np.degrees(euler)
+        deg[:, 2] %= 360.0
+        cols["attitude_deg"] = _xyz(_clean(deg), ["roll", "pitch", "yaw"])
+    if sol is not None:
+        sig = np.hstack([sol.pos_sigma_ned, sol.vel_sigma_ned, np.degrees(sol.euler_sigma)])
+        cols["sigma"] = _xyz(_clean(sig), NAV_STATE_SCHEMA["properties"]["sigma"]["properties"])
+        deg_h = math.degrees(1.0) * 3600.0
+        cols["accel_bias_m_s2"] = _xyz(_clean(sol.accel_bias))
+        cols["accel_bias_sigma_m_s2"] = _xyz(_clean(sol.accel_bias_sigma))
+        cols["gyro_bias_deg_h"] = _xyz(_clean(sol.gyro_bias * deg_h))
+        cols["gyro_bias_sigma_deg_h"] = _xyz(_clean(sol.gyro_bias_sigma * deg_h))
+    objs = []
+    for i in range(n):
+        o = {"timestamp": ts[i], "source": source}
+        for k, v in cols.items():
+            o[k] = v[i]
+        objs.append(o)
+    return objs, ns
+
+
+def _json_state(msgs, topic, objs, ns):
+    msgs.add(topic, _json_schema_id(msgs, NAV_STATE_SCHEMA), "json", ns, _dumps(objs))
+
+
+def _json_solution(msgs, sol: NavSolution, origin):
+    _json_fix(msgs, f"/insproc/{sol.label}/fix", sol.time_s, sol.lla, sol.pos_cov_ned,
+              f"{sol.label}_body")
+    _json_pose(msgs, f"/insproc/{sol.label}", f"{sol.label}_body", sol.time_s, sol.lla,
+               sol.euler, origin)
+    objs, ns = nav_state_objects(f"insproc {sol.label}", sol.time_s, sol.lla, sol.vel_ned,
+                                 sol.euler, origin, sol)
+    _json_state(msgs, f"/insproc/{sol.label}/state", objs, ns)
+
+
+def _json_innovations(msgs, rec: InnovationRecord):
+    ts, ns = _stamps(rec.time_s)
+    sigma = np.sqrt(np.maximum(np.einsum("nii->ni", rec.innovation_cov), 0.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        normalized = rec.innovation / sigma
+    lo, hi = (float(x) for x in chi2.ppf([0.025, 0.975], rec.dim))
+    inn, sig, nrm = _clean(rec.innovation), _clean(sigma), _clean(normalized)
+    nis, acc = _clean(rec.nis), np.asarray(rec.accepted, dtype=bool).tolist()
+    objs = [{"timestamp": ts[i], "measurement": rec.name, "unit": rec.unit,
+             "components": list(rec.components), "innovation": inn[i], "sigma": sig[i],
+             "normalized": nrm[i], "nis": nis[i], "nis_lower_95": lo, "nis_upper_95": hi,
+             "accepted": acc[i]} for i in range(len(ts))]
+    msgs.add(f"/insproc/innovations/{rec.name}", _json_schema_id(msgs, INNOVATION_SCHEMA),
+             "json", ns, _dumps(objs))
+
+
+def _json_reference(msgs, ref: Trajectory, origin):
+    if ref.lla is not None:
+        _json_fix(msgs, "/reference/fix", ref.time_s, ref.lla, None, "reference_body")
+        if ref.euler is not None:
+            _json_pose(msgs, "/reference", "reference_body", ref.time_s, ref.lla, ref.euler,
+                       origin)
+    objs, ns = nav_state_objects(f"onboard {ref.name}", ref.time_s, ref.lla, ref.vel_ned,
+                                 ref.euler, origin)
+    _json_state(msgs, "/reference/state", objs, ns)
+
+
+# --- ROS 2 CDR ----------------------------------------------------------------------------
+
+_SEP = "=" * 80 + "\n"
+_TIME_MSG = "int32 sec\nuint32 nanosec\n"
+_HEADER_MSG = "builtin_interfaces/Time stamp\nstring frame_id\n"
+NAVSATFIX_MSG = (
+    "std_msgs/Header header\nNavSatStatus status\nfloat64 latitude\nfloat64 longitude\n"
+    "float64 altitude\nfloat64[9] position_covariance\n"
+    "uint8 COVARIANCE_TYPE_UNKNOWN=0\nuint8 COVARIANCE_TYPE_APPROXIMATED=1\n"
+    "uint8 COVARIANCE_TYPE_DIAGONAL_KNOWN=2\nuint8 COVARIANCE_TYPE_KNOWN=3\n"
+    "uint8 position_covariance_type\n"
+    + _SEP + "MSG: std_msgs/Header\n" + _HEADER_MSG
+    + _SEP + "MSG: builtin_interfaces/Time\n" + _TIME_MSG
+    + _SEP + "MSG: sensor_msgs/NavSatStatus\n"
+    "int8 STATUS_NO_FIX=-1\nint8 STATUS_FIX=0\nint8 STATUS_SBAS_FIX=1\nint8 STATUS_GBAS_FIX=2\n"
+    "int8 status\nuint16 SERVICE_GPS=1\nuint16 SERVICE_GLONASS=2\nuint16 SERVICE_COMPASS=4\n"
+    "uint16 SERVICE_GALILEO=8\nuint16 service\n")
+ODOMETRY_MSG = (
+    "std_msgs/Header header\nstring child_frame_id\ngeometry_msgs/PoseWithCovariance pose\n"
+    "geometry_msgs/TwistWithCovariance twist\n"
+    + _SEP + "MSG: std_msgs/Header\n" + _HEADER_MSG
+    + _SEP + "MSG: builtin_interfaces/Time\n" + _TIME_MSG
+    + _SEP + "MSG: geometry_msgs/PoseWithCovariance\nPose pose\nfloat64[36] covariance\n"
+    + _SEP + "MSG: geometry_msgs/Pose\nPoint position\nQuaternion orientation\n"
+    + _SEP + "MSG: geometry_msgs/Point\nfloat64 x\nfloat64 y\nfloat64 z\n"
+    + _SEP + "MSG: geometry_msgs/Quaternion\nfloat64 x 0\nfloat64 y 0\nfloat64 z 0\nfloat64 w 1\n"
+    + _SEP + "MSG: geometry_msgs/TwistWithCovariance\nTwist twist\nfloat64[36] covariance\n"
+    + _SEP + "MSG: geometry_msgs/Twist\nVector3 linear\nVector3 angular\n"
+    + _SEP + "MSG: geometry_msgs/Vector3\nfloat64 x\nfloat64 y\nfloat64 z\n")
+
+#: variance written for quantities we do not estimate (angular rate in Odometry)
+UNKNOWN_VARIANCE = 1e6
+
+
+class CdrLayout:
+    """Fixed layout of a CDR message whose strings are the same in every message.
+
+    With constant strings every field sits at the same offset in each message, so all messages
+    are filled at once as one numpy structured array. Offsets follow XCDR1 alignment: each
+    primitive at a multiple of its size, counted from the end of the 4-byte encapsulation
+    header (CDR little-endian: 00 01 00 00).
+    """
+
+    def __init__(self):
+        self.names: list[str] = ["encapsulation"]
+        self.formats: list = [("u1", (4,))]
+        self.offsets: list[int] = [0]
+        self.constants: dict[str, object] = {"encapsulation": np.array([0, 1, 0, 0])}
+        self.pos = 0  # within the CDR body, after the encapsulation header
+
+    def field(self, name: str, dtype: str, count: int = 1) -> None:
+        dt = np.dtype(dtype)
+        align = dt.itemsize
+        self.pos = -(-self.pos // align) * align
+        self.names.append(name)
+        self.formats.append((dt, (count,)) if count > 1 else dt)
+        self.offsets.append(4 + self.pos)
+        self.pos += dt.itemsize * count
+
+    def string(self, name: str, text: str) -> None:
+        data = text.encode() + b"\0"
+        self.field(name + ".length", "<u4")
+        self.constants[name + ".length"] = len(data)
+        self.names.append(name)
+        self.formats.append(("u1", (len(data),)) if len(data) > 1 else "u1")
+        self.offsets.append(4 + self.pos)
+        self.constants[name] = np.frombuffer(data, dtype=np.uint8)
+        self.pos += len(data)
+
+    def array(self, n: int) -> np.ndarray:
+        dtype = np.dtype({"names": self.names, "formats": self.formats, "offsets": self.offsets,
+                          "itemsize": 4 + self.pos})
+        arr = np.zeros(n, dtype=dtype)
+        for k, v in self.constants.items():
+            arr[k] = v
+        return arr
+
+    @staticmethod
+    def payloads(arr: np.ndarray) -> list[bytes]:
+        buf, k = arr.tobytes(), arr.dtype.itemsize
+        return [buf[i * k:(i + 1) * k] for i in range(len(arr))]
+
+
+def _header(layout: CdrLayout, frame_id: str) -> None:
+    layout.field("stamp.sec", "<i4")
+    layout.field("stamp.nanosec", "<u4")
+    layout.string("frame_id", frame_id)
+
+
+def navsatfix_cdr(time_s, lla, cov_ned, frame_id: str) -> tuple[list[bytes], np.ndarray]:
+    """sensor_msgs/msg/NavSatFix CDR payloads and log times (ns)."""
+    lay = CdrLayout()
+    _header(lay, frame_id)
+    lay.field("status.status", "<i1")
+    lay.field("status.service", "<u2")
+    for k in ("latitude", "longitude", "altitude"):
+        lay.field(k, "<f8")
+    lay.field("position_covariance", "<f8", 9)
+    lay.field("position_covariance_type", "<u1")
+    arr = lay.array(len(time_s))
+    sec, nsec, ns = stamp(time_s)
+    arr["stamp.sec"], arr["stamp.nanosec"] = sec, nsec
+    arr["status.status"], arr["status.service"] = 0, 1  # STATUS_FIX, SERVICE_GPS
+    arr["latitude"], arr["longitude"] = np.degrees(lla[:, 0]), np.degrees(lla[:, 1])
+    arr["altitude"] = lla[:, 2]
+    if cov_ned is not None:
+        arr["position_covariance"] = cov_ned_to_enu(cov_ned).reshape(-1, 9)
+        arr["position_covariance_type"] = 3
+    return CdrLayout.payloads(arr), ns
+
+
+def odometry_cdr(time_s, lla, vel_ned, euler, origin, pos_cov_ned=None, vel_sigma_ned=None,
+                 euler_sigma=None, child_frame_id="base_link") -> tuple[list[bytes], np.ndarray]:
+    """nav_msgs/msg/Odometry CDR payloads and log times (ns).
+
+    Pose: position ENU from ``origin`` in ``map``, orientation of body FLU in ENU; covariance
+    rows x, y, z, rot x, rot y, rot z with the ENU position covariance and, as an
+    approximation, the roll, pitch, yaw variances on the rotation diagonal. Twist: velocity in
+    the body FLU frame (ROS convention) with its covariance rotated there; angular rate is not
+    estimated: zero with variance ``UNKNOWN_VARIANCE``.
+    """
+    n = len(time_s)
+    lay = CdrLayout()
+    _header(lay, MAP_FRAME)
+    lay.string("child_frame_id", child_frame_id)
+    lay.field("pose.position", "<f8", 3)
+    lay.field("pose.orientation", "<f8", 4)
+    lay.field("pose.covariance", "<f8", 36)
+    lay.field("twist.linear", "<f8", 3)
+    lay.field("twist.angular", "<f8", 3)
+    lay.field("twist.covariance", "<f8", 36)
+    arr = lay.array(n)
+    sec, nsec, ns = stamp(time_s)
+    arr["stamp.sec"], arr["stamp.nanosec"] = sec, nsec
+    arr["pose.position"] = local_enu(lla, origin)
+    arr["pose.orientation"] = quat_xyzw_flu_enu(euler)
+    pose_cov = np.zeros((n, 6, 6))
+    pose_cov[:, :3, :3] = cov_ned_to_enu(pos_cov_ned) if pos_cov_ned is not None else \
+        UNKNOWN_VARIANCE * np.eye(3)
+    att_var = euler_sigma**2 if euler_sigma is not None else np.full((n, 3), UNKNOWN_VARIANCE)
+    pose_cov[:, [3, 4, 5], [3, 4, 5]] = att_var
+    arr["pose.covariance"] = pose_cov.reshape(n, 36)
+    r_ned_frd = rotation_from_euler(euler).as_matrix()
+    to_flu = FRD_TO_FLU @ np.swapaxes(r_ned_frd, 1, 2)  # NED -> FRD -> FLU
+    twist_cov = np.zeros((n, 6, 6))
+    if vel_ned is not None:
+        arr["twist.linear"] = np.einsum("nij,nj->ni", to_flu, vel_ned)
+        vvar = vel_sigma_ned**2 if vel_sigma_ned is not None else np.full((n, 3), UNKNOWN_VARIANCE)
+        twist_cov[:, :3, :3] = to_flu @ (vvar[:, :, None] * np.eye(3)) @ np.swapaxes(to_flu, 1, 2)
+    else:
+        twist_cov[:, [0, 1, 2], [0, 1, 2]] = UNKNOWN_VARIANCE
+    twist_cov[:, [3, 4, 5], [3, 4, 5]] = UNKNOWN_VARIANCE
+    arr["twist.covariance"] = twist_cov.reshape(n, 36)
+    return CdrLayout.payloads(arr), ns
+
+
+def _ros2_schema(msgs, name, text):
+    return msgs.schema(name, "ros2msg", text.encode())
+
+
+def _ros2_add(msgs, topic, schema, text, payloads_ns):
+    payloads, ns = payloads_ns
+    msgs.add(topic, _ros2_schema(msgs, schema, text), "cdr", ns, payloads)
+
+
+def _finite_rows(*arrays):
+    ok = None
+    for a in arrays:
+        if a is not None:
+            m = np.all(np.isfinite(a.reshape(len(a), -1)), axis=1)
+            ok = m if ok is None else ok & m
+    return ok
+
+
+def _ros2_solution(msgs, sol: NavSolution, origin):
+    ok = _finite_rows(sol.lla, sol.euler)
+    t, lla, cov = sol.time_s[ok], sol.lla[ok], sol.pos_cov_ned[ok]
+    _ros2_add(msgs, f"/insproc/{sol.label}/fix", "sensor_msgs/msg/NavSatFix", NAVSATFIX_MSG,
+              navsatfix_cdr(t, lla, cov, "base_link"))
+    _ros2_add(msgs, f"/insproc/{sol.label}/odom", "nav_msgs/msg/Odometry", ODOMETRY_MSG,
+              odometry_cdr(t, lla, sol.vel_ned[ok], sol.euler[ok], origin, cov,
+                           sol.vel_sigma_ned[ok], sol.euler_sigma[ok]))
+
+
+def _ros2_reference(msgs, ref: Trajectory, origin):
+    if ref.lla is None:
+        return
+    ok = _finite_rows(ref.lla)
+    _ros2_add(msgs, "/reference/fix", "sensor_msgs/msg/NavSatFix", NAVSATFIX_MSG,
+              navsatfix_cdr(ref.time_s[ok], ref.lla[ok], None, "reference_link"))
+    if ref.euler is not None:
+        ok = _finite_rows(ref.lla, ref.euler, ref.vel_ned)
+        vel = ref.vel_ned[ok] if ref.vel_ned is not None else None
+        _ros2_add(msgs, "/reference/odom", "nav_msgs/msg/Odometry", ODOMETRY_MSG,
+                  odometry_cdr(ref.time_s[ok], ref.lla[ok], vel, ref.euler[ok], origin,
+                               child_frame_id="reference_link"))

@@ -1,0 +1,274 @@
+"""The output folder of ``insproc solve`` and reading it back for ``insproc diagnose``.
+
+Files (all written atomically, see :mod:`insproc.writers.atomic`):
+
+* ``solution.csv``: the best solution (smoothed when there is one), layout in
+  :mod:`insproc.writers.csv`; ``solution_forward.csv``: the forward filter, when smoothed exists;
+* ``innovations.npz``: per measurement type ``<name>/time_s`` (M,), ``<name>/innovation``
+  (M, d), ``<name>/innovation_cov`` (M, d, d), ``<name>/nis`` (M,), ``<name>/accepted`` (M,)
+  and a JSON string ``meta`` listing names, components and units; read with numpy alone;
+* ``reference.csv`` / ``truth.csv``: the log's onboard estimator / simulator truth, when present
+  (``time_s, lat_deg, lon_deg, alt_m, vn_m_s, ve_m_s, vd_m_s, roll_deg, pitch_deg, yaw_deg``;
+  empty columns where the source lacks them);
+* ``summary.json``: input and its SHA-256, version, configuration, alignment, updates
+  used/rejected per measurement, final sigmas, statistics (wall time ...), warnings;
+* ``solution.mcap``: see :mod:`insproc.writers.mcap`.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import hashlib
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from .. import __version__
+from ..errors import InsprocError
+from ..log import Log, Trajectory
+from ..solution import InnovationRecord, NavSolution, RunResult
+from .atomic import output_dir
+from .csv import read_solution_csv, write_solution_csv
+from .mcap import write_solution_mcap
+
+SUMMARY = "summary.json"
+TRAJECTORY_COLS = ["time_s", "lat_deg", "lon_deg", "alt_m", "vn_m_s", "ve_m_s", "vd_m_s",
+                   "roll_deg", "pitch_deg", "yaw_deg"]
+
+
+def write_run(result: RunResult, log: Log | None, outdir: str | Path, force: bool = False,
+              mcap_flavor: str = "foxglove", config_dict: dict | None = None,
+              input_path: str | Path | None = None) -> list[Path]:
+    """Write every output of one ``solve`` run into ``outdir``; return the final file paths.
+
+    ``log`` supplies the onboard reference / truth trajectories and the log's warnings;
+    ``input_path`` (default ``log.source``) is hashed into the summary.
+    """
+    if input_path is None and log is not None:
+        input_path = log.source
+    reference = log.reference if log is not None else None
+    truth = log.truth if log is not None else None
+    outdir = Path(outdir)
+    names = []
+    with output_dir(outdir, force) as tmp:
+        write_solution_csv(result.best, tmp / "solution.csv")
+        names.append("solution.csv")
+        if result.smoothed is not None:
+            write_solution_csv(result.forward, tmp / "solution_forward.csv")
+            names.append("solution_forward.csv")
+        write_innovations(result.innovations, tmp / "innovations.npz")
+        names.append("innovations.npz")
+        for name, traj in (("reference.csv", reference), ("truth.csv", truth)):
+            if traj is not None and len(traj):
+                write_trajectory_csv(traj, tmp / name)
+                names.append(name)
+        counts = write_solution_mcap(result, tmp / "solution.mcap", mcap_flavor, reference)
+        names.append("solution.mcap")
+        summary = run_summary(result, log, config_dict, input_path, mcap_flavor, counts)
+        summary["files"] = names + [SUMMARY]
+        (tmp / SUMMARY).write_text(json.dumps(to_json(summary), indent=2, allow_nan=False) + "\n")
+        names.append(SUMMARY)
+    return [outdir / n for n in names]
+
+
+def sha256_file(path: str | Path) -> str:
+    """Hex SHA-256 of a file (a folder input, e.g. a ROS bag folder, hashes its files in order)."""
+    path = Path(path)
+    h = hashlib.sha256()
+    files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
+    for p in files:
+        with open(p, "rb") as f:
+            for block in iter(lambda: f.read(1 << 20), b""):
+                h.update(block)
+    return h.hexdigest()
+
+
+def update_counts(innovations: dict[str, InnovationRecord]) -> dict[str, dict]:
+    """Updates attempted, used and rejected by the gate, per measurement type."""
+    out = {}
+    for name, rec in innovations.items():
+        acc = np.asarray(rec.accepted, dtype=bool)
+        out[name] = {"attempted": int(len(acc)), "used": int(acc.sum()),
+                     "rejected": int((~acc).sum()), "dim": int(rec.dim), "unit": rec.unit,
+                     "components": list(rec.components)}
+    return out
+
+
+def final_sigmas(sol: NavSolution) -> dict:
+    """1-sigma of the last epoch, in the units of solution.csv."""
+    if not len(sol):
+        return {}
+    deg_h = math.degrees(1.0) * 3600.0
+    return {
+        "position_ned_m": sol.pos_sigma_ned[-1].tolist(),
+        "velocity_ned_m_s": sol.vel_sigma_ned[-1].tolist(),
+        "attitude_deg": np.degrees(sol.euler_sigma[-1]).tolist(),
+        "accel_bias_m_s2": sol.accel_bias_sigma[-1].tolist(),
+        "gyro_bias_deg_h": (sol.gyro_bias_sigma[-1] * deg_h).tolist(),
+    }
+
+
+def run_summary(result: RunResult, log: Log | None, config_dict, input_path, mcap_flavor,
+                mcap_counts) -> dict:
+    """The content of summary.json as a dict."""
+    best = result.best
+    input_info = None
+    if input_path is not None:
+        p = Path(input_path)
+        input_info = {"path": str(p.resolve()) if p.exists() else str(p),
+                      "sha256": sha256_file(p) if p.exists() else None,
+                      "format": log.format if log is not None else None}
+    return {
+        "insproc_version": __version__,
+        "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "input": input_info,
+        "configuration": config_dict,
+        "alignment": result.alignment,
+        "solution": {"smoothed": result.smoothed is not None, "epochs": len(best),
+                     "start_s": float(best.time_s[0]) if len(best) else None,
+                     "end_s": float(best.time_s[-1]) if len(best) else None},
+        "updates": update_counts(result.innovations),
+        "final_sigmas": {"forward": final_sigmas(result.forward),
+                         **({"smoothed": final_sigmas(result.smoothed)}
+                            if result.smoothed is not None else {})},
+        "stats": result.stats,
+        "mcap": {"flavor": mcap_flavor, "messages": mcap_counts},
+        "log": ({"assumptions": log.assumptions, "warnings": log.warnings,
+                 "dropped": log.dropped} if log is not None else None),
+        "warnings": result.warnings,
+    }
+
+
+def to_json(obj):
+    """Plain JSON types: numpy scalars/arrays converted, NaN and inf as null, paths as str."""
+    if isinstance(obj, dict):
+        return {str(k): to_json(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [to_json(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return to_json(obj.tolist())
+    if isinstance(obj, (np.bool_, bool)):
+        return bool(obj)
+    if isinstance(obj, (np.integer, int)):
+        return int(obj)
+    if isinstance(obj, (np.floating, float)):
+        return float(obj) if math.isfinite(obj) else None
+    if isinstance(obj, Path):
+        return str(obj)
+    if obj is None or isinstance(obj, str):
+        return obj
+    return str(obj)
+
+
+# --- innovations ----------------------------------------------------------------------------
+
+def write_innovations(innovations: dict[str, InnovationRecord], path: Path) -> None:
+    """innovations.npz (layout in the module docstring)."""
+    arrays = {}
+    meta = []
+    for name, rec in innovations.items():
+        meta.append({"name": name, "components": list(rec.components), "unit": rec.unit})
+        arrays[f"{name}/time_s"] = np.asarray(rec.time_s, dtype=float)
+        arrays[f"{name}/innovation"] = np.asarray(rec.innovation, dtype=float)
+        arrays[f"{name}/innovation_cov"] = np.asarray(rec.innovation_cov, dtype=float)
+        arrays[f"{name}/nis"] = np.asarray(rec.nis, dtype=float)
+        arrays[f"{name}/accepted"] = np.asarray(rec.accepted, dtype=bool)
+    arrays["meta"] = np.array(json.dumps(meta))
+    with open(path, "wb") as f:
+        np.savez_compressed(f, **arrays)
+
+
+def read_innovations(path: str | Path) -> dict[str, InnovationRecord]:
+    with np.load(path, allow_pickle=False) as z:
+        out = {}
+        for m in json.loads(str(z["meta"])):
+            n = m["name"]
+            out[n] = InnovationRecord(
+                name=n, components=m["components"], unit=m["unit"],
+                time_s=z[f"{n}/time_s"], innovation=z[f"{n}/innovation"],
+                innovation_cov=z[f"{n}/innovation_cov"], nis=z[f"{n}/nis"],
+                accepted=z[f"{n}/accepted"])
+    return out
+
+
+# --- trajectories ---------------------------------------------------------------------------
+
+def write_trajectory_csv(traj: Trajectory, path: Path) -> None:
+    n = len(traj)
+    nan3 = np.full((n, 3), np.nan)
+    lla = traj.lla if traj.lla is not None else nan3
+    vel = traj.vel_ned if traj.vel_ned is not None else nan3
+    eul = np.degrees(traj.euler) if traj.euler is not None else nan3.copy()
+    eul[:, 2] %= 360.0
+    data = np.column_stack([traj.time_s, np.degrees(lla[:, 0]), np.degrees(lla[:, 1]), lla[:, 2],
+                            vel, eul])
+    df = pd.DataFrame(data, columns=TRAJECTORY_COLS)
+    with open(path, "w") as f:
+        f.write(f"# {traj.name}\n")
+        df.to_csv(f, index=False, float_format="%.10g")
+
+
+def read_trajectory_csv(path: str | Path) -> Trajectory:
+    with open(path) as f:
+        first = f.readline()
+    name = first[2:].strip() if first.startswith("# ") else "reference"
+    df = pd.read_csv(path, comment="#")
+
+    def part(cols, radian_cols):
+        a = df[cols].to_numpy(float)
+        a[:, radian_cols] = np.radians(a[:, radian_cols])
+        return None if np.all(np.isnan(a)) else a
+
+    return Trajectory(time_s=df["time_s"].to_numpy(float),
+                      lla=part(["lat_deg", "lon_deg", "alt_m"], [0, 1]),
+                      vel_ned=part(["vn_m_s", "ve_m_s", "vd_m_s"], []),
+                      euler=part(["roll_deg", "pitch_deg", "yaw_deg"], [0, 1, 2]), name=name)
+
+
+# --- reading a run back ---------------------------------------------------------------------
+
+def is_run_dir(path: str | Path) -> bool:
+    return (Path(path) / SUMMARY).is_file()
+
+
+def load_summary(outdir: str | Path) -> dict:
+    path = Path(outdir) / SUMMARY
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise InsprocError(f"{outdir}: no {SUMMARY}; give the output folder of "
+                           f"'insproc solve'") from None
+    except json.JSONDecodeError as exc:
+        raise InsprocError(f"{path}: not valid JSON ({exc.msg}); run 'insproc solve' "
+                           f"again") from None
+
+
+def load_run(outdir: str | Path) -> RunResult:
+    """RunResult from a solve output folder (position covariance rebuilt diagonal from the
+    sigmas, extra states not restored: what diagnostics need)."""
+    outdir = Path(outdir)
+    summary = load_summary(outdir)
+    try:
+        has_smoothed = summary["solution"]["smoothed"]
+        best = read_solution_csv(outdir / "solution.csv",
+                                 label="smoothed" if has_smoothed else "forward")
+        forward = (read_solution_csv(outdir / "solution_forward.csv", label="forward")
+                   if has_smoothed else best)
+        innovations = read_innovations(outdir / "innovations.npz")
+    except (FileNotFoundError, KeyError) as exc:
+        raise InsprocError(f"{outdir}: incomplete solve output ({exc}); run 'insproc solve' "
+                           f"again") from None
+    return RunResult(forward=forward, smoothed=best if has_smoothed else None,
+                     innovations=innovations, stats=summary.get("stats") or {},
+                     alignment=summary.get("alignment") or {},
+                     warnings=summary.get("warnings") or [])
+
+
+def load_reference(outdir: str | Path, which: str = "reference") -> Trajectory | None:
+    """The onboard estimator (``which="reference"``) or simulator truth (``"truth"``) saved by
+    :func:`write_run`, or None."""
+    path = Path(outdir) / f"{which}.csv"
+    return read_trajectory_csv(path) if path.is_file() else None
