@@ -1,0 +1,709 @@
+"""``insproc diagnose``: can this trajectory be trusted?
+
+Reads only a :class:`~insproc.solution.RunResult` (and optionally the onboard estimator's or a
+simulator's trajectory) and returns a JSON-ready dict of checks, each with a verdict
+``pass`` / ``warn`` / ``fail`` and the threshold that produced it:
+
+* convergence: when each state group's sigma settles, final sigmas, whether heading and the
+  biases are observable in this log (their sigma shrinks only with suitable motion);
+* consistency per measurement type: NIS against its chi-square distribution (mean, fraction
+  outside the per-sample 95% band, over time windows), innovation whiteness (autocorrelation
+  and Ljung-Box), innovation bias, gated outliers;
+* forward vs smoothed: separation against the sigma of the smoother's correction;
+* against the onboard estimator (and truth, when simulated): differences with statistics;
+* GNSS outages: each gap, its length, and the position sigma growth across it.
+
+All statistics on innovations use the accepted updates only: gated ones are listed as outliers.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.stats import chi2
+
+from .log import Trajectory
+from .nav.attitude import wrap_angle
+from .nav.earth import lla_difference_ned
+from .solution import InnovationRecord, NavSolution, RunResult
+
+PASS, WARN, FAIL = "pass", "warn", "fail"
+_RANK = {PASS: 0, WARN: 1, FAIL: 2}
+DEG_H = math.degrees(1.0) * 3600.0  # rad/s -> deg/h
+
+# ---- thresholds (every verdict names the one it used) ----------------------------------------
+#: a sigma has settled once 90% of its total reduction (initial -> steady level) is done
+SETTLE_FRACTION = 0.9
+#: steady level / initial sigma below which a state counts as observable, and as not observable
+OBSERVABLE_RATIO, UNOBSERVABLE_RATIO = 0.5, 0.9
+#: mean NIS / dimension: pass inside the first band, warn inside the second
+NIS_RATIO_PASS, NIS_RATIO_WARN = (0.5, 2.0), (1.0 / 3.0, 3.0)
+#: fraction of samples outside the per-sample two-sided 95% band (5% expected)
+NIS_OUTSIDE_PASS, NIS_OUTSIDE_WARN = 0.10, 0.20
+#: fraction of time windows whose mean NIS is outside its 95% band (5% expected)
+NIS_WINDOWS_PASS, NIS_WINDOWS_WARN = 0.15, 0.30
+#: Ljung-Box p-value (Bonferroni over components) and autocorrelation size for whiteness
+WHITE_P_FAIL, WHITE_P_WARN, WHITE_R_FAIL = 1e-3, 1e-2, 0.3
+#: innovation bias: |z| significance, and size in innovation sigmas
+BIAS_Z, BIAS_FAIL_SIGMA, BIAS_WARN_SIGMA = 3.29, 0.5, 0.2
+#: fraction of updates rejected by the gate
+REJECT_PASS, REJECT_WARN = 0.01, 0.05
+#: forward-smoothed separation in sigmas of the smoother correction
+SEP_MAX_WARN, SEP_MAX_FAIL = 5.0, 8.0
+SEP_FRAC3_WARN, SEP_FRAC3_FAIL = 0.01, 0.05
+#: floor of the correction sigma, as a fraction of the forward sigma (see _separation)
+SEP_FLOOR = 0.1
+#: a GNSS gap is an outage when longer than this many median update intervals
+OUTAGE_FACTOR = 3.0
+OUTAGE_SIGMA_FAIL_M = 10.0
+#: RMS differences to the onboard estimator: (pass up to, warn up to)
+REFERENCE_LIMITS = {"horizontal_m": (3.0, 10.0), "vertical_m": (5.0, 15.0),
+                    "horizontal_speed_m_s": (0.5, 1.5), "roll_pitch_deg": (2.0, 5.0),
+                    "yaw_deg": (5.0, 15.0)}
+#: fraction of truth errors beyond 3 sigma (0.27% expected)
+TRUTH_FRAC3_PASS, TRUTH_FRAC3_WARN = 0.02, 0.10
+MAX_LISTED = 100
+
+
+def _check(section: str, name: str, verdict: str, value, threshold: str, detail: str = "") -> dict:
+    return {"section": section, "name": name, "verdict": verdict, "value": value,
+            "threshold": threshold, "detail": detail}
+
+
+def _banded(value: float, pass_band, warn_band) -> str:
+    if pass_band[0] <= value <= pass_band[1]:
+        return PASS
+    return WARN if warn_band[0] <= value <= warn_band[1] else FAIL
+
+
+def _upto(value: float, pass_max: float, warn_max: float) -> str:
+    return PASS if value <= pass_max else WARN if value <= warn_max else FAIL
+
+
+def worst(verdicts) -> str:
+    verdicts = list(verdicts)
+    return max(verdicts, key=_RANK.__getitem__) if verdicts else PASS
+
+
+def _f(x, nd=4):
+    """Rounded float for the JSON output; None for NaN."""
+    x = float(x)
+    return round(x, nd) if math.isfinite(x) else None
+
+
+def _fl(a, nd=4):
+    return [_f(v, nd) for v in np.asarray(a, dtype=float).ravel()]
+
+
+# ---- convergence ----------------------------------------------------------------------------
+
+def sigma_groups(sol: NavSolution) -> dict[str, tuple[np.ndarray, str]]:
+    """Sigma series per state group, with units: position and velocity RSS over NED, roll/pitch
+    RSS, heading, and each bias axis."""
+    g = {
+        "position": (np.linalg.norm(sol.pos_sigma_ned, axis=1), "m"),
+        "velocity": (np.linalg.norm(sol.vel_sigma_ned, axis=1), "m/s"),
+        "attitude": (np.degrees(np.linalg.norm(sol.euler_sigma[:, :2], axis=1)), "deg"),
+        "heading": (np.degrees(sol.euler_sigma[:, 2]), "deg"),
+    }
+    for i, ax in enumerate("xyz"):
+        g[f"accel_bias_{ax}"] = (sol.accel_bias_sigma[:, i], "m/s^2")
+    for i, ax in enumerate("xyz"):
+        g[f"gyro_bias_{ax}"] = (sol.gyro_bias_sigma[:, i] * DEG_H, "deg/h")
+    return g
+
+
+def settle(time_s: np.ndarray, sigma: np.ndarray) -> dict:
+    """Initial, steady and final sigma, and when the sigma settled.
+
+    The steady level is the median over the second half of the run (robust to a late outage);
+    the sigma has settled when ``SETTLE_FRACTION`` of the drop from the initial value to the
+    steady level is done. No drop of more than ``1 - UNOBSERVABLE_RATIO`` means it never did.
+    """
+    ok = np.isfinite(sigma)
+    t, s = time_s[ok], sigma[ok]
+    if len(s) < 2:
+        return {"initial": None, "steady": None, "final": None, "ratio": None, "settle_s": None,
+                "observability": "no sigma"}
+    s0, s_end = s[0], s[-1]
+    steady = float(np.median(s[t >= t[0] + 0.5 * (t[-1] - t[0])]))
+    ratio = steady / s0 if s0 > 0 else float("nan")
+    settle_s = None
+    if ratio < UNOBSERVABLE_RATIO:
+        level = steady + (1.0 - SETTLE_FRACTION) * (s0 - steady)
+        settle_s = float(t[np.argmax(s <= level)] - t[0])
+    return {"initial": _f(s0, 6), "steady": _f(steady, 6), "final": _f(s_end, 6),
+            "ratio": _f(ratio), "settle_s": _f(settle_s, 2) if settle_s is not None else None,
+            "observability": _observability(ratio)[1]}
+
+
+def _observability(ratio) -> tuple[str, str]:
+    if ratio is None or not math.isfinite(ratio):
+        return WARN, "no sigma"
+    if ratio < OBSERVABLE_RATIO:
+        return PASS, "observable"
+    if ratio < UNOBSERVABLE_RATIO:
+        return WARN, "weakly observable"
+    return WARN, "not observable in this log (needs motion / excitation)"
+
+
+def convergence(sol: NavSolution) -> dict:
+    """Convergence of the forward filter (the smoother's sigmas are small everywhere)."""
+    groups = {}
+    for name, (sig, unit) in sigma_groups(sol).items():
+        groups[name] = {"unit": unit, **settle(sol.time_s, sig)}
+    checks = []
+    thr_settle = (f"settle time: {SETTLE_FRACTION:.0%} of the drop from the initial to the "
+                  f"steady (second-half median) sigma; warn if the sigma does not drop by "
+                  f"{1 - UNOBSERVABLE_RATIO:.0%}")
+    for name in ("position", "velocity", "attitude"):
+        g = groups[name]
+        v = PASS if g["settle_s"] is not None else WARN
+        checks.append(_check("convergence", name, v, g["settle_s"], thr_settle,
+                             f"sigma {g['initial']} -> {g['final']} {g['unit']}"))
+    thr_obs = (f"observable if steady/initial sigma < {OBSERVABLE_RATIO}; warn between; "
+               f"not observable (warn) if >= {UNOBSERVABLE_RATIO}")
+
+    def obs(names, label):
+        ratios = [groups[n]["ratio"] for n in names]
+        ratios = [r for r in ratios if r is not None]
+        r = max(ratios) if ratios else None
+        v, what = _observability(r)
+        detail = what + ("; per axis: " + ", ".join(
+            f"{n.rsplit('_', 1)[-1]} {groups[n]['ratio']}" for n in names) if len(names) > 1
+            else f"; sigma {groups[names[0]]['initial']} -> {groups[names[0]]['final']} "
+                 f"{groups[names[0]]['unit']}")
+        checks.append(_check("observability", label, v, r, thr_obs, detail))
+
+    obs(["heading"], "heading")
+    obs([f"accel_bias_{a}" for a in "xyz"], "accel bias")
+    obs([f"gyro_bias_{a}" for a in "xyz"], "gyro bias")
+    return {"solution": sol.label, "groups": groups, "checks": checks}
+
+
+# ---- consistency ----------------------------------------------------------------------------
+
+def whiten(rec: InnovationRecord, mask: np.ndarray | None = None) -> np.ndarray:
+    """Innovations premultiplied by the inverse Cholesky factor of S: (M, d), ideally i.i.d.
+    N(0, 1). Falls back to division by sqrt(diag S) for samples whose S is not positive
+    definite."""
+    nu = rec.innovation if mask is None else rec.innovation[mask]
+    S = rec.innovation_cov if mask is None else rec.innovation_cov[mask]
+    out = np.full(nu.shape, np.nan)
+    if not len(nu):
+        return out
+    sig = np.sqrt(np.abs(np.einsum("nii->ni", S)))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out[:] = nu / sig
+    good = np.all(np.isfinite(S.reshape(len(S), -1)), axis=1) & np.all(np.isfinite(nu), axis=1)
+    try:
+        L = np.linalg.cholesky(S[good])
+        out[good] = np.linalg.solve(L, nu[good][..., None])[..., 0]
+    except np.linalg.LinAlgError:
+        pass  # some S not positive definite: keep the per-component normalization
+    return out
+
+
+def autocorrelation(x: np.ndarray, max_lag: int) -> np.ndarray:
+    """Normalized sample autocorrelation r_1..r_max_lag of a series (by sample index)."""
+    x = np.asarray(x, dtype=float)
+    x = x[np.isfinite(x)] - np.nanmean(x)
+    n = len(x)
+    denom = float(np.dot(x, x))
+    if n < 2 or denom == 0:
+        return np.zeros(max_lag)
+    # FFT-based: full autocovariance in O(n log n)
+    nfft = 1 << (2 * n - 1).bit_length()
+    f = np.fft.rfft(x, nfft)
+    acov = np.fft.irfft(f * np.conj(f), nfft)[: max_lag + 1]
+    return acov[1:] / denom
+
+
+def ljung_box(r: np.ndarray, n: int) -> tuple[float, float]:
+    """Ljung-Box Q over the lags in ``r`` and its p-value (chi-square, len(r) dof)."""
+    h = len(r)
+    k = np.arange(1, h + 1)
+    q = float(n * (n + 2) * np.sum(r**2 / (n - k)))
+    return q, float(chi2.sf(q, h))
+
+
+def whiteness_lags(n: int) -> int:
+    return int(max(1, min(20, n // 5)))
+
+
+def nis_windows(time_s: np.ndarray, nis: np.ndarray, dim: int) -> dict:
+    """Mean NIS over consecutive windows of accepted updates and each window's 95% band."""
+    n = len(nis)
+    w = max(10, n // 20)
+    k = n // w
+    if k == 0:
+        return {"window_samples": w, "time_s": [], "mean": [], "band_95": None,
+                "fraction_outside": None}
+    means = nis[: k * w].reshape(k, w).mean(axis=1)
+    times = time_s[: k * w].reshape(k, w).mean(axis=1)
+    lo, hi = chi2.ppf([0.025, 0.975], w * dim) / w
+    outside = (means < lo) | (means > hi)
+    return {"window_samples": int(w), "time_s": _fl(times, 3), "mean": _fl(means),
+            "band_95": [_f(lo), _f(hi)], "fraction_outside": _f(outside.mean())}
+
+
+def consistency(rec: InnovationRecord) -> dict:
+    """NIS, whiteness, bias and outliers of one measurement type (section layout in the module
+    docstring)."""
+    name, d = rec.name, rec.dim
+    acc = np.asarray(rec.accepted, dtype=bool)
+    n_all, n = len(acc), int(acc.sum())
+    out = {"measurement": name, "dim": d, "unit": rec.unit, "components": list(rec.components),
+           "attempted": n_all, "used": n, "rejected": n_all - n, "checks": []}
+    checks = out["checks"]
+    out["outliers"] = _outliers(rec, acc)
+    frac_rej = (n_all - n) / n_all if n_all else 0.0
+    checks.append(_check(name, "gated outliers", _upto(frac_rej, REJECT_PASS, REJECT_WARN),
+                         _f(frac_rej), f"fraction rejected by the gate: pass <= {REJECT_PASS}, "
+                         f"warn <= {REJECT_WARN}", f"{n_all - n} of {n_all} rejected"))
+    if n < 10:
+        checks.append(_check(name, "data", WARN, n, "at least 10 accepted updates",
+                             "too few accepted updates for statistics"))
+        return out
+    t, nis = rec.time_s[acc], np.asarray(rec.nis, dtype=float)[acc]
+    # NIS against chi-square(d)
+    lo, hi = chi2.ppf([0.025, 0.975], d)
+    mlo, mhi = chi2.ppf([0.025, 0.975], n * d) / n
+    mean = float(np.nanmean(nis))
+    ratio = mean / d
+    outside = float(np.mean((nis < lo) | (nis > hi)))
+    out["nis"] = {"mean": _f(mean), "expected": d, "ratio": _f(ratio),
+                  "mean_band_95": [_f(mlo), _f(mhi)], "band_95": [_f(lo), _f(hi)],
+                  "fraction_outside_95": _f(outside),
+                  "fraction_above_95": _f(np.mean(nis > hi)),
+                  "fraction_below_95": _f(np.mean(nis < lo))}
+    hint = ("S too small: measurement noise or process noise set too low" if ratio > 1 else
+            "S too large: measurement noise set too high")
+    checks.append(_check(name, "NIS mean", _banded(ratio, NIS_RATIO_PASS, NIS_RATIO_WARN),
+                         _f(ratio), f"mean NIS / dim: pass in [{NIS_RATIO_PASS[0]}, "
+                         f"{NIS_RATIO_PASS[1]}], warn in [{NIS_RATIO_WARN[0]:.2f}, "
+                         f"{NIS_RATIO_WARN[1]}]",
+                         f"mean {mean:.3g} for dim {d}" + (f" ({hint})" if abs(math.log(ratio))
+                                                            > math.log(2) else "")))
+    checks.append(_check(name, "NIS 95% band", _upto(outside, NIS_OUTSIDE_PASS,
+                                                     NIS_OUTSIDE_WARN), _f(outside),
+                         f"fraction outside chi2({d}) [{lo:.3g}, {hi:.3g}]: 0.05 expected, pass "
+                         f"<= {NIS_OUTSIDE_PASS}, warn <= {NIS_OUTSIDE_WARN}"))
+    win = nis_windows(t, nis, d)
+    out["nis_windows"] = win
+    if win["fraction_outside"] is not None:
+        checks.append(_check(name, "NIS over time", _upto(win["fraction_outside"],
+                                                          NIS_WINDOWS_PASS, NIS_WINDOWS_WARN),
+                             win["fraction_outside"],
+                             f"fraction of {win['window_samples']}-update windows with mean NIS "
+                             f"outside its 95% band: pass <= {NIS_WINDOWS_PASS}, warn <= "
+                             f"{NIS_WINDOWS_WARN}"))
+    # whiteness and bias on whitened innovations
+    e = whiten(rec, acc)
+    lags = whiteness_lags(n)
+    band = 1.96 / math.sqrt(n)
+    white, bias = {}, {}
+    p_min, r_max, z_worst, m_worst = 1.0, 0.0, 0.0, 0.0
+    raw = rec.innovation[acc]
+    for i, comp in enumerate(rec.components):
+        r = autocorrelation(e[:, i], lags)
+        q, p = ljung_box(r, n)
+        white[comp] = {"autocorrelation": _fl(r), "ljung_box_q": _f(q, 2), "p_value": _f(p, 6),
+                       "fraction_outside_band": _f(np.mean(np.abs(r) > band))}
+        p_min, r_max = min(p_min, p), max(r_max, float(np.max(np.abs(r))))
+        # effective sample size for a mean of an AR(1)-like series
+        r1 = float(np.clip(r[0], 0.0, 0.99))
+        n_eff = max(1.0, n * (1 - r1) / (1 + r1))
+        m = float(np.nanmean(e[:, i]))
+        z = m / (float(np.nanstd(e[:, i])) / math.sqrt(n_eff))
+        raw_mean = float(np.nanmean(raw[:, i]))
+        raw_se = float(np.nanstd(raw[:, i])) / math.sqrt(n_eff)
+        bias[comp] = {"mean_sigma": _f(m), "z": _f(z, 2), "mean": _f(raw_mean, 6),
+                      "standard_error": _f(raw_se, 6), "n_effective": _f(n_eff, 1)}
+        if abs(z) > BIAS_Z and abs(m) > abs(m_worst):
+            m_worst, z_worst = m, z
+    p_adj = min(1.0, p_min * d)
+    out["whiteness"] = {"lags": lags, "band": _f(band), "components": white,
+                        "p_value_bonferroni": _f(p_adj, 6), "max_abs_autocorrelation": _f(r_max)}
+    out["bias"] = bias
+    if p_adj < WHITE_P_FAIL and r_max > WHITE_R_FAIL:
+        vw = FAIL
+    elif p_adj < WHITE_P_WARN:
+        vw = WARN
+    else:
+        vw = PASS
+    checks.append(_check(name, "whiteness", vw, _f(p_adj, 6),
+                         f"Ljung-Box over {lags} lags, Bonferroni p: fail if p < {WHITE_P_FAIL} "
+                         f"and max |r| > {WHITE_R_FAIL}, warn if p < {WHITE_P_WARN}",
+                         f"max |autocorrelation| {r_max:.2f} (band +-{band:.3f})"
+                         + ("; time-correlated errors or mistuned noise" if vw != PASS else "")))
+    am = abs(m_worst)
+    vb = FAIL if am >= BIAS_FAIL_SIGMA else WARN if am >= BIAS_WARN_SIGMA else PASS
+    checks.append(_check(name, "bias", vb, _f(m_worst),
+                         f"mean whitened innovation with |z| > {BIAS_Z}: fail >= "
+                         f"{BIAS_FAIL_SIGMA} sigma, warn >= {BIAS_WARN_SIGMA} sigma",
+                         ", ".join(f"{c} {b['mean_sigma']} (z {b['z']})"
+                                   for c, b in bias.items())))
+    return out
+
+
+def _outliers(rec: InnovationRecord, acc: np.ndarray) -> dict:
+    idx = np.flatnonzero(~acc)
+    sig = np.sqrt(np.abs(np.einsum("nii->ni", rec.innovation_cov[idx])))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        norm = rec.innovation[idx] / sig
+    listed = [{"time_s": _f(rec.time_s[i], 3), "nis": _f(rec.nis[i], 2),
+               "innovation": _fl(rec.innovation[i]), "normalized": _fl(norm[k], 2)}
+              for k, i in enumerate(idx[:MAX_LISTED])]
+    return {"count": int(len(idx)), "listed": listed, "unit": rec.unit}
+
+
+# ---- forward vs smoothed --------------------------------------------------------------------
+
+def _on_times(sol: NavSolution, t: np.ndarray):
+    """Solution states at times ``t`` (interpolated when the epochs differ)."""
+    if len(sol.time_s) == len(t) and np.array_equal(sol.time_s, t):
+        return sol.lla, sol.vel_ned, sol.euler, sol.pos_sigma_ned, sol.vel_sigma_ned, \
+            sol.euler_sigma
+    def lin(a):
+        return np.column_stack([np.interp(t, sol.time_s, c) for c in a.T])
+    eul = sol.euler.copy()
+    eul[:, 2] = np.unwrap(eul[:, 2])
+    lla = sol.lla.copy()
+    lla[:, 1] = np.unwrap(lla[:, 1])
+    e = lin(eul)
+    e[:, 2] = wrap_angle(e[:, 2])
+    return lin(lla), lin(sol.vel_ned), e, lin(sol.pos_sigma_ned), lin(sol.vel_sigma_ned), \
+        lin(sol.euler_sigma)
+
+
+def separation_series(result: RunResult) -> dict | None:
+    """Forward minus smoothed per axis and normalized: time_s, and per group (position NED m,
+    velocity NED m/s, attitude rad) ``diff``, ``sigma`` and ``normalized`` (N, 3) arrays.
+
+    Normalization: in a linear-Gaussian model the smoother's correction x_f - x_s has the
+    covariance P_f - P_s exactly (the smoothed error is orthogonal to the correction). The
+    "combined sigma" sqrt(sigma_f^2 + sigma_s^2) would treat the two errors as independent,
+    while they share all past data, and would hide real model errors. P_f - P_s goes to zero
+    at the end of the run (where both are the same estimate) and is poorly known where the two
+    sigmas are close, so its square root is floored at SEP_FLOOR * sigma_f.
+    """
+    if result.smoothed is None:
+        return None
+    f, t = result.forward, result.forward.time_s
+    s = _on_times(result.smoothed, t)
+    diffs = {"position": lla_difference_ned(f.lla, s[0]), "velocity": f.vel_ned - s[1],
+             "attitude": wrap_angle(f.euler - s[2])}
+    sig_f = {"position": f.pos_sigma_ned, "velocity": f.vel_sigma_ned, "attitude": f.euler_sigma}
+    sig_s = {"position": s[3], "velocity": s[4], "attitude": s[5]}
+    out = {"time_s": t}
+    for g, d in diffs.items():
+        sd = np.sqrt(np.maximum(sig_f[g] ** 2 - sig_s[g] ** 2, (SEP_FLOOR * sig_f[g]) ** 2))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            out[g] = {"diff": d, "sigma": sd, "normalized": d / sd,
+                      "improvement": 1.0 - sig_s[g] / sig_f[g]}
+    return out
+
+
+def _spans(t: np.ndarray, flag: np.ndarray, values: np.ndarray) -> list[dict]:
+    """Contiguous runs of ``flag`` as {start_s, end_s, max}."""
+    if not flag.any():
+        return []
+    edges = np.diff(np.concatenate([[0], flag.astype(np.int8), [0]]))
+    starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1
+    return [{"start_s": _f(t[a], 3), "end_s": _f(t[b], 3), "max": _f(np.max(values[a:b + 1]), 2)}
+            for a, b in zip(starts[:MAX_LISTED], ends[:MAX_LISTED])]
+
+
+def forward_vs_smoothed(result: RunResult) -> dict | None:
+    ser = separation_series(result)
+    if ser is None:
+        return None
+    t = ser["time_s"]
+    axes = {"position": ["north", "east", "down"], "velocity": ["north", "east", "down"],
+            "attitude": ["roll", "pitch", "yaw"]}
+    out, checks = {"checks": []}, []
+    thr = (f"|forward - smoothed| / sqrt(max(sigma_f^2 - sigma_s^2, ({SEP_FLOOR} sigma_f)^2)): "
+           f"fail if max > {SEP_MAX_FAIL} or > {SEP_FRAC3_FAIL:.0%} beyond 3, warn if max > "
+           f"{SEP_MAX_WARN} or > {SEP_FRAC3_WARN:.0%} beyond 3")
+    for g, names in axes.items():
+        z = np.abs(ser[g]["normalized"])
+        z = np.where(np.isfinite(z), z, 0.0)
+        zmax = np.max(z, axis=1)
+        frac3 = float(np.mean(zmax > 3.0))
+        mx = float(np.max(zmax)) if len(zmax) else 0.0
+        imp = ser[g]["improvement"]
+        out[g] = {"max_normalized": _f(mx, 2), "fraction_beyond_3": _f(frac3),
+                  "rms_normalized": dict(zip(names, _fl(np.sqrt(np.mean(z**2, axis=0)), 3))),
+                  "sigma_reduction_mean": dict(zip(names, _fl(np.nanmean(imp, axis=0), 3))),
+                  "large_separations": _spans(t, zmax > SEP_MAX_WARN, zmax)}
+        if g == "attitude":
+            out[g]["unit"] = "rad"
+        v = FAIL if (mx > SEP_MAX_FAIL or frac3 > SEP_FRAC3_FAIL) else \
+            WARN if (mx > SEP_MAX_WARN or frac3 > SEP_FRAC3_WARN) else PASS
+        spans = out[g]["large_separations"]
+        detail = (f"{len(spans)} span(s) beyond {SEP_MAX_WARN}: first at "
+                  f"{spans[0]['start_s']}-{spans[0]['end_s']} s (model error?)" if spans else
+                  "no large separations")
+        checks.append(_check("forward vs smoothed", g, v, _f(mx, 2), thr, detail))
+    out["checks"] = checks
+    return out
+
+
+# ---- against another trajectory -------------------------------------------------------------
+
+def reference_differences(sol: NavSolution, ref: Trajectory) -> dict | None:
+    """Solution minus ``ref`` at the solution epochs inside the reference's span (no
+    extrapolation, nor interpolation across reference gaps longer than 1 s or 5 median
+    intervals): time_s and (N, 3) ``position`` NED m, ``velocity`` NED m/s, ``attitude`` rad
+    (yaw wrapped), each None when the reference lacks it; ``pos_sigma`` etc. ours."""
+    rt = np.asarray(ref.time_s, dtype=float)
+    if len(rt) < 2:
+        return None
+    t = sol.time_s
+    inside = (t >= rt[0]) & (t <= rt[-1])
+    max_gap = max(1.0, 5.0 * float(np.median(np.diff(rt))))
+    j = np.clip(np.searchsorted(rt, t), 1, len(rt) - 1)
+    inside &= (rt[j] - rt[j - 1]) <= max_gap
+    if not inside.any():
+        return None
+    t = t[inside]
+
+    def lin(a, unwrap_cols=()):
+        a = np.array(a, dtype=float)
+        for c in unwrap_cols:
+            a[:, c] = np.unwrap(a[:, c])
+        return np.column_stack([np.interp(t, rt, col) for col in a.T])
+
+    out = {"time_s": t, "mask": inside, "position": None, "velocity": None, "attitude": None,
+           "pos_sigma": sol.pos_sigma_ned[inside], "vel_sigma": sol.vel_sigma_ned[inside],
+           "att_sigma": sol.euler_sigma[inside]}
+    if ref.lla is not None:
+        out["position"] = lla_difference_ned(sol.lla[inside], lin(ref.lla, (1,)))
+    if ref.vel_ned is not None:
+        out["velocity"] = sol.vel_ned[inside] - lin(ref.vel_ned)
+    if ref.euler is not None:
+        out["attitude"] = wrap_angle(sol.euler[inside] - lin(ref.euler, (0, 1, 2)))
+    return out
+
+
+def _stats(d: np.ndarray, names, scale=1.0) -> dict:
+    d = d * scale
+    return {n: {"mean": _f(np.nanmean(c), 4), "rms": _f(np.sqrt(np.nanmean(c**2)), 4),
+                "max_abs": _f(np.nanmax(np.abs(c)), 4)} for n, c in zip(names, d.T)}
+
+
+def compare_trajectory(sol: NavSolution, ref: Trajectory, kind: str = "reference") -> dict:
+    """Statistics of our solution minus another trajectory; ``kind`` "reference" (onboard
+    estimator: verdicts on RMS differences) or "truth" (verdicts on errors beyond 3 sigma)."""
+    section = f"vs {'onboard ' + ref.name if kind == 'reference' else 'truth'}"
+    dd = reference_differences(sol, ref)
+    if dd is None:
+        return {"name": ref.name, "overlap_s": 0.0,
+                "checks": [_check(section, "overlap", WARN, 0.0, "time overlap > 0",
+                                  "no time overlap with the solution")]}
+    t = dd["time_s"]
+    out = {"name": ref.name, "solution": sol.label, "overlap_s": _f(t[-1] - t[0], 2),
+           "epochs": int(len(t))}
+    checks = []
+    ned = ["north", "east", "down"]
+
+    def rms(x):
+        return float(np.sqrt(np.nanmean(x**2)))
+
+    lim = REFERENCE_LIMITS
+    if dd["position"] is not None:
+        p = dd["position"]
+        out["position_m"] = _stats(p, ned)
+        h = np.hypot(p[:, 0], p[:, 1])
+        out["horizontal_m"] = {"rms": _f(rms(h)), "max": _f(np.nanmax(h))}
+        out["position_beyond_3_sigma"] = dict(zip(ned, _fl(
+            np.mean(np.abs(p) > 3 * dd["pos_sigma"], axis=0))))
+        if kind == "reference":
+            checks.append(_check(section, "horizontal position", _upto(rms(h),
+                                 *lim["horizontal_m"]), _f(rms(h), 3),
+                                 f"RMS m: pass <= {lim['horizontal_m'][0]}, warn <= "
+                                 f"{lim['horizontal_m'][1]}", f"max {np.nanmax(h):.2f} m"))
+            checks.append(_check(section, "vertical position", _upto(rms(p[:, 2]),
+                                 *lim["vertical_m"]), _f(rms(p[:, 2]), 3),
+                                 f"RMS m: pass <= {lim['vertical_m'][0]}, warn <= "
+                                 f"{lim['vertical_m'][1]}", f"mean {np.nanmean(p[:, 2]):.2f} m"))
+        else:
+            frac = float(np.mean(np.any(np.abs(p) > 3 * dd["pos_sigma"], axis=1)))
+            checks.append(_check(section, "position error vs sigma", _upto(
+                frac, TRUTH_FRAC3_PASS, TRUTH_FRAC3_WARN), _f(frac),
+                f"fraction of epochs with an axis beyond 3 sigma: pass <= {TRUTH_FRAC3_PASS}, "
+                f"warn <= {TRUTH_FRAC3_WARN}", f"horizontal RMS {rms(h):.2f} m"))
+    if dd["velocity"] is not None:
+        v = dd["velocity"]
+        out["velocity_m_s"] = _stats(v, ned)
+        hs = np.hypot(v[:, 0], v[:, 1])
+        out["horizontal_speed_m_s"] = {"rms": _f(rms(hs)), "max": _f(np.nanmax(hs))}
+        if kind == "reference":
+            checks.append(_check(section, "horizontal velocity", _upto(
+                rms(hs), *lim["horizontal_speed_m_s"]), _f(rms(hs), 3),
+                f"RMS m/s: pass <= {lim['horizontal_speed_m_s'][0]}, warn <= "
+                f"{lim['horizontal_speed_m_s'][1]}"))
+    if dd["attitude"] is not None:
+        a = np.degrees(dd["attitude"])
+        out["attitude_deg"] = _stats(a, ["roll", "pitch", "yaw"])
+        if kind == "reference":
+            rp = rms(np.linalg.norm(a[:, :2], axis=1))
+            checks.append(_check(section, "roll/pitch", _upto(rp, *lim["roll_pitch_deg"]),
+                                 _f(rp, 3), f"RMS deg: pass <= {lim['roll_pitch_deg'][0]}, "
+                                 f"warn <= {lim['roll_pitch_deg'][1]}"))
+            checks.append(_check(section, "yaw", _upto(rms(a[:, 2]), *lim["yaw_deg"]),
+                                 _f(rms(a[:, 2]), 3), f"RMS deg: pass <= {lim['yaw_deg'][0]}, "
+                                 f"warn <= {lim['yaw_deg'][1]}",
+                                 f"mean {np.nanmean(a[:, 2]):.2f} deg"))
+        else:
+            frac = float(np.mean(np.any(np.abs(dd["attitude"]) > 3 * dd["att_sigma"], axis=1)))
+            checks.append(_check(section, "attitude error vs sigma", _upto(
+                frac, TRUTH_FRAC3_PASS, TRUTH_FRAC3_WARN), _f(frac),
+                f"fraction of epochs with an angle beyond 3 sigma: pass <= {TRUTH_FRAC3_PASS}, "
+                f"warn <= {TRUTH_FRAC3_WARN}"))
+    out["checks"] = checks
+    return out
+
+
+# ---- GNSS outages ---------------------------------------------------------------------------
+
+def gnss_records(result: RunResult) -> list[InnovationRecord]:
+    return [r for n, r in result.innovations.items()
+            if "gnss" in n.lower() or "gps" in n.lower()]
+
+
+def gnss_outages(result: RunResult) -> dict:
+    """Gaps between applied GNSS updates longer than OUTAGE_FACTOR median intervals, with the
+    forward filter's horizontal position sigma at the start of the gap and its peak inside."""
+    recs = gnss_records(result)
+    section = "GNSS outages"
+    times = np.unique(np.concatenate([r.time_s[np.asarray(r.accepted, bool)] for r in recs])) \
+        if recs else np.array([])
+    if len(times) < 3:
+        return {"available": False, "outages": [], "checks": [
+            _check(section, "GNSS updates", WARN, int(len(times)), "at least 3 GNSS updates",
+                   "no GNSS measurements found among the innovations")]}
+    dt = np.diff(times)
+    med = float(np.median(dt))
+    limit = OUTAGE_FACTOR * med
+    f = result.forward
+    sig_h = np.hypot(f.pos_sigma_ned[:, 0], f.pos_sigma_ned[:, 1])
+    outages = []
+    for i in np.flatnonzero(dt > limit):
+        a, b = times[i], times[i + 1]
+        inside = (f.time_s >= a) & (f.time_s < b)
+        s_start = float(np.interp(a, f.time_s, sig_h))
+        s_peak = float(np.max(sig_h[inside])) if inside.any() else s_start
+        outages.append({"start_s": _f(a, 3), "end_s": _f(b, 3), "length_s": _f(b - a, 3),
+                        "sigma_h_start_m": _f(s_start, 3), "sigma_h_peak_m": _f(s_peak, 3),
+                        "sigma_h_growth_m": _f(s_peak - s_start, 3)})
+    out = {"available": True, "measurements": [r.name for r in recs],
+           "median_interval_s": _f(med, 4), "gap_limit_s": _f(limit, 4),
+           "first_update_s": _f(times[0] - f.time_s[0], 3) if len(f) else None,
+           "after_last_update_s": _f(f.time_s[-1] - times[-1], 3) if len(f) else None,
+           "outages": outages[:MAX_LISTED], "count": len(outages),
+           "total_s": _f(sum(o["length_s"] for o in outages), 3)}
+    thr = (f"gap > {OUTAGE_FACTOR} x median interval ({limit:.3g} s): warn for any outage, "
+           f"fail if horizontal sigma exceeds {OUTAGE_SIGMA_FAIL_M} m inside one")
+    if not outages:
+        out["checks"] = [_check(section, "outages", PASS, 0, thr, "no outages")]
+        return out
+    peak = max(o["sigma_h_peak_m"] or 0.0 for o in outages)
+    longest = max(outages, key=lambda o: o["length_s"])
+    v = FAIL if peak > OUTAGE_SIGMA_FAIL_M else WARN
+    out["checks"] = [_check(section, "outages", v, len(outages), thr,
+                            f"longest {longest['length_s']} s at {longest['start_s']} s; "
+                            f"peak horizontal sigma {peak:.2f} m")]
+    return out
+
+
+# ---- all together ---------------------------------------------------------------------------
+
+def diagnose(result: RunResult, reference: Trajectory | None = None,
+             truth: Trajectory | None = None) -> dict:
+    """Every check on one run, JSON-ready. ``reference``: the onboard estimator; ``truth``:
+    simulator truth. The top-level ``checks`` list holds every verdict, ``verdict`` the worst."""
+    best = result.best
+    d: dict = {
+        "solution": {"smoothed": result.smoothed is not None, "epochs": len(best),
+                     "start_s": _f(best.time_s[0], 3) if len(best) else None,
+                     "end_s": _f(best.time_s[-1], 3) if len(best) else None},
+        "convergence": convergence(result.forward),
+        "consistency": {n: consistency(r) for n, r in result.innovations.items()},
+        "forward_vs_smoothed": forward_vs_smoothed(result),
+        "reference": compare_trajectory(best, reference) if reference is not None else None,
+        "truth": compare_trajectory(best, truth, "truth") if truth is not None else None,
+        "gnss_outages": gnss_outages(result),
+        "warnings": list(result.warnings),
+    }
+    checks = list(d["convergence"]["checks"])
+    for c in d["consistency"].values():
+        checks += c["checks"]
+    for key in ("forward_vs_smoothed", "gnss_outages", "reference", "truth"):
+        if d[key] is not None:
+            checks += d[key]["checks"]
+    d["checks"] = checks
+    d["verdict"] = worst(c["verdict"] for c in checks)
+    d["counts"] = {v: sum(c["verdict"] == v for c in checks) for v in (PASS, WARN, FAIL)}
+    return d
+
+
+def format_diagnosis(d: dict) -> str:
+    """A readable terminal report of :func:`diagnose`'s output."""
+    lines = []
+    s = d["solution"]
+    lines.append(f"insproc diagnose: {s['epochs']} epochs, {s['start_s']} - {s['end_s']} s, "
+                 f"{'smoothed' if s['smoothed'] else 'forward only'}")
+    c = d["counts"]
+    lines.append(f"overall: {d['verdict'].upper()}  ({c['pass']} pass, {c['warn']} warn, "
+                 f"{c['fail']} fail)")
+    lines.append("")
+    w_name = max(len(x["name"]) for x in d["checks"]) if d["checks"] else 10
+    section = None
+    for x in d["checks"]:
+        if x["section"] != section:
+            section = x["section"]
+            lines.append(f"[{section}]")
+        val = "" if x["value"] is None else f"{x['value']}"
+        lines.append(f"  {x['verdict'].upper():4}  {x['name']:<{w_name}}  {val:>10}  "
+                     f"{x['detail']}")
+        lines.append(f"        {'':<{w_name}}  {'':>10}  threshold: {x['threshold']}")
+    conv = d["convergence"]["groups"]
+    lines.append("")
+    lines.append("convergence (forward filter): group, initial -> final sigma, settle time")
+    for name, g in conv.items():
+        st = f"{g['settle_s']} s" if g["settle_s"] is not None else "not settled"
+        lines.append(f"  {name:<13} {g['initial']} -> {g['final']} {g['unit']}, {st}")
+    for name, cons in d["consistency"].items():
+        out = cons["outliers"]
+        if out["count"]:
+            lines.append("")
+            lines.append(f"gated {name} updates ({out['count']}):")
+            for o in out["listed"][:20]:
+                lines.append(f"  t={o['time_s']} s  NIS {o['nis']}  innovation "
+                             f"{o['innovation']} {out['unit']}")
+            if out["count"] > 20:
+                lines.append(f"  ... {out['count'] - 20} more (see --json)")
+    go = d["gnss_outages"]
+    if go.get("outages"):
+        lines.append("")
+        lines.append(f"GNSS outages ({go['count']}, {go['total_s']} s in total):")
+        for o in go["outages"][:20]:
+            lines.append(f"  {o['start_s']} - {o['end_s']} s ({o['length_s']} s): horizontal "
+                         f"sigma {o['sigma_h_start_m']} -> {o['sigma_h_peak_m']} m")
+    for key in ("reference", "truth"):
+        r = d.get(key)
+        if r and r.get("epochs"):
+            lines.append("")
+            lines.append(f"vs {key} {r['name']} over {r['overlap_s']} s:")
+            for part, unit in (("position_m", "m"), ("velocity_m_s", "m/s"),
+                               ("attitude_deg", "deg")):
+                if part in r:
+                    cells = ", ".join(f"{k} {v['mean']}/{v['rms']}/{v['max_abs']}"
+                                      for k, v in r[part].items())
+                    lines.append(f"  {part.split('_')[0]:<9} mean/RMS/max {unit}: {cells}")
+    for wmsg in d.get("warnings", []):
+        lines.append(f"warning: {wmsg}")
+    return "\n".join(lines)
