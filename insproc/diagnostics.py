@@ -425,13 +425,13 @@ def forward_vs_smoothed(result: RunResult) -> dict | None:
             "attitude": ["roll", "pitch", "yaw"]}
     out, checks = {"checks": []}, []
     thr = (f"|forward - smoothed| / sqrt(max(sigma_f^2 - sigma_s^2, ({SEP_FLOOR} sigma_f)^2)): "
-           f"fail if max > {SEP_MAX_FAIL} or > {SEP_FRAC3_FAIL:.0%} beyond 3, warn if max > "
-           f"{SEP_MAX_WARN} or > {SEP_FRAC3_WARN:.0%} beyond 3")
+           f"per axis; fail if max > {SEP_MAX_FAIL} or > {SEP_FRAC3_FAIL:.0%} of samples beyond 3, "
+           f"warn if max > {SEP_MAX_WARN} or > {SEP_FRAC3_WARN:.0%} beyond 3")
     for g, names in axes.items():
         z = np.abs(ser[g]["normalized"])
         z = np.where(np.isfinite(z), z, 0.0)
         zmax = np.max(z, axis=1)
-        frac3 = float(np.mean(zmax > 3.0))
+        frac3 = float(np.mean(z > 3.0))  # over all axis samples: 0.27% expected
         mx = float(np.max(zmax)) if len(zmax) else 0.0
         imp = ser[g]["improvement"]
         out[g] = {"max_normalized": _f(mx, 2), "fraction_beyond_3": _f(frac3),
