@@ -56,6 +56,36 @@ def reader_options(f):
     return f
 
 
+@cli.command("diagnose")
+@click.argument("run", type=click.Path(exists=True))
+@click.option("--json", "as_json", is_flag=True, help="print the diagnosis as JSON")
+@click.option("--html", "html_path", type=click.Path(dir_okay=False), default=None,
+              metavar="FILE", help="also write an HTML report with plots to FILE")
+def diagnose_cmd(run, as_json, html_path):
+    """Can this trajectory be trusted? RUN is the output folder of 'insproc solve'."""
+    import json as _json
+
+    from .diagnostics import diagnose, format_diagnosis
+    from .writers.run import is_run_dir, load_reference, load_run, to_json
+
+    if not is_run_dir(run):
+        raise InsprocError(
+            f"{run}: not an output folder of 'insproc solve' (no summary.json); run "
+            f"'insproc solve' on the log first and give its output folder")
+    result = load_run(run)
+    reference, truth = load_reference(run, "reference"), load_reference(run, "truth")
+    d = diagnose(result, reference, truth)
+    if html_path:
+        from .writers.report import write_report
+        write_report(result, d, html_path, reference, truth, title=f"insproc diagnosis: {run}")
+    if as_json:
+        click.echo(_json.dumps(to_json(d), indent=1, allow_nan=False))
+    else:
+        click.echo(format_diagnosis(d))
+        if html_path:
+            click.echo(f"report: {html_path}")
+
+
 def main():
     cli(prog_name="insproc")
 
