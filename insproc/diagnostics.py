@@ -37,6 +37,8 @@ DEG_H = math.degrees(1.0) * 3600.0  # rad/s -> deg/h
 SETTLE_FRACTION = 0.9
 #: steady level / initial sigma below which a state counts as observable, and as not observable
 OBSERVABLE_RATIO, UNOBSERVABLE_RATIO = 0.5, 0.9
+#: a position/velocity/attitude sigma ending above this multiple of its initial value warns
+SIGMA_GROWTH_WARN = 2.0
 #: mean NIS / dimension: pass inside the first band, warn inside the second
 NIS_RATIO_PASS, NIS_RATIO_WARN = (0.5, 2.0), (1.0 / 3.0, 3.0)
 #: fraction of samples outside the per-sample two-sided 95% band (5% expected)
@@ -155,13 +157,21 @@ def convergence(sol: NavSolution) -> dict:
         groups[name] = {"unit": unit, **settle(sol.time_s, sig)}
     checks = []
     thr_settle = (f"settle time: {SETTLE_FRACTION:.0%} of the drop from the initial to the "
-                  f"steady (second-half median) sigma; warn if the sigma does not drop by "
-                  f"{1 - UNOBSERVABLE_RATIO:.0%}")
+                  f"steady (second-half median) sigma; a sigma that starts at its steady level "
+                  f"passes; warn if it ends above {SIGMA_GROWTH_WARN} x its initial value")
     for name in ("position", "velocity", "attitude"):
         g = groups[name]
-        v = PASS if g["settle_s"] is not None else WARN
+        if g["settle_s"] is not None:
+            v, detail = PASS, ""
+        elif g["initial"] is None:
+            v, detail = WARN, "no sigma"
+        elif g["final"] > SIGMA_GROWTH_WARN * g["initial"]:
+            v, detail = WARN, "sigma grew: not constrained by the measurements"
+        else:
+            v, detail = PASS, "at its steady level from the start"
         checks.append(_check("convergence", name, v, g["settle_s"], thr_settle,
-                             f"sigma {g['initial']} -> {g['final']} {g['unit']}"))
+                             f"sigma {g['initial']} -> {g['final']} {g['unit']}"
+                             + (f"; {detail}" if detail else "")))
     thr_obs = (f"observable if steady/initial sigma < {OBSERVABLE_RATIO}; warn between; "
                f"not observable (warn) if >= {UNOBSERVABLE_RATIO}")
 

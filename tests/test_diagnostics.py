@@ -186,3 +186,14 @@ def test_whiten_uses_full_covariance():
                            np.ones(5000, bool))
     e = whiten(rec)
     np.testing.assert_allclose(np.cov(e.T), np.eye(2), atol=0.06)
+
+
+def test_sigma_already_steady_passes_growing_sigma_warns():
+    result = make_run(seed=13)
+    f = result.forward
+    f.vel_sigma_ned[:] = 0.1  # aligned well: velocity sigma starts at its steady level
+    f.pos_sigma_ned[:] = np.linspace(1.0, 30.0, len(f))[:, None]  # dead reckoning, no fixes
+    d = diagnose(result)
+    v = verdicts(d, "convergence")
+    assert v[("convergence", "velocity")] == PASS
+    assert v[("convergence", "position")] == WARN

@@ -46,6 +46,10 @@ def _fig(rows=1, cols=1, height=3.2, sharex=True):
     return fig, axes.ravel()
 
 
+def _time_label(t0: float) -> str:
+    return "time [s]" if t0 == 0 else f"time since {t0:.3f} s [s]"
+
+
 def _solutions(result: RunResult):
     return [s for s in (result.forward, result.smoothed) if s is not None]
 
@@ -71,7 +75,7 @@ def plot_trajectory(result, reference, truth) -> Figure:
     return fig
 
 
-def plot_sigmas(result) -> Figure:
+def plot_sigmas(result, t0=0.0) -> Figure:
     fig, axes = _fig(3)
     parts = [("position", "pos_sigma_ned", 1.0, "m", "NED"), ("velocity", "vel_sigma_ned", 1.0,
              "m/s", "NED"), ("attitude", "euler_sigma", np.degrees(1.0), "deg", "RPY")]
@@ -82,22 +86,22 @@ def plot_sigmas(result) -> Figure:
             ls = "-" if sol.label == "forward" else "--"
             for i, (c, color) in enumerate(zip(axes_names, ("tab:red", "tab:green",
                                                              "tab:blue"))):
-                ax.plot(sol.time_s[sl], sig[:, i], color=color, ls=ls, lw=1,
+                ax.plot(sol.time_s[sl] - t0, sig[:, i], color=color, ls=ls, lw=1,
                         label=f"{c} {sol.label}")
         ax.set_yscale("log")
         ax.set_ylabel(f"{name} 1-sigma [{unit}]")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, ncol=2, loc="upper right")
-    axes[-1].set_xlabel("time [s]")
+    axes[-1].set_xlabel(_time_label(t0))
     axes[0].set_title("1-sigma uncertainty (solid forward, dashed smoothed)")
     return fig
 
 
-def plot_nis(rec, cons: dict) -> Figure:
+def plot_nis(rec, cons: dict, t0=0.0) -> Figure:
     fig, (ax,) = _fig(height=3.6)
     acc = np.asarray(rec.accepted, dtype=bool)
     sl = _every(len(rec))
-    t, nis, a = rec.time_s[sl], np.asarray(rec.nis)[sl], acc[sl]
+    t, nis, a = rec.time_s[sl] - t0, np.asarray(rec.nis)[sl], acc[sl]
     ax.plot(t[a], nis[a], ".", ms=2, color="tab:blue", label="NIS (accepted)")
     if (~a).any():
         ax.plot(t[~a], nis[~a], "x", ms=5, color="tab:red", label="gated out")
@@ -107,11 +111,11 @@ def plot_nis(rec, cons: dict) -> Figure:
     ax.axhline(rec.dim, color="k", lw=0.8, alpha=0.5)
     win = cons.get("nis_windows")
     if win and win["time_s"]:
-        ax.plot(win["time_s"], win["mean"], "-o", ms=3, color="tab:orange",
+        ax.plot(np.asarray(win["time_s"]) - t0, win["mean"], "-o", ms=3, color="tab:orange",
                 label=f"mean of {win['window_samples']} updates")
         ax.axhspan(*win["band_95"], color="tab:orange", alpha=0.15, label="window mean 95% band")
     ax.set_yscale("log")
-    ax.set_xlabel("time [s]")
+    ax.set_xlabel(_time_label(t0))
     ax.set_ylabel("NIS")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="upper right")
@@ -141,7 +145,7 @@ def plot_autocorrelation(rec) -> Figure:
     return fig
 
 
-def plot_biases(result) -> Figure:
+def plot_biases(result, t0=0.0) -> Figure:
     fig, axes = _fig(3, 2, height=2.4)
     for col, (attr, scale, unit) in enumerate((("accel_bias", 1.0, "m/s^2"),
                                                ("gyro_bias", DEG_H, "deg/h"))):
@@ -152,24 +156,24 @@ def plot_biases(result) -> Figure:
                 b = getattr(sol, attr)[sl, row] * scale
                 s = getattr(sol, attr + "_sigma")[sl, row] * scale
                 c = COLORS[sol.label]
-                ax.plot(sol.time_s[sl], b, color=c, lw=1, label=sol.label)
-                ax.fill_between(sol.time_s[sl], b - s, b + s, color=c, alpha=0.2)
+                ax.plot(sol.time_s[sl] - t0, b, color=c, lw=1, label=sol.label)
+                ax.fill_between(sol.time_s[sl] - t0, b - s, b + s, color=c, alpha=0.2)
             ax.set_ylabel(f"{attr.split('_')[0]} {ax_name} [{unit}]", fontsize=8)
             ax.grid(alpha=0.3)
     axes[0].legend(fontsize=7)
     axes[0].set_title("accelerometer bias +-1 sigma")
     axes[1].set_title("gyro bias +-1 sigma")
-    axes[-1].set_xlabel("time [s]")
-    axes[-2].set_xlabel("time [s]")
+    axes[-1].set_xlabel(_time_label(t0))
+    axes[-2].set_xlabel(_time_label(t0))
     return fig
 
 
-def plot_separation(result) -> Figure | None:
+def plot_separation(result, t0=0.0) -> Figure | None:
     ser = separation_series(result)
     if ser is None:
         return None
     fig, axes = _fig(3)
-    t = ser["time_s"]
+    t = ser["time_s"] - t0
     sl = _every(len(t))
     for ax, (g, names) in zip(axes, (("position", "NED"), ("velocity", "NED"),
                                      ("attitude", "RPY"))):
@@ -183,11 +187,11 @@ def plot_separation(result) -> Figure | None:
         ax.legend(fontsize=7, ncol=3, loc="upper right")
     axes[0].set_title("forward - smoothed, in sigmas of the smoother correction "
                       "sqrt(sigma_f^2 - sigma_s^2)")
-    axes[-1].set_xlabel("time [s]")
+    axes[-1].set_xlabel(_time_label(t0))
     return fig
 
 
-def plot_differences(result, traj: Trajectory, kind: str) -> Figure | None:
+def plot_differences(result, traj: Trajectory, kind: str, t0=0.0) -> Figure | None:
     dd = reference_differences(result.best, traj)
     if dd is None:
         return None
@@ -198,7 +202,7 @@ def plot_differences(result, traj: Trajectory, kind: str) -> Figure | None:
         return None
     sig_key = {"position": "pos_sigma", "velocity": "vel_sigma", "attitude": "att_sigma"}
     fig, axes = _fig(len(parts))
-    t = dd["time_s"]
+    t = dd["time_s"] - t0
     sl = _every(len(t))
     for ax, (k, unit, scale) in zip(axes, parts):
         d = dd[k][sl] * scale
@@ -212,7 +216,7 @@ def plot_differences(result, traj: Trajectory, kind: str) -> Figure | None:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, ncol=3, loc="upper right")
     axes[0].set_title(f"{result.best.label} - {kind} ({traj.name}); dotted: our +-3 sigma")
-    axes[-1].set_xlabel("time [s]")
+    axes[-1].set_xlabel(_time_label(t0))
     return fig
 
 
@@ -220,26 +224,30 @@ def report_plots(result: RunResult, diagnosis: dict, reference: Trajectory | Non
                  truth: Trajectory | None = None) -> list[tuple[str, str, str]]:
     """(plot id, title, base64 PNG) of every plot, in report order."""
     plots = []
+    # log clocks may be UNIX or GPS time: plot seconds since the first epoch, unless the log
+    # clock already starts near zero (boot time), which readers' users recognise
+    t0 = float(result.best.time_s[0]) if len(result.best) else 0.0
+    t0 = 0.0 if abs(t0) < 1e5 else t0
 
     def add(pid, title, fig):
         if fig is not None:
             plots.append((pid, title, _png(fig)))
 
     add("trajectory", "Trajectory", plot_trajectory(result, reference, truth))
-    add("sigmas", "Position, velocity and attitude sigmas", plot_sigmas(result))
+    add("sigmas", "Position, velocity and attitude sigmas", plot_sigmas(result, t0))
     for name, rec in result.innovations.items():
         cons = diagnosis["consistency"].get(name, {})
-        add(f"nis-{name}", f"NIS: {name}", plot_nis(rec, cons))
+        add(f"nis-{name}", f"NIS: {name}", plot_nis(rec, cons, t0))
         if int(np.sum(rec.accepted)) >= 10:
             add(f"autocorrelation-{name}", f"Innovation autocorrelation: {name}",
                 plot_autocorrelation(rec))
-    add("biases", "Bias estimates", plot_biases(result))
-    add("separation", "Forward vs smoothed", plot_separation(result))
+    add("biases", "Bias estimates", plot_biases(result, t0))
+    add("separation", "Forward vs smoothed", plot_separation(result, t0))
     if reference is not None:
         add("reference", f"Against the onboard estimator ({reference.name})",
-            plot_differences(result, reference, "onboard"))
+            plot_differences(result, reference, "onboard", t0))
     if truth is not None:
-        add("truth", "Against truth", plot_differences(result, truth, "truth"))
+        add("truth", "Against truth", plot_differences(result, truth, "truth", t0))
     return plots
 
 
