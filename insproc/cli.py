@@ -132,7 +132,7 @@ class _Progress:
 @click.option("--initial-yaw", type=float, default=None, metavar="DEG",
               help="initial heading, degrees clockwise from true north")
 @click.option("--initial-yaw-sigma", type=float, default=None, metavar="DEG",
-              help="1-sigma of --initial-yaw in degrees (default 5)")
+              help="1-sigma of --initial-yaw in degrees (default 10)")
 @click.option("--align", "align_path", default=None, metavar="FILE",
               help="use this alignment (JSON written by `insproc align -o`)")
 @click.option("--gnss-outage", multiple=True, metavar="START,DURATION",
@@ -184,8 +184,7 @@ def solve(log_path, outdir, force, no_smooth, rate, preset, config_path, lever_a
     options = SolveOptions(
         heading_source=heading_source,
         initial_yaw=None if initial_yaw is None else math.radians(initial_yaw),
-        initial_yaw_sigma=math.radians(initial_yaw_sigma if initial_yaw_sigma is not None
-                                       else 5.0) if initial_yaw is not None else None,
+        initial_yaw_sigma=None if initial_yaw_sigma is None else math.radians(initial_yaw_sigma),
         alignment=alignment, gnss_outages=_outages(gnss_outage), progress=progress)
     try:
         result = run_solve(log, config, options)
@@ -296,12 +295,36 @@ def simulate(outdir, scenario, duration, imu_rate, gnss_rate, preset, seed, outa
                f"({time.perf_counter() - wall:.1f} s total)")
 
 
-def main():
-    cli(prog_name="insproc")
+@cli.command("diagnose")
+@click.argument("run", type=click.Path(exists=True))
+@click.option("--json", "as_json", is_flag=True, help="print the diagnosis as JSON")
+@click.option("--html", "html_path", type=click.Path(dir_okay=False), default=None,
+              metavar="FILE", help="also write an HTML report with plots to FILE")
+def diagnose_cmd(run, as_json, html_path):
+    """Can this trajectory be trusted? RUN is the output folder of 'insproc solve'."""
+    import json as _json
+
+    from .diagnostics import diagnose, format_diagnosis
+    from .writers.run import is_run_dir, load_reference, load_run, to_json
+
+    if not is_run_dir(run):
+        raise InsprocError(
+            f"{run}: not an output folder of 'insproc solve' (no summary.json); run "
+            f"'insproc solve' on the log first and give its output folder")
+    result = load_run(run)
+    reference, truth = load_reference(run, "reference"), load_reference(run, "truth")
+    d = diagnose(result, reference, truth)
+    if html_path:
+        from .writers.report import write_report
+        write_report(result, d, html_path, reference, truth, title=f"insproc diagnosis: {run}")
+    if as_json:
+        click.echo(_json.dumps(to_json(d), indent=1, allow_nan=False))
+    else:
+        click.echo(format_diagnosis(d))
+        if html_path:
+            click.echo(f"report: {html_path}")
 
 
-if __name__ == "__main__":
-    main()
 
 
 def _parse_window(text):
@@ -330,8 +353,8 @@ def _parse_window(text):
               help="1-sigma of --initial-yaw, degrees (default 10)")
 @click.option("--window", default=None, metavar="START,END",
               help="align on this period (seconds on the log clock) instead of the detected one")
-def align_command(log_path, imu, imu_rotation, as_json, output, preset, config_path,
-                  heading_source, initial_yaw, initial_yaw_sigma, window):
+def align_command(log_path, as_json, output, preset, config_path, heading_source, initial_yaw,
+                  initial_yaw_sigma, window, **read_kw):
     """Find the stationary periods, level, find the heading and the initial sensor errors."""
     import json
     import math
@@ -344,7 +367,7 @@ def align_command(log_path, imu, imu_rotation, as_json, output, preset, config_p
 
     win = _parse_window(window) if window else None
     cfg = load_config(config_path, preset)
-    log = read_log(log_path, read_options(imu=imu, imu_rotation=imu_rotation))
+    log = read_log(log_path, read_options(**read_kw))
     al = align(log, cfg.imu, heading_source=heading_source,
                initial_yaw=None if initial_yaw is None else math.radians(initial_yaw),
                initial_yaw_sigma=None if initial_yaw_sigma is None
@@ -357,3 +380,11 @@ def align_command(log_path, imu, imu_rotation, as_json, output, preset, config_p
             fh.write(text + "\n")
         os.replace(tmp, output)
     click.echo(text if as_json else format_alignment(al))
+
+
+def main():
+    cli(prog_name="insproc")
+
+
+if __name__ == "__main__":
+    main()
