@@ -127,6 +127,12 @@ class FilterConfig:
     gap_factor: float = 5.0
     #: maximum interval over which the error covariance is propagated in one step, s
     max_propagation_step_s: float = 0.05
+    #: after this long with every GNSS position update rejected, the filter widens its
+    #: covariance and re-acquires GNSS instead of rejecting forever, s
+    reacquire_after_s: float = 5.0
+    #: motion assumed unknown inside an IMU gap: accelerations and rates of this 1-sigma
+    gap_accel_sigma_m_s2: float = 2.0
+    gap_rate_sigma_rad_s: float = 0.2
 
 
 @dataclass

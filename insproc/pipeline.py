@@ -160,7 +160,11 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
     run = run_forward(t_imu, dt, dtheta, dvel, init, measurements, layout,
                       error_model.noise_vector(config.imu, layout), output_times,
                       gate_probability=config.filter.gate_probability,
-                      max_step=config.filter.max_propagation_step_s, progress=stage("forward"))
+                      max_step=config.filter.max_propagation_step_s,
+                      reacquire_s=config.filter.reacquire_after_s,
+                      gap=(config.filter.gap_factor * float(np.median(dt)),
+                           config.filter.gap_accel_sigma_m_s2, config.filter.gap_rate_sigma_rad_s),
+                      progress=stage("forward"))
     try:
         sel = np.flatnonzero(run.is_output)
         st = run.store

@@ -147,13 +147,20 @@ def build_epochs(t_imu: np.ndarray, i_start: int, measurements: list[Measurement
 
 @njit(cache=True)
 def _forward_epochs(k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes, m_t, m_val,
-                    m_sig, m_dim, params, gates, nav, corr, aux, P, noise, max_step, n_imu,
-                    scale, st_phi, st_p_prior, st_p_post, st_dx, st_nav, st_corr, st_aux,
-                    rec_nu, rec_s, rec_nis, rec_ok):
+                    m_sig, m_dim, params, gates, reacquire, nav, corr, aux, P, noise,
+                    max_step, gap, n_imu, scale, last_ok, st_phi, st_p_prior, st_p_post, st_dx, st_nav, st_corr, st_aux,
+                    rec_nu, rec_s, rec_nis, rec_ok, rec_reset):
     """Epochs ``k0 .. k1-1`` of the forward filter; state arrays are updated in place.
 
     Returns -1 on success, or the epoch at which the covariance stopped being positive definite
     (or the state became non-finite).
+
+    Re-acquisition: a measurement type with ``reacquire[code] > 0`` (GNSS position) that has
+    been rejected for longer than that many seconds means the state has left the truth behind
+    (after an IMU gap, a bad alignment, a long outage); its covariance is then widened to the
+    size of the residual (position) and residual over elapsed time (velocity) and the update is
+    tried again, so the filter recovers instead of rejecting forever. ``last_ok[code]`` holds
+    the time of the last accepted update of each type (updated here).
     """
     n = P.shape[0]
     phi = np.eye(n)
@@ -163,7 +170,7 @@ def _forward_epochs(k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes
         i_e = epochs[k]
         if k > 0:
             propagate(nav, corr, dtheta, dvel, dt, epochs[k - 1] + 1, i_e + 1, P, phi, noise,
-                      max_step, n_imu, scale)
+                      max_step, n_imu, scale, gap)
             for j in range(3):
                 omega_b[j] = (dtheta[i_e, j] / dt[i_e] - corr[3 + j]) / (1.0 + corr[9 + j])
         else:
@@ -180,6 +187,16 @@ def _forward_epochs(k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes
             nis, ok, z, S = kalman_update(P, dx, y, H, R, gates[c])
             if not np.isfinite(nis):
                 return k
+            if ok:
+                last_ok[c] = m_t[r]
+            elif reacquire[c] > 0.0 and m_t[r] - last_ok[c] > reacquire[c]:
+                elapsed = m_t[r] - last_ok[c]
+                for a in range(d):
+                    P[a, a] += z[a] * z[a]
+                    P[3 + a, 3 + a] += (z[a] / elapsed) ** 2
+                nis, ok, z, S = kalman_update(P, dx, y, H, R, gates[c])
+                last_ok[c] = m_t[r]
+                rec_reset[r] = True
             for a in range(d):
                 rec_nu[r, a] = -z[a]
                 for b in range(d):
@@ -205,10 +222,15 @@ def _forward_epochs(k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes
 def run_forward(t_imu, dt, dtheta, dvel, init: InitialState, measurements: list[Measurement],
                 layout: StateLayout, noise: np.ndarray, output_times: np.ndarray,
                 gate_probability: float = 0.9999, max_step: float = 0.05,
+                reacquire_s: float = 5.0, gap=(np.inf, 0.0, 0.0),
                 progress=None, in_memory: bool | None = None) -> ForwardRun:
     """Run the forward filter from ``init`` to the end of the IMU data.
 
     ``t_imu``, ``dt``, ``dtheta``, ``dvel``: IMU increments (each ending at ``t_imu``), body FRD.
+    ``reacquire_s``: after this long with every update of a re-acquiring measurement (GNSS
+    position) rejected, its covariance is widened and the update retried (see
+    :func:`_forward_epochs`). ``gap``: (threshold s, accel sigma m/s^2, rate sigma rad/s) for
+    IMU gaps (see :func:`.error_model.propagate`).
     ``progress``: optional callable taking the fraction done, called now and then.
     """
     wall0 = time.perf_counter()
@@ -231,6 +253,7 @@ def run_forward(t_imu, dt, dtheta, dvel, init: InitialState, measurements: list[
     n_codes = max([m.code for m in measurements], default=0) + 1
     params = np.zeros((n_codes, N_PARAMS))
     gates = np.zeros(n_codes)
+    reacquire = np.zeros(n_codes)
     for m, o in zip(measurements, offsets):
         m_val[o:o + len(m), :m.dim] = m.values
         m_sig[o:o + len(m), :m.dim] = m.sigma
@@ -238,6 +261,7 @@ def run_forward(t_imu, dt, dtheta, dvel, init: InitialState, measurements: list[
         dim_by_row[o:o + len(m)] = m.dim
         params[m.code] = m.params
         gates[m.code] = chi2.ppf(gate_probability, m.dim)
+        reacquire[m.code] = reacquire_s if m.reacquire else 0.0
     ep_by_row = np.concatenate(meas_epoch) if total else np.zeros(0, np.int64)
     valid = np.flatnonzero(ep_by_row >= 0)
     rows = valid[np.argsort(ep_by_row[valid], kind="stable")]
@@ -246,6 +270,9 @@ def run_forward(t_imu, dt, dtheta, dvel, init: InitialState, measurements: list[
     rec_s = np.full((total, 3, 3), np.nan)
     rec_nis = np.full(total, np.nan)
     rec_ok = np.zeros(total, np.bool_)
+    rec_reset = np.zeros(total, np.bool_)
+    last_ok = np.full(n_codes, init.time_s)
+    gap = np.asarray(gap, dtype=float)
 
     nav = make_nav_state(init.lla, init.vel_ned, init.quat)
     corr = init.imu_corr.astype(float).copy()
@@ -255,11 +282,12 @@ def run_forward(t_imu, dt, dtheta, dvel, init: InitialState, measurements: list[
     for k0 in range(0, n_ep, chunk):
         k1 = min(n_ep, k0 + chunk)
         bad = _forward_epochs(
-            k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes_by_row[rows], m_t, m_val, m_sig, dim_by_row[rows], params, gates, nav,
-            corr, aux, P, noise, max_step, layout.n_imu, layout.scale_factors,
+            k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes_by_row[rows], m_t,
+            m_val, m_sig, dim_by_row[rows], params, gates, reacquire, nav, corr, aux, P, noise,
+            max_step, gap, layout.n_imu, layout.scale_factors, last_ok,
             np.asarray(store.phi), np.asarray(store.p_prior), np.asarray(store.p_post),
             np.asarray(store.dx), np.asarray(store.nav), np.asarray(store.corr),
-            np.asarray(store.aux), rec_nu, rec_s, rec_nis, rec_ok)
+            np.asarray(store.aux), rec_nu, rec_s, rec_nis, rec_ok, rec_reset)
         if bad >= 0:
             raise FilterDivergedError(
                 f"covariance stopped being positive definite at t={t_imu[epochs[bad]]:.3f} s "
@@ -283,7 +311,8 @@ def run_forward(t_imu, dt, dtheta, dvel, init: InitialState, measurements: list[
             innovation_cov=rec_s[sl][attempted, :m.dim, :m.dim], nis=rec_nis[sl][attempted],
             accepted=ok[attempted])
         updates[m.name] = {"used": int(ok.sum()), "rejected": int((attempted & ~ok).sum()),
-                           "outside_imu_span": int((~attempted).sum())}
+                           "outside_imu_span": int((~attempted).sum()),
+                           "reacquired": int(rec_reset[sl].sum())}
     stats = {
         "epochs": int(n_ep),
         "imu_samples_processed": int(epochs[-1] - i_start),

@@ -217,13 +217,19 @@ def _noise_diag(n, noise, n_imu):
 
 
 @njit(cache=True)
-def propagate(nav, corr, dtheta, dvel, dt, i0, i1, P, phi_out, noise, max_step, n_imu, scale):
+def propagate(nav, corr, dtheta, dvel, dt, i0, i1, P, phi_out, noise, max_step, n_imu, scale,
+              gap):
     """Mechanize IMU samples ``i0 .. i1-1`` and propagate the error covariance over them.
 
     ``nav`` (nominal navigation state) and ``P`` are updated in place; ``phi_out`` receives the
     transition matrix of the whole interval (for the smoother). ``corr`` holds the current IMU
     corrections. The previous increment for the two-sample algorithm is sample ``i0 - 1``
     corrected with the same estimates (or zero at the very start).
+
+    ``gap = [threshold_s, accel_sigma, rate_sigma]``: an IMU interval longer than the threshold
+    is a gap in the data, bridged by one increment that cannot know the motion inside it; the
+    velocity and attitude covariance grow by ``(accel_sigma dt)^2`` and ``(rate_sigma dt)^2``
+    across it, so the filter does not trust a guess.
     """
     n = P.shape[0]
     eye = np.eye(n)
@@ -247,6 +253,10 @@ def propagate(nav, corr, dtheta, dvel, dt, i0, i1, P, phi_out, noise, max_step, 
         sum_dth += dth_c
         sum_dv += dv_c
         sum_t += dt[k]
+        if dt[k] > gap[0]:
+            for j in range(3):
+                P[3 + j, 3 + j] += (gap[1] * dt[k]) ** 2
+                P[6 + j, 6 + j] += (gap[2] * dt[k]) ** 2
         if sum_t >= max_step or k == i1 - 1:
             fill_dynamics(F, nav, sum_dv / sum_t, sum_dth / sum_t, noise, n_imu, scale)
             ft = F * sum_t

@@ -30,6 +30,8 @@ class Measurement:
     components: list[str] = []
     unit = ""
     code = -1
+    #: re-acquire after a long run of rejections (see insproc.estimation.ekf)
+    reacquire = False
 
     def __init__(self, time_s: np.ndarray, values: np.ndarray, sigma: np.ndarray):
         self.time_s = np.asarray(time_s, dtype=float)
@@ -111,6 +113,7 @@ class GnssPosition(Measurement):
     components = ["north", "east", "down"]
     unit = "m"
     code = 0
+    reacquire = True
 
     def __init__(self, time_s, lla, sigma, lever_arm):
         super().__init__(time_s, lla, sigma)
