@@ -50,10 +50,13 @@ def _looks_like_text(head: bytes) -> bool:
 
 
 def _looks_like_px4_ecl(head: bytes) -> bool:
+    """PX4-ECL replay rows: ``integer microseconds, sensor name, values`` (no header)."""
     lines = head.decode("utf-8", "replace").splitlines()[:5]
     kinds = {"imu", "mag", "baro", "gps", "airspeed", "landed", "range", "flow", "vio", "ev"}
-    hits = sum(1 for ln in lines if len(ln.split(",")) > 1 and ln.split(",")[1].strip() in kinds)
-    return hits >= min(2, len(lines))
+    fields = [ln.split(",") for ln in lines if ln.strip()]
+    hits = sum(1 for f in fields
+               if len(f) > 2 and f[0].strip().isdigit() and f[1].strip() in kinds)
+    return bool(fields) and hits >= min(2, len(fields))
 
 
 def _looks_like_tlog(head: bytes) -> bool:
