@@ -24,6 +24,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from numba import njit
 from scipy.spatial.transform import Slerp
 
 from ..errors import LogFormatError
@@ -58,7 +59,14 @@ def read_ulog(path: Path, options) -> Log:
         raise LogFormatError(f"{path}: not a readable PX4 ULog ({type(exc).__name__}: "
                              f"{str(exc).splitlines()[0] if str(exc) else 'no detail'}); "
                              "the file may be truncated inside its header or corrupt") from None
+    if not ulog.data_list:
+        raise LogFormatError(f"{path}: the ULog holds no logged data (it ends inside its "
+                             "definitions or before any message); nothing to read")
     log = Log(source=str(path), format="PX4 ULog")
+    cut = _incomplete_tail_bytes(path)
+    if cut:
+        log.warnings.append(f"ULog file is truncated: it ends {cut} bytes into a message; read "
+                            "everything before it")
     info = ulog.msg_info_dict
     log.metadata.update({k: info[v] for k, v in [("sys_name", "sys_name"), ("ver_sw", "ver_sw"),
                                                     ("hardware", "ver_hw"),
@@ -81,6 +89,25 @@ def read_ulog(path: Path, options) -> Log:
         log.warnings.append("no EKF2 output (vehicle_global_position / vehicle_local_position / "
                             "vehicle_attitude) in the log: no onboard reference")
     return log
+
+
+@njit(cache=True)
+def _walk_messages(buf, start):
+    """Offset where the ULog message sequence (u16 size, u8 type, payload) from ``start`` stops:
+    ``len(buf)`` when the last message is complete."""
+    pos = start
+    while pos + 3 <= len(buf):
+        size = np.int64(buf[pos]) | (np.int64(buf[pos + 1]) << 8)
+        if pos + 3 + size > len(buf):
+            return pos
+        pos += 3 + size
+    return pos
+
+
+def _incomplete_tail_bytes(path: Path) -> int:
+    """Bytes at the end of the file that do not form a complete ULog message (0 = clean end)."""
+    buf = np.memmap(path, np.uint8, mode="r")
+    return int(len(buf) - _walk_messages(buf, 16)) if len(buf) > 16 else 0
 
 
 def _sample_time_us(data: dict) -> np.ndarray:
