@@ -23,7 +23,7 @@ class Cdr:
             self.buf.append(0)
 
     def put(self, fmt: str, *values) -> "Cdr":
-        size = struct.calcsize("<" + fmt[0])
+        size = struct.calcsize("<" + fmt.lstrip("0123456789"))
         self._align(min(size, 8))
         self.buf += struct.pack((">" if self.big else "<") + fmt, *values)
         return self

@@ -399,6 +399,10 @@ def read_mcap(path: Path, options) -> Log:
         raise LogFormatError(f"{path}: cannot map the file ({exc}); is it empty?") from None
     walker = _Walker(path, wanted)
     walker.walk(buf)
+    if not walker.channels:
+        detail = walker.problems[0] if walker.problems else "no channel records"
+        raise LogFormatError(f"{path}: no readable MCAP channels ({detail}); the file is cut "
+                             "short or corrupt")
     channels = {c.topic: c for c in walker.channels.values()}
     encodings = {c.encoding for c in channels.values() if c.count}
     log = Log(source=str(path),
