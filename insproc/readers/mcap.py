@@ -57,6 +57,16 @@ LAYOUTS = {
                           ("linear", "f8", 3), ("angular", "f8", 3),
                           ("twist_covariance", "f8", 36)],
 }
+#: fields each kind's conversion uses; the rest of a message is skipped, not decoded
+_STAMP = {"sec", "nanosec", "frame_id"}
+NEEDED_FIELDS = {
+    "Imu": _STAMP | {"angular_velocity", "linear_acceleration"},
+    "NavSatFix": _STAMP | {"status", "latitude", "longitude", "altitude", "position_covariance",
+                           "position_covariance_type"},
+    "TwistWithCovarianceStamped": _STAMP | {"linear"}, "TwistStamped": _STAMP | {"linear"},
+    "MagneticField": _STAMP | {"magnetic_field"}, "FluidPressure": _STAMP | {"fluid_pressure"},
+    "Odometry": _STAMP | {"child_frame_id", "linear"},
+}
 #: schema short name -> stream kind; JSON foxglove names map onto the ROS ones
 KINDS = {"Imu": "imu", "NavSatFix": "gnss", "LocationFix": "gnss",
          "TwistWithCovarianceStamped": "gnss_vel", "TwistStamped": "gnss_vel",
@@ -121,22 +131,6 @@ def gather_rows(buf, offsets, nbytes):
     return out
 
 
-@njit(cache=True)
-def _compact(buf, offsets, lengths):
-    """Copy the byte ranges into one contiguous buffer; returns it and the new offsets."""
-    total = 0
-    for i in range(lengths.shape[0]):
-        total += lengths[i]
-    out = np.empty(total, np.uint8)
-    new = np.empty(lengths.shape[0], np.int64)
-    pos = 0
-    for i in range(lengths.shape[0]):
-        new[i] = pos
-        out[pos:pos + lengths[i]] = buf[offsets[i]:offsets[i] + lengths[i]]
-        pos += lengths[i]
-    return out, new
-
-
 def _read_le(buf: np.ndarray, offsets: np.ndarray, dtype: str) -> np.ndarray:
     size = np.dtype(dtype).itemsize
     return gather_rows(buf, offsets, size).view("<" + dtype).reshape(-1)
@@ -146,24 +140,42 @@ def _read_le(buf: np.ndarray, offsets: np.ndarray, dtype: str) -> np.ndarray:
 
 @dataclass
 class ChannelData:
-    """Every message of one channel: their bytes packed in ``pieces`` and the log times (ns)."""
+    """One channel and its messages, decoded chunk by chunk into ``pieces`` of
+    ``(fields, ok, log_time ns)`` (see :func:`decode_cdr`), so the raw bytes are never kept."""
 
     topic: str
     encoding: str
     schema: str
-    pieces: list = field(default_factory=list)  # (buffer, offsets, lengths)
-    log_time: list = field(default_factory=list)
+    pieces: list = field(default_factory=list)
     count: int = 0
 
-    def packed(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(buffer, offsets, lengths, log_time ns) of all messages, in file order."""
+    @property
+    def short_name(self) -> str:
+        return schema_short_name(self.schema)
+
+    @property
+    def decodable(self) -> bool:
+        return self.encoding == "json" or (self.encoding == "cdr" and self.short_name in LAYOUTS)
+
+    def decode(self, buf: np.ndarray, offs: np.ndarray, lens: np.ndarray,
+               log_time: np.ndarray) -> None:
+        if self.encoding == "json":
+            fields, ok = decode_json(buf, offs, lens, self.short_name)
+        else:
+            fields, ok = decode_cdr(buf, offs, lens, LAYOUTS[self.short_name],
+                                    NEEDED_FIELDS.get(self.short_name))
+        self.pieces.append((fields, ok, log_time))
+
+    def joined(self) -> tuple[dict, np.ndarray, np.ndarray]:
+        """All pieces concatenated: (fields of the good messages, ok mask, log_time ns)."""
         if not self.pieces:
-            e = np.zeros(0, np.int64)
-            return np.zeros(0, np.uint8), e, e, e
-        bufs, offs, lens = zip(*self.pieces)
-        base = np.cumsum([0] + [len(b) for b in bufs[:-1]])
-        return (np.concatenate(bufs), np.concatenate([o + b for o, b in zip(offs, base)]),
-                np.concatenate(lens), np.concatenate(self.log_time))
+            return {}, np.zeros(0, bool), np.zeros(0, np.int64)
+        fields = {}
+        for name, first in self.pieces[0][0].items():
+            fields[name] = first if isinstance(first, str) else np.concatenate(
+                [p[0][name] for p in self.pieces])
+        return (fields, np.concatenate([p[1] for p in self.pieces]),
+                np.concatenate([p[2] for p in self.pieces]))
 
 
 class _Walker:
@@ -231,12 +243,9 @@ class _Walker:
                 self.problems.append(f"{int(sel.sum())} messages on undefined channel {cid}")
                 continue
             ch.count += int(sel.sum())
-            if not self.wanted(ch):
-                continue
-            data, new_offs = _compact(buf, offs[sel] + MESSAGE_HEADER_BYTES,
-                                      lens[sel] - MESSAGE_HEADER_BYTES)
-            ch.pieces.append((data, new_offs, lens[sel] - MESSAGE_HEADER_BYTES))
-            ch.log_time.append(log_time[sel])
+            if self.wanted(ch) and ch.decodable:
+                ch.decode(buf, offs[sel] + MESSAGE_HEADER_BYTES, lens[sel] - MESSAGE_HEADER_BYTES,
+                          log_time[sel])
 
     def _decompress_chunk(self, content: np.ndarray) -> np.ndarray | None:
         # chunk: start u64, end u64, uncompressed size u64, crc u32, compression str, records
@@ -270,8 +279,10 @@ class _Walker:
 
 # ------------------------------------------------------------------------------ CDR decoding
 
-def decode_cdr(buf: np.ndarray, offs: np.ndarray, lens: np.ndarray, layout) -> tuple[dict, np.ndarray]:
-    """Decode fixed-layout CDR messages (strings allowed anywhere) for all messages at once.
+def decode_cdr(buf: np.ndarray, offs: np.ndarray, lens: np.ndarray, layout,
+               needed: set[str] | None = None) -> tuple[dict, np.ndarray]:
+    """Decode fixed-layout CDR messages (strings allowed anywhere) for all messages at once;
+    only the ``needed`` fields (all when ``None``) are extracted.
 
     Returns ``(fields, ok)``: arrays per field for the rows where ``ok`` (little- or big-endian
     plain CDR that fits its length); string fields hold the first message's value only.
@@ -304,8 +315,13 @@ def decode_cdr(buf: np.ndarray, offs: np.ndarray, lens: np.ndarray, layout) -> t
             positions[name] = pos.copy()
             pos = pos + size * count
     ok &= pos <= lens - 4
+    all_ok = bool(ok.all())  # the usual case: skip masking copies
     for name, typ, count in layout:
-        start = np.where(ok, payload + positions[name], 0)
+        if needed is not None and name not in needed:
+            continue
+        start = payload + positions[name]
+        if not all_ok:
+            start = np.where(ok, start, 0)
         if typ == "str":
             first = np.flatnonzero(ok)
             if len(first):
@@ -319,10 +335,11 @@ def decode_cdr(buf: np.ndarray, offs: np.ndarray, lens: np.ndarray, layout) -> t
             continue
         size = np.dtype(typ).itemsize
         raw = gather_rows(buf, start, size * count)
-        values = raw.view("<" + typ).reshape(n, count).astype(np.float64)
+        values = raw.view("<" + typ).reshape(n, count).astype(np.float64, copy=False)
         if big.any():
+            values = values.copy()
             values[big] = raw[big].view(">" + typ).reshape(-1, count)
-        fields[name] = values[ok]
+        fields[name] = values if all_ok else values[ok]
     return fields, ok
 
 
@@ -483,18 +500,14 @@ def _choose_topics(channels: dict[str, ChannelData], options, log: Log) -> dict[
 
 def _decode_channel(ch: ChannelData, log: Log) -> tuple[np.ndarray, dict]:
     """Time (s) and field arrays of one channel; malformed messages are counted and dropped."""
-    short = schema_short_name(ch.schema)
-    buf, offs, lens, log_time = ch.packed()
-    if ch.encoding == "json":
-        fields, ok = decode_json(buf, offs, lens, short)
-    elif short in LAYOUTS:
-        fields, ok = decode_cdr(buf, offs, lens, LAYOUTS[short])
-    else:
-        raise LogFormatError(f"{log.source}: topic {ch.topic} has schema {ch.schema!r}, which "
-                             "insproc cannot decode; name a topic of a supported type")
+    if not ch.decodable:
+        raise LogFormatError(f"{log.source}: topic {ch.topic} has schema {ch.schema!r} "
+                             f"({ch.encoding}), which insproc cannot decode; name a topic of a "
+                             "supported type")
+    fields, ok, log_time = ch.joined()
     log.note_dropped(f"{ch.topic}: malformed messages", int((~ok).sum()))
     if not ok.any():
-        return np.zeros(0), {k: v for k, v in fields.items()}
+        return np.zeros(0), fields
     stamp = fields["sec"][:, 0] + 1e-9 * fields["nanosec"][:, 0]
     if np.all(stamp == 0) or not np.all(np.isfinite(stamp)):
         log.assumptions.append(f"{ch.topic}: header stamps are empty; used the MCAP log_time")
