@@ -208,7 +208,42 @@ def test_truncated_and_garbage_mcap(tmp_path):
         read_log(garbage)
 
 
+def test_corrupt_chunk_is_skipped_and_counted(tmp_path):
+    raw = bytearray(HUSKY.read_bytes())
+    at = len(raw) // 10  # inside the first chunk, which also defines the channels
+    raw[at:at + 2000] = np.random.default_rng(3).bytes(2000)
+    bad = tmp_path / "corrupt.mcap"
+    bad.write_bytes(bytes(raw))
+    log = read_log(bad)  # the channels are taken from the summary section
+    assert log.dropped == {"MCAP chunks that could not be decompressed": 1}
+    assert any("could not be decompressed" in w for w in log.warnings)
+    assert 0 < len(log.imu) < 11865 and len(log.gnss) > 0
+
+
 def test_cdr_encoder_alignment_itself():
     # the hand encoder must pad a float64 after a 9-byte string to offset 24 of the payload
     c = Cdr().header(1.5, "imu_link").put("d", 1.0)
     assert len(c.bytes()) == 4 + 24 + 8
+
+
+def test_magnetic_field_fluid_pressure_and_twist_stamped(tmp_path):
+    t = T0 + 0.1 * np.arange(10)
+    mag = [(int(ti * 1e9), Cdr().header(ti, "mag").put("3d", 2e-5, 1e-6, -4e-5)
+            .put("9d", *([0.0] * 9)).bytes()) for ti in t]
+    baro = [(int(ti * 1e9), Cdr().header(ti, "baro").put("d", 89874.6).put("d", 0.0).bytes())
+            for ti in t]
+    twist = [(int(ti * 1e9), Cdr().header(ti, "gps").put("3d", 1.0, 2.0, 0.0)
+              .put("3d", 0, 0, 0).bytes()) for ti in t]
+    fixes = [(int(ti * 1e9), navsatfix_cdr(ti, 42.0, -71.0, 5.0)) for ti in t]  # cov unknown
+    path = tmp_path / "other.mcap"
+    write_mcap(path, {"/mag": ("sensor_msgs/msg/MagneticField", mag),
+                      "/pressure": ("sensor_msgs/msg/FluidPressure", baro),
+                      "/vel": ("geometry_msgs/msg/TwistStamped", twist),
+                      "/fix": ("sensor_msgs/msg/NavSatFix", fixes)})
+    log = read_log(path)
+    assert np.allclose(log.mag.field_t, [2e-5, -1e-6, 4e-5]) and not log.mag.calibrated
+    assert np.allclose(log.baro.pressure_pa, 89874.6)
+    assert np.allclose(log.baro.alt_m, 1000.0, atol=1.0)  # ISA: 89874.6 Pa at 1000 m
+    assert np.allclose(log.gnss.vel_ned, [2.0, 1.0, 0.0])
+    assert log.gnss.pos_sigma_ned is None  # covariance type unknown
+    assert np.all(log.gnss.fix_type == 3)

@@ -105,6 +105,17 @@ def test_truncated_ulog_reads_what_is_there(tmp_path):
         read_log(empty)
 
 
+def test_corrupt_bytes_inside_ulog_are_skipped(tmp_path, capsys):
+    raw = bytearray((DATA / "sitl-events.ulg").read_bytes())
+    raw[len(raw) // 2:len(raw) // 2 + 2000] = np.random.default_rng(3).bytes(2000)
+    bad = tmp_path / "corrupt.ulg"
+    bad.write_bytes(bytes(raw))
+    log = read_log(bad)
+    assert any("corrupt" in w for w in log.warnings)
+    assert 7000 < len(log.imu) < 7783
+    assert capsys.readouterr().out == ""  # pyulog's own prints are kept off the terminal
+
+
 def test_garbage_ulog_is_a_clear_error(tmp_path):
     bad = tmp_path / "garbage.ulg"
     rng = np.random.default_rng(1)

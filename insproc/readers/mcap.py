@@ -198,7 +198,23 @@ class _Walker:
     def walk(self, buf: np.ndarray) -> None:
         if bytes(buf[:8]) != MAGIC:
             raise LogFormatError(f"{self.path}: no MCAP magic at the start; not an MCAP file")
+        self._summary_definitions(buf)
         self._records(buf, 8, len(buf), top_level=True)
+
+    def _summary_definitions(self, buf) -> None:
+        """Register the schemas and channels repeated in the summary section (when the file has
+        an intact footer), so messages stay decodable when a chunk that defined them is corrupt."""
+        n = len(buf)
+        footer = n - 8 - 9 - 20  # footer record: opcode, u64 length, 20 bytes; then the magic
+        if footer < 8 or bytes(buf[n - 8:]) != MAGIC or buf[footer] != OP_FOOTER:
+            return
+        summary_start = int.from_bytes(bytes(buf[footer + 9:footer + 17]), "little")
+        if not 8 <= summary_start < footer:
+            return
+        ops, offs, lens, _ = _scan_records(buf, summary_start, footer)
+        for op in (OP_SCHEMA, OP_CHANNEL):
+            for o, ln in zip(offs[ops == op], lens[ops == op]):
+                self._definition(op, bytes(buf[o:o + ln]))
 
     def _records(self, buf, start, end, top_level: bool) -> None:
         ops, offs, lens, stop = _scan_records(buf, start, end)

@@ -21,6 +21,8 @@ Unix time); we use it in seconds, taking ``timestamp_sample`` (the measurement t
 
 from __future__ import annotations
 
+import contextlib
+import io
 from pathlib import Path
 
 import numpy as np
@@ -54,7 +56,8 @@ def read_ulog(path: Path, options) -> Log:
         if name:
             topic_filter.append(name)
     try:
-        ulog = ULog(str(path), topic_filter, disable_str_exceptions=True)
+        with contextlib.redirect_stdout(io.StringIO()):  # pyulog prints its corruption notes
+            ulog = ULog(str(path), topic_filter, disable_str_exceptions=True)
     except Exception as exc:  # pyulog raises bare exceptions of many kinds on broken files
         raise LogFormatError(f"{path}: not a readable PX4 ULog ({type(exc).__name__}: "
                              f"{str(exc).splitlines()[0] if str(exc) else 'no detail'}); "
