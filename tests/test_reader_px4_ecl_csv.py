@@ -42,6 +42,7 @@ def test_iris_streams_rates_and_units():
     assert np.all(np.abs(gyro[rest].mean(axis=0)) < 0.01)
     assert np.linalg.norm(log.mag.field_t, axis=1).mean() == pytest.approx(48e-6, abs=5e-6)
     assert any("airspeed rows not used" in w for w in log.warnings)
+    assert not log.dropped
 
 
 def test_iris_gps_is_zurich_and_matches_baro():
@@ -92,10 +93,11 @@ def test_lat_lon_order_decided_by_motion(tmp_path):
 def test_bad_rows_are_counted_and_unknown_sensors_dropped(tmp_path):
     rows = ["1000,imu,0,0,-9.8,0,0,0", "2000,imu,0,0,-9.8,0,0", "3000,imu,0,0,-9.8,0,0,0",
             "3000,imu,0,0,-9.8,0,0,0", "4000,sonar,1", "x,imu,0,0,-9.8,0,0,0",
-            "5000,imu,0,0,-9.8,0,0,0"]
+            "5000,imu,0,0,-9.8,0,0,0", "6000,imu" + ",0" * 11]
     log = read_log(_write(tmp_path, rows))
     assert len(log.imu) == 3
     assert log.dropped["rows with an unknown sensor name"] == 1
+    assert log.dropped["rows with more than 10 values"] == 1
     assert log.dropped["imu: rows with missing values"] == 1
     assert sum(v for k, v in log.dropped.items() if "duplicated" in k) == 1
     assert sum(v for k, v in log.dropped.items() if "non-finite time" in k) == 1

@@ -46,6 +46,9 @@ def read_px4_ecl_csv(path: Path, options=None) -> Log:
         raise LogFormatError(f"{path}: not a readable PX4-ECL CSV "
                              f"({str(exc).splitlines()[0]})") from None
     log = Log(source=str(path), format="PX4-ECL replay CSV")
+    raw = path.read_bytes()
+    lines = raw.count(b"\n") + (0 if raw.endswith(b"\n") else 1) - raw.count(b"\n\n")
+    log.note_dropped(f"rows with more than {MAX_VALUES} values", lines - len(df))
     df["sensor"] = df["sensor"].astype(str).str.strip()
     values = df[names[2:]].apply(pd.to_numeric, errors="coerce").to_numpy(float)
     t = pd.to_numeric(df["t_us"], errors="coerce").to_numpy(float) * 1e-6
