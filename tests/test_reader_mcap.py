@@ -247,3 +247,17 @@ def test_magnetic_field_fluid_pressure_and_twist_stamped(tmp_path):
     assert np.allclose(log.gnss.vel_ned, [2.0, 1.0, 0.0])
     assert log.gnss.pos_sigma_ned is None  # covariance type unknown
     assert np.all(log.gnss.fix_type == 3)
+
+
+def test_gravity_check_is_robust_to_corrupt_samples():
+    from insproc.log import ImuData
+    from insproc.readers.mounting import check_gravity_axis
+
+    n = 100
+    accel = np.tile([0.0, -9.8, 0.0], (n, 1))  # gravity on FRD -Y = FLU +Y
+    accel[:5] = [1e300, 0.0, np.nan]  # corrupt values must not decide the axis
+    imu = ImuData(np.arange(n) * 0.01, np.zeros((n, 3)), accel)
+    note = check_gravity_axis(imu, "FLU", (1, -1, -1))
+    assert "+Y axis" in note and "--imu-rotation 90,0,0" in note
+    silent = ImuData(np.arange(n) * 0.01, np.zeros((n, 3)), np.zeros((n, 3)))
+    assert check_gravity_axis(silent) is None  # no gravity-like signal: nothing to say

@@ -186,9 +186,9 @@ class _Walker:
         self.wanted_topics = wanted_topics
         self.schemas: dict[int, tuple[str, str]] = {}
         self.channels: dict[int, ChannelData] = {}
-        self.skipped_counts: dict[str, int] = {}  # topic -> messages of channels we don't decode
         self.problems: list[str] = []
         self.bad_chunks = 0
+        self.undefined_channel_messages = 0
 
     def wanted(self, ch: ChannelData) -> bool:
         if ch.topic in self.wanted_topics:
@@ -241,11 +241,16 @@ class _Walker:
         from mcap.records import Channel, Schema
 
         stream = ReadDataStream(BytesIO(content))
+        try:
+            record = (Schema if op == OP_SCHEMA else Channel).read(stream)
+        except Exception as exc:  # corrupt definition: the library raises struct/unicode errors
+            self.problems.append(f"a corrupt {'schema' if op == OP_SCHEMA else 'channel'} record "
+                                 f"was skipped ({type(exc).__name__})")
+            return
         if op == OP_SCHEMA:
-            s = Schema.read(stream)
-            self.schemas[s.id] = (s.name, s.encoding)
+            self.schemas[record.id] = (record.name, record.encoding)
         else:
-            c = Channel.read(stream)
+            c = record
             schema = self.schemas.get(c.schema_id, ("", ""))[0]
             self.channels.setdefault(c.id, ChannelData(c.topic, c.message_encoding, schema))
 
@@ -256,7 +261,7 @@ class _Walker:
             sel = channel_id == cid
             ch = self.channels.get(int(cid))
             if ch is None:
-                self.problems.append(f"{int(sel.sum())} messages on undefined channel {cid}")
+                self.undefined_channel_messages += int(sel.sum())
                 continue
             ch.count += int(sel.sum())
             if self.wanted(ch) and ch.decodable:
@@ -442,6 +447,8 @@ def read_mcap(path: Path, options) -> Log:
               format="MCAP (JSON)" if encodings == {"json"} else "MCAP (ROS 2)")
     log.warnings.extend(walker.problems)
     log.note_dropped("MCAP chunks that could not be decompressed", walker.bad_chunks)
+    log.note_dropped("MCAP messages on a channel never defined",
+                     walker.undefined_channel_messages)
     log.metadata["topics"] = {c.topic: {"schema": c.schema, "encoding": c.encoding,
                                         "messages": c.count} for c in channels.values()}
     log.assumptions.append("ROS REP-103 frames: body FLU -> FRD (x, -y, -z), ENU -> NED")

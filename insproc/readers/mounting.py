@@ -8,22 +8,24 @@ from scipy.spatial.transform import Rotation
 from ..log import ImuData
 from ..nav.attitude import euler_from_rotation
 
-#: tilt (deg) between mean specific force and body up beyond which we call the mounting rotated
+#: tilt (deg) between median specific force and body up beyond which we call the mounting rotated
 ROTATED_MOUNT_TILT_DEG = 45.0
 _AXIS_NAMES = ["+X", "-X", "+Y", "-Y", "+Z", "-Z"]
 
 
 def gravity_axis(imu: ImuData, native_signs=(1.0, 1.0, 1.0)) -> tuple[str, np.ndarray, float]:
-    """Sensor axis that points up on average, the mean specific force (m/s^2, IMU frame) and
-    the angle (deg) between that mean and -Z, where a level FRD IMU sees specific force at rest.
+    """Sensor axis that points up on average, the median specific force (m/s^2, IMU frame) and
+    the angle (deg) between it and -Z, where a level FRD IMU sees specific force at rest.
     The axis is named in the sensor's native frame, whose axes are ``native_signs`` times ours
     (``(1, -1, -1)`` for a ROS FLU sensor).
 
-    The mean over the whole log is used: vehicles spend most of their time near level, so the mean
-    specific force is close to the gravity reaction even when moving.
+    The median over the whole log is used: vehicles spend most of their time near level, so the
+    typical specific force is close to the gravity reaction even when moving.
     """
     _, accel = imu.rates()
-    f = np.nanmean(accel, axis=0)
+    finite = np.all(np.isfinite(accel), axis=1)
+    # median: corrupt samples (huge values) must not decide the axis
+    f = np.median(accel[finite], axis=0) if finite.any() else np.zeros(3)
     unit = f / max(np.linalg.norm(f), 1e-9)
     # specific force at rest points *up*; in FRD up is -Z
     candidates = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1.0]])
@@ -52,11 +54,11 @@ def check_gravity_axis(imu: ImuData, native_frame: str = "FRD",
     if len(imu) < 10:
         return None
     axis, f, tilt = gravity_axis(imu, native_signs)
-    if tilt < ROTATED_MOUNT_TILT_DEG:
-        return None
+    if tilt < ROTATED_MOUNT_TILT_DEG or not 2.0 < np.linalg.norm(f) < 50.0:
+        return None  # level, or no gravity-like signal to judge by
     rpy = rotation_to_level(f)
     return (f"{imu.name}: gravity is on the {axis} axis of the sensor frame ({native_frame}; "
-            f"mean specific force in FRD {np.round(f, 2).tolist()} m/s^2, {tilt:.0f} deg from "
+            f"median specific force in FRD {np.round(f, 2).tolist()} m/s^2, {tilt:.0f} deg from "
             "level); "
             f"the IMU is mounted rotated: use --imu-rotation {rpy[0]:g},{rpy[1]:g},{rpy[2]:g} "
             "(roll,pitch,yaw deg; heading of the mounting is not determined by gravity)")

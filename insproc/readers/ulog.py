@@ -205,10 +205,10 @@ def _read_imu(topics: dict, options, log: Log) -> None:
     log.imu = _imu_from_sensor_combined(combined, log)
     log.metadata["imu_source"] = "sensor_combined (rates)"
     if vimu:
-        log.assumptions.append(
-            "vehicle_imu is logged subsampled ("
-            f"{1e6 / np.median(np.diff(_sample_time_us(next(iter(vimu.values()))))):.1f} Hz); "
-            "used sensor_combined rates instead of its increments")
+        t = _sample_time_us(next(iter(vimu.values())))
+        rate = f"{1e6 / np.median(np.diff(t)):.1f} Hz" if len(t) > 1 else f"{len(t)} sample(s)"
+        log.assumptions.append(f"vehicle_imu is logged subsampled ({rate}); used "
+                               "sensor_combined rates instead of its increments")
 
 
 # --------------------------------------------------------------------------------------- GNSS
