@@ -28,6 +28,7 @@ def test_husky_streams_counts_and_rates():
     assert len(log.odometry) == 3952 and _rate(log.odometry) == pytest.approx(10, rel=0.01)
     assert log.reference is None  # wheel odometry is not a reference trajectory
     assert log.metadata["frame_ids"]["/imu/data"] == "imu_link"
+    assert log.metadata["mcap_profile"] == "ros2"
     # header stamps, not log_time: the bag's stamps start 36 ms before the first log_time
     assert log.imu.time_s[0] == pytest.approx(1432235497.989, abs=1e-3)
 

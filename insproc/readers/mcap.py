@@ -189,6 +189,7 @@ class _Walker:
         self.problems: list[str] = []
         self.bad_chunks = 0
         self.undefined_channel_messages = 0
+        self.profile = self.library = ""
 
     def wanted(self, ch: ChannelData) -> bool:
         if ch.topic in self.wanted_topics:
@@ -225,6 +226,8 @@ class _Walker:
                 "came before")
         elif stop < end and not top_level:
             self.problems.append("a chunk ends inside a record; its tail was skipped")
+        for o, n in zip(offs[ops == OP_HEADER], lens[ops == OP_HEADER]):
+            self._header(bytes(buf[o:o + n]))
         for op in (OP_SCHEMA, OP_CHANNEL):
             for o, n in zip(offs[ops == op], lens[ops == op]):
                 self._definition(op, bytes(buf[o:o + n]))
@@ -235,6 +238,16 @@ class _Walker:
             inner = self._decompress_chunk(buf[o:o + n])
             if inner is not None:
                 self._records(inner, 0, len(inner), top_level=False)
+
+    def _header(self, content: bytes) -> None:
+        from mcap.data_stream import ReadDataStream
+        from mcap.records import Header
+
+        try:
+            header = Header.read(ReadDataStream(BytesIO(content)))
+        except Exception:  # a corrupt header only costs us its two names
+            return
+        self.profile, self.library = header.profile, header.library
 
     def _definition(self, op: int, content: bytes) -> None:
         from mcap.data_stream import ReadDataStream
@@ -449,6 +462,7 @@ def read_mcap(path: Path, options) -> Log:
     log.note_dropped("MCAP chunks that could not be decompressed", walker.bad_chunks)
     log.note_dropped("MCAP messages on a channel never defined",
                      walker.undefined_channel_messages)
+    log.metadata.update({"mcap_profile": walker.profile, "mcap_library": walker.library})
     log.metadata["topics"] = {c.topic: {"schema": c.schema, "encoding": c.encoding,
                                         "messages": c.count} for c in channels.values()}
     log.assumptions.append("ROS REP-103 frames: body FLU -> FRD (x, -y, -z), ENU -> NED")

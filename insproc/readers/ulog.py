@@ -15,7 +15,7 @@ Topics used (PX4 body frame is FRD and its navigation frame NED, as ours, so no 
 * EKF2 output ``vehicle_global_position`` / ``vehicle_local_position`` / ``vehicle_attitude``
   -> :attr:`Log.reference`; the simulator's ``*_groundtruth`` topics -> :attr:`Log.truth`.
 
-Time: every PX4 timestamp is microseconds on the autopilot's boot clock (SITL in lockstep uses
+Time: every PX4 timestamp is microseconds on the autopilot's boot clock (some SITL logs run it on
 Unix time); we use it in seconds, taking ``timestamp_sample`` (the measurement time) when logged.
 """
 
