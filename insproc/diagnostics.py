@@ -481,16 +481,27 @@ def reference_differences(sol: NavSolution, ref: Trajectory) -> dict | None:
     t = t[inside]
 
     def lin(a, unwrap_cols=()):
-        a = np.array(a, dtype=float)
-        for c in unwrap_cols:
-            a[:, c] = np.unwrap(a[:, c])
-        return np.column_stack([np.interp(t, rt, col) for col in a.T])
+        # each column over its own finite samples: sources often lack a component (e.g. a
+        # simulator truth without altitude); a column with none stays NaN
+        cols = []
+        for c, col in enumerate(np.asarray(a, dtype=float).T):
+            ok = np.isfinite(col)
+            if not ok.any():
+                cols.append(np.full(len(t), np.nan))
+                continue
+            v = np.unwrap(col[ok]) if c in unwrap_cols else col[ok]
+            cols.append(np.interp(t, rt[ok], v))
+        return np.column_stack(cols)
 
     out = {"time_s": t, "mask": inside, "position": None, "velocity": None, "attitude": None,
            "pos_sigma": sol.pos_sigma_ned[inside], "vel_sigma": sol.vel_sigma_ned[inside],
            "att_sigma": sol.euler_sigma[inside]}
     if ref.lla is not None:
-        out["position"] = lla_difference_ned(sol.lla[inside], lin(ref.lla, (1,)))
+        ref_lla = lin(ref.lla, (1,))
+        no_alt = ~np.isfinite(ref_lla[:, 2])
+        ref_lla[no_alt, 2] = sol.lla[inside][no_alt, 2]  # horizontal difference still valid
+        out["position"] = lla_difference_ned(sol.lla[inside], ref_lla)
+        out["position"][no_alt, 2] = np.nan
     if ref.vel_ned is not None:
         out["velocity"] = sol.vel_ned[inside] - lin(ref.vel_ned)
     if ref.euler is not None:
@@ -498,15 +509,35 @@ def reference_differences(sol: NavSolution, ref: Trajectory) -> dict | None:
     return out
 
 
-def _stats(d: np.ndarray, names, scale=1.0) -> dict:
-    d = d * scale
-    return {n: {"mean": _f(np.nanmean(c), 4), "rms": _f(np.sqrt(np.nanmean(c**2)), 4),
-                "max_abs": _f(np.nanmax(np.abs(c)), 4)} for n, c in zip(names, d.T)}
+def _nan_rms(x) -> float:
+    x = np.asarray(x, dtype=float)
+    x = x[np.isfinite(x)]
+    return float(np.sqrt(np.mean(x**2))) if len(x) else float("nan")
+
+
+def _stats(d: np.ndarray, names) -> dict:
+    """Mean, RMS and max |.| per column over its finite values (None when there are none)."""
+    out = {}
+    for n, c in zip(names, d.T):
+        c = c[np.isfinite(c)]
+        out[n] = ({"mean": _f(np.mean(c)), "rms": _f(_nan_rms(c)),
+                   "max_abs": _f(np.max(np.abs(c)))} if len(c) else
+                  {"mean": None, "rms": None, "max_abs": None})
+    return out
+
+
+def _beyond_3_sigma(err: np.ndarray, sigma: np.ndarray) -> float:
+    """Fraction of epochs, among those with all components known, with any |err| > 3 sigma."""
+    ok = np.all(np.isfinite(err), axis=1)
+    if not ok.any():
+        return float("nan")
+    return float(np.mean(np.any(np.abs(err[ok]) > 3 * sigma[ok], axis=1)))
 
 
 def compare_trajectory(sol: NavSolution, ref: Trajectory, kind: str = "reference") -> dict:
     """Statistics of our solution minus another trajectory; ``kind`` "reference" (onboard
-    estimator: verdicts on RMS differences) or "truth" (verdicts on errors beyond 3 sigma)."""
+    estimator: verdicts on RMS differences) or "truth" (verdicts on errors beyond 3 sigma).
+    Components the other trajectory lacks (NaN) are left out of the statistics and checks."""
     section = f"vs {'onboard ' + ref.name if kind == 'reference' else 'truth'}"
     dd = reference_differences(sol, ref)
     if dd is None:
@@ -519,60 +550,48 @@ def compare_trajectory(sol: NavSolution, ref: Trajectory, kind: str = "reference
     checks = []
     ned = ["north", "east", "down"]
 
-    def rms(x):
-        return float(np.sqrt(np.nanmean(x**2)))
+    def rms_check(name, values, limit_key, unit, detail=""):
+        value = _nan_rms(values)
+        if kind != "reference" or not math.isfinite(value):
+            return
+        lo, hi = REFERENCE_LIMITS[limit_key]
+        checks.append(_check(section, name, _upto(value, lo, hi), _f(value, 3),
+                             f"RMS {unit}: pass <= {lo}, warn <= {hi}", detail))
 
-    lim = REFERENCE_LIMITS
+    def sigma_check(name, err, sigma, what):
+        frac = _beyond_3_sigma(err, sigma)
+        if kind != "truth" or not math.isfinite(frac):
+            return
+        checks.append(_check(section, name, _upto(frac, TRUTH_FRAC3_PASS, TRUTH_FRAC3_WARN),
+                             _f(frac), f"fraction of epochs with {what} beyond 3 sigma: pass <= "
+                             f"{TRUTH_FRAC3_PASS}, warn <= {TRUTH_FRAC3_WARN}"))
+
     if dd["position"] is not None:
         p = dd["position"]
         out["position_m"] = _stats(p, ned)
         h = np.hypot(p[:, 0], p[:, 1])
-        out["horizontal_m"] = {"rms": _f(rms(h)), "max": _f(np.nanmax(h))}
-        out["position_beyond_3_sigma"] = dict(zip(ned, _fl(
-            np.mean(np.abs(p) > 3 * dd["pos_sigma"], axis=0))))
-        if kind == "reference":
-            checks.append(_check(section, "horizontal position", _upto(rms(h),
-                                 *lim["horizontal_m"]), _f(rms(h), 3),
-                                 f"RMS m: pass <= {lim['horizontal_m'][0]}, warn <= "
-                                 f"{lim['horizontal_m'][1]}", f"max {np.nanmax(h):.2f} m"))
-            checks.append(_check(section, "vertical position", _upto(rms(p[:, 2]),
-                                 *lim["vertical_m"]), _f(rms(p[:, 2]), 3),
-                                 f"RMS m: pass <= {lim['vertical_m'][0]}, warn <= "
-                                 f"{lim['vertical_m'][1]}", f"mean {np.nanmean(p[:, 2]):.2f} m"))
-        else:
-            frac = float(np.mean(np.any(np.abs(p) > 3 * dd["pos_sigma"], axis=1)))
-            checks.append(_check(section, "position error vs sigma", _upto(
-                frac, TRUTH_FRAC3_PASS, TRUTH_FRAC3_WARN), _f(frac),
-                f"fraction of epochs with an axis beyond 3 sigma: pass <= {TRUTH_FRAC3_PASS}, "
-                f"warn <= {TRUTH_FRAC3_WARN}", f"horizontal RMS {rms(h):.2f} m"))
+        out["horizontal_m"] = _stats(h[:, None], ["error"])["error"]
+        rms_check("horizontal position", h, "horizontal_m", "m",
+                  f"max {out['horizontal_m']['max_abs']} m")
+        rms_check("vertical position", p[:, 2], "vertical_m", "m",
+                  f"mean {out['position_m']['down']['mean']} m (down)")
+        known = [i for i in range(3) if np.isfinite(p[:, i]).any()]
+        sigma_check("position error vs sigma", p[:, known], dd["pos_sigma"][:, known],
+                    "a position axis")
     if dd["velocity"] is not None:
         v = dd["velocity"]
         out["velocity_m_s"] = _stats(v, ned)
         hs = np.hypot(v[:, 0], v[:, 1])
-        out["horizontal_speed_m_s"] = {"rms": _f(rms(hs)), "max": _f(np.nanmax(hs))}
-        if kind == "reference":
-            checks.append(_check(section, "horizontal velocity", _upto(
-                rms(hs), *lim["horizontal_speed_m_s"]), _f(rms(hs), 3),
-                f"RMS m/s: pass <= {lim['horizontal_speed_m_s'][0]}, warn <= "
-                f"{lim['horizontal_speed_m_s'][1]}"))
+        out["horizontal_speed_m_s"] = _stats(hs[:, None], ["error"])["error"]
+        rms_check("horizontal velocity", hs, "horizontal_speed_m_s", "m/s")
+        sigma_check("velocity error vs sigma", v, dd["vel_sigma"], "a velocity axis")
     if dd["attitude"] is not None:
         a = np.degrees(dd["attitude"])
         out["attitude_deg"] = _stats(a, ["roll", "pitch", "yaw"])
-        if kind == "reference":
-            rp = rms(np.linalg.norm(a[:, :2], axis=1))
-            checks.append(_check(section, "roll/pitch", _upto(rp, *lim["roll_pitch_deg"]),
-                                 _f(rp, 3), f"RMS deg: pass <= {lim['roll_pitch_deg'][0]}, "
-                                 f"warn <= {lim['roll_pitch_deg'][1]}"))
-            checks.append(_check(section, "yaw", _upto(rms(a[:, 2]), *lim["yaw_deg"]),
-                                 _f(rms(a[:, 2]), 3), f"RMS deg: pass <= {lim['yaw_deg'][0]}, "
-                                 f"warn <= {lim['yaw_deg'][1]}",
-                                 f"mean {np.nanmean(a[:, 2]):.2f} deg"))
-        else:
-            frac = float(np.mean(np.any(np.abs(dd["attitude"]) > 3 * dd["att_sigma"], axis=1)))
-            checks.append(_check(section, "attitude error vs sigma", _upto(
-                frac, TRUTH_FRAC3_PASS, TRUTH_FRAC3_WARN), _f(frac),
-                f"fraction of epochs with an angle beyond 3 sigma: pass <= {TRUTH_FRAC3_PASS}, "
-                f"warn <= {TRUTH_FRAC3_WARN}"))
+        rms_check("roll/pitch", np.linalg.norm(a[:, :2], axis=1), "roll_pitch_deg", "deg")
+        rms_check("yaw", a[:, 2], "yaw_deg", "deg",
+                  f"mean {out['attitude_deg']['yaw']['mean']} deg")
+        sigma_check("attitude error vs sigma", dd["attitude"], dd["att_sigma"], "an angle")
     out["checks"] = checks
     return out
 

@@ -197,3 +197,25 @@ def test_sigma_already_steady_passes_growing_sigma_warns():
     v = verdicts(d, "convergence")
     assert v[("convergence", "velocity")] == PASS
     assert v[("convergence", "position")] == WARN
+
+
+def test_truth_without_altitude_and_velocity():
+    """A simulator truth with lat/lon but no altitude (like ArduPilot SIMSTATE): horizontal
+    errors are still computed, the missing parts are left out without warnings."""
+    import warnings
+
+    result = make_run(seed=14, duration=60.0)
+    truth = make_reference(result, offset_ned=(0.0, 0.0, 0.0))
+    truth.lla[:, 2] = np.nan
+    truth.vel_ned = None
+    truth.name = "SIMSTATE"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        d = diagnose(result, truth=truth)
+    t = d["truth"]
+    assert t["position_m"]["down"]["rms"] is None
+    assert t["position_m"]["north"]["rms"] < 5.0
+    assert "velocity_m_s" not in t
+    names = {c["name"] for c in t["checks"]}
+    assert names == {"position error vs sigma", "attitude error vs sigma"}
+    json.dumps(d, allow_nan=False)

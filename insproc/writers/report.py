@@ -62,7 +62,9 @@ def plot_trajectory(result, reference, truth) -> Figure:
         ax.plot(ned[:, 1], ned[:, 0], color=COLORS[sol.label], lw=1, label=sol.label)
     for traj, key in ((reference, "reference"), (truth, "truth")):
         if traj is not None and traj.lla is not None:
-            ned = lla_to_ned(traj.lla[_every(len(traj))], origin)
+            lla = traj.lla[_every(len(traj))].copy()
+            lla[~np.isfinite(lla[:, 2]), 2] = origin[2]  # a truth without height: still plot
+            ned = lla_to_ned(lla, origin)
             ax.plot(ned[:, 1], ned[:, 0], color=COLORS[key], lw=1, ls="--",
                     label=f"{key} ({traj.name})")
     ax.plot([0], [0], "k^", label="start")
