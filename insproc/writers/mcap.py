@@ -239,8 +239,12 @@ def _json_schema_id(msgs: _Messages, schema: dict) -> int:
     return msgs.schema(schema["title"], "jsonschema", json.dumps(schema).encode())
 
 
+#: one encoder for all messages (json.dumps with options builds a new one per call)
+_ENCODE = json.JSONEncoder(allow_nan=False, separators=(",", ":")).encode
+
+
 def _dumps(objs: list[dict]) -> list[bytes]:
-    return [json.dumps(o, allow_nan=False, separators=(",", ":")).encode() for o in objs]
+    return [_ENCODE(o).encode() for o in objs]
 
 
 def _stamps(time_s):
