@@ -127,6 +127,8 @@ class _Progress:
 @click.option("--config", "config_path", default=None, metavar="TOML", help="configuration file")
 @click.option("--lever-arm", default=None, metavar="X,Y,Z",
               help="GNSS antenna position in the body frame (FRD), metres")
+@click.option("--gnss-latency", type=float, default=None, metavar="S",
+              help="how late the GNSS time stamps are, seconds (fix at t describes t - S)")
 @click.option("--heading-source", default="auto",
               type=click.Choice(["auto", "gnss-dual", "mag", "gyrocompass", "motion"]))
 @click.option("--initial-yaw", type=float, default=None, metavar="DEG",
@@ -142,7 +144,7 @@ class _Progress:
 @click.option("-q", "--quiet", is_flag=True, help="no progress bars or summary")
 @reader_options
 def solve(log_path, outdir, force, no_smooth, rate, preset, config_path, lever_arm,
-          heading_source, initial_yaw, initial_yaw_sigma, align_path, gnss_outage, mcap_flavor,
+          gnss_latency, heading_source, initial_yaw, initial_yaw_sigma, align_path, gnss_outage, mcap_flavor,
           quiet, **read_kw):
     """Align, run the forward EKF and the RTS smoother on LOG; write solution files."""
     import json
@@ -154,6 +156,7 @@ def solve(log_path, outdir, force, no_smooth, rate, preset, config_path, lever_a
     from .pipeline import SolveOptions
     from .pipeline import solve as run_solve
     from .readers import read_log
+    from .writers.atomic import prepare_output_dir
     from .writers.run import write_run
 
     wall0 = time.perf_counter()
@@ -165,10 +168,10 @@ def solve(log_path, outdir, force, no_smooth, rate, preset, config_path, lever_a
     arm = _triple(lever_arm, "--lever-arm")
     if arm is not None:
         config.gnss.lever_arm_m = np.asarray(arm)
-    outdir = Path(outdir) if outdir else Path(Path(log_path).name.split(".")[0] + "-insproc")
-    if outdir.exists() and any(outdir.iterdir()) and not force:
-        raise InsprocError(f"{outdir}: output folder exists and is not empty; "
-                           "use --force to replace it or -o to choose another")
+    if gnss_latency is not None:
+        config.gnss.latency_s = gnss_latency
+    outdir = Path(outdir) if outdir else Path(Path(log_path).stem + "-insproc")
+    prepare_output_dir(outdir, force)  # refuse before a long run, not after it
     alignment = None
     if align_path is not None:
         from .estimation.align import Alignment

@@ -18,6 +18,7 @@ keys (degrees, deg/sqrt(h), mg, ...) and is converted here, so the rest of the c
     pos_sigma_m = [1.5, 1.5, 3.0]
     vel_sigma_m_s = [0.1, 0.1, 0.2]
     lever_arm_m = [0.0, 0.0, 0.0]
+    latency_s = 0.0              # GNSS fixes describe the antenna at stamp - latency
 
     [filter]
     gate_probability = 0.9999
@@ -106,6 +107,8 @@ class GnssConfig:
     vel_sigma_m_s: np.ndarray = field(default_factory=lambda: np.array([0.15, 0.15, 0.25]))
     lever_arm_m: np.ndarray = field(default_factory=lambda: np.zeros(3))  #: antenna in body FRD
     use_velocity: bool = True
+    #: how late the GNSS time stamps are: a fix stamped t describes the antenna at t - latency, s
+    latency_s: float = 0.0
     #: floor under the sigmas a receiver reports (receivers are optimistic), m and m/s
     min_pos_sigma_m: float = 0.3
     min_vel_sigma_m_s: float = 0.05
@@ -182,6 +185,7 @@ _GNSS_KEYS = {
     "vel_sigma_m_s": ("vel_sigma_m_s", 1.0),
     "lever_arm_m": ("lever_arm_m", 1.0),
     "use_velocity": ("use_velocity", None),
+    "latency_s": ("latency_s", 1.0),
     "min_pos_sigma_m": ("min_pos_sigma_m", 1.0),
     "min_vel_sigma_m_s": ("min_vel_sigma_m_s", 1.0),
 }

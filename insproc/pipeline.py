@@ -77,7 +77,8 @@ def gnss_measurements(gnss: GnssData, config: Config,
         pos_sig = np.maximum(pos_sig, g.min_pos_sigma_m)
     else:
         pos_sig = np.tile(g.pos_sigma_m, (n, 1))
-    out: list[Measurement] = [GnssPosition(gnss.time_s[ok], gnss.lla[ok], pos_sig, g.lever_arm_m)]
+    t_fix = gnss.time_s - g.latency_s
+    out: list[Measurement] = [GnssPosition(t_fix[ok], gnss.lla[ok], pos_sig, g.lever_arm_m)]
     if g.use_velocity and gnss.vel_ned is not None:
         vel_ok = ok & np.all(np.isfinite(gnss.vel_ned), axis=1)
         if gnss.vel_sigma_ned is not None:
@@ -86,7 +87,7 @@ def gnss_measurements(gnss: GnssData, config: Config,
                                  g.min_vel_sigma_m_s)
         else:
             vel_sig = np.tile(g.vel_sigma_m_s, (int(vel_ok.sum()), 1))
-        out.append(GnssVelocity(gnss.time_s[vel_ok], gnss.vel_ned[vel_ok], vel_sig,
+        out.append(GnssVelocity(t_fix[vel_ok], gnss.vel_ned[vel_ok], vel_sig,
                                 g.lever_arm_m))
     return out
 
@@ -97,6 +98,10 @@ def initial_state(alignment, gnss: GnssData, config: Config,
     ok = gnss.usable()
     t, lla = gnss.time_s[ok], gnss.lla[ok]
     t0 = float(alignment.time_s)
+    if alignment.stationary and alignment.window is not None:
+        # at rest the attitude holds over the whole window: start at its beginning, so that
+        # no data between the window's start and the alignment epoch is thrown away
+        t0 = float(alignment.window[0])
     if alignment.stationary:
         # at rest, any fix of the rest period is where we are: take the nearest one
         j = int(np.argmin(np.abs(t - t0)))
