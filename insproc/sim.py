@@ -557,9 +557,12 @@ class Kinematics:
 
     def _rates_or_sums(self, t, weights, n_nodes):
         att, att_rate, vel, acc = self.trajectory.motion(t)
-        return _imu_rates_kernel(np.ascontiguousarray(att), np.ascontiguousarray(att_rate),
-                                 vel, acc, self.lla(t), self.trajectory.euler_form, weights,
-                                 n_nodes)
+        att, att_rate = np.ascontiguousarray(att), np.ascontiguousarray(att_rate)
+        if self.trajectory.euler_form:
+            args = (att, att_rate, np.empty((0, 3, 3)), np.empty((0, 3)))
+        else:
+            args = (np.empty((0, 3)), np.empty((0, 3)), att, att_rate)
+        return _imu_rates_kernel(*args, vel, acc, self.lla(t), weights, n_nodes)
 
     def imu_increments(self, t_edges, n_nodes: int = 5, chunk: int = 50_000):
         """True delta-angle (rad) and delta-velocity (m/s) over each interval between
@@ -634,30 +637,33 @@ def _sense(c, w_nb, vel, acc, lat, h, out_w, out_f):
 
 
 @njit(cache=True, error_model="numpy")
-def _imu_rates_kernel(att, att_rate, vel, acc, lla, euler_form, weights, n_nodes):
+def _imu_rates_kernel(euler, euler_rate, dcm, body_rate, vel, acc, lla, weights, n_nodes):
     """True w_ib_b and f_b at each time; with ``n_nodes`` > 0, instead their quadrature sums
-    over consecutive groups of ``n_nodes`` times with ``weights``."""
+    over consecutive groups of ``n_nodes`` times with ``weights``. The attitude comes as Euler
+    angles and rates (N, 3) each, or, when ``euler`` is empty, as ``dcm`` (N, 3, 3) and
+    ``body_rate`` w_nb_b (N, 3)."""
     n = vel.shape[0]
     m = n // n_nodes if n_nodes > 0 else n
     w_out, f_out = np.zeros((m, 3)), np.zeros((m, 3))
     c = np.empty((3, 3))
     w_nb = np.empty(3)
     w_k, f_k = np.empty(3), np.empty(3)
+    euler_form = euler.shape[0] == n
     for k in range(n):
         if euler_form:
-            cr, sr = np.cos(att[k, 0]), np.sin(att[k, 0])
-            cp, sp = np.cos(att[k, 1]), np.sin(att[k, 1])
-            cy, sy = np.cos(att[k, 2]), np.sin(att[k, 2])
+            cr, sr = np.cos(euler[k, 0]), np.sin(euler[k, 0])
+            cp, sp = np.cos(euler[k, 1]), np.sin(euler[k, 1])
+            cy, sy = np.cos(euler[k, 2]), np.sin(euler[k, 2])
             c[0, 0], c[0, 1], c[0, 2] = cp * cy, sr * sp * cy - cr * sy, cr * sp * cy + sr * sy
             c[1, 0], c[1, 1], c[1, 2] = cp * sy, sr * sp * sy + cr * cy, cr * sp * sy - sr * cy
             c[2, 0], c[2, 1], c[2, 2] = -sp, sr * cp, cr * cp
-            dr, dp, dy = att_rate[k, 0], att_rate[k, 1], att_rate[k, 2]
+            dr, dp, dy = euler_rate[k, 0], euler_rate[k, 1], euler_rate[k, 2]
             w_nb[0] = dr - dy * sp
             w_nb[1] = dp * cr + dy * sr * cp
             w_nb[2] = -dp * sr + dy * cr * cp
         else:
-            c[:, :] = att[k]
-            w_nb[:] = att_rate[k]
+            c[:, :] = dcm[k]
+            w_nb[:] = body_rate[k]
         _sense(c, w_nb, vel[k], acc[k], lla[k, 0], lla[k, 2], w_k, f_k)
         if n_nodes > 0:
             i, wt = k // n_nodes, weights[k]

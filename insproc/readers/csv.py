@@ -84,7 +84,7 @@ def read_csv_folder(path: Path, options=None) -> Log:
         arr = g.to_numpy(dtype=float)
         arr = clean_time(arr, log, str(gnss_path))
         g = pd.DataFrame(arr, columns=g.columns)
-        lla = g[LLA_COLS].to_numpy(dtype=float)
+        lla = g[LLA_COLS].to_numpy(dtype=float, copy=True)  # writable: radians in place
         lla[:, :2] = np.radians(lla[:, :2])
         fix = g["fix_type"].to_numpy(dtype=float) if "fix_type" in g.columns else None
         log.gnss = GnssData(
@@ -124,6 +124,7 @@ def read_trajectory_csv(path: Path, name: str) -> Trajectory:
     """A trajectory file in the solution.csv column layout (any subset of the column groups)."""
     t = _load(path, ["time_s"])
     lla = _cols(t, LLA_COLS)
+    lla = None if lla is None else lla.copy()  # pandas 3 returns read-only views
     if lla is not None:
         lla[:, :2] = np.radians(lla[:, :2])
     euler = _cols(t, EULER_COLS)
