@@ -754,12 +754,14 @@ def apply_imu_errors(gyro: np.ndarray, accel: np.ndarray, dt: float, model: ImuM
         bias = bias_series(n, dt, sigma, tau, rw, rng, b0, bias_drift)
         sf, matrix = _error_matrix(scale_sigma, misalignment_sigma, rng, scale_factors)
         noise = rng.normal(0.0, 1.0, (n, 3))
+        if scale_factors or misalignment_sigma:
+            data = data @ matrix.T
         if increments:
-            meas = data @ matrix.T + bias * dt + noise * (noise_density * math.sqrt(dt))
+            meas = data + bias * dt + noise * (noise_density * math.sqrt(dt))
             if quantum:
                 meas = _quantize_increments(meas, quantum)
         else:
-            meas = data @ matrix.T + bias + noise * (noise_density / math.sqrt(dt))
+            meas = data + bias + noise * (noise_density / math.sqrt(dt))
         out.append(meas)
         truth.update({f"{name}_bias": bias, f"{name}_scale": sf, f"{name}_matrix": matrix})
     return out[0], out[1], truth
@@ -792,6 +794,11 @@ def _offset_lla(lla: np.ndarray, ned: np.ndarray) -> np.ndarray:
                      h - ned[:, 2]], axis=1)
 
 
+def _sample_times(t_start: float, t_end: float, rate_hz: float, first_offset: float) -> np.ndarray:
+    n = int(math.floor((t_end - t_start - first_offset) * rate_hz + 1e-9)) + 1
+    return t_start + first_offset + np.arange(max(n, 0)) / rate_hz
+
+
 def simulate_gnss(kin: Kinematics, rate_hz: float, model: GnssModel,
                   rng: np.random.Generator) -> tuple[GnssData, dict]:
     """GNSS fixes of the antenna at ``rate_hz`` with the errors of ``model``.
@@ -801,8 +808,7 @@ def simulate_gnss(kin: Kinematics, rate_hz: float, model: GnssModel,
     carry an injected jump).
     """
     tr = kin.trajectory
-    t0 = tr.t_start + model.time_offset_s
-    t = t0 + np.arange(int(math.floor((tr.t_end - t0) * rate_hz + 1e-9)) + 1) / rate_hz
+    t = _sample_times(tr.t_start, tr.t_end, rate_hz, model.time_offset_s)
     n = len(t)
     lla_true, vel_true = kin.antenna(t, model.lever_arm_m)
     pos_sigma = np.asarray(model.pos_sigma_m, dtype=float)
@@ -837,11 +843,6 @@ def simulate_gnss(kin: Kinematics, rate_hz: float, model: GnssModel,
     info = {"lla": lla_true[keep], "vel_ned": vel_true[keep], "pos_error_ned": err[keep],
             "jump_indices": np.array([new_index[k] for k in jump_idx if keep[k]], dtype=int)}
     return gnss, info
-
-
-def _sample_times(t_start: float, t_end: float, rate_hz: float, first_offset: float) -> np.ndarray:
-    n = int(math.floor((t_end - t_start - first_offset) * rate_hz + 1e-9)) + 1
-    return t_start + first_offset + np.arange(max(n, 0)) / rate_hz
 
 
 def simulate_baro(kin: Kinematics, rate_hz: float, rng: np.random.Generator,

@@ -134,7 +134,7 @@ def test_quadrature_converges(trajectory):
     for a, b, c in zip(d3, d5, d8):
         scale = np.max(np.abs(c))
         assert np.max(np.abs(b - c)) < 1e-13 * scale
-        assert np.max(np.abs(a - c)) < 1e-7 * scale  # three points already close
+        assert np.max(np.abs(a - c)) < 1e-9 * scale  # three points already close
     # increments are the integral of the rates: compare with a fine trapezoid on one interval
     tt = np.linspace(t[500], t[501], 20001)
     w, f = kin.imu_rates(tt)

@@ -256,6 +256,7 @@ def write_csv_log(log: Log, outdir: str | Path, force: bool = False,
     try:
         parent.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f".{outdir.name}.", suffix=".partial", dir=parent))
+        tmp.chmod(0o755)  # mkdtemp makes it private; the log is an ordinary folder
     except OSError as exc:
         raise InsprocError(f"{outdir}: cannot create the output folder ({exc.strerror})") from None
     try:
