@@ -88,3 +88,38 @@ def test_constant_velocity_along_a_meridian():
     assert np.all(np.abs(out[-1, 3:6] - [speed, 0, 0]) < 1e-3)
     err = earth.lla_difference_ned(out[-1, :3], np.array([lat[-1], LON, H]))
     assert np.all(np.abs(err) < 0.01), err
+
+
+def _truth_run(trajectory, fs, two_sample=True):
+    """Integrate a perfect simulated IMU from the true initial state; return errors vs truth."""
+    from insproc import sim
+
+    log = sim.simulate(trajectory, None, imu_rate_hz=fs, gnss_rate_hz=None)
+    t, dt, dth, dv = sd.imu_increments(log.imu)
+    start = sim.Kinematics(trajectory).truth(np.array([trajectory.t_start]))
+    nav0 = sd.make_nav_state(start.lla[0], start.vel_ned[0],
+                             attitude.quat_from_euler(start.euler[0]))
+    out = sd.integrate(nav0, dth, dv, dt, two_sample)[1:]
+    pos_err = earth.lla_difference_ned(out[:, :3], log.truth.lla)
+    att_err = (attitude.rotation_from_quat(out[:, 6:10])
+               * attitude.rotation_from_euler(log.truth.euler).inv()).magnitude()
+    return pos_err, att_err
+
+
+def test_coning_motion_needs_the_two_sample_algorithm():
+    from insproc import sim
+
+    traj = sim.coning(30.0, half_angle=np.radians(2.0), frequency=2.0)
+    _, att_two = _truth_run(traj, 100.0, two_sample=True)
+    _, att_one = _truth_run(traj, 100.0, two_sample=False)
+    # the coning correction removes the attitude drift a single-sample update accumulates
+    assert np.degrees(att_two.max()) < 1e-3
+    assert att_one.max() > 50 * att_two.max()
+
+
+def test_driven_course_follows_independent_truth():
+    from insproc import sim
+
+    pos_err, att_err = _truth_run(sim.racetrack(300.0), 100.0)
+    assert np.abs(pos_err).max() < 0.01  # metres after 5 minutes of driving laps
+    assert np.degrees(att_err.max()) < 1e-4
