@@ -192,8 +192,13 @@ def _forward_epochs(k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes
             elif reacquire[c] > 0.0 and m_t[r] - last_ok[c] > reacquire[c]:
                 elapsed = m_t[r] - last_ok[c]
                 for a in range(d):
-                    P[a, a] += z[a] * z[a]
-                    P[3 + a, 3 + a] += (z[a] / elapsed) ** 2
+                    # the widening is extra process noise at this epoch: the smoother must see
+                    # it in the prior covariance too
+                    grow_p, grow_v = z[a] * z[a], (z[a] / elapsed) ** 2
+                    P[a, a] += grow_p
+                    P[3 + a, 3 + a] += grow_v
+                    st_p_prior[k, a, a] += grow_p
+                    st_p_prior[k, 3 + a, 3 + a] += grow_v
                 nis, ok, z, S = kalman_update(P, dx, y, H, R, gates[c])
                 last_ok[c] = m_t[r]
                 rec_reset[r] = True
