@@ -564,12 +564,14 @@ class Kinematics:
             args = (np.empty((0, 3)), np.empty((0, 3)), att, att_rate)
         return _imu_rates_kernel(*args, vel, acc, self.lla(t), weights, n_nodes)
 
-    def imu_increments(self, t_edges, n_nodes: int = 5, chunk: int = 50_000):
+    def imu_increments(self, t_edges, n_nodes: int = 4, chunk: int = 50_000):
         """True delta-angle (rad) and delta-velocity (m/s) over each interval between
         consecutive ``t_edges``: (len(t_edges) - 1, 3) each.
 
         Intervals are split at the trajectory's breakpoints so every quadrature sees a smooth
-        integrand; ``n_nodes``-point Gauss-Legendre quadrature is then exact to rounding.
+        integrand. ``n_nodes``-point Gauss-Legendre quadrature is exact for polynomials of
+        degree ``2 n_nodes - 1``; with the default 4 points the increments agree with 8-point
+        quadrature to a few 1e-14 of their size even for 4 Hz coning sampled at 100 Hz.
         """
         t_edges = np.asarray(t_edges, dtype=float)
         n = len(t_edges) - 1
@@ -872,7 +874,7 @@ def simulate(trajectory: TrajectoryModel, imu_model: ImuModel | None = None,
              gyro_bias0=None, accel_bias0=None, gyro_quantum: float | None = None,
              accel_quantum: float | None = None, baro_rate_hz: float | None = None,
              baro_sigma_m: float = 0.5, baro_bias_m: float = 0.0,
-             mag_rate_hz: float | None = None, n_nodes: int = 5) -> Log:
+             mag_rate_hz: float | None = None, n_nodes: int = 4) -> Log:
     """Simulate a complete log of ``trajectory``.
 
     IMU samples at ``t_start + k / imu_rate_hz`` (k = 1, 2, ...), each the increment over the
