@@ -78,10 +78,11 @@ class BlendedProfile:
         self._dur = np.array(durations)
         self._before = np.array(values[:-1])
         self._delta = np.diff(values)
-        # integral from t_ref to the start of each segment
+        # integral from t_ref to the start of each segment; every transition is complete
+        # before the next segment starts (no overlap), so the blend contributes delta*(L - d/2)
         seg_len = np.diff(self._start)
-        seg_int = self._before[:-1] * seg_len + self._delta[:-1] * _blend_integral(
-            seg_len, self._dur[:-1])
+        seg_int = (self._before[:-1] * seg_len
+                   + self._delta[:-1] * (seg_len - 0.5 * self._dur[:-1]))
         self._int_start = np.concatenate([[0.0], np.cumsum(seg_int)])
         #: the segment table the compiled kernels read
         self.table = np.ascontiguousarray(np.stack(
@@ -114,10 +115,6 @@ class BlendedProfile:
         """Integral of the value from ``t_ref`` to ``t`` (value units times seconds)."""
         return self.evaluate(t)[2]
 
-    @classmethod
-    def constant(cls, value: float) -> "BlendedProfile":
-        return cls(value)
-
 
 @njit(cache=True, error_model="numpy")
 def _profile_point(tab, t):
@@ -145,14 +142,6 @@ def _profile_kernel(t, tab):
     for k in range(n):
         value[k], rate[k], integral[k] = _profile_point(tab, t[k])
     return value, rate, integral
-
-
-def _blend_integral(s, d):
-    """Integral over [0, s] of the raised-cosine step of duration d (0 before, 1 after)."""
-    s = np.asarray(s, dtype=float)
-    inside = s <= d
-    return np.where(inside, 0.5 * s - d * np.sin(np.pi * np.minimum(s, d) / d) / (2.0 * np.pi),
-                    s - 0.5 * d)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -228,6 +228,29 @@ def test_truth_matches_independent_rk4_navigation():
     assert np.linalg.norm(lla_difference_ned(truth.lla[0], tr.lla0)) > 200  # it did move
 
 
+def test_coning_truth_matches_independent_rk4_navigation():
+    tr = sim.coning(5.0, half_angle=2 * DEG, frequency=2.0, yaw0=0.7)
+    kin = sim.Kinematics(tr)
+    x = _rk4_navigation(kin, 0.0, 5.0, 0.005)
+    truth = kin.truth(np.array([5.0]))
+    assert np.max(np.abs(lla_difference_ned(x[7:], truth.lla[0]))) < 1e-6
+    assert np.max(np.abs(x[4:7])) < 1e-7
+    att = Rotation.from_quat(x[:4], scalar_first=True)
+    c_true = tr.attitude(np.array([5.0]))[0]
+    assert (att.inv() * Rotation.from_matrix(c_true)).magnitude() < 1e-8  # RK4 error ~1e-9
+
+
+def test_imu_time_grid_and_truth_alignment():
+    log = sim.simulate(sim.racetrack(12.0, wait_s=2.0), IMU_PRESETS["consumer"], imu_rate_hz=250.0,
+                       gnss_rate_hz=4.0, seed=9)
+    assert len(log.imu) == 3000 and log.imu.time_s[0] == pytest.approx(0.004)
+    assert np.allclose(np.diff(log.imu.time_s), 0.004, rtol=0, atol=1e-12)
+    assert np.array_equal(log.truth.time_s, log.imu.time_s)
+    assert log.metadata["true_gyro_bias"].shape == (3000, 3)
+    assert log.metadata["true_accel_bias"].shape == (3000, 3)
+    assert len(log.gnss) == 49 and log.gnss.time_s[-1] == pytest.approx(12.0)
+
+
 def test_position_integration_agrees_with_ellipsoid_geometry():
     # due north at constant speed: the distance along the meridian is the arc length
     b = sim.CourseBuilder(course0=0.0)
@@ -258,6 +281,12 @@ def test_imu_white_noise_and_constant_bias_statistics():
                  - noisy.metadata[name] * dt) / (density * math.sqrt(dt))
         assert _chi2_ok(np.sum(resid**2), resid.size)
         assert np.max(np.abs(resid.mean(axis=0))) < 4.0 / math.sqrt(len(resid))
+    # with Gauss-Markov drift the residual after removing the true bias series is still white
+    drifting = sim.simulate(tr, model, seed=8, **{**kw, "bias_drift": True})
+    bias = drifting.metadata["true_accel_bias"]
+    assert np.std(np.diff(bias, axis=0)) > 0.0
+    resid = (drifting.imu.accel - perfect.imu.accel - bias * dt) / (model.accel_vrw * math.sqrt(dt))
+    assert _chi2_ok(np.sum(resid**2), resid.size)
     # rates output: noise sigma is density / sqrt(dt)
     rates = sim.simulate(tr, model, seed=7, increments=False, **kw)
     perfect_rates = sim.simulate(tr, None, increments=False, **kw)
