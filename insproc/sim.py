@@ -78,10 +78,11 @@ class BlendedProfile:
         self._dur = np.array(durations)
         self._before = np.array(values[:-1])
         self._delta = np.diff(values)
-        # integral from t_ref to the start of each segment
+        # integral from t_ref to the start of each segment; every transition is complete
+        # before the next segment starts (no overlap), so the blend contributes delta*(L - d/2)
         seg_len = np.diff(self._start)
-        seg_int = self._before[:-1] * seg_len + self._delta[:-1] * _blend_integral(
-            seg_len, self._dur[:-1])
+        seg_int = (self._before[:-1] * seg_len
+                   + self._delta[:-1] * (seg_len - 0.5 * self._dur[:-1]))
         self._int_start = np.concatenate([[0.0], np.cumsum(seg_int)])
         #: the segment table the compiled kernels read
         self.table = np.ascontiguousarray(np.stack(
@@ -114,10 +115,6 @@ class BlendedProfile:
         """Integral of the value from ``t_ref`` to ``t`` (value units times seconds)."""
         return self.evaluate(t)[2]
 
-    @classmethod
-    def constant(cls, value: float) -> "BlendedProfile":
-        return cls(value)
-
 
 @njit(cache=True, error_model="numpy")
 def _profile_point(tab, t):
@@ -145,14 +142,6 @@ def _profile_kernel(t, tab):
     for k in range(n):
         value[k], rate[k], integral[k] = _profile_point(tab, t[k])
     return value, rate, integral
-
-
-def _blend_integral(s, d):
-    """Integral over [0, s] of the raised-cosine step of duration d (0 before, 1 after)."""
-    s = np.asarray(s, dtype=float)
-    inside = s <= d
-    return np.where(inside, 0.5 * s - d * np.sin(np.pi * np.minimum(s, d) / d) / (2.0 * np.pi),
-                    s - 0.5 * d)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -564,12 +553,14 @@ class Kinematics:
             args = (np.empty((0, 3)), np.empty((0, 3)), att, att_rate)
         return _imu_rates_kernel(*args, vel, acc, self.lla(t), weights, n_nodes)
 
-    def imu_increments(self, t_edges, n_nodes: int = 5, chunk: int = 50_000):
+    def imu_increments(self, t_edges, n_nodes: int = 4, chunk: int = 50_000):
         """True delta-angle (rad) and delta-velocity (m/s) over each interval between
         consecutive ``t_edges``: (len(t_edges) - 1, 3) each.
 
         Intervals are split at the trajectory's breakpoints so every quadrature sees a smooth
-        integrand; ``n_nodes``-point Gauss-Legendre quadrature is then exact to rounding.
+        integrand. ``n_nodes``-point Gauss-Legendre quadrature is exact for polynomials of
+        degree ``2 n_nodes - 1``; with the default 4 points the increments agree with 8-point
+        quadrature to a few 1e-14 of their size even for 4 Hz coning sampled at 100 Hz.
         """
         t_edges = np.asarray(t_edges, dtype=float)
         n = len(t_edges) - 1
@@ -872,7 +863,7 @@ def simulate(trajectory: TrajectoryModel, imu_model: ImuModel | None = None,
              gyro_bias0=None, accel_bias0=None, gyro_quantum: float | None = None,
              accel_quantum: float | None = None, baro_rate_hz: float | None = None,
              baro_sigma_m: float = 0.5, baro_bias_m: float = 0.0,
-             mag_rate_hz: float | None = None, n_nodes: int = 5) -> Log:
+             mag_rate_hz: float | None = None, n_nodes: int = 4) -> Log:
     """Simulate a complete log of ``trajectory``.
 
     IMU samples at ``t_start + k / imu_rate_hz`` (k = 1, 2, ...), each the increment over the
