@@ -212,8 +212,13 @@ def quietest_window(imu: ImuData, window_s: float = QUIET_WINDOW_S) -> QuietWind
     best = int(np.argmin(score))
     if not np.isfinite(score[best]):
         return None
-    rows = slice(best * per_window, (best + 1) * per_window)
-    mean_gyro_norm = float(np.linalg.norm(gyro[rows], axis=1).mean())
+    # A steady turn at constant speed is as still for the accelerometer as rest is; among the
+    # still windows, rest is the one where the gyro reads least.
+    gyro_norm = np.linalg.norm(gyro[:m], axis=1).reshape(k, per_window).mean(axis=1)
+    still = np.flatnonzero(score < REST_SCORE)
+    if len(still):
+        best = int(still[np.argmin(gyro_norm[still])])
+    mean_gyro_norm = float(gyro_norm[best])
     t = imu.time_s
     return QuietWindow(float(t[best * per_window]), float(t[(best + 1) * per_window - 1]),
                        mean_a[best], mean_gyro_norm, float(score[best]))

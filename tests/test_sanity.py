@@ -284,3 +284,14 @@ def test_checks_are_fast_on_an_hour_at_400_hz():
     assert log.warnings == []
     # measured about 0.17 s; the bound leaves room for a busy shared machine
     assert elapsed < 1.0
+
+
+def test_a_steady_turn_is_not_taken_for_rest():
+    """The bundled simulated drive has long constant-rate turns, as still for the accelerometer
+    as rest; the gyro-unit check must use the real rest period and stay quiet."""
+    from pathlib import Path
+
+    from insproc.readers import read_log
+
+    log = read_log(Path(__file__).resolve().parents[1] / "sample_logs" / "sim-racetrack")
+    assert not [w for w in log.warnings if "deg/s" in w], log.warnings
