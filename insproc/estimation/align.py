@@ -40,6 +40,8 @@ GYROCOMPASS_MAX_SIGMA = 10.0 * DEG
 #: per-axis noise std of an IMU at rest, rad/s and m/s^2: (floor, cap) for stationary detection
 GYRO_REST_STD = (1e-5, 0.05)
 ACCEL_REST_STD = (1e-4, 0.5)
+#: the window chosen by default is the first stationary period at least this long, s
+ALIGN_MIN_WINDOW_S = 10.0
 #: GNSS speed below which the vehicle may be at rest, m/s
 STATIONARY_MAX_SPEED = 0.3
 #: a window at least this long gets an Allan deviation fit, s
@@ -250,6 +252,14 @@ def _gnss_velocity(gnss: GnssData) -> tuple[np.ndarray, np.ndarray, np.ndarray] 
     return t, vel, np.maximum(pos_sig / dt[:, None], 0.1)
 
 
+def _quantization_variance(x: np.ndarray) -> float:
+    """Variance of one quantization step (q^2/12, largest axis) of integer-count data; tiny
+    for unquantized floats. Noise-free simulator logs move only by whole counts."""
+    d = np.abs(np.diff(x[: min(len(x), 200_000)], axis=0))
+    q = [float(col[col > 0].min()) if (col > 0).any() else 0.0 for col in d.T]
+    return max(q) ** 2 / 12.0
+
+
 def detect_stationary(imu: ImuData, gnss: GnssData | None = None,
                       min_duration_s: float = 2.0) -> list[StationaryPeriod]:
     """Periods at rest, from sliding-window IMU statistics and, when present, GNSS speed.
@@ -285,9 +295,10 @@ def detect_stationary(imu: ImuData, gnss: GnssData | None = None,
     # no IMU at rest exceeds, so that a log moving throughout is not taken as at rest.
     low = chi2.ppf(0.05, dof) / dof
     high = 2.0 * chi2.ppf(1.0 - 1e-4, dof) / dof  # factor 2: noise varies with temperature, load
-    g_ref = float(np.clip(np.percentile(g_var_t, 5) / low, 3 * GYRO_REST_STD[0] ** 2,
-                          3 * GYRO_REST_STD[1] ** 2))
-    a_ref = float(np.clip(np.percentile(a_var_t, 5) / low, 3 * ACCEL_REST_STD[0] ** 2,
+    g_floor = max(GYRO_REST_STD[0] ** 2, _quantization_variance(gyro))
+    a_floor = max(ACCEL_REST_STD[0] ** 2, _quantization_variance(accel))
+    g_ref = float(np.clip(np.percentile(g_var_t, 5) / low, 3 * g_floor, 3 * GYRO_REST_STD[1] ** 2))
+    a_ref = float(np.clip(np.percentile(a_var_t, 5) / low, 3 * a_floor,
                           3 * ACCEL_REST_STD[1] ** 2))
     g_thr, a_thr = g_ref * high, a_ref * high
     quiet = (g_var_t <= g_thr) & (a_var_t <= a_thr)
@@ -823,7 +834,11 @@ def _noise_figures(rate: np.ndarray, dt: float, duration: float):
 
 
 def _compare_noise(name, measured, configured, unit_factor, unit, warnings):
-    if measured is None or measured <= 0 or configured <= 0:
+    if measured is None or configured <= 0:
+        return
+    if measured < 1e-3 * configured:
+        warnings.append(f"no measurable {name} at rest (noise-free simulation or coarse "
+                        "quantization): the configured noise is kept")
         return
     ratio = measured / configured
     if ratio > PRESET_MISMATCH_FACTOR:
@@ -915,7 +930,10 @@ def align(log: Log, imu_model: ImuModel, heading_source: str = "auto",
         if not any(p.start_s <= 0.5 * (w0 + w1) <= p.end_s for p in periods):
             warnings.append(f"the forced window {w0:g}..{w1:g} s is not detected as stationary")
     elif periods:
-        win = (periods[0].start_s, periods[0].end_s)
+        # the first period long enough for a good levelling and bias, else the longest
+        long_enough = [p for p in periods if p.duration_s >= ALIGN_MIN_WINDOW_S]
+        best = long_enough[0] if long_enough else max(periods, key=lambda p: p.duration_s)
+        win = (best.start_s, best.end_s)
     else:
         win = None
 
