@@ -442,3 +442,17 @@ def test_cli_align(tmp_path):
     assert res.exit_code == 2 and "gyrocompassing would give" in res.output
     res = runner.invoke(cli, ["align", str(tmp_path), "--window", "5"])
     assert res.exit_code == 2 and "--window" in res.output
+
+
+def test_report_lists_many_periods_briefly():
+    rng = np.random.default_rng(14)
+    model = IMU_PRESETS["consumer"]
+    imu, _, _ = static_imu(rng, np.zeros(3), model, 120.0)
+    for k in range(1, 20):  # a bump every 6 s
+        sel = (imu.time_s > 6 * k) & (imu.time_s < 6 * k + 0.5)
+        imu.gyro[sel] += 0.3
+    al = align(Log(source="s", format="s", imu=imu), model, initial_yaw=0.0)
+    assert len(al.stationary_periods) == 20
+    text = format_alignment(al)
+    assert "... 8 more" in text and len(text.splitlines()) < 40
+    assert len(al.to_json_dict()["stationary_periods"]) == 20

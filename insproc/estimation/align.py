@@ -1141,10 +1141,15 @@ def format_alignment(al: Alignment) -> str:
         lines.append(f"  position: {d(al.lla[0]):.6f} deg, {d(al.lla[1]):.6f} deg, "
                      f"{al.lla[2]:.1f} m")
     lines.append("stationary periods:" + ("" if al.stationary_periods else " none"))
-    for p in al.stationary_periods:
+    shown = 12
+    for p in al.stationary_periods[:shown]:
         mark = "  <- window" if al.window and abs(p.start_s - al.window[0]) < 1e-9 else ""
         lines.append(f"  {p.start_s:9.2f} .. {p.end_s:9.2f} s  ({p.duration_s:7.1f} s, "
                      f"confidence {p.confidence:.2f}){mark}")
+    if len(al.stationary_periods) > shown:
+        rest = al.stationary_periods[shown:]
+        lines.append(f"  ... {len(rest)} more, {sum(p.duration_s for p in rest):.1f} s in all "
+                     "(all of them in the JSON)")
     if al.window is not None:
         lines.append(f"window used: {al.window[0]:.2f} .. {al.window[1]:.2f} s")
     lines.append("sensor errors:")
