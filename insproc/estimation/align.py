@@ -957,7 +957,6 @@ def align(log: Log, imu_model: ImuModel, heading_source: str = "auto",
                                      initial_yaw_sigma, periods, lla, lat, warnings)
 
     f_w, w_w = accel[sel], gyro[sel]
-    n_w = len(f_w)
     duration = float(imu.time_s[sel][-1] - imu.time_s[sel][0]) + dt_nom
     f_mean, w_mean = f_w.mean(axis=0), w_w.mean(axis=0)
     f_norm = float(np.linalg.norm(f_mean))
@@ -1079,7 +1078,7 @@ def _align_without_window(log, imu, imu_model, heading_source, initial_yaw, init
     with the user's heading."""
     zeros = np.zeros(3)
     if initial_yaw is not None:
-        gyro, accel = imu.rates()
+        _, accel = imu.rates()
         n1 = min(len(imu), max(10, int(round(imu.rate_hz))))
         roll, pitch = _level_from_specific_force(accel[:n1].mean(axis=0))
         tilt = math.hypot(imu_model.accel_bias_sigma / G0, 5.0 * DEG)
