@@ -198,7 +198,7 @@ def _accelerate_and_turn(t, course0=30 * DEG):
 def test_in_motion_heading_without_stationary_period(offset_deg, preset):
     """Starts moving at once (no stationary period); the nose points ``offset_deg`` from the
     course (90: a vehicle that moves sideways). With consumer gyros and no window to measure
-    their bias the tilt drifts while accelerating, which the reported sigma has to cover."""
+    their bias the tilt drifts while accelerating; the filter's tilt states must cover it."""
     rng = np.random.default_rng(21)
     model = IMU_PRESETS[preset]
     offset = offset_deg * DEG
@@ -219,8 +219,7 @@ def test_in_motion_heading_without_stationary_period(offset_deg, preset):
     if preset == "industrial":
         assert abs(err) < 3 * DEG and al.euler_sigma[2] <= 5 * DEG
     else:
-        assert al.euler_sigma[2] < 20 * DEG
-        assert any("in-motion heading sigma" in w for w in al.warnings)
+        assert al.euler_sigma[2] < 10 * DEG  # and within 3 sigma, checked above
     assert abs(al.euler[0]) < 4 * DEG and abs(al.euler[1]) < 4 * DEG
     assert np.linalg.norm(al.vel_ned[:2] - vel_fn(np.array([al.time_s]))[0, :2]) < 0.5
     t0 = time.perf_counter()

@@ -57,6 +57,8 @@ MOTION_HOLD_S = 5.0
 MOTION_MAX_SIGMA = 20.0 * DEG
 #: how long after the motion starts the yaw-hypothesis bank runs at most, s
 MOTION_MAX_RUN_S = 300.0
+#: time-tag uncertainty of GNSS velocity assumed by the in-motion alignment, s
+GNSS_TIMING_S = 0.1
 #: number of yaw hypotheses in the Gaussian-sum estimator
 GSF_HYPOTHESES = 16
 #: user heading sigma when --initial-yaw is given without --initial-yaw-sigma, rad
@@ -544,19 +546,21 @@ def _level_quat(f_b, c_nb, acc_n, psi):
 
 @njit(cache=True)
 def _gsf_kernel(t_imu, gyro, accel, dt, acc_nav, t_gnss, vel_gnss, var_gnss, f0_b, gyro_bias,
-                w_ie_n, n_hyp, kp, q_vel, q_yaw, quasi_static_acc):
+                w_ie_n, n_hyp, tilt_sigma0, q_vel, q_tilt, q_yaw):
     """Run a bank of ``n_hyp`` yaw hypotheses over the IMU samples from ``t_gnss[0]``.
 
-    Each hypothesis has a complementary-filter AHRS (full quaternion) and a 3-state EKF over
-    (vN, vE, yaw) predicted with the AHRS-rotated specific force and updated with GNSS
-    horizontal velocity; hypotheses are weighted by the likelihood of their innovations. No
+    Each hypothesis integrates its own attitude quaternion from the gyros and carries a small
+    error-state EKF over (vN, vE, tilt error N, tilt error E, yaw error), predicted with the
+    specific force rotated by its attitude and updated with GNSS horizontal velocity; the
+    hypotheses are weighted by the likelihood of their innovations. Modelling the tilt errors
+    matters: under a constant acceleration a yaw error and a tilt error look alike, and only
+    the filter's covariance keeps track of which combination the data has pinned down. No
     assumption links the velocity to the nose direction.
 
-    Tilt: each hypothesis starts levelled on ``f0_b`` with the initial GNSS acceleration
-    compensated through its own yaw; afterwards the AHRS corrects its tilt from the specific
-    force only while the GNSS horizontal acceleration is below ``quasi_static_acc`` (m/s^2).
-    Correcting it during acceleration would let every hypothesis absorb its yaw error into a
-    tilt error and make them indistinguishable.
+    Each hypothesis starts levelled on ``f0_b`` (specific force at the start) with the initial
+    GNSS acceleration ``acc_nav`` compensated through its own yaw; ``tilt_sigma0`` (rad) is the
+    initial tilt sigma. Process noise: velocity ``q_vel`` (m/s/sqrt(s)), tilt ``q_tilt`` and
+    yaw ``q_yaw`` (rad/sqrt(s)).
 
     Returns, per GNSS epoch and hypothesis: yaw, yaw variance, log weight, roll, pitch.
     """
@@ -568,7 +572,8 @@ def _gsf_kernel(t_imu, gyro, accel, dt, acc_nav, t_gnss, vel_gnss, var_gnss, f0_
     out_pitch = np.full((m, n_hyp), np.nan)
     quats = np.zeros((n_hyp, 4))
     x = np.zeros((n_hyp, 2))
-    P = np.zeros((n_hyp, 3, 3))
+    P = np.zeros((n_hyp, 5, 5))
+    dv_sum = np.zeros((n_hyp, 3))
     logw = np.full(n_hyp, -math.log(n_hyp))
     i0 = 0
     while i0 < len(t_imu) - 1 and t_imu[i0] < t_gnss[0]:
@@ -583,69 +588,65 @@ def _gsf_kernel(t_imu, gyro, accel, dt, acc_nav, t_gnss, vel_gnss, var_gnss, f0_
         x[k, 1] = vel_gnss[0, 1]
         P[k, 0, 0] = var_gnss[0, 0]
         P[k, 1, 1] = var_gnss[0, 1]
-        P[k, 2, 2] = (math.pi / n_hyp) ** 2
+        P[k, 2, 2] = tilt_sigma0 ** 2
+        P[k, 3, 3] = tilt_sigma0 ** 2
+        P[k, 4, 4] = (math.pi / n_hyp) ** 2
     j = 1  # next GNSS epoch
-    i = 0
+    i = i0
     n = len(t_imu)
-    while i < n and t_imu[i] <= t_gnss[0]:
-        i += 1
+    t_last = t_gnss[0]
     while i < n and j < m:
         h = dt[i]
         for k in range(n_hyp):
             c = quat_to_dcm(quats[k])
-            f_b = accel[i]
-            # tilt correction: measured specific force minus the known acceleration, in body
-            a_b = c.T @ acc_nav[i]
-            fc = f_b - a_b
-            nf = math.sqrt(fc[0] ** 2 + fc[1] ** 2 + fc[2] ** 2)
-            corr = np.zeros(3)
-            a_h = math.sqrt(acc_nav[i, 0] ** 2 + acc_nav[i, 1] ** 2)
-            if 0.5 * 9.8 < nf < 1.5 * 9.8 and a_h < quasi_static_acc:
-                up_b = -c[2, :]  # predicted direction of the at-rest specific force
-                u = fc / nf
-                corr = kp * np.array([u[1] * up_b[2] - u[2] * up_b[1],
-                                      u[2] * up_b[0] - u[0] * up_b[2],
-                                      u[0] * up_b[1] - u[1] * up_b[0]])
-            w = gyro[i] - gyro_bias - c.T @ w_ie_n + corr
-            dv = c @ f_b * h
+            w = gyro[i] - gyro_bias - c.T @ w_ie_n
+            dv = c @ accel[i] * h
             quats[k] = quat_normalize(quat_multiply(quats[k], quat_from_rotvec(w * h)))
             x[k, 0] += dv[0]
             x[k, 1] += dv[1]
-            # covariance: F = [[1,0,-dvE],[0,1,dvN],[0,0,1]]
-            F = np.eye(3)
-            F[0, 2] = -dv[1]
-            F[1, 2] = dv[0]
-            Pk = F @ P[k] @ F.T
-            Pk[0, 0] += q_vel * q_vel * h
-            Pk[1, 1] += q_vel * q_vel * h
-            Pk[2, 2] += q_yaw * q_yaw * h
-            P[k] = Pk
+            dv_sum[k] += dv
         if i + 1 >= n or t_imu[i + 1] > t_gnss[j]:
-            # GNSS update at epoch j (the IMU sample nearest before it)
+            big_t = t_imu[i] - t_last
+            t_last = t_imu[i]
             for k in range(n_hyp):
+                # transition over the interval: velocity error += phi x sum(dv) (exact, since
+                # the velocity errors do not feed back into the attitude errors)
+                F = np.eye(5)
+                d = dv_sum[k]
+                F[0, 3] = d[2]
+                F[0, 4] = -d[1]
+                F[1, 2] = -d[2]
+                F[1, 4] = d[0]
+                Pk = F @ P[k] @ F.T
+                Pk[0, 0] += q_vel * q_vel * big_t
+                Pk[1, 1] += q_vel * q_vel * big_t
+                Pk[2, 2] += q_tilt * q_tilt * big_t
+                Pk[3, 3] += q_tilt * q_tilt * big_t
+                Pk[4, 4] += q_yaw * q_yaw * big_t
+                dv_sum[k, :] = 0.0
                 nu0 = vel_gnss[j, 0] - x[k, 0]
                 nu1 = vel_gnss[j, 1] - x[k, 1]
-                Pk = P[k]
                 s00 = Pk[0, 0] + var_gnss[j, 0]
                 s11 = Pk[1, 1] + var_gnss[j, 1]
                 s01 = Pk[0, 1]
                 det = s00 * s11 - s01 * s01
                 i00, i11, i01 = s11 / det, s00 / det, -s01 / det
-                K = np.empty((3, 2))
-                for r in range(3):
+                K = np.empty((5, 2))
+                for r in range(5):
                     K[r, 0] = Pk[r, 0] * i00 + Pk[r, 1] * i01
                     K[r, 1] = Pk[r, 0] * i01 + Pk[r, 1] * i11
-                x[k, 0] += K[0, 0] * nu0 + K[0, 1] * nu1
-                x[k, 1] += K[1, 0] * nu0 + K[1, 1] * nu1
-                dpsi = K[2, 0] * nu0 + K[2, 1] * nu1
-                KH = np.zeros((3, 3))
-                for r in range(3):
+                dxs = K[:, 0] * nu0 + K[:, 1] * nu1
+                x[k, 0] += dxs[0]
+                x[k, 1] += dxs[1]
+                KH = np.zeros((5, 5))
+                for r in range(5):
                     KH[r, 0] = K[r, 0]
                     KH[r, 1] = K[r, 1]
-                Pn = (np.eye(3) - KH) @ Pk
+                Pn = (np.eye(5) - KH) @ Pk
                 P[k] = 0.5 * (Pn + Pn.T)
-                qz = np.array([math.cos(0.5 * dpsi), 0.0, 0.0, math.sin(0.5 * dpsi)])
-                quats[k] = quat_normalize(quat_multiply(qz, quats[k]))
+                # apply the attitude error as a rotation in the navigation frame and reset it
+                qc = quat_from_rotvec(dxs[2:5])
+                quats[k] = quat_normalize(quat_multiply(qc, quats[k]))
                 md = nu0 * (i00 * nu0 + i01 * nu1) + nu1 * (i01 * nu0 + i11 * nu1)
                 logw[k] += -0.5 * md - 0.5 * math.log(det)
             lmax = logw.max()
@@ -661,7 +662,7 @@ def _gsf_kernel(t_imu, gyro, accel, dt, acc_nav, t_gnss, vel_gnss, var_gnss, f0_
                 out_roll[j, k] = math.atan2(2.0 * (q[0] * q[1] + q[2] * q[3]),
                                             1.0 - 2.0 * (q[1] * q[1] + q[2] * q[2]))
                 out_pitch[j, k] = math.asin(max(-1.0, min(1.0, 2.0 * (q[0] * q[2] - q[3] * q[1]))))
-                out_pyy[j, k] = P[k, 2, 2]
+                out_pyy[j, k] = P[k, 4, 4]
                 out_logw[j, k] = logw[k]
             j += 1
         i += 1
@@ -716,30 +717,27 @@ def _motion_alignment(imu: ImuData, gnss: GnssData | None, t_start: float,
     # specific force over the first half second, levelled per hypothesis in the kernel
     nf = min(len(a_i), max(1, int(round(0.5 * imu.rate_hz))))
     f0_b = a_i[:nf].mean(axis=0)
-    # velocity process noise (m/s/sqrt(s)): an acceleration error from the accel bias and a
-    # 2 deg AHRS tilt error, held over one GNSS interval
-    t_step = float(np.median(np.diff(t_gs)))
-    accel_err = math.hypot(imu_model.accel_bias_sigma, G0 * 2.0 * DEG)
-    q_vel = accel_err * math.sqrt(t_step)
+    # Process noise. Velocity (m/s/sqrt(s)): accelerometer noise, with a floor for vibration
+    # and GNSS timing; tilt and yaw (rad/sqrt(s)): gyro noise plus the unknown gyro bias,
+    # whose angle error grows like sigma*t, approximated by a random walk matched at ~30 s.
+    q_vel = max(3.0 * imu_model.accel_vrw, 0.3)
     arw = max(gyro_noise or imu_model.gyro_arw, imu_model.gyro_arw)
-    q_yaw = math.sqrt(arw ** 2 + imu_model.gyro_bias_sigma ** 2 * 10.0)
+    q_att = math.sqrt(arw ** 2 + gyro_bias_sigma ** 2 * 30.0)
+    tilt_sigma0 = math.hypot(imu_model.accel_bias_sigma / G0, 2.0 * DEG)
     w_ie_n = np.asarray(earth.earth_rate_ned(lat))
-    var = s_gs[:, :2] ** 2
+    # GNSS velocity is time-tagged to within ~0.1 s on small receivers: under acceleration that
+    # is a velocity error the filter must not read as a yaw or tilt error
+    var = s_gs[:, :2] ** 2 + (GNSS_TIMING_S * np.abs(acc_g[:, :2])) ** 2
     yaw, pyy, logw, roll, pitch = _gsf_kernel(
         t_i, np.ascontiguousarray(g_i), np.ascontiguousarray(a_i), dt_i, acc_nav, t_gs,
         np.ascontiguousarray(v_gs[:, :2]), np.ascontiguousarray(var), f0_b,
-        np.asarray(gyro_bias, dtype=float), w_ie_n, GSF_HYPOTHESES, 0.2, q_vel, q_yaw, 0.3)
+        np.asarray(gyro_bias, dtype=float), w_ie_n, GSF_HYPOTHESES, tilt_sigma0, q_vel, q_att,
+        q_att)
     w = np.exp(logw)
     w /= np.nansum(w, axis=1, keepdims=True)
     mean_yaw = np.angle(np.nansum(w * np.exp(1j * yaw), axis=1))
     spread = wrap_angle(yaw - mean_yaw[:, None])
     sig_yaw = np.sqrt(np.nansum(w * (pyy + spread ** 2), axis=1))
-    # Unmodelled in the bank: tilt drift from the residual gyro bias while no tilt correction
-    # runs (accelerating), which a yaw error can mimic: g * tilt drift / horizontal acceleration
-    acc_h = np.hypot(acc_g[:, 0], acc_g[:, 1])
-    acc_rms = np.sqrt(np.cumsum(acc_h ** 2) / np.arange(1, len(acc_h) + 1))
-    tilt_drift = gyro_bias_sigma * (t_gs - t_gs[0])
-    sig_yaw = np.hypot(sig_yaw, np.minimum(G0 * tilt_drift / np.maximum(acc_rms, 0.5), math.pi))
     valid = np.isfinite(logw).all(axis=1)
     sig_yaw[~valid] = np.inf
     # the heading is only trusted once the vehicle has moved: some velocity change since start
