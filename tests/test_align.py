@@ -198,7 +198,7 @@ def _accelerate_and_turn(t, course0=30 * DEG):
 def test_in_motion_heading_without_stationary_period(offset_deg, preset):
     """Starts moving at once (no stationary period); the nose points ``offset_deg`` from the
     course (90: a vehicle that moves sideways). With consumer gyros and no window to measure
-    their bias the tilt drifts while accelerating, which the reported sigma has to cover."""
+    their bias the tilt drifts while accelerating; the filter's tilt states must cover it."""
     rng = np.random.default_rng(21)
     model = IMU_PRESETS[preset]
     offset = offset_deg * DEG
@@ -219,8 +219,7 @@ def test_in_motion_heading_without_stationary_period(offset_deg, preset):
     if preset == "industrial":
         assert abs(err) < 3 * DEG and al.euler_sigma[2] <= 5 * DEG
     else:
-        assert al.euler_sigma[2] < 20 * DEG
-        assert any("in-motion heading sigma" in w for w in al.warnings)
+        assert al.euler_sigma[2] < 10 * DEG  # and within 3 sigma, checked above
     assert abs(al.euler[0]) < 4 * DEG and abs(al.euler[1]) < 4 * DEG
     assert np.linalg.norm(al.vel_ned[:2] - vel_fn(np.array([al.time_s]))[0, :2]) < 0.5
     t0 = time.perf_counter()
@@ -442,3 +441,17 @@ def test_cli_align(tmp_path):
     assert res.exit_code == 2 and "gyrocompassing would give" in res.output
     res = runner.invoke(cli, ["align", str(tmp_path), "--window", "5"])
     assert res.exit_code == 2 and "--window" in res.output
+
+
+def test_report_lists_many_periods_briefly():
+    rng = np.random.default_rng(14)
+    model = IMU_PRESETS["consumer"]
+    imu, _, _ = static_imu(rng, np.zeros(3), model, 120.0)
+    for k in range(1, 20):  # a bump every 6 s
+        sel = (imu.time_s > 6 * k) & (imu.time_s < 6 * k + 0.5)
+        imu.gyro[sel] += 0.3
+    al = align(Log(source="s", format="s", imu=imu), model, initial_yaw=0.0)
+    assert len(al.stationary_periods) == 20
+    text = format_alignment(al)
+    assert "... 8 more" in text and len(text.splitlines()) < 40
+    assert len(al.to_json_dict()["stationary_periods"]) == 20

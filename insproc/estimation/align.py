@@ -40,6 +40,8 @@ GYROCOMPASS_MAX_SIGMA = 10.0 * DEG
 #: per-axis noise std of an IMU at rest, rad/s and m/s^2: (floor, cap) for stationary detection
 GYRO_REST_STD = (1e-5, 0.05)
 ACCEL_REST_STD = (1e-4, 0.5)
+#: the window chosen by default is the first stationary period at least this long, s
+ALIGN_MIN_WINDOW_S = 10.0
 #: GNSS speed below which the vehicle may be at rest, m/s
 STATIONARY_MAX_SPEED = 0.3
 #: a window at least this long gets an Allan deviation fit, s
@@ -55,6 +57,8 @@ MOTION_HOLD_S = 5.0
 MOTION_MAX_SIGMA = 20.0 * DEG
 #: how long after the motion starts the yaw-hypothesis bank runs at most, s
 MOTION_MAX_RUN_S = 300.0
+#: time-tag uncertainty of GNSS velocity assumed by the in-motion alignment, s
+GNSS_TIMING_S = 0.1
 #: number of yaw hypotheses in the Gaussian-sum estimator
 GSF_HYPOTHESES = 16
 #: user heading sigma when --initial-yaw is given without --initial-yaw-sigma, rad
@@ -250,6 +254,14 @@ def _gnss_velocity(gnss: GnssData) -> tuple[np.ndarray, np.ndarray, np.ndarray] 
     return t, vel, np.maximum(pos_sig / dt[:, None], 0.1)
 
 
+def _quantization_variance(x: np.ndarray) -> float:
+    """Variance of one quantization step (q^2/12, largest axis) of integer-count data; tiny
+    for unquantized floats. Noise-free simulator logs move only by whole counts."""
+    d = np.abs(np.diff(x[: min(len(x), 200_000)], axis=0))
+    q = [float(col[col > 0].min()) if (col > 0).any() else 0.0 for col in d.T]
+    return max(q) ** 2 / 12.0
+
+
 def detect_stationary(imu: ImuData, gnss: GnssData | None = None,
                       min_duration_s: float = 2.0) -> list[StationaryPeriod]:
     """Periods at rest, from sliding-window IMU statistics and, when present, GNSS speed.
@@ -285,9 +297,10 @@ def detect_stationary(imu: ImuData, gnss: GnssData | None = None,
     # no IMU at rest exceeds, so that a log moving throughout is not taken as at rest.
     low = chi2.ppf(0.05, dof) / dof
     high = 2.0 * chi2.ppf(1.0 - 1e-4, dof) / dof  # factor 2: noise varies with temperature, load
-    g_ref = float(np.clip(np.percentile(g_var_t, 5) / low, 3 * GYRO_REST_STD[0] ** 2,
-                          3 * GYRO_REST_STD[1] ** 2))
-    a_ref = float(np.clip(np.percentile(a_var_t, 5) / low, 3 * ACCEL_REST_STD[0] ** 2,
+    g_floor = max(GYRO_REST_STD[0] ** 2, _quantization_variance(gyro))
+    a_floor = max(ACCEL_REST_STD[0] ** 2, _quantization_variance(accel))
+    g_ref = float(np.clip(np.percentile(g_var_t, 5) / low, 3 * g_floor, 3 * GYRO_REST_STD[1] ** 2))
+    a_ref = float(np.clip(np.percentile(a_var_t, 5) / low, 3 * a_floor,
                           3 * ACCEL_REST_STD[1] ** 2))
     g_thr, a_thr = g_ref * high, a_ref * high
     quiet = (g_var_t <= g_thr) & (a_var_t <= a_thr)
@@ -533,19 +546,21 @@ def _level_quat(f_b, c_nb, acc_n, psi):
 
 @njit(cache=True)
 def _gsf_kernel(t_imu, gyro, accel, dt, acc_nav, t_gnss, vel_gnss, var_gnss, f0_b, gyro_bias,
-                w_ie_n, n_hyp, kp, q_vel, q_yaw, quasi_static_acc):
+                w_ie_n, n_hyp, tilt_sigma0, q_vel, q_tilt, q_yaw):
     """Run a bank of ``n_hyp`` yaw hypotheses over the IMU samples from ``t_gnss[0]``.
 
-    Each hypothesis has a complementary-filter AHRS (full quaternion) and a 3-state EKF over
-    (vN, vE, yaw) predicted with the AHRS-rotated specific force and updated with GNSS
-    horizontal velocity; hypotheses are weighted by the likelihood of their innovations. No
+    Each hypothesis integrates its own attitude quaternion from the gyros and carries a small
+    error-state EKF over (vN, vE, tilt error N, tilt error E, yaw error), predicted with the
+    specific force rotated by its attitude and updated with GNSS horizontal velocity; the
+    hypotheses are weighted by the likelihood of their innovations. Modelling the tilt errors
+    matters: under a constant acceleration a yaw error and a tilt error look alike, and only
+    the filter's covariance keeps track of which combination the data has pinned down. No
     assumption links the velocity to the nose direction.
 
-    Tilt: each hypothesis starts levelled on ``f0_b`` with the initial GNSS acceleration
-    compensated through its own yaw; afterwards the AHRS corrects its tilt from the specific
-    force only while the GNSS horizontal acceleration is below ``quasi_static_acc`` (m/s^2).
-    Correcting it during acceleration would let every hypothesis absorb its yaw error into a
-    tilt error and make them indistinguishable.
+    Each hypothesis starts levelled on ``f0_b`` (specific force at the start) with the initial
+    GNSS acceleration ``acc_nav`` compensated through its own yaw; ``tilt_sigma0`` (rad) is the
+    initial tilt sigma. Process noise: velocity ``q_vel`` (m/s/sqrt(s)), tilt ``q_tilt`` and
+    yaw ``q_yaw`` (rad/sqrt(s)).
 
     Returns, per GNSS epoch and hypothesis: yaw, yaw variance, log weight, roll, pitch.
     """
@@ -557,7 +572,8 @@ def _gsf_kernel(t_imu, gyro, accel, dt, acc_nav, t_gnss, vel_gnss, var_gnss, f0_
     out_pitch = np.full((m, n_hyp), np.nan)
     quats = np.zeros((n_hyp, 4))
     x = np.zeros((n_hyp, 2))
-    P = np.zeros((n_hyp, 3, 3))
+    P = np.zeros((n_hyp, 5, 5))
+    dv_sum = np.zeros((n_hyp, 3))
     logw = np.full(n_hyp, -math.log(n_hyp))
     i0 = 0
     while i0 < len(t_imu) - 1 and t_imu[i0] < t_gnss[0]:
@@ -572,69 +588,65 @@ def _gsf_kernel(t_imu, gyro, accel, dt, acc_nav, t_gnss, vel_gnss, var_gnss, f0_
         x[k, 1] = vel_gnss[0, 1]
         P[k, 0, 0] = var_gnss[0, 0]
         P[k, 1, 1] = var_gnss[0, 1]
-        P[k, 2, 2] = (math.pi / n_hyp) ** 2
+        P[k, 2, 2] = tilt_sigma0 ** 2
+        P[k, 3, 3] = tilt_sigma0 ** 2
+        P[k, 4, 4] = (math.pi / n_hyp) ** 2
     j = 1  # next GNSS epoch
-    i = 0
+    i = i0
     n = len(t_imu)
-    while i < n and t_imu[i] <= t_gnss[0]:
-        i += 1
+    t_last = t_gnss[0]
     while i < n and j < m:
         h = dt[i]
         for k in range(n_hyp):
             c = quat_to_dcm(quats[k])
-            f_b = accel[i]
-            # tilt correction: measured specific force minus the known acceleration, in body
-            a_b = c.T @ acc_nav[i]
-            fc = f_b - a_b
-            nf = math.sqrt(fc[0] ** 2 + fc[1] ** 2 + fc[2] ** 2)
-            corr = np.zeros(3)
-            a_h = math.sqrt(acc_nav[i, 0] ** 2 + acc_nav[i, 1] ** 2)
-            if 0.5 * 9.8 < nf < 1.5 * 9.8 and a_h < quasi_static_acc:
-                up_b = -c[2, :]  # predicted direction of the at-rest specific force
-                u = fc / nf
-                corr = kp * np.array([u[1] * up_b[2] - u[2] * up_b[1],
-                                      u[2] * up_b[0] - u[0] * up_b[2],
-                                      u[0] * up_b[1] - u[1] * up_b[0]])
-            w = gyro[i] - gyro_bias - c.T @ w_ie_n + corr
-            dv = c @ f_b * h
+            w = gyro[i] - gyro_bias - c.T @ w_ie_n
+            dv = c @ accel[i] * h
             quats[k] = quat_normalize(quat_multiply(quats[k], quat_from_rotvec(w * h)))
             x[k, 0] += dv[0]
             x[k, 1] += dv[1]
-            # covariance: F = [[1,0,-dvE],[0,1,dvN],[0,0,1]]
-            F = np.eye(3)
-            F[0, 2] = -dv[1]
-            F[1, 2] = dv[0]
-            Pk = F @ P[k] @ F.T
-            Pk[0, 0] += q_vel * q_vel * h
-            Pk[1, 1] += q_vel * q_vel * h
-            Pk[2, 2] += q_yaw * q_yaw * h
-            P[k] = Pk
+            dv_sum[k] += dv
         if i + 1 >= n or t_imu[i + 1] > t_gnss[j]:
-            # GNSS update at epoch j (the IMU sample nearest before it)
+            big_t = t_imu[i] - t_last
+            t_last = t_imu[i]
             for k in range(n_hyp):
+                # transition over the interval: velocity error += phi x sum(dv) (exact, since
+                # the velocity errors do not feed back into the attitude errors)
+                F = np.eye(5)
+                d = dv_sum[k]
+                F[0, 3] = d[2]
+                F[0, 4] = -d[1]
+                F[1, 2] = -d[2]
+                F[1, 4] = d[0]
+                Pk = F @ P[k] @ F.T
+                Pk[0, 0] += q_vel * q_vel * big_t
+                Pk[1, 1] += q_vel * q_vel * big_t
+                Pk[2, 2] += q_tilt * q_tilt * big_t
+                Pk[3, 3] += q_tilt * q_tilt * big_t
+                Pk[4, 4] += q_yaw * q_yaw * big_t
+                dv_sum[k, :] = 0.0
                 nu0 = vel_gnss[j, 0] - x[k, 0]
                 nu1 = vel_gnss[j, 1] - x[k, 1]
-                Pk = P[k]
                 s00 = Pk[0, 0] + var_gnss[j, 0]
                 s11 = Pk[1, 1] + var_gnss[j, 1]
                 s01 = Pk[0, 1]
                 det = s00 * s11 - s01 * s01
                 i00, i11, i01 = s11 / det, s00 / det, -s01 / det
-                K = np.empty((3, 2))
-                for r in range(3):
+                K = np.empty((5, 2))
+                for r in range(5):
                     K[r, 0] = Pk[r, 0] * i00 + Pk[r, 1] * i01
                     K[r, 1] = Pk[r, 0] * i01 + Pk[r, 1] * i11
-                x[k, 0] += K[0, 0] * nu0 + K[0, 1] * nu1
-                x[k, 1] += K[1, 0] * nu0 + K[1, 1] * nu1
-                dpsi = K[2, 0] * nu0 + K[2, 1] * nu1
-                KH = np.zeros((3, 3))
-                for r in range(3):
+                dxs = K[:, 0] * nu0 + K[:, 1] * nu1
+                x[k, 0] += dxs[0]
+                x[k, 1] += dxs[1]
+                KH = np.zeros((5, 5))
+                for r in range(5):
                     KH[r, 0] = K[r, 0]
                     KH[r, 1] = K[r, 1]
-                Pn = (np.eye(3) - KH) @ Pk
+                Pn = (np.eye(5) - KH) @ Pk
                 P[k] = 0.5 * (Pn + Pn.T)
-                qz = np.array([math.cos(0.5 * dpsi), 0.0, 0.0, math.sin(0.5 * dpsi)])
-                quats[k] = quat_normalize(quat_multiply(qz, quats[k]))
+                # apply the attitude error as a rotation in the navigation frame and reset it
+                qc = quat_from_rotvec(dxs[2:5])
+                quats[k] = quat_normalize(quat_multiply(qc, quats[k]))
                 md = nu0 * (i00 * nu0 + i01 * nu1) + nu1 * (i01 * nu0 + i11 * nu1)
                 logw[k] += -0.5 * md - 0.5 * math.log(det)
             lmax = logw.max()
@@ -650,7 +662,7 @@ def _gsf_kernel(t_imu, gyro, accel, dt, acc_nav, t_gnss, vel_gnss, var_gnss, f0_
                 out_roll[j, k] = math.atan2(2.0 * (q[0] * q[1] + q[2] * q[3]),
                                             1.0 - 2.0 * (q[1] * q[1] + q[2] * q[2]))
                 out_pitch[j, k] = math.asin(max(-1.0, min(1.0, 2.0 * (q[0] * q[2] - q[3] * q[1]))))
-                out_pyy[j, k] = P[k, 2, 2]
+                out_pyy[j, k] = P[k, 4, 4]
                 out_logw[j, k] = logw[k]
             j += 1
         i += 1
@@ -705,30 +717,27 @@ def _motion_alignment(imu: ImuData, gnss: GnssData | None, t_start: float,
     # specific force over the first half second, levelled per hypothesis in the kernel
     nf = min(len(a_i), max(1, int(round(0.5 * imu.rate_hz))))
     f0_b = a_i[:nf].mean(axis=0)
-    # velocity process noise (m/s/sqrt(s)): an acceleration error from the accel bias and a
-    # 2 deg AHRS tilt error, held over one GNSS interval
-    t_step = float(np.median(np.diff(t_gs)))
-    accel_err = math.hypot(imu_model.accel_bias_sigma, G0 * 2.0 * DEG)
-    q_vel = accel_err * math.sqrt(t_step)
+    # Process noise. Velocity (m/s/sqrt(s)): accelerometer noise, with a floor for vibration
+    # and GNSS timing; tilt and yaw (rad/sqrt(s)): gyro noise plus the unknown gyro bias,
+    # whose angle error grows like sigma*t, approximated by a random walk matched at ~30 s.
+    q_vel = max(3.0 * imu_model.accel_vrw, 0.3)
     arw = max(gyro_noise or imu_model.gyro_arw, imu_model.gyro_arw)
-    q_yaw = math.sqrt(arw ** 2 + imu_model.gyro_bias_sigma ** 2 * 10.0)
+    q_att = math.sqrt(arw ** 2 + gyro_bias_sigma ** 2 * 30.0)
+    tilt_sigma0 = math.hypot(imu_model.accel_bias_sigma / G0, 2.0 * DEG)
     w_ie_n = np.asarray(earth.earth_rate_ned(lat))
-    var = s_gs[:, :2] ** 2
+    # GNSS velocity is time-tagged to within ~0.1 s on small receivers: under acceleration that
+    # is a velocity error the filter must not read as a yaw or tilt error
+    var = s_gs[:, :2] ** 2 + (GNSS_TIMING_S * np.abs(acc_g[:, :2])) ** 2
     yaw, pyy, logw, roll, pitch = _gsf_kernel(
         t_i, np.ascontiguousarray(g_i), np.ascontiguousarray(a_i), dt_i, acc_nav, t_gs,
         np.ascontiguousarray(v_gs[:, :2]), np.ascontiguousarray(var), f0_b,
-        np.asarray(gyro_bias, dtype=float), w_ie_n, GSF_HYPOTHESES, 0.2, q_vel, q_yaw, 0.3)
+        np.asarray(gyro_bias, dtype=float), w_ie_n, GSF_HYPOTHESES, tilt_sigma0, q_vel, q_att,
+        q_att)
     w = np.exp(logw)
     w /= np.nansum(w, axis=1, keepdims=True)
     mean_yaw = np.angle(np.nansum(w * np.exp(1j * yaw), axis=1))
     spread = wrap_angle(yaw - mean_yaw[:, None])
     sig_yaw = np.sqrt(np.nansum(w * (pyy + spread ** 2), axis=1))
-    # Unmodelled in the bank: tilt drift from the residual gyro bias while no tilt correction
-    # runs (accelerating), which a yaw error can mimic: g * tilt drift / horizontal acceleration
-    acc_h = np.hypot(acc_g[:, 0], acc_g[:, 1])
-    acc_rms = np.sqrt(np.cumsum(acc_h ** 2) / np.arange(1, len(acc_h) + 1))
-    tilt_drift = gyro_bias_sigma * (t_gs - t_gs[0])
-    sig_yaw = np.hypot(sig_yaw, np.minimum(G0 * tilt_drift / np.maximum(acc_rms, 0.5), math.pi))
     valid = np.isfinite(logw).all(axis=1)
     sig_yaw[~valid] = np.inf
     # the heading is only trusted once the vehicle has moved: some velocity change since start
@@ -823,7 +832,11 @@ def _noise_figures(rate: np.ndarray, dt: float, duration: float):
 
 
 def _compare_noise(name, measured, configured, unit_factor, unit, warnings):
-    if measured is None or measured <= 0 or configured <= 0:
+    if measured is None or configured <= 0:
+        return
+    if measured < 1e-3 * configured:
+        warnings.append(f"no measurable {name} at rest (noise-free simulation or coarse "
+                        "quantization): the configured noise is kept")
         return
     ratio = measured / configured
     if ratio > PRESET_MISMATCH_FACTOR:
@@ -915,7 +928,10 @@ def align(log: Log, imu_model: ImuModel, heading_source: str = "auto",
         if not any(p.start_s <= 0.5 * (w0 + w1) <= p.end_s for p in periods):
             warnings.append(f"the forced window {w0:g}..{w1:g} s is not detected as stationary")
     elif periods:
-        win = (periods[0].start_s, periods[0].end_s)
+        # the first period long enough for a good levelling and bias, else the longest
+        long_enough = [p for p in periods if p.duration_s >= ALIGN_MIN_WINDOW_S]
+        best = long_enough[0] if long_enough else max(periods, key=lambda p: p.duration_s)
+        win = (best.start_s, best.end_s)
     else:
         win = None
 
@@ -939,7 +955,6 @@ def align(log: Log, imu_model: ImuModel, heading_source: str = "auto",
                                      initial_yaw_sigma, periods, lla, lat, warnings)
 
     f_w, w_w = accel[sel], gyro[sel]
-    n_w = len(f_w)
     duration = float(imu.time_s[sel][-1] - imu.time_s[sel][0]) + dt_nom
     f_mean, w_mean = f_w.mean(axis=0), w_w.mean(axis=0)
     f_norm = float(np.linalg.norm(f_mean))
@@ -1061,7 +1076,7 @@ def _align_without_window(log, imu, imu_model, heading_source, initial_yaw, init
     with the user's heading."""
     zeros = np.zeros(3)
     if initial_yaw is not None:
-        gyro, accel = imu.rates()
+        _, accel = imu.rates()
         n1 = min(len(imu), max(10, int(round(imu.rate_hz))))
         roll, pitch = _level_from_specific_force(accel[:n1].mean(axis=0))
         tilt = math.hypot(imu_model.accel_bias_sigma / G0, 5.0 * DEG)
@@ -1123,10 +1138,15 @@ def format_alignment(al: Alignment) -> str:
         lines.append(f"  position: {d(al.lla[0]):.6f} deg, {d(al.lla[1]):.6f} deg, "
                      f"{al.lla[2]:.1f} m")
     lines.append("stationary periods:" + ("" if al.stationary_periods else " none"))
-    for p in al.stationary_periods:
+    shown = 12
+    for p in al.stationary_periods[:shown]:
         mark = "  <- window" if al.window and abs(p.start_s - al.window[0]) < 1e-9 else ""
         lines.append(f"  {p.start_s:9.2f} .. {p.end_s:9.2f} s  ({p.duration_s:7.1f} s, "
                      f"confidence {p.confidence:.2f}){mark}")
+    if len(al.stationary_periods) > shown:
+        rest = al.stationary_periods[shown:]
+        lines.append(f"  ... {len(rest)} more, {sum(p.duration_s for p in rest):.1f} s in all "
+                     "(all of them in the JSON)")
     if al.window is not None:
         lines.append(f"window used: {al.window[0]:.2f} .. {al.window[1]:.2f} s")
     lines.append("sensor errors:")
