@@ -14,6 +14,7 @@ import numpy as np
 import pandas as pd
 
 from ..solution import NavSolution
+from .csv_log import write_table
 
 STATE_COLS = ["time_s", "lat_deg", "lon_deg", "alt_m", "vn_m_s", "ve_m_s", "vd_m_s",
               "roll_deg", "pitch_deg", "yaw_deg"]
@@ -49,9 +50,21 @@ def solution_table(sol: NavSolution) -> pd.DataFrame:
     return pd.DataFrame(cols)
 
 
+#: printed precision: 1e-9 deg is 0.1 mm; sigmas and biases in scientific notation
+_COLUMN_FORMATS = {"time_s": "%.6f", "lat_deg": "%.10f", "lon_deg": "%.10f", "alt_m": "%.4f",
+                   "vn_m_s": "%.5f", "ve_m_s": "%.5f", "vd_m_s": "%.5f", "roll_deg": "%.5f",
+                   "pitch_deg": "%.5f", "yaw_deg": "%.5f"}
+
+
 def write_solution_csv(sol: NavSolution, path: str | Path) -> None:
-    """Write ``sol`` to ``path`` (the caller makes the write atomic)."""
-    solution_table(sol).to_csv(path, index=False, float_format="%.10g")
+    """Write ``sol`` to ``path`` (the caller makes the write atomic).
+
+    Formatting runs in the compiled row formatter of :mod:`.csv_log`: pandas' float formatting
+    took several seconds for an hour at 10 Hz.
+    """
+    table = solution_table(sol)
+    formats = [_COLUMN_FORMATS.get(c, "%.7e") for c in table.columns]
+    write_table(Path(path), list(table.columns), table.to_numpy(dtype=float), formats)
 
 
 def read_solution_csv(path: str | Path, label: str = "smoothed") -> NavSolution:
