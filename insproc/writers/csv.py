@@ -50,10 +50,9 @@ def solution_table(sol: NavSolution) -> pd.DataFrame:
     return pd.DataFrame(cols)
 
 
-#: printed precision: 1e-9 deg is 0.1 mm; sigmas and biases in scientific notation
-_COLUMN_FORMATS = {"time_s": "%.6f", "lat_deg": "%.10f", "lon_deg": "%.10f", "alt_m": "%.4f",
-                   "vn_m_s": "%.5f", "ve_m_s": "%.5f", "vd_m_s": "%.5f", "roll_deg": "%.5f",
-                   "pitch_deg": "%.5f", "yaw_deg": "%.5f"}
+#: printed precision: nanoseconds and 1e-10 deg (10 um) for time and position, ten significant
+#: digits for everything else (as "%.10g" would, in the compiled formatter's notation)
+_COLUMN_FORMATS = {"time_s": "%.9f", "lat_deg": "%.10f", "lon_deg": "%.10f"}
 
 
 def write_solution_csv(sol: NavSolution, path: str | Path) -> None:
@@ -63,7 +62,7 @@ def write_solution_csv(sol: NavSolution, path: str | Path) -> None:
     took several seconds for an hour at 10 Hz.
     """
     table = solution_table(sol)
-    formats = [_COLUMN_FORMATS.get(c, "%.7e") for c in table.columns]
+    formats = [_COLUMN_FORMATS.get(c, "%.9e") for c in table.columns]
     write_table(Path(path), list(table.columns), table.to_numpy(dtype=float), formats)
 
 
