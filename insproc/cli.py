@@ -8,6 +8,7 @@ import click
 import numpy as np
 
 from . import __version__
+from .config import VEHICLE_PROFILES
 from .errors import InsprocError
 
 
@@ -140,10 +141,14 @@ class _Progress:
 @click.option("--mcap-flavor", type=click.Choice(["foxglove", "ros2"]), default="foxglove",
               help="solution.mcap message types: Foxglove JSON schemas or ROS 2 messages")
 @click.option("-q", "--quiet", is_flag=True, help="no progress bars or summary")
+@click.option("--vehicle", default=None,
+              type=click.Choice(list(VEHICLE_PROFILES)),
+              help="vehicle profile choosing the aiding defaults (non-holonomic constraints "
+                   "for car/rover); default: the config file's, else generic")
 @reader_options
 def solve(log_path, outdir, force, no_smooth, rate, preset, config_path, lever_arm,
           heading_source, initial_yaw, initial_yaw_sigma, align_path, gnss_outage, mcap_flavor,
-          quiet, **read_kw):
+          quiet, vehicle, **read_kw):
     """Align, run the forward EKF and the RTS smoother on LOG; write solution files."""
     import json
     import math
@@ -157,7 +162,7 @@ def solve(log_path, outdir, force, no_smooth, rate, preset, config_path, lever_a
     from .writers.run import write_run
 
     wall0 = time.perf_counter()
-    config = load_config(config_path, preset)
+    config = load_config(config_path, preset, vehicle)
     if rate is not None:
         config.filter.output_rate_hz = rate
     if no_smooth:

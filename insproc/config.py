@@ -22,6 +22,12 @@ keys (degrees, deg/sqrt(h), mg, ...) and is converted here, so the rest of the c
     [filter]
     gate_probability = 0.9999
     output_rate_hz = 10
+
+    [aiding]
+    vehicle = "car"              # generic | car | rover | multirotor | fixed-wing | pedestrian
+    baro_sigma_m = 0.5
+    nhc = true
+    mount_yaw_deg = 0.0
 """
 
 from __future__ import annotations
@@ -130,11 +136,74 @@ class FilterConfig:
 
 
 @dataclass
+class AidingConfig:
+    """Aiding sources beyond GNSS: switches, noise and rates, SI units.
+
+    A vehicle profile (:data:`VEHICLE_PROFILES`) sets the defaults; a TOML ``[aiding]`` section
+    overrides single keys. Sources whose data the log lacks are skipped whatever the switch.
+    """
+
+    vehicle: str = "generic"
+    #: barometric altitude, with a bias state (first-order Gauss-Markov)
+    baro: bool = True
+    baro_sigma_m: float = 0.5
+    baro_rate_hz: float = 5.0  #: baro samples are averaged to this rate
+    baro_bias_init_sigma_m: float = 3.0  #: around the first GNSS height minus baro altitude
+    baro_bias_sigma_m: float = 10.0  #: steady-state sigma of the bias process
+    baro_bias_tau_s: float = 3600.0
+    #: zero-velocity and zero-angular-rate updates in detected stationary periods
+    zupt: bool = True
+    zaru: bool = True
+    zupt_sigma_m_s: float = 0.02
+    zaru_sigma_rad_s: float = 0.05 * DEG  #: vibration of the resting vehicle
+    zupt_rate_hz: float = 5.0
+    zupt_edge_s: float = 0.3  #: left out at both ends of a stationary period
+    stationary_min_duration_s: float = 2.0
+    #: non-holonomic constraints (no lateral, no vertical velocity in the vehicle frame)
+    nhc: bool = False
+    nhc_sigma_m_s: np.ndarray = field(default_factory=lambda: np.array([0.1, 0.1]))
+    nhc_rate_hz: float = 5.0
+    nhc_min_speed_m_s: float = 0.5
+    #: IMU mounting in the vehicle frame (yaw, then pitch), rad; used by NHC and odometry
+    mount_pitch: float = 0.0
+    mount_yaw: float = 0.0
+    #: odometer forward speed with a scale-factor state (random constant)
+    odometry: bool = True
+    odometry_sigma_m_s: float = 0.05
+    odometry_rate_hz: float = 5.0
+    odometry_scale_sigma: float = 0.05  #: initial 1-sigma of the scale error, dimensionless
+
+
+#: Defaults per vehicle type: NHC only where wheels keep the body from sliding sideways.
+VEHICLE_PROFILES: dict[str, dict] = {
+    "generic": {},
+    "car": {"nhc": True, "nhc_sigma_m_s": np.array([0.1, 0.1])},
+    "rover": {"nhc": True, "nhc_sigma_m_s": np.array([0.2, 0.15])},  # skid steering slips
+    "multirotor": {"nhc": False},
+    "fixed-wing": {"nhc": False, "zaru_sigma_rad_s": 0.1 * DEG},
+    "pedestrian": {"nhc": False, "zupt_sigma_m_s": 0.05, "zaru_sigma_rad_s": 0.2 * DEG,
+                   "odometry": False},
+}
+
+
+def aiding_profile(vehicle: str) -> AidingConfig:
+    """The aiding defaults of a vehicle profile, or a one-line error naming the choices."""
+    if vehicle not in VEHICLE_PROFILES:
+        raise InsprocError(f"unknown vehicle '{vehicle}'; choose one of "
+                           f"{', '.join(VEHICLE_PROFILES)}")
+    cfg = AidingConfig(vehicle=vehicle)
+    for key, value in VEHICLE_PROFILES[vehicle].items():
+        setattr(cfg, key, value.copy() if isinstance(value, np.ndarray) else value)
+    return cfg
+
+
+@dataclass
 class Config:
     preset: str = "consumer"
     imu: ImuModel = field(default_factory=lambda: dataclasses.replace(IMU_PRESETS["consumer"]))
     gnss: GnssConfig = field(default_factory=GnssConfig)
     filter: FilterConfig = field(default_factory=FilterConfig)
+    aiding: AidingConfig = field(default_factory=AidingConfig)
 
     def as_dict(self) -> dict:
         """Plain-JSON view (for summary.json)."""
@@ -180,6 +249,15 @@ _GNSS_KEYS = {
     "min_vel_sigma_m_s": ("min_vel_sigma_m_s", 1.0),
 }
 _FILTER_KEYS = {f.name: (f.name, None) for f in dataclasses.fields(FilterConfig)}
+_AIDING_KEYS = {f.name: (f.name, None) for f in dataclasses.fields(AidingConfig)
+                if f.name not in ("vehicle", "zaru_sigma_rad_s", "mount_pitch", "mount_yaw",
+                                  "nhc_sigma_m_s")}
+_AIDING_KEYS.update({
+    "zaru_sigma_deg_s": ("zaru_sigma_rad_s", DEG),
+    "mount_pitch_deg": ("mount_pitch", DEG),
+    "mount_yaw_deg": ("mount_yaw", DEG),
+    "nhc_sigma_m_s": ("nhc_sigma_m_s", 1.0),
+})
 
 
 def _apply(section: dict, target, keys: dict, path: str, name: str) -> None:
@@ -199,8 +277,10 @@ def _apply(section: dict, target, keys: dict, path: str, name: str) -> None:
         setattr(target, attr, value)
 
 
-def load_config(path: str | Path | None = None, preset: str | None = None) -> Config:
-    """Defaults, then the preset named in the file (or ``preset``), then the file's overrides."""
+def load_config(path: str | Path | None = None, preset: str | None = None,
+                vehicle: str | None = None) -> Config:
+    """Defaults, then the preset named in the file (or ``preset``) and the vehicle profile
+    (``vehicle``, else the file's ``[aiding] vehicle``), then the file's overrides."""
     data: dict = {}
     if path is not None:
         try:
@@ -212,9 +292,14 @@ def load_config(path: str | Path | None = None, preset: str | None = None) -> Co
             raise InsprocError(f"{path}: not valid TOML ({exc}); fix the syntax") from None
     name = preset or data.get("preset", "consumer")
     cfg = Config(preset=name, imu=preset_imu(name))
-    unknown = set(data) - {"preset", "imu", "gnss", "filter"}
+    unknown = set(data) - {"preset", "imu", "gnss", "filter", "aiding"}
     if unknown:
-        raise InsprocError(f"{path}: unknown section(s) {sorted(unknown)}; use imu, gnss, filter")
+        raise InsprocError(
+            f"{path}: unknown section(s) {sorted(unknown)}; use imu, gnss, filter, aiding")
+    aiding = dict(data.get("aiding", {}))
+    cfg.aiding = aiding_profile(vehicle or aiding.pop("vehicle", "generic"))
+    aiding.pop("vehicle", None)
+    _apply(aiding, cfg.aiding, _AIDING_KEYS, str(path), "aiding")
     _apply(data.get("imu", {}), cfg.imu, _IMU_KEYS, str(path), "imu")
     _apply(data.get("gnss", {}), cfg.gnss, _GNSS_KEYS, str(path), "gnss")
     _apply(data.get("filter", {}), cfg.filter, _FILTER_KEYS, str(path), "filter")

@@ -91,6 +91,21 @@ def gnss_measurements(gnss: GnssData, config: Config,
     return out
 
 
+def aiding_setup(log: Log, config: Config, layout: error_model.StateLayout,
+                 outages: list[tuple[float, float]]):
+    """Baro, ZUPT/ZARU, NHC and odometry measurements with their aux states (see
+    :func:`insproc.estimation.aiding.aiding_measurements`); the stationary periods come from
+    the alignment module's IMU (and GNSS speed) detector."""
+    from .estimation.aiding import aiding_measurements
+    from .estimation.align import detect_stationary
+
+    a = config.aiding
+    periods = []
+    if a.zupt or a.zaru or a.nhc:
+        periods = detect_stationary(log.imu, log.gnss, min_duration_s=a.stationary_min_duration_s)
+    return aiding_measurements(log, config, layout, periods, outages)
+
+
 def initial_state(alignment, gnss: GnssData, config: Config,
                   layout: error_model.StateLayout) -> InitialState:
     """Filter start from an alignment result and the GNSS fix at (or next to) its epoch."""
@@ -144,8 +159,12 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
                           initial_yaw_sigma=options.initial_yaw_sigma)
     warnings += list(getattr(alignment, "warnings", []))
     layout = error_model.StateLayout(scale_factors=config.imu.estimate_scale_factors)
+    aiding = aiding_setup(log, config, layout, options.gnss_outages)
+    layout = aiding.layout
+    warnings += aiding.warnings
     init = initial_state(alignment, gnss, config, layout)
-    measurements = gnss_measurements(gnss, config, options.gnss_outages)
+    init.aux = aiding.aux_initial
+    measurements = gnss_measurements(gnss, config, options.gnss_outages) + aiding.measurements
 
     rate = config.filter.output_rate_hz
     if not rate > 0:
@@ -177,6 +196,7 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
     finally:
         run.store.close()
 
+    run.stats["aiding"] = aiding.summary
     run.stats["imu_rate_hz"] = imu.rate_hz
     run.stats["duration_s"] = float(t_imu[-1] - init.time_s)
     run.stats["wall_s"] = time.perf_counter() - wall0

@@ -176,7 +176,7 @@ def _forward_epochs(k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes
             c = codes[p]
             d = m_dim[p]
             y, H, R = residual_kernel(c, m_val[r], m_sig[r], m_t[r] - t_imu[i_e], params[c],
-                                      nav, omega_b, n)
+                                      nav, omega_b, corr, aux, n)
             nis, ok, z, S = kalman_update(P, dx, y, H, R, gates[c])
             if not np.isfinite(nis):
                 return k

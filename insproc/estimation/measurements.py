@@ -14,7 +14,8 @@ from numba import njit
 
 from ..nav.attitude import skew as _skew
 from ..nav.earth import A, E2, OMEGA_IE
-from .error_model import quat_to_dcm_njit
+from . import aiding_residuals as ar
+from .error_model import IMU_CORR_SIZE, quat_to_dcm_njit
 
 N_PARAMS = 8
 
@@ -48,15 +49,18 @@ class Measurement:
         return len(self.time_s)
 
     def residual(self, j: int, nav: np.ndarray, omega_b: np.ndarray, t_epoch: float,
-                 n_states: int):
+                 n_states: int, corr: np.ndarray | None = None, aux: np.ndarray | None = None):
         """(y, H, R) for sample ``j`` given the nominal state at ``t_epoch``; ``omega_b`` is
-        the corrected body rate (rad/s) of the last IMU interval."""
+        the corrected body rate (rad/s) of the last IMU interval, ``corr`` the IMU corrections
+        and ``aux`` the auxiliary state values (zeros when not given)."""
         val = np.zeros(3)
         sig = np.ones(3)
         val[:self.dim] = self.values[j]
         sig[:self.dim] = self.sigma[j]
+        corr = np.zeros(IMU_CORR_SIZE) if corr is None else np.asarray(corr, dtype=float)
+        aux = np.zeros(0) if aux is None else np.asarray(aux, dtype=float)
         return residual_kernel(self.code, val, sig, self.time_s[j] - t_epoch, self.params,
-                               nav, omega_b, n_states)
+                               nav, omega_b, corr, aux, n_states)
 
 
 @njit(cache=True)
@@ -143,12 +147,23 @@ class GnssVelocity(Measurement):
 
 
 @njit(cache=True)
-def residual_kernel(code, val, sig, dt_meas, params, nav, omega_b, n_states):
+def residual_kernel(code, val, sig, dt_meas, params, nav, omega_b, corr, aux, n_states):
     """Dispatch to the residual function of measurement type ``code``.
 
-    ``val``/``sig`` are padded to 3 entries; ``dt_meas`` is measurement time minus epoch time.
+    ``val``/``sig`` are padded to 3 entries; ``dt_meas`` is measurement time minus epoch time;
+    ``corr`` are the current IMU corrections and ``aux`` the auxiliary state values.
     Returns (y, H, R) with y = predicted - measured.
     """
     if code == 0:
         return _gnss_position(val, sig, dt_meas, params[0:3], nav, n_states)
+    if code == ar.BARO:
+        return ar.baro_altitude(val, sig, dt_meas, params, nav, aux, n_states)
+    if code == ar.ZUPT:
+        return ar.zero_velocity(sig, nav, n_states)
+    if code == ar.ZARU:
+        return ar.zero_angular_rate(val, sig, nav, corr, n_states)
+    if code == ar.NHC:
+        return ar.non_holonomic(sig, params, nav, n_states)
+    if code == ar.ODOMETRY:
+        return ar.odometer_speed(val, sig, params, nav, aux, n_states)
     return _gnss_velocity(val, sig, params[0:3], nav, omega_b, n_states)

@@ -1,0 +1,332 @@
+"""Aiding measurements beyond GNSS: barometric altitude, zero velocity (ZUPT), zero angular
+rate (ZARU), non-holonomic constraints (NHC) and odometer speed, and the builder that makes them
+from a :class:`insproc.log.Log` and the ``[aiding]`` configuration.
+
+Models (residual functions in :mod:`.aiding_residuals`):
+
+* **baro**: ``baro_alt = h + b + noise``; ``b`` is an auxiliary state (first-order Gauss-Markov,
+  long correlation time) that absorbs the offset between pressure altitude and ellipsoidal
+  height and its weather drift. It starts at the median of ``baro_alt - h_gnss`` over the first
+  seconds of GNSS. Logged pressure alone is converted with the ISA troposphere
+  (:func:`pressure_altitude_isa`). Samples are averaged to a few Hz.
+* **ZUPT**: NED velocity is zero; **ZARU**: the gyro, corrected by the current bias (and scale)
+  estimates, senses only Earth rate. Both at a few Hz inside stationary periods (given as
+  ``(start_s, end_s)``; the pipeline takes them from ``align.detect_stationary``), minus a short
+  margin at each end. ZARU compares the mean raw rate over the update interval, so its noise is
+  the angle random walk over that window plus the resting vehicle's vibration.
+* **NHC**: lateral and vertical velocity in the vehicle frame are zero, outside stationary
+  periods and where a known speed (GNSS, else odometry) is above a threshold. The vehicle frame
+  is the IMU body frame turned by the configured mounting yaw and pitch.
+* **odometry**: ``v_odo = (1 + k) v_forward + noise``; ``k`` is a constant auxiliary state.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..config import AidingConfig, Config
+from ..log import BaroData, GnssData, ImuData, Log, OdometryData
+from . import aiding_residuals as ar
+from .error_model import AuxState, StateLayout
+from .measurements import N_PARAMS, Measurement
+
+#: ISA troposphere: sea-level pressure (Pa) and temperature (K), lapse rate (K/m), and the
+#: exponent R L / (g0 M) with R = 8.314462618 J/(mol K), g0 = 9.80665, M = 0.0289644 kg/mol
+ISA_P0_PA = 101325.0
+ISA_T0_K = 288.15
+ISA_LAPSE_K_M = 0.0065
+ISA_EXPONENT = 8.314462618 * ISA_LAPSE_K_M / (9.80665 * 0.0289644)
+
+#: GNSS seconds used to initialise the baro bias
+BARO_INIT_WINDOW_S = 10.0
+#: a GNSS or odometry speed further than this from an NHC time is not used to gate it, s
+SPEED_REFERENCE_MAX_GAP_S = 1.0
+
+
+def pressure_altitude_isa(pressure_pa) -> np.ndarray:
+    """Pressure altitude (m above the 1013.25 hPa level) in the ISA troposphere (< 11 km):
+    ``h = T0 / L * (1 - (p / p0) ** (R L / (g0 M)))``."""
+    p = np.asarray(pressure_pa, dtype=float)
+    return ISA_T0_K / ISA_LAPSE_K_M * (1.0 - (p / ISA_P0_PA) ** ISA_EXPONENT)
+
+
+def bin_average(time_s: np.ndarray, values: np.ndarray, rate_hz: float):
+    """Average samples into consecutive bins of ``1 / rate_hz`` seconds.
+
+    Returns (mean time, mean value) of the non-empty bins; ``values`` is (N,) or (N, k).
+    """
+    bins = np.floor((time_s - time_s[0]) * rate_hz).astype(np.int64)
+    _, first, count = np.unique(bins, return_index=True, return_counts=True)
+    t = np.add.reduceat(time_s, first) / count
+    v = np.add.reduceat(values, first, axis=0)
+    v = v / (count if v.ndim == 1 else count[:, None])
+    return t, v
+
+
+class BaroAltitude(Measurement):
+    """Baro altitude (m, up) = height + bias (aux state ``bias_index``) + noise."""
+
+    name = "baro"
+    components = ["up"]
+    unit = "m"
+    code = ar.BARO
+
+    def __init__(self, time_s, alt_m, sigma_m, bias_index: int):
+        super().__init__(time_s, np.reshape(alt_m, (-1, 1)), np.reshape(sigma_m, (-1, 1)))
+        self.bias_index = int(bias_index)
+
+    @property
+    def params(self):
+        p = np.zeros(N_PARAMS)
+        p[0] = self.bias_index
+        return p
+
+
+class ZeroVelocity(Measurement):
+    """Zero NED velocity while stationary; ``sigma`` (M, 3) m/s."""
+
+    name = "zupt"
+    components = ["north", "east", "down"]
+    unit = "m/s"
+    code = ar.ZUPT
+
+    def __init__(self, time_s, sigma):
+        super().__init__(time_s, np.zeros((len(time_s), 3)), sigma)
+
+
+class ZeroAngularRate(Measurement):
+    """Zero rate over the Earth while stationary; ``values`` are the mean raw gyro rates
+    (rad/s, body) over the update interval, ``sigma`` (M, 3) rad/s."""
+
+    name = "zaru"
+    components = ["x", "y", "z"]
+    unit = "rad/s"
+    code = ar.ZARU
+
+
+class _VehicleFrame(Measurement):
+    """Measurements in the vehicle frame (IMU turned by the mounting yaw and pitch, rad)."""
+
+    def __init__(self, time_s, values, sigma, mount_pitch=0.0, mount_yaw=0.0):
+        super().__init__(time_s, values, sigma)
+        self.mount = (float(mount_pitch), float(mount_yaw))
+
+    @property
+    def params(self):
+        p = np.zeros(N_PARAMS)
+        p[0:2] = self.mount
+        return p
+
+
+class NonHolonomic(_VehicleFrame):
+    """Zero lateral and vertical vehicle-frame velocity; ``sigma`` (M, 2) m/s."""
+
+    name = "nhc"
+    components = ["lateral", "vertical"]
+    unit = "m/s"
+    code = ar.NHC
+
+    def __init__(self, time_s, sigma, mount_pitch=0.0, mount_yaw=0.0):
+        super().__init__(time_s, np.zeros((len(time_s), 2)), sigma, mount_pitch, mount_yaw)
+
+
+class OdometerSpeed(_VehicleFrame):
+    """Odometer forward speed (m/s) = (1 + k) * vehicle forward speed; ``k`` is the aux state
+    ``scale_index``."""
+
+    name = "odometry"
+    components = ["forward"]
+    unit = "m/s"
+    code = ar.ODOMETRY
+
+    def __init__(self, time_s, speed, sigma, scale_index: int, mount_pitch=0.0, mount_yaw=0.0):
+        super().__init__(time_s, np.reshape(speed, (-1, 1)), np.reshape(sigma, (-1, 1)),
+                         mount_pitch, mount_yaw)
+        self.scale_index = int(scale_index)
+
+    @property
+    def params(self):
+        p = super().params
+        p[2] = self.scale_index
+        return p
+
+
+@dataclass
+class AidingSetup:
+    """What :func:`aiding_measurements` adds to a run."""
+
+    layout: StateLayout  #: the run's layout with the aiding aux states appended
+    measurements: list[Measurement]
+    aux_initial: np.ndarray  #: initial values of all aux states of ``layout``
+    warnings: list[str] = field(default_factory=list)
+    summary: dict = field(default_factory=dict)  #: per source: samples used, settings
+
+
+def _gnss_mask(gnss: GnssData | None, outages) -> np.ndarray:
+    if gnss is None:
+        return np.zeros(0, bool)
+    ok = gnss.usable()
+    for start, duration in outages:
+        ok &= ~((gnss.time_s >= start) & (gnss.time_s < start + duration))
+    return ok
+
+
+def baro_altitude_series(baro: BaroData) -> tuple[np.ndarray, np.ndarray, str]:
+    """(time, altitude m, source) of the finite baro samples; pressure-only logs via ISA."""
+    alt = None if baro.alt_m is None else np.asarray(baro.alt_m, dtype=float)
+    source = "altitude"
+    if (alt is None or not np.isfinite(alt).any()) and baro.pressure_pa is not None:
+        alt = pressure_altitude_isa(baro.pressure_pa)
+        source = "pressure (ISA)"
+    if alt is None:
+        return np.zeros(0), np.zeros(0), source
+    ok = np.isfinite(alt) & np.isfinite(baro.time_s)
+    return np.asarray(baro.time_s, float)[ok], alt[ok], source
+
+
+def baro_bias_initial(t_baro, alt_baro, gnss: GnssData, gnss_ok: np.ndarray) -> float | None:
+    """Median of baro altitude minus GNSS height over the first seconds of overlap."""
+    t_g = gnss.time_s[gnss_ok]
+    h_g = gnss.lla[gnss_ok, 2]
+    inside = (t_g >= t_baro[0]) & (t_g <= t_baro[-1])
+    if not inside.any():
+        return None
+    t_g, h_g = t_g[inside], h_g[inside]
+    first = t_g <= t_g[0] + BARO_INIT_WINDOW_S
+    return float(np.median(np.interp(t_g[first], t_baro, alt_baro) - h_g[first]))
+
+
+def stationary_updates(imu: ImuData, periods, cfg: AidingConfig, gyro_arw: float):
+    """ZUPT and ZARU measurements inside ``periods`` ((start_s, end_s) pairs, or objects with
+    ``start_s``/``end_s``), at ``cfg.zupt_rate_hz`` without ``cfg.zupt_edge_s`` at each end."""
+    step = 1.0 / cfg.zupt_rate_hz
+    times = []
+    for p in periods:
+        start, end = (p.start_s, p.end_s) if hasattr(p, "start_s") else p
+        if end - start < cfg.stationary_min_duration_s:
+            continue
+        times.append(np.arange(start + cfg.zupt_edge_s + 0.5 * step,
+                               end - cfg.zupt_edge_s - 0.5 * step + 1e-9, step))
+    t = np.concatenate(times) if times else np.zeros(0)
+    out: list[Measurement] = []
+    if len(t) == 0:
+        return out
+    if cfg.zupt:
+        out.append(ZeroVelocity(t, np.full((len(t), 3), cfg.zupt_sigma_m_s)))
+    if cfg.zaru:
+        # mean raw gyro over [t - step/2, t + step/2] from cumulative sums of the samples
+        gyro, _ = imu.rates()
+        csum = np.vstack([np.zeros(3), np.cumsum(gyro, axis=0)])
+        lo = np.searchsorted(imu.time_s, t - 0.5 * step)
+        hi = np.maximum(np.searchsorted(imu.time_s, t + 0.5 * step), lo + 1)
+        hi = np.minimum(hi, len(imu.time_s))
+        lo = np.minimum(lo, hi - 1)
+        mean_rate = (csum[hi] - csum[lo]) / (hi - lo)[:, None]
+        sigma = np.sqrt(cfg.zaru_sigma_rad_s**2 + gyro_arw**2 / step)
+        out.append(ZeroAngularRate(t, mean_rate, np.full((len(t), 3), sigma)))
+    return out
+
+
+def _speed_at(t, t_ref, speed_ref):
+    """Reference speed at ``t`` from the nearest sample, NaN beyond the allowed gap."""
+    if len(t_ref) == 0:
+        return np.full(len(t), np.nan)
+    after = np.clip(np.searchsorted(t_ref, t), 0, len(t_ref) - 1)
+    before = np.maximum(after - 1, 0)
+    idx = np.where(np.abs(t_ref[before] - t) < np.abs(t_ref[after] - t), before, after)
+    near = np.abs(t_ref[idx] - t) <= SPEED_REFERENCE_MAX_GAP_S
+    return np.where(near, speed_ref[idx], np.nan)
+
+
+def nhc_times(t_start: float, t_end: float, periods, cfg: AidingConfig,
+              gnss: GnssData | None, gnss_ok: np.ndarray,
+              odometry: OdometryData | None) -> np.ndarray:
+    """NHC update times: every ``1 / nhc_rate_hz`` outside stationary periods, except where a
+    known speed (GNSS horizontal speed, else odometry) is below ``nhc_min_speed_m_s``."""
+    t = np.arange(t_start, t_end, 1.0 / cfg.nhc_rate_hz)
+    keep = np.ones(len(t), bool)
+    for p in periods:
+        start, end = (p.start_s, p.end_s) if hasattr(p, "start_s") else p
+        keep &= ~((t >= start) & (t <= end))
+    speed = np.full(len(t), np.nan)
+    if gnss is not None and gnss.vel_ned is not None:
+        ok = gnss_ok & np.all(np.isfinite(gnss.vel_ned[:, :2]), axis=1)
+        speed = _speed_at(t, gnss.time_s[ok], np.hypot(*gnss.vel_ned[ok, :2].T))
+    if odometry is not None and len(odometry):
+        odo = _speed_at(t, odometry.time_s, np.abs(odometry.vel_body[:, 0]))
+        speed = np.where(np.isfinite(speed), speed, odo)
+    keep &= ~(speed < cfg.nhc_min_speed_m_s)  # NaN (unknown) keeps the update
+    return t[keep]
+
+
+def aiding_measurements(log: Log, config: Config, layout: StateLayout, stationary_periods=(),
+                        gnss_outages=()) -> AidingSetup:
+    """Aiding measurement models and their aux states for ``log`` under ``config.aiding``.
+
+    ``layout``: the run's state layout without aiding aux states (a new one is returned).
+    ``stationary_periods``: (start_s, end_s) pairs or objects with ``start_s``/``end_s``.
+    ``gnss_outages``: (start_s, duration_s) pairs; GNSS inside them is not used to initialise
+    the baro bias nor to judge the speed for NHC.
+    """
+    cfg = config.aiding
+    aux = list(layout.aux)
+    aux0 = [0.0] * len(aux)
+    new_layout = StateLayout(scale_factors=layout.scale_factors, aux=aux)
+    meas: list[Measurement] = []
+    warnings: list[str] = []
+    summary: dict = {"vehicle": cfg.vehicle}
+    gnss_ok = _gnss_mask(log.gnss, gnss_outages)
+    imu = log.imu
+
+    if cfg.baro and log.baro is not None and len(log.baro):
+        t_b, alt_b, source = baro_altitude_series(log.baro)
+        if len(t_b) < 2:
+            warnings.append("baro stream has no finite altitude or pressure; baro aiding off")
+        else:
+            t_avg, alt_avg = bin_average(t_b, alt_b, cfg.baro_rate_hz)
+            b0, sigma0 = None, cfg.baro_bias_init_sigma_m
+            if gnss_ok.any():
+                b0 = baro_bias_initial(t_b, alt_b, log.gnss, gnss_ok)
+            if b0 is None:
+                # no GNSS while the baro logs: the offset is unknown, so start wide
+                b0, sigma0 = 0.0, max(cfg.baro_bias_sigma_m, 1000.0)
+                warnings.append("baro and GNSS do not overlap in time; the baro bias starts "
+                                "unknown (1-sigma 1 km)")
+            aux.append(AuxState("baro_bias", sigma0, cfg.baro_bias_tau_s,
+                                2.0 * cfg.baro_bias_sigma_m**2 / cfg.baro_bias_tau_s))
+            aux0.append(b0)
+            meas.append(BaroAltitude(t_avg, alt_avg, np.full(len(t_avg), cfg.baro_sigma_m),
+                                     new_layout.aux_index("baro_bias")))
+            summary["baro"] = {"samples": len(t_avg), "source": source,
+                               "initial_bias_m": b0}
+
+    if (cfg.zupt or cfg.zaru) and imu is not None:
+        st = stationary_updates(imu, stationary_periods, cfg, config.imu.gyro_arw)
+        meas += st
+        summary["stationary"] = {"periods": len(stationary_periods),
+                                 "updates": len(st[0]) if st else 0}
+
+    if cfg.odometry and log.odometry is not None and len(log.odometry):
+        odo = log.odometry
+        ok = np.isfinite(odo.vel_body[:, 0]) & np.isfinite(odo.time_s)
+        if ok.sum() >= 2:
+            t_o, v_o = bin_average(odo.time_s[ok], odo.vel_body[ok, 0], cfg.odometry_rate_hz)
+            aux.append(AuxState("odometry_scale", cfg.odometry_scale_sigma, np.inf, 0.0))
+            aux0.append(0.0)
+            meas.append(OdometerSpeed(t_o, v_o, np.full(len(t_o), cfg.odometry_sigma_m_s),
+                                      new_layout.aux_index("odometry_scale"),
+                                      cfg.mount_pitch, cfg.mount_yaw))
+            summary["odometry"] = {"samples": len(t_o)}
+        else:
+            warnings.append("odometry stream has no finite forward speed; odometry aiding off")
+
+    if cfg.nhc and imu is not None:
+        t_n = nhc_times(float(imu.time_s[0]), float(imu.time_s[-1]), stationary_periods, cfg,
+                        log.gnss, gnss_ok, log.odometry)
+        if len(t_n):
+            meas.append(NonHolonomic(t_n, np.tile(cfg.nhc_sigma_m_s, (len(t_n), 1)),
+                                     cfg.mount_pitch, cfg.mount_yaw))
+        summary["nhc"] = {"samples": len(t_n)}
+    return AidingSetup(new_layout, meas, np.array(aux0, dtype=float), warnings, summary)

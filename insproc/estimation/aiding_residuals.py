@@ -1,0 +1,120 @@
+"""Compiled residual functions of the aiding measurements (barometer, ZUPT, ZARU, NHC, odometry).
+
+Same contract as the GNSS ones in :mod:`.measurements`: each returns ``(y, H, R)`` with
+``y = predicted - measured`` at the nominal state and ``H`` the Jacobian of ``y`` with respect to
+the error state (estimate minus truth), so that ``y ≈ H dx - noise``. With the attitude error
+``C_est = (I + [psi x]) C_true`` a body-frame projection of an NED vector ``v`` linearises as
+
+    C_est^T v_est ≈ C^T v_true + C^T dv + C^T [v x] psi
+
+which is where the attitude blocks below come from. Auxiliary states (baro bias, odometer scale)
+are read from ``aux``; their position in the error state is a parameter of the measurement, and
+their index in ``aux`` is that minus the number of IMU states (``n_states - len(aux)``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from ..nav.attitude import skew
+from ..nav.earth import OMEGA_IE
+from .error_model import quat_to_dcm_njit
+
+#: measurement codes of :func:`insproc.estimation.measurements.residual_kernel`
+BARO, ZUPT, ZARU, NHC, ODOMETRY = 2, 3, 4, 5, 6
+
+
+@njit(cache=True)
+def mount_matrix(pitch, yaw):
+    """Rotation taking IMU-body vectors into the vehicle frame, for an IMU mounted at ``yaw``
+    then ``pitch`` (rad, ZYX order, no roll) relative to the vehicle's forward/right/down axes:
+    ``v_vehicle = M v_body`` with ``M = (Rz(yaw) Ry(pitch))``."""
+    cy, sy, cp, sp = np.cos(yaw), np.sin(yaw), np.cos(pitch), np.sin(pitch)
+    return np.array([[cy * cp, -sy, cy * sp], [sy * cp, cy, sy * sp], [-sp, 0.0, cp]])
+
+
+@njit(cache=True)
+def _aux_value(aux, state_index, n_states):
+    return aux[state_index - (n_states - aux.shape[0])]
+
+
+@njit(cache=True)
+def baro_altitude(val, sig, dt_meas, params, nav, aux, n_states):
+    """Baro altitude ``val[0]`` (m, up) = true height + bias + noise; the bias is the aux state
+    at ``params[0]``. The state is extrapolated to the sample time by its vertical velocity."""
+    k = int(params[0])
+    y = np.empty(1)
+    y[0] = nav[2] - nav[5] * dt_meas + _aux_value(aux, k, n_states) - val[0]
+    H = np.zeros((1, n_states))
+    H[0, 2] = -1.0  # h_est - h_true = -dr_D
+    H[0, k] = 1.0
+    R = np.empty((1, 1))
+    R[0, 0] = sig[0] * sig[0]
+    return y, H, R
+
+
+@njit(cache=True)
+def zero_velocity(sig, nav, n_states):
+    """ZUPT: the NED velocity is zero (measured value 0)."""
+    y = nav[3:6].copy()
+    H = np.zeros((3, n_states))
+    for i in range(3):
+        H[i, 3 + i] = 1.0
+    return y, H, np.diag(sig[0:3] ** 2)
+
+
+@njit(cache=True)
+def zero_angular_rate(val, sig, nav, corr, n_states):
+    """ZARU: at rest the gyro senses only Earth rate. ``val`` is the mean *raw* gyro rate
+    (rad/s, body) over a short window; corrected with the current estimates it must equal
+    ``C^T w_ie``. Corrected rate = (raw - b) / (1 + s), so d(rate)/d(db) = -I / (1 + s)."""
+    c = quat_to_dcm_njit(nav[6:10])
+    sl, cl = np.sin(nav[0]), np.cos(nav[0])
+    w_ie = np.array([OMEGA_IE * cl, 0.0, -OMEGA_IE * sl])
+    y = np.empty(3)
+    H = np.zeros((3, n_states))
+    for j in range(3):
+        y[j] = (val[j] - corr[3 + j]) / (1.0 + corr[9 + j])
+        H[j, 12 + j] = -1.0 / (1.0 + corr[9 + j])
+    y -= c.T @ w_ie
+    H[:, 6:9] = -c.T @ skew(w_ie)
+    return y, H, np.diag(sig[0:3] ** 2)
+
+
+@njit(cache=True)
+def _vehicle_velocity(nav, params):
+    """Velocity in the vehicle frame and its Jacobians wrt velocity and attitude errors."""
+    c = quat_to_dcm_njit(nav[6:10])
+    mct = mount_matrix(params[0], params[1]) @ c.T
+    v_vehicle = mct @ nav[3:6]
+    return v_vehicle, mct, mct @ skew(nav[3:6])
+
+
+@njit(cache=True)
+def non_holonomic(sig, params, nav, n_states):
+    """NHC: a ground vehicle's lateral and vertical velocity (vehicle frame) are zero."""
+    v_vehicle, h_vel, h_att = _vehicle_velocity(nav, params)
+    y = v_vehicle[1:3].copy()
+    H = np.zeros((2, n_states))
+    H[:, 3:6] = h_vel[1:3]
+    H[:, 6:9] = h_att[1:3]
+    return y, H, np.diag(sig[0:2] ** 2)
+
+
+@njit(cache=True)
+def odometer_speed(val, sig, params, nav, aux, n_states):
+    """Odometer forward speed ``val[0]`` = (1 + k) * true forward speed + noise, with the scale
+    error ``k`` the aux state at ``params[2]``."""
+    k_idx = int(params[2])
+    scale = 1.0 + _aux_value(aux, k_idx, n_states)
+    v_vehicle, h_vel, h_att = _vehicle_velocity(nav, params)
+    y = np.empty(1)
+    y[0] = scale * v_vehicle[0] - val[0]
+    H = np.zeros((1, n_states))
+    H[0, 3:6] = scale * h_vel[0]
+    H[0, 6:9] = scale * h_att[0]
+    H[0, k_idx] = v_vehicle[0]
+    R = np.empty((1, 1))
+    R[0, 0] = sig[0] * sig[0]
+    return y, H, R
