@@ -65,18 +65,22 @@ def zero_velocity(sig, nav, n_states):
 
 
 @njit(cache=True)
-def zero_angular_rate(val, sig, nav, corr, n_states):
+def zero_angular_rate(val, sig, nav, corr, aux, n_states):
     """ZARU: at rest the gyro senses only Earth rate. ``val`` is the mean *raw* gyro rate
     (rad/s, body) over a short window; corrected with the current estimates it must equal
-    ``C^T w_ie``. Corrected rate = (raw - b) / (1 + s), so d(rate)/d(db) = -I / (1 + s)."""
+    ``C^T w_ie``. Corrected rate = (raw - b) / (1 + s), so d(rate)/d(db) = -1 / (1 + s) and
+    d(rate)/d(ds) = -rate / (1 + s) per axis (the latter when scale factors are estimated)."""
     c = quat_to_dcm_njit(nav[6:10])
     sl, cl = np.sin(nav[0]), np.cos(nav[0])
     w_ie = np.array([OMEGA_IE * cl, 0.0, -OMEGA_IE * sl])
     y = np.empty(3)
     H = np.zeros((3, n_states))
+    with_scale = n_states - aux.shape[0] > 15
     for j in range(3):
         y[j] = (val[j] - corr[3 + j]) / (1.0 + corr[9 + j])
         H[j, 12 + j] = -1.0 / (1.0 + corr[9 + j])
+        if with_scale:
+            H[j, 18 + j] = -y[j] / (1.0 + corr[9 + j])
     y -= c.T @ w_ie
     H[:, 6:9] = -c.T @ skew(w_ie)
     return y, H, np.diag(sig[0:3] ** 2)

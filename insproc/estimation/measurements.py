@@ -161,7 +161,7 @@ def residual_kernel(code, val, sig, dt_meas, params, nav, omega_b, corr, aux, n_
     if code == ar.ZUPT:
         return ar.zero_velocity(sig, nav, n_states)
     if code == ar.ZARU:
-        return ar.zero_angular_rate(val, sig, nav, corr, n_states)
+        return ar.zero_angular_rate(val, sig, nav, corr, aux, n_states)
     if code == ar.NHC:
         return ar.non_holonomic(sig, params, nav, n_states)
     if code == ar.ODOMETRY:

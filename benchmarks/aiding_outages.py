@@ -1,0 +1,86 @@
+"""Outage drift with and without each aiding source, on simulated truth (tests/aiding_truth.py).
+
+    /work/venv/bin/python benchmarks/aiding_outages.py [--seeds N]
+
+Prints, per scenario, the error at the end of the GNSS outage (mean over seeds) and the
+maximum inside it, for the forward filter.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+
+from aiding_truth import config_for, errors, run_filter, simulate  # noqa: E402
+
+#: a drive with left and right turns (yaw rate steps, rad/s) at 10 m/s
+TURNS = [(20, 0.2), (30, 0.0), (60, -0.15), (75, 0.0), (100, 0.3), (108, 0.0), (125, -0.2),
+         (140, 0.0), (150, 0.25), (160, 0.0), (170, -0.3), (176, 0.0)]
+DRIVE = dict(duration_s=200.0, speed_steps=[(3.0, 10.0)], yaw_rate_steps=TURNS)
+STILL = dict(duration_s=150.0, speed_steps=[], yaw_rate_steps=[])
+OUTAGE = (120.0, 60.0)
+
+SCENARIOS = {
+    # name: (course, imu preset, outage, stationary periods, {label: config kwargs}, metric)
+    "baro (vertical, consumer IMU)": (
+        DRIVE, "consumer", OUTAGE, (),
+        {"without": dict(baro=False, odometry=False), "with baro": dict(odometry=False)},
+        "vertical"),
+    "ZUPT+ZARU (stationary, consumer IMU, 120 s outage)": (
+        STILL, "consumer", (30.0, 120.0), [(0.0, 150.0)],
+        {"without": dict(zupt=False, zaru=False, baro=False, odometry=False),
+         "with ZUPT+ZARU": dict(baro=False, odometry=False)},
+        "horizontal"),
+    "NHC (car, industrial IMU)": (
+        DRIVE, "industrial", OUTAGE, (),
+        {"without": dict(nhc=False, baro=False, odometry=False),
+         "with NHC": dict(nhc=True, baro=False, odometry=False),
+         "with NHC+odometry": dict(nhc=True, baro=False)},
+        "horizontal"),
+    "NHC (car, consumer IMU)": (
+        DRIVE, "consumer", OUTAGE, (),
+        {"without": dict(nhc=False, baro=False, odometry=False),
+         "with NHC": dict(nhc=True, baro=False, odometry=False),
+         "with NHC+odometry": dict(nhc=True, baro=False)},
+        "horizontal"),
+}
+
+
+def outage_drift(course, preset, outage, periods, kwargs, metric, seed):
+    sim = simulate(**course, rng=np.random.default_rng(seed), imu_preset=preset)
+    cfg = config_for(preset, **kwargs)
+    run, sel, rows, _ = run_filter(sim, cfg, outages=[outage], stationary=periods,
+                                   rng=np.random.default_rng(seed + 1000))
+    pos_err, _, pos_sig, _ = errors(sim, run, sel, rows)
+    t = run.epoch_time_s[sel]
+    inside = (t >= outage[0]) & (t < outage[0] + outage[1])
+    err = np.abs(pos_err[:, 2]) if metric == "vertical" else np.hypot(pos_err[:, 0],
+                                                                       pos_err[:, 1])
+    sig = pos_sig[:, 2] if metric == "vertical" else np.hypot(pos_sig[:, 0], pos_sig[:, 1])
+    last = np.flatnonzero(inside)[-1]
+    return err[last], err[inside].max(), sig[last]
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seeds", type=int, default=5)
+    args = ap.parse_args()
+    print(f"forward filter, {args.seeds} seeds; error at outage end (mean), max in outage "
+          "(mean), filter 1-sigma at outage end (mean)")
+    for name, (course, preset, outage, periods, variants, metric) in SCENARIOS.items():
+        print(f"\n{name}: {metric} error, outage {outage[0]:g} s + {outage[1]:g} s")
+        for label, kwargs in variants.items():
+            res = np.array([outage_drift(course, preset, outage, periods, kwargs, metric, s)
+                            for s in range(args.seeds)])
+            end, peak, sig = res.mean(axis=0)
+            print(f"  {label:>18}: end {end:8.2f} m   max {peak:8.2f} m   1-sigma {sig:8.2f} m")
+
+
+if __name__ == "__main__":
+    main()
