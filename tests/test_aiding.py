@@ -1,0 +1,266 @@
+"""Aiding measurements: Jacobians, configuration, and their effect on simulated truth
+(baro through an outage, ZUPT at rest, NHC on a turning drive, odometer scale)."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from insproc.config import load_config
+from insproc.errors import InsprocError
+from insproc.estimation import error_model as em
+from insproc.estimation.aiding import (
+    BaroAltitude, NonHolonomic, OdometerSpeed, ZeroAngularRate, ZeroVelocity,
+    aiding_measurements, bin_average, pressure_altitude_isa)
+from insproc.estimation.measurements import GnssPosition, GnssVelocity
+from insproc.log import BaroData, ImuData, Log
+from insproc.nav import attitude, earth
+from insproc.nav import strapdown as sd
+
+from .aiding_truth import config_for, errors, run_filter, simulate
+
+TURNS = [(20, 0.2), (30, 0.0), (60, -0.15), (75, 0.0), (100, 0.3), (108, 0.0), (125, -0.2),
+         (140, 0.0), (150, 0.25), (160, 0.0), (170, -0.3), (176, 0.0)]
+OUTAGE = (120.0, 60.0)
+
+
+# ---------------------------------------------------------------- Jacobians
+
+def _measurements(n_states_imu, aux_base):
+    """One sample of each measurement type with non-trivial parameters."""
+    t = np.zeros(1)
+    lla = np.array([[np.radians(47.4) + 1e-6, np.radians(8.5) - 2e-6, 512.0]])
+    return [
+        GnssPosition(t, lla, np.ones((1, 3)), [0.3, -0.2, -0.5]),
+        GnssVelocity(t, np.array([[4.0, -2.0, 0.3]]), np.ones((1, 3)), [0.3, -0.2, -0.5]),
+        BaroAltitude(t, [548.0], [0.5], aux_base),
+        ZeroVelocity(t, np.full((1, 3), 0.02)),
+        ZeroAngularRate(t, np.array([[0.01, -0.02, 0.015]]), np.full((1, 3), 1e-3)),
+        NonHolonomic(t, np.full((1, 2), 0.1), np.radians(3.0), np.radians(-5.0)),
+        OdometerSpeed(t, [9.7], [0.05], aux_base + 1, np.radians(3.0), np.radians(-5.0)),
+    ]
+
+
+@pytest.mark.parametrize("scale_factors", [False, True])
+def test_residual_jacobians_match_finite_differences(scale_factors):
+    """H equals the numerical derivative of y over the error state, where a perturbed state is
+    made with apply_correction (so the error convention, estimate minus truth, is the filter's)."""
+    rng = np.random.default_rng(4)
+    layout = em.StateLayout(scale_factors, [em.AuxState("baro_bias", 3, 3600, 0.01),
+                                            em.AuxState("odometry_scale", 0.05, np.inf, 0)])
+    n, n_imu = layout.size, layout.n_imu
+    q = attitude.quat_from_euler(np.radians([4.0, -7.0, 130.0]))
+    nav = sd.make_nav_state([np.radians(47.4), np.radians(8.5), 510.0], [6.0, -7.0, 0.4], q)
+    corr = np.concatenate([rng.normal(0, 0.05, 3), rng.normal(0, 0.01, 3),
+                           rng.normal(0, 0.01, 6) if scale_factors else np.zeros(6)])
+    aux = np.array([35.0, 0.03])
+    raw_rate = np.array([0.1, -0.2, 0.3])
+
+    def omega(c):  # the filter corrects the epoch's body rate with the current estimates
+        return (raw_rate - c[3:6]) / (1.0 + c[9:12])
+    eps = np.full(n, 1e-6)
+    eps[0:3] = 1e-3
+    for m in _measurements(n_imu, n_imu):
+        y0, H, R = m.residual(0, nav, omega(corr), 0.0, n, corr, aux)
+        assert H.shape == (m.dim, n) and R.shape == (m.dim, m.dim) and y0.shape == (m.dim,)
+        H_num = np.zeros_like(H)
+        for i in range(n):
+            ys = []
+            for sign in (-1.0, 1.0):
+                nav_p, corr_p, aux_p = nav.copy(), corr.copy(), aux.copy()
+                dx = np.zeros(n)
+                dx[i] = sign * eps[i]
+                em.apply_correction(nav_p, corr_p, aux_p, dx, n_imu, scale_factors)
+                ys.append(m.residual(0, nav_p, omega(corr_p), 0.0, n, corr_p, aux_p)[0])
+            # y(est) - y(truth) = H dx, and apply_correction(+dx) gives the truth
+            H_num[:, i] = (ys[0] - ys[1]) / (2 * eps[i])
+        scale = np.abs(H).max()
+        atol = np.full(n, 1e-6 * scale)
+        if m.name == "gnss_vel":
+            # GNSS velocity leaves out d(w_in x l_n)/dpsi (Earth rate times the lever arm,
+            # ~5e-5) and, with scale factors, the 1/(1+s) of the gyro-bias columns and the
+            # gyro scale-factor columns of the lever-arm rotation term (s ~ 1e-2 here)
+            atol[6:9] = 1e-4
+            if scale_factors:
+                atol[12:15] = 0.02 * scale
+                atol[18:21] = 1e3
+        bad = ~np.isclose(H, H_num, rtol=1e-5, atol=atol)
+        assert not bad.any(), (m.name, np.argwhere(bad), H[bad], H_num[bad])
+        # and the attitude block really is exercised (not zero) where the model has one
+        if m.name in ("nhc", "odometry", "zaru"):
+            assert np.abs(H[:, 6:9]).max() > 0
+
+
+# ---------------------------------------------------------------- building and configuration
+
+def test_isa_pressure_altitude_matches_the_standard_atmosphere_table():
+    # ISA table: 0 m 101325 Pa, 1000 m 89874.6 Pa, 3000 m 70108.5 Pa, 5000 m 54019.9 Pa
+    h = pressure_altitude_isa([101325.0, 89874.6, 70108.5, 54019.9])
+    assert np.allclose(h, [0.0, 1000.0, 3000.0, 5000.0], atol=0.5)
+
+
+def test_pressure_only_baro_is_converted_averaged_and_its_bias_initialised():
+    sim = simulate(30.0, [], [], np.random.default_rng(0))
+    b = sim.log.baro
+    # same altitudes expressed as pressure only
+    p = 101325.0 * (1.0 - b.alt_m * 0.0065 / 288.15) ** (1.0 / 0.190266)
+    log = dataclasses.replace(sim.log, baro=BaroData(b.time_s, np.full(len(b), np.nan), p))
+    setup = aiding_measurements(log, config_for(odometry=False), em.StateLayout())
+    (baro,) = [m for m in setup.measurements if m.name == "baro"]
+    assert setup.summary["baro"]["source"] == "pressure (ISA)"
+    assert len(baro) == pytest.approx(30.0 * 5.0, abs=1)  # 20 Hz averaged to 5 Hz
+    # the bias starts near the simulated offset (GNSS heights carry 2 m noise)
+    assert setup.aux_initial[0] == pytest.approx(sim.baro_offset_m, abs=2.0)
+    assert baro.params[0] == setup.layout.aux_index("baro_bias") == 15
+
+
+def test_bin_average():
+    t = np.arange(10) * 0.1
+    tb, vb = bin_average(t, np.column_stack([t, 2 * t]), 2.5)
+    assert np.allclose(tb, [0.15, 0.55, 0.85])
+    assert np.allclose(vb[:, 1], 2 * tb)
+
+
+def test_vehicle_profiles_and_aiding_section(tmp_path):
+    assert load_config(vehicle="car").aiding.nhc
+    assert not load_config(vehicle="multirotor").aiding.nhc
+    assert not load_config().aiding.nhc and load_config().aiding.zupt
+    path = tmp_path / "c.toml"
+    path.write_text('[aiding]\nvehicle = "rover"\nmount_yaw_deg = 2.0\nbaro = false\n')
+    cfg = load_config(path)
+    assert cfg.aiding.vehicle == "rover" and cfg.aiding.nhc and not cfg.aiding.baro
+    assert cfg.aiding.mount_yaw == pytest.approx(np.radians(2.0))
+    # the command-line vehicle wins over the file's; the file's keys still apply
+    cfg = load_config(path, vehicle="fixed-wing")
+    assert not cfg.aiding.nhc and not cfg.aiding.baro
+    with pytest.raises(InsprocError, match="unknown vehicle 'boat'"):
+        load_config(vehicle="boat")
+    path.write_text("[aiding]\nnhc_sigma = 1\n")
+    with pytest.raises(InsprocError, match="unknown key 'nhc_sigma'"):
+        load_config(path)
+
+
+def test_zaru_values_are_window_means_of_the_raw_gyro():
+    t = np.arange(1, 1001) / 100.0
+    gyro = np.tile([0.01, -0.02, 0.03], (1000, 1)) + np.sin(t)[:, None] * 1e-3
+    imu = ImuData(t, gyro * 0.01, np.zeros((1000, 3)), increments=True)
+    cfg = config_for()
+    setup = aiding_measurements(Log("x", "x", imu=imu), cfg, em.StateLayout(), [(1.0, 9.0)])
+    zupt, zaru = setup.measurements
+    assert zupt.name == "zupt" and zaru.name == "zaru"
+    # 5 Hz between 1.3 s and 8.7 s
+    assert zaru.time_s[0] == pytest.approx(1.4) and zaru.time_s[-1] == pytest.approx(8.6)
+    expected = np.array([0.01, -0.02, 0.03]) + np.sin(zaru.time_s)[:, None] * 1e-3
+    assert np.allclose(zaru.values, expected, atol=2e-5)
+    # a period shorter than the minimum duration gives no updates
+    short = aiding_measurements(Log("x", "x", imu=imu), cfg, em.StateLayout(), [(1.0, 2.5)])
+    assert short.measurements == []
+
+
+# ---------------------------------------------------------------- on simulated truth
+
+def _drive(seed, preset="industrial"):
+    return simulate(200.0, [(3.0, 10.0)], TURNS, np.random.default_rng(seed), imu_preset=preset)
+
+
+def _outage_error(sim, cfg, outage, stationary=(), seed=0):
+    run, sel, rows, setup = run_filter(sim, cfg, outages=[outage], stationary=stationary,
+                                       rng=np.random.default_rng(seed + 100))
+    pos_err, vel_err, pos_sig, vel_sig = errors(sim, run, sel, rows)
+    t = run.epoch_time_s[sel]
+    inside = (t >= outage[0]) & (t < outage[0] + outage[1])
+    return run, pos_err[inside], vel_err[inside], pos_sig[inside], vel_sig[inside]
+
+
+def test_simulated_drive_has_no_sideslip():
+    """The NHC and odometry tests rely on the truth satisfying the constraints."""
+    from .aiding_truth import body_velocity
+
+    sim = _drive(0)
+    v_b = body_velocity(sim.truth)
+    assert np.abs(v_b[:, 1:]).max() < 1e-3
+    assert v_b[:, 0].max() == pytest.approx(10.0, abs=0.01)
+
+
+def test_baro_bounds_vertical_error_through_a_gnss_outage():
+    for seed in range(2):
+        sim = _drive(seed, "consumer")
+        without = _outage_error(sim, config_for("consumer", baro=False, odometry=False), OUTAGE,
+                                seed=seed)
+        run, pos_err, _, pos_sig, _ = _outage_error(sim, config_for("consumer", odometry=False),
+                                                    OUTAGE, seed=seed)
+        down_with, down_without = np.abs(pos_err[:, 2]), np.abs(without[1][:, 2])
+        assert down_with.max() < 0.25 * down_without.max(), (down_with.max(), down_without.max())
+        assert down_with.max() < 1.5
+        assert np.all(down_with < 3 * pos_sig[:, 2])
+        assert run.stats["updates"]["baro"]["rejected"] <= 2
+        # the bias state found the simulated offset
+        k = run.layout.aux_index("baro_bias") - run.layout.n_imu
+        assert run.store.aux[-1, k] == pytest.approx(sim.baro_offset_m, abs=1.0)
+
+
+def test_zupt_bounds_a_stationary_drift_without_gnss():
+    sim = simulate(150.0, [], [], np.random.default_rng(3), imu_preset="consumer")
+    outage, periods = (30.0, 120.0), [(0.0, 150.0)]
+    off = config_for("consumer", zupt=False, zaru=False, baro=False, odometry=False)
+    on = config_for("consumer", baro=False, odometry=False)
+    _, pos_off, vel_off, _, _ = _outage_error(sim, off, outage, periods)
+    run, pos_on, vel_on, pos_sig, vel_sig = _outage_error(sim, on, outage, periods)
+    horiz_on, horiz_off = np.hypot(*pos_on[:, :2].T), np.hypot(*pos_off[:, :2].T)
+    assert horiz_off.max() > 20.0  # a consumer IMU alone runs away within two minutes
+    assert horiz_on.max() < 0.5 and horiz_on.max() < 0.01 * horiz_off.max()
+    assert np.abs(vel_on).max() < 0.05
+    assert np.all(np.abs(pos_on) < 3 * pos_sig) and np.all(np.abs(vel_on) < 3 * vel_sig)
+    assert run.stats["updates"]["zupt"]["used"] > 500
+    assert run.stats["updates"]["zaru"]["rejected"] <= 2
+
+
+def test_nhc_reduces_a_ground_vehicles_outage_drift():
+    for seed in range(2):
+        sim = _drive(seed)
+        _, pos_off, _, _, _ = _outage_error(sim, config_for(baro=False, odometry=False),
+                                            OUTAGE, seed=seed)
+        run, pos_on, _, pos_sig, _ = _outage_error(
+            sim, config_for(vehicle="car", baro=False, odometry=False), OUTAGE, seed=seed)
+        horiz_on, horiz_off = np.hypot(*pos_on[:, :2].T), np.hypot(*pos_off[:, :2].T)
+        assert horiz_on.max() < 0.3 * horiz_off.max(), (horiz_on.max(), horiz_off.max())
+        assert np.all(np.abs(pos_on[:, :2]) < 3 * pos_sig[:, :2])
+        assert run.stats["updates"]["nhc"]["rejected"] <= 3
+
+
+def test_odometer_scale_converges_to_the_simulated_scale():
+    sim = _drive(5)
+    run, *_ = _outage_error(sim, config_for(vehicle="car", baro=False), OUTAGE)
+    k = run.layout.aux_index("odometry_scale")
+    sigma = np.sqrt(run.store.p_post[-1, k, k])
+    estimate = run.store.aux[-1, k - run.layout.n_imu]
+    assert sigma < 0.003  # well below the prior of 0.05
+    assert abs(estimate - sim.odo_scale) < 3 * sigma, (estimate, sim.odo_scale, sigma)
+    # and with the sign of the scale model flipped (odometer reading low) it follows too
+    low = simulate(200.0, [(3.0, 10.0)], TURNS, np.random.default_rng(6), odo_scale=-0.04)
+    run, *_ = _outage_error(low, config_for(vehicle="car", baro=False), OUTAGE)
+    assert abs(run.store.aux[-1, k - run.layout.n_imu] + 0.04) < 3 * np.sqrt(
+        run.store.p_post[-1, k, k])
+
+
+def test_nhc_with_a_mounting_yaw_needs_it_configured():
+    """An IMU turned 3 degrees in yaw on the vehicle: NHC with the mounting configured keeps
+    the outage drift small; ignoring it makes the constraint wrong (lateral velocity 0.5 m/s)."""
+    sim = _drive(7)
+    mount = np.radians(3.0)
+    # rotate the simulated IMU: body' = R(-mount) body, so the vehicle sees body turned by mount
+    rot = attitude.rotation_from_euler([0.0, 0.0, mount])
+    imu = sim.log.imu
+    turned = dataclasses.replace(imu, gyro=rot.inv().apply(imu.gyro),
+                                 accel=rot.inv().apply(imu.accel))
+    log = dataclasses.replace(sim.log, imu=turned)
+    sim_t = dataclasses.replace(sim, log=log)
+    truth_q = attitude.quat_from_rotation(attitude.rotation_from_quat(sim.truth[:, 6:10]) * rot)
+    sim_t.truth = sim.truth.copy()
+    sim_t.truth[:, 6:10] = truth_q
+    right = config_for(vehicle="car", baro=False, odometry=False, mount_yaw=mount)
+    wrong = config_for(vehicle="car", baro=False, odometry=False)
+    _, pos_right, _, _, _ = _outage_error(sim_t, right, OUTAGE)
+    run_wrong, pos_wrong, _, _, _ = _outage_error(sim_t, wrong, OUTAGE)
+    assert np.hypot(*pos_right[:, :2].T).max() < 0.5 * np.hypot(*pos_wrong[:, :2].T).max()
+    assert np.hypot(*pos_right[:, :2].T).max() < 1.0
