@@ -122,6 +122,7 @@ def read_trajectory_csv(path: Path, name: str) -> Trajectory:
     """A trajectory file in the solution.csv column layout (any subset of the column groups)."""
     t = _load(path, ["time_s"])
     lla = _cols(t, LLA_COLS)
+    lla = None if lla is None else lla.copy()  # pandas 3 returns read-only views
     if lla is not None:
         lla[:, :2] = np.radians(lla[:, :2])
     euler = _cols(t, EULER_COLS)

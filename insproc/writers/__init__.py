@@ -1,1 +1,2 @@
-"""Writers: solution files (CSV, MCAP, JSON summary, reports). They read only insproc.solution."""
+"""Writers: solution files (CSV, MCAP, JSON summary, reports), which read only insproc.solution,
+and simulated logs written back as CSV log folders."""
