@@ -17,34 +17,29 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
-from aiding_truth import config_for, errors, run_filter, simulate  # noqa: E402
+from aiding_truth import config_for, drive, errors, run_filter, simulate, still  # noqa: E402
 
-#: a drive with left and right turns (yaw rate steps, rad/s) at 10 m/s
-TURNS = [(20, 0.2), (30, 0.0), (60, -0.15), (75, 0.0), (100, 0.3), (108, 0.0), (125, -0.2),
-         (140, 0.0), (150, 0.25), (160, 0.0), (170, -0.3), (176, 0.0)]
-DRIVE = dict(duration_s=200.0, speed_steps=[(3.0, 10.0)], yaw_rate_steps=TURNS)
-STILL = dict(duration_s=150.0, speed_steps=[], yaw_rate_steps=[])
 OUTAGE = (120.0, 60.0)
 
 SCENARIOS = {
-    # name: (course, imu preset, outage, stationary periods, {label: config kwargs}, metric)
+    # name: (trajectory builder, imu preset, outage, stationary periods, {label: config kwargs}, metric)
     "baro (vertical, consumer IMU)": (
-        DRIVE, "consumer", OUTAGE, (),
+        drive, "consumer", OUTAGE, (),
         {"without": dict(baro=False, odometry=False), "with baro": dict(odometry=False)},
         "vertical"),
     "ZUPT+ZARU (stationary, consumer IMU, 120 s outage)": (
-        STILL, "consumer", (30.0, 120.0), [(0.0, 150.0)],
+        still, "consumer", (30.0, 120.0), [(0.0, 150.0)],
         {"without": dict(zupt=False, zaru=False, baro=False, odometry=False),
          "with ZUPT+ZARU": dict(baro=False, odometry=False)},
         "horizontal"),
     "NHC (car, industrial IMU)": (
-        DRIVE, "industrial", OUTAGE, (),
+        drive, "industrial", OUTAGE, (),
         {"without": dict(nhc=False, baro=False, odometry=False),
          "with NHC": dict(nhc=True, baro=False, odometry=False),
          "with NHC+odometry": dict(nhc=True, baro=False)},
         "horizontal"),
     "NHC (car, consumer IMU)": (
-        DRIVE, "consumer", OUTAGE, (),
+        drive, "consumer", OUTAGE, (),
         {"without": dict(nhc=False, baro=False, odometry=False),
          "with NHC": dict(nhc=True, baro=False, odometry=False),
          "with NHC+odometry": dict(nhc=True, baro=False)},
@@ -53,7 +48,7 @@ SCENARIOS = {
 
 
 def outage_drift(course, preset, outage, periods, kwargs, metric, seed):
-    sim = simulate(**course, rng=np.random.default_rng(seed), imu_preset=preset)
+    sim = simulate(course(), np.random.default_rng(seed), imu_preset=preset)
     cfg = config_for(preset, **kwargs)
     run, sel, rows, _ = run_filter(sim, cfg, outages=[outage], stationary=periods,
                                    rng=np.random.default_rng(seed + 1000))

@@ -1,12 +1,9 @@
-"""Simulated level ground-vehicle runs with truth, for the aiding tests and benchmark.
+"""Simulated runs with truth for the aiding tests and benchmark, on top of :mod:`insproc.sim`.
 
-The vehicle drives level with forward speed ``s(t)`` and yaw rate ``r(t)`` and no sideslip.
-Ideal IMU increments follow from the kinematics (specific force ``f = a + (2 w_ie + w_en) x v
-- g``, rate ``w_ib = w_nb + C^T w_in``, evaluated at each interval's midpoint); the truth is
-the strapdown integration of those ideal increments, so it is exactly what a perfect IMU would
-give, and its body-frame lateral and vertical velocity stay at the millimetre-per-second level
-(checked in the tests). Sensor errors (IMU biases and noise, GNSS noise, baro offset and noise,
-odometer scale and noise) are then added with a seeded generator.
+:func:`drive` is a level ground drive with left and right turns (no sideslip: the nose follows
+the course), :func:`still` a vehicle at rest. :func:`simulate` runs the simulator (exact IMU
+increments from the analytic trajectory, the IMU error model of a preset, GNSS, baro) and adds
+an odometer from the true body velocity with a scale error and noise.
 """
 
 from __future__ import annotations
@@ -14,100 +11,67 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
+from insproc import sim as simulator
 from insproc.config import IMU_PRESETS, Config, aiding_profile
 from insproc.estimation import ekf
 from insproc.estimation import error_model as em
 from insproc.estimation.aiding import aiding_measurements
-from insproc.log import BaroData, GnssData, ImuData, Log, OdometryData
-from insproc.nav import attitude, earth
+from insproc.log import Log, OdometryData
+from insproc.nav import attitude
+from insproc.nav import earth
 from insproc.nav import strapdown as sd
 from insproc.pipeline import gnss_measurements
 
 LLA0 = np.array([np.radians(47.4), np.radians(8.5), 500.0])
 
 
-def smooth_steps(t, steps, initial=0.0, ramp_s=2.0):
-    """A signal that starts at ``initial`` and moves to ``value`` at each ``(t_i, value)`` by a
-    raised-cosine ramp of ``ramp_s`` seconds; returns (value, derivative)."""
-    v = np.full_like(t, initial, dtype=float)
-    dv = np.zeros_like(t, dtype=float)
-    prev = initial
-    for t_i, value in steps:
-        u = np.clip((t - t_i) / ramp_s, 0.0, 1.0)
-        v += (value - prev) * 0.5 * (1.0 - np.cos(np.pi * u))
-        dv += (value - prev) * 0.5 * np.pi / ramp_s * np.sin(np.pi * u) * ((u > 0) & (u < 1))
-        prev = value
-    return v, dv
+def drive(duration_s=200.0, speed=10.0):
+    """Level drive at ``speed`` m/s after 3 s at rest, turning left and right in turn."""
+    b = simulator.CourseBuilder(LLA0, course0=np.radians(30.0))
+    b.wait(3.0).accelerate(speed, 3.0)
+    turns = [(np.radians(90), 0.2), (np.radians(-120), 0.2), (np.radians(150), 0.3),
+             (np.radians(-90), 0.25)]
+    k = 0
+    while b.t < duration_s:
+        b.straight(12.0)
+        b.turn(*turns[k % len(turns)], blend_s=2.0)
+        k += 1
+    return b.build(duration_s, name="aiding-drive")
+
+
+def still(duration_s=150.0):
+    return simulator.stationary(duration_s, *LLA0, yaw=np.radians(30.0))
 
 
 @dataclasses.dataclass
 class Sim:
     log: Log
-    truth_t: np.ndarray  #: sample times of the truth rows (IMU times, with t=0 first)
-    truth: np.ndarray  #: (N+1, 10) nav states
-    imu_err: dict  #: true accel/gyro bias
+    truth_t: np.ndarray  #: times of the truth rows (the IMU times)
+    truth: np.ndarray  #: (N, 10) nav states [lla, vel NED, quaternion]
     odo_scale: float
     baro_offset_m: float
 
 
-def simulate(duration_s, speed_steps, yaw_rate_steps, rng, imu_preset="industrial", fs=100.0,
-             gnss_hz=5.0, gnss_sigma=(1.0, 1.0, 2.0), gnss_vel_sigma=0.1, baro_sigma=0.3,
-             baro_offset_m=37.0, odo_scale=0.03, odo_sigma=0.05, yaw0=np.radians(30.0)):
-    """A level drive (``speed_steps``/``yaw_rate_steps`` for :func:`smooth_steps`, m/s and
-    rad/s) with IMU errors drawn from the preset, GNSS, baro and odometer."""
-    imu_model = IMU_PRESETS[imu_preset]
-    n = int(round(duration_s * fs))
-    t = np.arange(n + 1) / fs
-    dt = np.diff(t)
-    t_mid = 0.5 * (t[1:] + t[:-1])
-    s, s_dot = smooth_steps(t_mid, speed_steps)
-    r, _ = smooth_steps(t_mid, yaw_rate_steps)
-    yaw_k = yaw0 + np.concatenate([[0.0], np.cumsum(r * dt)])
-    yaw = yaw_k[:-1] + 0.5 * r * dt
-    cy, sy = np.cos(yaw), np.sin(yaw)
-    zero = np.zeros(n)
-    v_n = np.column_stack([s * cy, s * sy, zero])
-    a_n = np.column_stack([s_dot * cy - s * r * sy, s_dot * sy + s * r * cy, zero])
-    lat, h = LLA0[0], LLA0[2]
-    r_m, r_n = earth.radii(lat)
-    w_ie = earth.earth_rate_ned(lat)
-    w_en = np.column_stack([v_n[:, 1] / (r_n + h), -v_n[:, 0] / (r_m + h),
-                            -v_n[:, 1] * np.tan(lat) / (r_n + h)])
-    f_n = a_n + np.cross(2 * w_ie + w_en, v_n) - np.array([0.0, 0.0, earth.gravity(lat, h)])
-    rot = Rotation.from_euler("z", yaw[:, None])  # body to NED, level
-    f_b = rot.inv().apply(f_n)
-    w_b = rot.inv().apply(w_ie + w_en) + np.column_stack([zero, zero, r])
-    dth, dv = w_b * dt[:, None], f_b * dt[:, None]
-    s0, _ = smooth_steps(np.zeros(1), speed_steps)
-    nav0 = sd.make_nav_state(LLA0, [s0[0] * np.cos(yaw0), s0[0] * np.sin(yaw0), 0.0],
-                             attitude.quat_from_euler([0.0, 0.0, yaw0]))
-    truth = sd.integrate(nav0, dth, dv, dt)
-
-    ba = rng.normal(0, imu_model.accel_bias_sigma, 3)
-    bg = rng.normal(0, imu_model.gyro_bias_sigma, 3)
-    dth_m = dth + bg * dt[:, None] + rng.normal(0, imu_model.gyro_arw, (n, 3)) * np.sqrt(dt)[:, None]
-    dv_m = dv + ba * dt[:, None] + rng.normal(0, imu_model.accel_vrw, (n, 3)) * np.sqrt(dt)[:, None]
-    imu = ImuData(t[1:], dth_m, dv_m, increments=True)
-
-    step = int(round(fs / gnss_hz))
-    ig = np.arange(step, n + 1, step)
-    ps = np.tile(gnss_sigma, (len(ig), 1))
-    ned = rng.normal(0, 1, ps.shape) * ps
-    lla_g = earth.ned_to_lla(ned + earth.lla_to_ned(truth[ig, :3], LLA0), LLA0)
-    vs = np.full((len(ig), 3), gnss_vel_sigma)
-    gnss = GnssData(t[ig], lla_g, truth[ig, 3:6] + rng.normal(0, 1, vs.shape) * vs, ps, vs,
-                    fix_type=np.full(len(ig), 3))
-
-    ib = np.arange(5, n + 1, 5)  # 20 Hz baro
-    baro = BaroData(t[ib], truth[ib, 2] + baro_offset_m + rng.normal(0, baro_sigma, len(ib)))
-    io = np.arange(2, n + 1, 2)  # 50 Hz odometer
+def simulate(trajectory, rng, imu_preset="industrial", fs=100.0, gnss_hz=5.0,
+             gnss_sigma=(1.0, 1.0, 2.0), gnss_vel_sigma=0.1, baro_sigma=0.3,
+             baro_offset_m=37.0, odo_scale=0.03, odo_sigma=0.05):
+    """Simulated log of ``trajectory`` with IMU errors of the preset (drifting biases), GNSS,
+    20 Hz baro (height + offset + noise) and a 50 Hz odometer ((1 + scale) * true forward
+    speed + noise)."""
+    gnss = simulator.GnssModel(pos_sigma_m=gnss_sigma, vel_sigma_m_s=(gnss_vel_sigma,) * 3)
+    log = simulator.simulate(trajectory, IMU_PRESETS[imu_preset], imu_rate_hz=fs,
+                             gnss_rate_hz=gnss_hz, seed=rng, gnss=gnss, baro_rate_hz=20.0,
+                             baro_sigma_m=baro_sigma, baro_bias_m=baro_offset_m)
+    tr = log.truth
+    truth = np.column_stack([tr.lla, tr.vel_ned, attitude.quat_from_euler(tr.euler)])
+    step = int(round(fs / 50.0))
+    io = np.arange(step - 1, len(tr), step)
     v_body = body_velocity(truth[io])
-    v_odo = v_body * (1.0 + odo_scale) + rng.normal(0, odo_sigma, v_body.shape)
-    odo = OdometryData(t[io], v_odo)
-    log = Log(source="sim", format="sim", imu=imu, gnss=gnss, baro=baro, odometry=odo)
-    return Sim(log, t, truth, {"ba": ba, "bg": bg}, odo_scale, baro_offset_m)
+    odo_rng = np.random.default_rng(rng.integers(1 << 31))
+    log.odometry = OdometryData(tr.time_s[io], v_body * (1.0 + odo_scale)
+                                + odo_rng.normal(0, odo_sigma, v_body.shape))
+    return Sim(log, tr.time_s, truth, odo_scale, baro_offset_m)
 
 
 def body_velocity(nav):
@@ -133,9 +97,9 @@ def run_filter(sim: Sim, cfg: Config, outages=(), stationary=(), rng=None, t0=1.
     setup = aiding_measurements(log, cfg, layout, stationary, outages)
     layout = setup.layout
     meas = gnss_measurements(log.gnss, cfg, list(outages)) + setup.measurements
-    i0 = int(round(t0 * (len(sim.truth_t) - 1) / sim.truth_t[-1]))
     pos_s, vel_s, att_s = np.array([1.0, 1.0, 2.0]), 0.1, np.radians([0.3, 0.3, 1.0])
     P0 = em.initial_covariance(layout, pos_s, vel_s, att_s, cfg.imu)
+    i0 = int(np.searchsorted(sim.truth_t, t0 - 1e-9))
     nav0 = sim.truth[i0].copy()
     if rng is not None:
         dx = np.zeros(layout.size)

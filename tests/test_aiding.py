@@ -17,10 +17,8 @@ from insproc.log import BaroData, ImuData, Log
 from insproc.nav import attitude, earth
 from insproc.nav import strapdown as sd
 
-from .aiding_truth import config_for, errors, run_filter, simulate
+from .aiding_truth import body_velocity, config_for, drive, errors, run_filter, simulate, still
 
-TURNS = [(20, 0.2), (30, 0.0), (60, -0.15), (75, 0.0), (100, 0.3), (108, 0.0), (125, -0.2),
-         (140, 0.0), (150, 0.25), (160, 0.0), (170, -0.3), (176, 0.0)]
 OUTAGE = (120.0, 60.0)
 
 
@@ -100,7 +98,7 @@ def test_isa_pressure_altitude_matches_the_standard_atmosphere_table():
 
 
 def test_pressure_only_baro_is_converted_averaged_and_its_bias_initialised():
-    sim = simulate(30.0, [], [], np.random.default_rng(0))
+    sim = simulate(still(30.0), np.random.default_rng(0))
     b = sim.log.baro
     # same altitudes expressed as pressure only
     p = 101325.0 * (1.0 - b.alt_m * 0.0065 / 288.15) ** (1.0 / 0.190266)
@@ -160,7 +158,7 @@ def test_zaru_values_are_window_means_of_the_raw_gyro():
 # ---------------------------------------------------------------- on simulated truth
 
 def _drive(seed, preset="industrial"):
-    return simulate(200.0, [(3.0, 10.0)], TURNS, np.random.default_rng(seed), imu_preset=preset)
+    return simulate(drive(), np.random.default_rng(seed), imu_preset=preset)
 
 
 def _outage_error(sim, cfg, outage, stationary=(), seed=0):
@@ -174,8 +172,6 @@ def _outage_error(sim, cfg, outage, stationary=(), seed=0):
 
 def test_simulated_drive_has_no_sideslip():
     """The NHC and odometry tests rely on the truth satisfying the constraints."""
-    from .aiding_truth import body_velocity
-
     sim = _drive(0)
     v_b = body_velocity(sim.truth)
     assert np.abs(v_b[:, 1:]).max() < 1e-3
@@ -200,7 +196,7 @@ def test_baro_bounds_vertical_error_through_a_gnss_outage():
 
 
 def test_zupt_bounds_a_stationary_drift_without_gnss():
-    sim = simulate(150.0, [], [], np.random.default_rng(3), imu_preset="consumer")
+    sim = simulate(still(), np.random.default_rng(3), imu_preset="consumer")
     outage, periods = (30.0, 120.0), [(0.0, 150.0)]
     off = config_for("consumer", zupt=False, zaru=False, baro=False, odometry=False)
     on = config_for("consumer", baro=False, odometry=False)
@@ -237,30 +233,31 @@ def test_odometer_scale_converges_to_the_simulated_scale():
     assert sigma < 0.003  # well below the prior of 0.05
     assert abs(estimate - sim.odo_scale) < 3 * sigma, (estimate, sim.odo_scale, sigma)
     # and with the sign of the scale model flipped (odometer reading low) it follows too
-    low = simulate(200.0, [(3.0, 10.0)], TURNS, np.random.default_rng(6), odo_scale=-0.04)
+    low = simulate(drive(), np.random.default_rng(6), odo_scale=-0.04)
     run, *_ = _outage_error(low, config_for(vehicle="car", baro=False), OUTAGE)
     assert abs(run.store.aux[-1, k - run.layout.n_imu] + 0.04) < 3 * np.sqrt(
         run.store.p_post[-1, k, k])
 
 
 def test_nhc_with_a_mounting_yaw_needs_it_configured():
-    """An IMU turned 3 degrees in yaw on the vehicle: NHC with the mounting configured keeps
-    the outage drift small; ignoring it makes the constraint wrong (lateral velocity 0.5 m/s)."""
+    """The same drive with the IMU turned 3 degrees in yaw on the vehicle: with the mounting
+    configured, NHC gives the same solution as for an aligned IMU; ignoring the mounting makes
+    the constraint wrong by 0.5 m/s of lateral velocity and the outage drift grows."""
     sim = _drive(7)
+    cfg = dict(vehicle="car", baro=False, odometry=False)
+    _, pos_aligned, _, _, _ = _outage_error(sim, config_for(**cfg), OUTAGE)
     mount = np.radians(3.0)
-    # rotate the simulated IMU: body' = R(-mount) body, so the vehicle sees body turned by mount
-    rot = attitude.rotation_from_euler([0.0, 0.0, mount])
+    rot = attitude.rotation_from_euler([0.0, 0.0, mount])  # IMU body -> vehicle frame
     imu = sim.log.imu
     turned = dataclasses.replace(imu, gyro=rot.inv().apply(imu.gyro),
                                  accel=rot.inv().apply(imu.accel))
-    log = dataclasses.replace(sim.log, imu=turned)
-    sim_t = dataclasses.replace(sim, log=log)
-    truth_q = attitude.quat_from_rotation(attitude.rotation_from_quat(sim.truth[:, 6:10]) * rot)
-    sim_t.truth = sim.truth.copy()
-    sim_t.truth[:, 6:10] = truth_q
-    right = config_for(vehicle="car", baro=False, odometry=False, mount_yaw=mount)
-    wrong = config_for(vehicle="car", baro=False, odometry=False)
-    _, pos_right, _, _, _ = _outage_error(sim_t, right, OUTAGE)
-    run_wrong, pos_wrong, _, _, _ = _outage_error(sim_t, wrong, OUTAGE)
-    assert np.hypot(*pos_right[:, :2].T).max() < 0.5 * np.hypot(*pos_wrong[:, :2].T).max()
-    assert np.hypot(*pos_right[:, :2].T).max() < 1.0
+    sim_t = dataclasses.replace(sim, log=dataclasses.replace(sim.log, imu=turned),
+                                truth=sim.truth.copy())
+    sim_t.truth[:, 6:10] = attitude.quat_from_rotation(
+        attitude.rotation_from_quat(sim.truth[:, 6:10]) * rot)
+    _, pos_right, _, _, _ = _outage_error(sim_t, config_for(**cfg, mount_yaw=mount), OUTAGE)
+    _, pos_wrong, _, _, _ = _outage_error(sim_t, config_for(**cfg), OUTAGE)
+    drift = {k: np.hypot(*p[:, :2].T).max() for k, p in
+             (("aligned", pos_aligned), ("right", pos_right), ("wrong", pos_wrong))}
+    assert drift["right"] == pytest.approx(drift["aligned"], rel=0.01, abs=0.01), drift
+    assert drift["wrong"] > 3 * drift["right"], drift
