@@ -11,7 +11,7 @@ from insproc.errors import InsprocError
 from insproc.estimation import error_model as em
 from insproc.estimation.aiding import (
     BaroAltitude, NonHolonomic, OdometerSpeed, ZeroAngularRate, ZeroVelocity,
-    aiding_measurements, bin_average, pressure_altitude_isa)
+    aiding_measurements, bin_average, nhc_times, pressure_altitude_isa)
 from insproc.estimation.measurements import GnssPosition, GnssVelocity
 from insproc.log import BaroData, ImuData, Log
 from insproc.nav import attitude, earth
@@ -153,6 +153,30 @@ def test_zaru_values_are_window_means_of_the_raw_gyro():
     # a period shorter than the minimum duration gives no updates
     short = aiding_measurements(Log("x", "x", imu=imu), cfg, em.StateLayout(), [(1.0, 2.5)])
     assert short.measurements == []
+
+
+def test_nhc_times_skip_stationary_periods_and_slow_driving():
+    sim = simulate(drive(60.0), np.random.default_rng(1))
+    cfg = config_for(vehicle="car")
+    log = sim.log
+    gnss_ok = log.gnss.usable()
+    t = nhc_times(0.0, 60.0, [(20.0, 25.0)], cfg.aiding, log.gnss, gnss_ok, None)
+    assert not np.any((t >= 20.0) & (t <= 25.0))
+    # the drive stands still for 3 s and needs about 0.3 s more to pass 0.5 m/s
+    assert t[0] == pytest.approx(3.4, abs=0.25)
+    gaps = np.diff(t)
+    assert np.all(np.isclose(gaps, 0.2) | (gaps > 5.0)) and (gaps > 5.0).sum() == 1
+    assert len(t) == pytest.approx((60.0 - 3.4 - 5.0) * 5.0, abs=3)
+    # without GNSS speed the odometer decides; with neither, every time is kept
+    t_odo = nhc_times(0.0, 60.0, [], cfg.aiding, None, np.zeros(0, bool), log.odometry)
+    assert t_odo[0] == pytest.approx(3.4, abs=0.25)
+    assert nhc_times(0.0, 60.0, [], cfg.aiding, None, np.zeros(0, bool), None)[0] == 0.0
+
+
+def test_non_positive_aiding_rate_is_a_one_line_error():
+    cfg = config_for(zupt_rate_hz=0.0)
+    with pytest.raises(InsprocError, match="zupt_rate_hz must be positive"):
+        aiding_measurements(Log("x", "x"), cfg, em.StateLayout())
 
 
 # ---------------------------------------------------------------- on simulated truth

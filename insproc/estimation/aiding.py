@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..config import AidingConfig, Config
+from ..errors import InsprocError
 from ..log import BaroData, GnssData, ImuData, Log, OdometryData
 from . import aiding_residuals as ar
 from .error_model import AuxState, StateLayout
@@ -271,6 +272,9 @@ def aiding_measurements(log: Log, config: Config, layout: StateLayout, stationar
     the baro bias nor to judge the speed for NHC.
     """
     cfg = config.aiding
+    for key in ("baro_rate_hz", "zupt_rate_hz", "nhc_rate_hz", "odometry_rate_hz"):
+        if not getattr(cfg, key) > 0:
+            raise InsprocError(f"[aiding] {key} must be positive, got {getattr(cfg, key)}")
     aux = list(layout.aux)
     aux0 = [0.0] * len(aux)
     new_layout = StateLayout(scale_factors=layout.scale_factors, aux=aux)
