@@ -158,6 +158,7 @@ class AidingConfig:
     zaru_sigma_rad_s: float = 0.05 * DEG  #: vibration of the resting vehicle
     zupt_rate_hz: float = 5.0
     zupt_edge_s: float = 0.3  #: left out at both ends of a stationary period
+    zupt_max_speed_m_s: float = 0.3  #: no ZUPT where GNSS or odometer speed exceeds this
     stationary_min_duration_s: float = 2.0
     #: non-holonomic constraints (no lateral, no vertical velocity in the vehicle frame)
     nhc: bool = False

@@ -11,7 +11,8 @@ from insproc.errors import InsprocError
 from insproc.estimation import error_model as em
 from insproc.estimation.aiding import (
     BaroAltitude, NonHolonomic, OdometerSpeed, ZeroAngularRate, ZeroVelocity,
-    aiding_measurements, bin_average, nhc_times, pressure_altitude_isa)
+    aiding_measurements, bin_average, nhc_times, pressure_altitude_isa, reference_speeds,
+    stationary_updates)
 from insproc.estimation.measurements import GnssPosition, GnssVelocity
 from insproc.log import BaroData, ImuData, Log
 from insproc.nav import attitude, earth
@@ -160,7 +161,7 @@ def test_nhc_times_skip_stationary_periods_and_slow_driving():
     cfg = config_for(vehicle="car")
     log = sim.log
     gnss_ok = log.gnss.usable()
-    t = nhc_times(0.0, 60.0, [(20.0, 25.0)], cfg.aiding, log.gnss, gnss_ok, None)
+    t = nhc_times(0.0, 60.0, [(20.0, 25.0)], cfg.aiding, reference_speeds(log.gnss, gnss_ok, None))
     assert not np.any((t >= 20.0) & (t <= 25.0))
     # the drive stands still for 3 s and needs about 0.3 s more to pass 0.5 m/s
     assert t[0] == pytest.approx(3.4, abs=0.25)
@@ -168,9 +169,20 @@ def test_nhc_times_skip_stationary_periods_and_slow_driving():
     assert np.all(np.isclose(gaps, 0.2) | (gaps > 5.0)) and (gaps > 5.0).sum() == 1
     assert len(t) == pytest.approx((60.0 - 3.4 - 5.0) * 5.0, abs=3)
     # without GNSS speed the odometer decides; with neither, every time is kept
-    t_odo = nhc_times(0.0, 60.0, [], cfg.aiding, None, np.zeros(0, bool), log.odometry)
+    t_odo = nhc_times(0.0, 60.0, [], cfg.aiding, reference_speeds(None, None, log.odometry))
     assert t_odo[0] == pytest.approx(3.4, abs=0.25)
-    assert nhc_times(0.0, 60.0, [], cfg.aiding, None, np.zeros(0, bool), None)[0] == 0.0
+    assert nhc_times(0.0, 60.0, [], cfg.aiding, [])[0] == 0.0
+
+
+def test_zupt_is_vetoed_where_gnss_or_odometer_speed_shows_motion():
+    """A steady drive can look like rest to an IMU-only detector; the speed sources veto it."""
+    sim = simulate(drive(60.0), np.random.default_rng(2))
+    log, cfg = sim.log, config_for(vehicle="car")
+    wrong = [(0.0, 2.9), (20.0, 30.0)]  # really at rest only until 3 s
+    for speeds in (reference_speeds(log.gnss, log.gnss.usable(), None),
+                   reference_speeds(None, None, log.odometry)):
+        zupt, zaru = stationary_updates(log.imu, wrong, cfg.aiding, 1e-4, speeds)
+        assert zupt.time_s.max() < 3.0 and len(zaru) == len(zupt) > 5
 
 
 def test_non_positive_aiding_rate_is_a_one_line_error():

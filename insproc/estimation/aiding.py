@@ -12,7 +12,7 @@ Models (residual functions in :mod:`.aiding_residuals`):
 * **ZUPT**: NED velocity is zero; **ZARU**: the gyro, corrected by the current bias (and scale)
   estimates, senses only Earth rate. Both at a few Hz inside stationary periods (given as
   ``(start_s, end_s)``; the pipeline takes them from ``align.detect_stationary``), minus a short
-  margin at each end. ZARU compares the mean raw rate over the update interval, so its noise is
+  margin at each end, and not where GNSS or odometer speed says the vehicle moves. ZARU compares the mean raw rate over the update interval, so its noise is
   the angle random walk over that window plus the resting vehicle's vibration.
 * **NHC**: lateral and vertical velocity in the vehicle frame are zero, outside stationary
   periods and where a known speed (GNSS, else odometry) is above a threshold. The vehicle frame
@@ -199,9 +199,14 @@ def baro_bias_initial(t_baro, alt_baro, gnss: GnssData, gnss_ok: np.ndarray) -> 
     return float(np.median(np.interp(t_g[first], t_baro, alt_baro) - h_g[first]))
 
 
-def stationary_updates(imu: ImuData, periods, cfg: AidingConfig, gyro_arw: float):
+def stationary_updates(imu: ImuData, periods, cfg: AidingConfig, gyro_arw: float,
+                       speed_veto: tuple = ()):
     """ZUPT and ZARU measurements inside ``periods`` ((start_s, end_s) pairs, or objects with
-    ``start_s``/``end_s``), at ``cfg.zupt_rate_hz`` without ``cfg.zupt_edge_s`` at each end."""
+    ``start_s``/``end_s``), at ``cfg.zupt_rate_hz`` without ``cfg.zupt_edge_s`` at each end.
+
+    ``speed_veto``: ``(t_ref, speed)`` pairs (e.g. GNSS and odometer speed, m/s); a time whose
+    nearest reference speed exceeds ``cfg.zupt_max_speed_m_s`` gets no update, because an
+    IMU-only detector takes a smooth, steady drive for rest."""
     step = 1.0 / cfg.zupt_rate_hz
     times = []
     for p in periods:
@@ -211,6 +216,8 @@ def stationary_updates(imu: ImuData, periods, cfg: AidingConfig, gyro_arw: float
         times.append(np.arange(start + cfg.zupt_edge_s + 0.5 * step,
                                end - cfg.zupt_edge_s - 0.5 * step + 1e-9, step))
     t = np.concatenate(times) if times else np.zeros(0)
+    for t_ref, speed in speed_veto:
+        t = t[~(_speed_at(t, t_ref, speed) > cfg.zupt_max_speed_m_s)]
     out: list[Measurement] = []
     if len(t) == 0:
         return out
@@ -241,23 +248,33 @@ def _speed_at(t, t_ref, speed_ref):
     return np.where(near, speed_ref[idx], np.nan)
 
 
+def reference_speeds(gnss: GnssData | None, gnss_ok: np.ndarray,
+                     odometry: OdometryData | None) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(time, speed m/s) series that say how fast the vehicle moves, independently of the
+    IMU: GNSS horizontal speed of the usable fixes, then the odometer's forward speed."""
+    out = []
+    if gnss is not None and gnss.vel_ned is not None:
+        ok = gnss_ok & np.all(np.isfinite(gnss.vel_ned[:, :2]), axis=1)
+        out.append((gnss.time_s[ok], np.hypot(*gnss.vel_ned[ok, :2].T)))
+    if odometry is not None and len(odometry):
+        ok = np.isfinite(odometry.vel_body[:, 0])
+        out.append((odometry.time_s[ok], np.abs(odometry.vel_body[ok, 0])))
+    return out
+
+
 def nhc_times(t_start: float, t_end: float, periods, cfg: AidingConfig,
-              gnss: GnssData | None, gnss_ok: np.ndarray,
-              odometry: OdometryData | None) -> np.ndarray:
-    """NHC update times: every ``1 / nhc_rate_hz`` outside stationary periods, except where a
-    known speed (GNSS horizontal speed, else odometry) is below ``nhc_min_speed_m_s``."""
+              speeds: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+    """NHC update times: every ``1 / nhc_rate_hz`` outside stationary periods, except where
+    the first known reference speed (see :func:`reference_speeds`) is below
+    ``nhc_min_speed_m_s``."""
     t = np.arange(t_start, t_end, 1.0 / cfg.nhc_rate_hz)
     keep = np.ones(len(t), bool)
     for p in periods:
         start, end = (p.start_s, p.end_s) if hasattr(p, "start_s") else p
         keep &= ~((t >= start) & (t <= end))
     speed = np.full(len(t), np.nan)
-    if gnss is not None and gnss.vel_ned is not None:
-        ok = gnss_ok & np.all(np.isfinite(gnss.vel_ned[:, :2]), axis=1)
-        speed = _speed_at(t, gnss.time_s[ok], np.hypot(*gnss.vel_ned[ok, :2].T))
-    if odometry is not None and len(odometry):
-        odo = _speed_at(t, odometry.time_s, np.abs(odometry.vel_body[:, 0]))
-        speed = np.where(np.isfinite(speed), speed, odo)
+    for t_ref, s_ref in speeds:
+        speed = np.where(np.isfinite(speed), speed, _speed_at(t, t_ref, s_ref))
     keep &= ~(speed < cfg.nhc_min_speed_m_s)  # NaN (unknown) keeps the update
     return t[keep]
 
@@ -282,6 +299,7 @@ def aiding_measurements(log: Log, config: Config, layout: StateLayout, stationar
     warnings: list[str] = []
     summary: dict = {"vehicle": cfg.vehicle}
     gnss_ok = _gnss_mask(log.gnss, gnss_outages)
+    speeds = reference_speeds(log.gnss, gnss_ok, log.odometry)
     imu = log.imu
 
     if cfg.baro and log.baro is not None and len(log.baro):
@@ -307,7 +325,7 @@ def aiding_measurements(log: Log, config: Config, layout: StateLayout, stationar
                                "initial_bias_m": b0}
 
     if (cfg.zupt or cfg.zaru) and imu is not None:
-        st = stationary_updates(imu, stationary_periods, cfg, config.imu.gyro_arw)
+        st = stationary_updates(imu, stationary_periods, cfg, config.imu.gyro_arw, speeds)
         meas += st
         summary["stationary"] = {"periods": len(stationary_periods),
                                  "updates": len(st[0]) if st else 0}
@@ -328,7 +346,7 @@ def aiding_measurements(log: Log, config: Config, layout: StateLayout, stationar
 
     if cfg.nhc and imu is not None:
         t_n = nhc_times(float(imu.time_s[0]), float(imu.time_s[-1]), stationary_periods, cfg,
-                        log.gnss, gnss_ok, log.odometry)
+                        speeds)
         if len(t_n):
             meas.append(NonHolonomic(t_n, np.tile(cfg.nhc_sigma_m_s, (len(t_n), 1)),
                                      cfg.mount_pitch, cfg.mount_yaw))
