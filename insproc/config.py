@@ -170,7 +170,7 @@ class AidingConfig:
     mount_yaw: float = 0.0
     #: odometer forward speed with a scale-factor state (random constant)
     odometry: bool = True
-    odometry_sigma_m_s: float = 0.05
+    odometry_sigma_m_s: float = 0.1
     odometry_rate_hz: float = 5.0
     odometry_scale_sigma: float = 0.05  #: initial 1-sigma of the scale error, dimensionless
 
@@ -179,7 +179,8 @@ class AidingConfig:
 VEHICLE_PROFILES: dict[str, dict] = {
     "generic": {},
     "car": {"nhc": True, "nhc_sigma_m_s": np.array([0.1, 0.1])},
-    "rover": {"nhc": True, "nhc_sigma_m_s": np.array([0.2, 0.15])},  # skid steering slips
+    # skid steering slips sideways in turns and its wheel speed is off while it does
+    "rover": {"nhc": True, "nhc_sigma_m_s": np.array([0.2, 0.15]), "odometry_sigma_m_s": 0.2},
     "multirotor": {"nhc": False},
     "fixed-wing": {"nhc": False, "zaru_sigma_rad_s": 0.1 * DEG},
     "pedestrian": {"nhc": False, "zupt_sigma_m_s": 0.05, "zaru_sigma_rad_s": 0.2 * DEG,
