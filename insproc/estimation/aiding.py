@@ -286,7 +286,7 @@ def aiding_measurements(log: Log, config: Config, layout: StateLayout, stationar
     ``layout``: the run's state layout without aiding aux states (a new one is returned).
     ``stationary_periods``: (start_s, end_s) pairs or objects with ``start_s``/``end_s``.
     ``gnss_outages``: (start_s, duration_s) pairs; GNSS inside them is not used to initialise
-    the baro bias nor to judge the speed for NHC.
+    the baro bias nor as the speed that vetoes ZUPT and schedules NHC.
     """
     cfg = config.aiding
     for key in ("baro_rate_hz", "zupt_rate_hz", "nhc_rate_hz", "odometry_rate_hz"):
@@ -294,6 +294,7 @@ def aiding_measurements(log: Log, config: Config, layout: StateLayout, stationar
             raise InsprocError(f"[aiding] {key} must be positive, got {getattr(cfg, key)}")
     aux = list(layout.aux)
     aux0 = [0.0] * len(aux)
+    # the new layout holds this very list, so aux_index() sees each state as it is appended
     new_layout = StateLayout(scale_factors=layout.scale_factors, aux=aux)
     meas: list[Measurement] = []
     warnings: list[str] = []
