@@ -314,7 +314,7 @@ def consistency(rec: InnovationRecord) -> dict:
     lags = whiteness_lags(n)
     band = 1.96 / math.sqrt(n)
     white, bias = {}, {}
-    p_min, r_max, z_worst, m_worst = 1.0, 0.0, 0.0, 0.0
+    p_min, r_max, m_worst = 1.0, 0.0, 0.0
     raw = rec.innovation[acc]
     for i, comp in enumerate(rec.components):
         r = autocorrelation(e[:, i], lags)
@@ -332,7 +332,7 @@ def consistency(rec: InnovationRecord) -> dict:
         bias[comp] = {"mean_sigma": _f(m), "z": _f(z, 2), "mean": _f(raw_mean, 6),
                       "standard_error": _f(raw_se, 6), "n_effective": _f(n_eff, 1)}
         if abs(z) > BIAS_Z and abs(m) > abs(m_worst):
-            m_worst, z_worst = m, z
+            m_worst = m
     p_adj = min(1.0, p_min * d)
     out["whiteness"] = {"lags": lags, "band": _f(band), "components": white,
                         "p_value_bonferroni": _f(p_adj, 6), "max_abs_autocorrelation": _f(r_max)}

@@ -307,7 +307,7 @@ def format_summary(summary: dict) -> str:
                                          " (the log gives no fix type: judged by position)"))
         first = fix["first_3d_fix_s"]
         where = fix["first_fix_lat_lon_deg"]
-        lines.append(f"  first 3D fix: " + (f"t={first:.3f} s at {where[0]:.6f}, {where[1]:.6f} deg"
+        lines.append("  first 3D fix: " + (f"t={first:.3f} s at {where[0]:.6f}, {where[1]:.6f} deg"
                                             if first is not None else "never"))
         if fix["satellites_min"] is not None:
             lines.append(f"  satellites: {fix['satellites_min']}-{fix['satellites_max']}")

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from typing import ClassVar
 
@@ -182,7 +183,7 @@ def body_rate_from_euler_rates(euler: np.ndarray, euler_rate: np.ndarray) -> np.
 
 
 @dataclass
-class TrajectoryModel:
+class TrajectoryModel(ABC):
     """Base of the analytic trajectory descriptions; times in seconds on [t_start, t_end].
 
     Subclasses implement :meth:`motion`. When :attr:`euler_form` is true the attitude comes as
@@ -201,11 +202,12 @@ class TrajectoryModel:
         """Times where the description's higher derivatives jump (quadrature splits there)."""
         return np.empty(0)
 
+    @abstractmethod
     def motion(self, t: np.ndarray):
         """``(att, att_rate, vel, acc)`` at times ``t``: attitude as (N, 3) roll, pitch, yaw (rad)
         with (N, 3) Euler rates (rad/s) when :attr:`euler_form`, else (N, 3, 3) body-to-NED
-        matrices with (N, 3) w_nb_b (rad/s); NED velocity (N, 3) m/s and its derivative m/s^2."""
-        raise NotImplementedError
+        matrices with (N, 3) w_nb_b (rad/s); NED velocity (N, 3) m/s and its derivative m/s^2.
+        Every trajectory kind defines it."""
 
     def attitude(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Body-to-NED DCM (N, 3, 3) and body rate relative to NED w_nb_b (N, 3), rad/s."""

@@ -18,8 +18,7 @@ from insproc.estimation import ekf
 from insproc.estimation import error_model as em
 from insproc.estimation.aiding import aiding_measurements
 from insproc.log import Log, OdometryData
-from insproc.nav import attitude
-from insproc.nav import earth
+from insproc.nav import attitude, earth
 from insproc.nav import strapdown as sd
 from insproc.pipeline import gnss_measurements
 

@@ -10,12 +10,21 @@ from insproc.config import load_config
 from insproc.errors import InsprocError
 from insproc.estimation import error_model as em
 from insproc.estimation.aiding import (
-    BaroAltitude, NonHolonomic, OdometerSpeed, ZeroAngularRate, ZeroVelocity,
-    aiding_measurements, bin_average, nhc_times, pressure_altitude_isa, reference_speeds,
-    stationary_updates)
+    BaroAltitude,
+    NonHolonomic,
+    OdometerSpeed,
+    ZeroAngularRate,
+    ZeroVelocity,
+    aiding_measurements,
+    bin_average,
+    nhc_times,
+    pressure_altitude_isa,
+    reference_speeds,
+    stationary_updates,
+)
 from insproc.estimation.measurements import GnssPosition, GnssVelocity
 from insproc.log import BaroData, ImuData, Log
-from insproc.nav import attitude, earth
+from insproc.nav import attitude
 from insproc.nav import strapdown as sd
 
 from .aiding_truth import body_velocity, config_for, drive, errors, run_filter, simulate, still

@@ -8,10 +8,17 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from insproc.config import IMU_PRESETS, G0
+from insproc.config import G0, IMU_PRESETS
 from insproc.errors import InsprocError
-from insproc.estimation.align import (Alignment, align, allan_deviation, detect_stationary,
-                                      fit_allan, format_alignment, magnetic_model)
+from insproc.estimation.align import (
+    Alignment,
+    align,
+    allan_deviation,
+    detect_stationary,
+    fit_allan,
+    format_alignment,
+    magnetic_model,
+)
 from insproc.log import GnssData, ImuData, Log, MagData, Trajectory
 from insproc.nav import earth
 from insproc.nav.attitude import rotation_from_euler, wrap_angle

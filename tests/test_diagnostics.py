@@ -5,8 +5,17 @@ import json
 import numpy as np
 import pytest
 
-from insproc.diagnostics import (FAIL, PASS, WARN, autocorrelation, diagnose,
-                                 format_diagnosis, ljung_box, settle, whiten)
+from insproc.diagnostics import (
+    FAIL,
+    PASS,
+    WARN,
+    autocorrelation,
+    diagnose,
+    format_diagnosis,
+    ljung_box,
+    settle,
+    whiten,
+)
 from insproc.nav.earth import lla_to_ned, ned_to_lla
 
 from .synthetic import ORIGIN, make_reference, make_run

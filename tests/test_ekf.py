@@ -8,8 +8,8 @@ from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
 from insproc.config import IMU_PRESETS
+from insproc.estimation import ekf, smoother
 from insproc.estimation import error_model as em
-from insproc.estimation import ekf, output, smoother
 from insproc.estimation.measurements import GnssPosition, GnssVelocity
 from insproc.nav import attitude, earth
 

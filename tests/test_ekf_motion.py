@@ -9,8 +9,8 @@ from scipy.stats import chi2
 
 from insproc import sim
 from insproc.config import IMU_PRESETS, Config
-from insproc.estimation import error_model as em
 from insproc.estimation import ekf, smoother
+from insproc.estimation import error_model as em
 from insproc.nav import attitude, earth
 from insproc.nav.strapdown import imu_increments
 from insproc.pipeline import gnss_measurements

@@ -8,8 +8,16 @@ import pytest
 from insproc.errors import LogFormatError
 from insproc.nav.earth import lla_to_ned
 from insproc.readers import ReadOptions, read_log
-from tests.ros2_mcap import (Cdr, imu_cdr, imu_cdr_bulk, json_bytes, navsatfix_cdr, odometry_cdr,
-                             twist_cov_cdr, write_mcap)
+from tests.ros2_mcap import (
+    Cdr,
+    imu_cdr,
+    imu_cdr_bulk,
+    json_bytes,
+    navsatfix_cdr,
+    odometry_cdr,
+    twist_cov_cdr,
+    write_mcap,
+)
 
 DATA = Path(__file__).parent / "data"
 HUSKY = DATA / "husky-ros2-imu-navsatfix.zstd.mcap"

@@ -138,7 +138,9 @@ def test_quadrature_converges(trajectory):
     # increments are the integral of the rates: compare with a fine trapezoid on one interval
     tt = np.linspace(t[500], t[501], 20001)
     w, f = kin.imu_rates(tt)
-    trap = lambda y: np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(tt)[:, None], axis=0)
+    def trap(y):
+        return np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(tt)[:, None], axis=0)
+
     assert np.allclose(trap(w), d8[0][500], rtol=1e-7, atol=1e-15)
     assert np.allclose(trap(f), d8[1][500], rtol=1e-7, atol=1e-15)
 
@@ -193,7 +195,7 @@ def _rk4_navigation(kin, t0, t1, step):
                          *(p[0] * r[1:] + r[0] * p[1:] + np.cross(p[1:], r[1:]))])
 
     def deriv(x, w_ib, f_b):
-        q, v, (lat, lon, h) = x[:4], x[4:7], x[7:]
+        q, v, (lat, _, h) = x[:4], x[4:7], x[7:]
         r_m, r_n = radii(lat)
         w_ie = OMEGA_IE * np.array([math.cos(lat), 0.0, -math.sin(lat)])
         w_en = np.array([v[1] / (r_n + h), -v[0] / (r_m + h), -v[1] * math.tan(lat) / (r_n + h)])

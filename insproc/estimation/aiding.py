@@ -12,7 +12,8 @@ Models (residual functions in :mod:`.aiding_residuals`):
 * **ZUPT**: NED velocity is zero; **ZARU**: the gyro, corrected by the current bias (and scale)
   estimates, senses only Earth rate. Both at a few Hz inside stationary periods (given as
   ``(start_s, end_s)``; the pipeline takes them from ``align.detect_stationary``), minus a short
-  margin at each end, and not where GNSS or odometer speed says the vehicle moves. ZARU compares the mean raw rate over the update interval, so its noise is
+  margin at each end, and not where GNSS or odometer speed says the vehicle moves. ZARU
+  compares the mean raw rate over the update interval, so its noise is
   the angle random walk over that window plus the resting vehicle's vibration.
 * **NHC**: lateral and vertical velocity in the vehicle frame are zero, outside stationary
   periods and where a known speed (GNSS, else odometry) is above a threshold. The vehicle frame

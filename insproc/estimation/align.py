@@ -29,8 +29,14 @@ from ..config import G0, ImuModel
 from ..errors import InsprocError
 from ..log import GnssData, ImuData, Log, MagData
 from ..nav import earth
-from ..nav.attitude import (quat_from_rotvec, quat_multiply,
-                            quat_normalize, quat_to_dcm, rotation_from_euler, wrap_angle)
+from ..nav.attitude import (
+    quat_from_rotvec,
+    quat_multiply,
+    quat_normalize,
+    quat_to_dcm,
+    rotation_from_euler,
+    wrap_angle,
+)
 
 DEG = math.pi / 180.0
 HEADING_SOURCES = ("auto", "gnss-dual", "mag", "gyrocompass", "motion")

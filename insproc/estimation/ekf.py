@@ -148,7 +148,8 @@ def build_epochs(t_imu: np.ndarray, i_start: int, measurements: list[Measurement
 @njit(cache=True)
 def _forward_epochs(k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes, m_t, m_val,
                     m_sig, m_dim, params, gates, reacquire, nav, corr, aux, P, noise,
-                    max_step, gap, n_imu, scale, last_ok, st_phi, st_p_prior, st_p_post, st_dx, st_nav, st_corr, st_aux,
+                    max_step, gap, n_imu, scale, last_ok, st_phi, st_p_prior, st_p_post, st_dx,
+                    st_nav, st_corr, st_aux,
                     rec_nu, rec_s, rec_nis, rec_ok, rec_reset):
     """Epochs ``k0 .. k1-1`` of the forward filter; state arrays are updated in place.
 

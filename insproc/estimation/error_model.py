@@ -39,7 +39,7 @@ import numpy as np
 from numba import njit
 
 from ..config import ImuModel
-from ..nav.earth import A, E2, OMEGA_IE, gravity
+from ..nav.earth import E2, OMEGA_IE, A, gravity
 from ..nav.strapdown import strapdown_step
 
 POS, VEL, ATT, BA, BG, SA, SG = (slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12),

@@ -9,11 +9,10 @@ that ``y ≈ H dx - noise``. The filter logs the innovation as measurement minus
 from __future__ import annotations
 
 import numpy as np
-
 from numba import njit
 
 from ..nav.attitude import skew as _skew
-from ..nav.earth import A, E2, OMEGA_IE
+from ..nav.earth import E2, OMEGA_IE, A
 from . import aiding_residuals as ar
 from .error_model import IMU_CORR_SIZE, quat_to_dcm_njit
 

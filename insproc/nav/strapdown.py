@@ -21,7 +21,7 @@ Kernels are compiled with numba and cached on disk, so only the very first run p
 import numpy as np
 from numba import njit
 
-from .earth import A, E2, OMEGA_IE, gravity
+from .earth import E2, OMEGA_IE, A, gravity
 
 NAV_SIZE = 10
 

@@ -179,7 +179,9 @@ def _read_metadata(msgs: _Messages, log: Log) -> None:
 def _field_units(msgs: _Messages) -> dict[str, dict[str, tuple[str, float]]]:
     """(unit label, multiplier) of the columns of the messages we read, from FMTU + UNIT +
     MULT (newer logs); multiplier 0 means "no multiplier"."""
-    fmtu, unit, mult = msgs.get("FMTU", timed=False), msgs.get("UNIT", timed=False), msgs.get("MULT", timed=False)
+    fmtu = msgs.get("FMTU", timed=False)
+    unit = msgs.get("UNIT", timed=False)
+    mult = msgs.get("MULT", timed=False)
     if fmtu is None or unit is None:
         return {}
     labels = {chr(int(i) & 0xFF): lab for i, lab in zip(unit["Id"], _strings(unit, "Label"))}

@@ -20,8 +20,15 @@ from numba import njit
 
 from ..errors import InsprocError
 from ..log import Log, Trajectory
-from ..readers.csv import (EULER_COLS, INC_COLS, LLA_COLS, POS_SIGMA_COLS, RATE_COLS,
-                           VEL_COLS, VEL_SIGMA_COLS)
+from ..readers.csv import (
+    EULER_COLS,
+    INC_COLS,
+    LLA_COLS,
+    POS_SIGMA_COLS,
+    RATE_COLS,
+    VEL_COLS,
+    VEL_SIGMA_COLS,
+)
 
 TIME_FMT = "%.9f"
 IMU_FMT = "%.15e"

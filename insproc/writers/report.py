@@ -15,8 +15,14 @@ from matplotlib.figure import Figure
 from scipy.stats import chi2
 
 from .. import __version__
-from ..diagnostics import (DEG_H, autocorrelation, reference_differences, separation_series,
-                           whiten, whiteness_lags)
+from ..diagnostics import (
+    DEG_H,
+    autocorrelation,
+    reference_differences,
+    separation_series,
+    whiten,
+    whiteness_lags,
+)
 from ..log import Trajectory
 from ..nav.earth import lla_to_ned
 from ..solution import RunResult
