@@ -17,9 +17,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ..nav.attitude import skew
+from ..nav.attitude import quat_to_dcm, skew
 from ..nav.earth import OMEGA_IE
-from .error_model import quat_to_dcm_njit
 
 #: measurement codes of :func:`insproc.estimation.measurements.residual_kernel`
 BARO, ZUPT, ZARU, NHC, ODOMETRY = 2, 3, 4, 5, 6
@@ -70,7 +69,7 @@ def zero_angular_rate(val, sig, nav, corr, aux, n_states):
     (rad/s, body) over a short window; corrected with the current estimates it must equal
     ``C^T w_ie``. Corrected rate = (raw - b) / (1 + s), so d(rate)/d(db) = -1 / (1 + s) and
     d(rate)/d(ds) = -rate / (1 + s) per axis (the latter when scale factors are estimated)."""
-    c = quat_to_dcm_njit(nav[6:10])
+    c = quat_to_dcm(nav[6:10])
     sl, cl = np.sin(nav[0]), np.cos(nav[0])
     w_ie = np.array([OMEGA_IE * cl, 0.0, -OMEGA_IE * sl])
     y = np.empty(3)
@@ -89,7 +88,7 @@ def zero_angular_rate(val, sig, nav, corr, aux, n_states):
 @njit(cache=True)
 def _vehicle_velocity(nav, params):
     """Velocity in the vehicle frame and its Jacobians wrt velocity and attitude errors."""
-    c = quat_to_dcm_njit(nav[6:10])
+    c = quat_to_dcm(nav[6:10])
     mct = mount_matrix(params[0], params[1]) @ c.T
     v_vehicle = mct @ nav[3:6]
     return v_vehicle, mct, mct @ skew(nav[3:6])

@@ -39,6 +39,7 @@ import numpy as np
 from numba import njit
 
 from ..config import ImuModel
+from ..nav.attitude import quat_product, quat_to_dcm, rotvec_quat
 from ..nav.earth import E2, OMEGA_IE, A, gravity
 from ..nav.strapdown import strapdown_step
 
@@ -118,16 +119,6 @@ def _corrected(dtheta, dvel, dt, corr, out_dth, out_dv):
 
 
 @njit(cache=True)
-def quat_to_dcm_njit(q):
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    return np.array([
-        [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)],
-        [2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x)],
-        [2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)],
-    ])
-
-
-@njit(cache=True)
 def fill_dynamics(F, nav, f_b, w_b, noise, n_imu, scale):
     """Write the continuous error-dynamics matrix for the state at ``nav`` into ``F``.
 
@@ -142,7 +133,7 @@ def fill_dynamics(F, nav, f_b, w_b, noise, n_imu, scale):
     r_n = A / np.sqrt(w) + h
     r_m = A * (1.0 - E2) / (w * np.sqrt(w)) + h
     g = gravity(lat, h)
-    c = quat_to_dcm_njit(nav[6:10])
+    c = quat_to_dcm(nav[6:10])
     f_n = c @ f_b
 
     w_ie = np.array([OMEGA_IE * cl, 0.0, -OMEGA_IE * sl])
@@ -288,19 +279,8 @@ def apply_correction(nav, corr, aux, dx, n_imu, scale):
     nav[4] -= dx[4]
     nav[5] -= dx[5]
     # C_true = exp(-[psi x]) C_est: left-multiply the quaternion by the inverse error rotation
-    px, py, pz = -dx[6], -dx[7], -dx[8]
-    a2 = px * px + py * py + pz * pz
-    a = np.sqrt(a2)
-    if a < 1e-9:
-        s, c = 0.5, 1.0
-    else:
-        s, c = np.sin(0.5 * a) / a, np.cos(0.5 * a)
-    e0, e1, e2, e3 = c, s * px, s * py, s * pz
-    q0, q1, q2, q3 = nav[6], nav[7], nav[8], nav[9]
-    m0 = e0 * q0 - e1 * q1 - e2 * q2 - e3 * q3
-    m1 = e0 * q1 + e1 * q0 + e2 * q3 - e3 * q2
-    m2 = e0 * q2 - e1 * q3 + e2 * q0 + e3 * q1
-    m3 = e0 * q3 + e1 * q2 - e2 * q1 + e3 * q0
+    e0, e1, e2, e3 = rotvec_quat(-dx[6], -dx[7], -dx[8])
+    m0, m1, m2, m3 = quat_product(e0, e1, e2, e3, nav[6], nav[7], nav[8], nav[9])
     norm = np.sqrt(m0 * m0 + m1 * m1 + m2 * m2 + m3 * m3)
     if m0 < 0.0:
         norm = -norm

@@ -11,10 +11,11 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from ..nav.attitude import quat_to_dcm
 from ..nav.attitude import skew as _skew
 from ..nav.earth import E2, OMEGA_IE, A
 from . import aiding_residuals as ar
-from .error_model import IMU_CORR_SIZE, quat_to_dcm_njit
+from .error_model import IMU_CORR_SIZE
 
 N_PARAMS = 8
 
@@ -66,7 +67,7 @@ class Measurement:
 
 @njit(cache=True)
 def _gnss_position(lla_meas, sigma, dt_meas, lever, nav, n_states):
-    c = quat_to_dcm_njit(nav[6:10])
+    c = quat_to_dcm(nav[6:10])
     l_n = c @ lever
     lat, h = lla_meas[0], lla_meas[2]
     sl = np.sin(lat)
@@ -87,7 +88,7 @@ def _gnss_position(lla_meas, sigma, dt_meas, lever, nav, n_states):
 
 @njit(cache=True)
 def _gnss_velocity(vel_meas, sigma, lever, nav, omega_b, n_states):
-    c = quat_to_dcm_njit(nav[6:10])
+    c = quat_to_dcm(nav[6:10])
     l_n = c @ lever
     lat, h, vn, ve = nav[0], nav[2], nav[3], nav[4]
     sl, cl = np.sin(lat), np.cos(lat)
@@ -105,7 +106,21 @@ def _gnss_velocity(vel_meas, sigma, lever, nav, omega_b, n_states):
     return y, H, np.diag(sigma**2)
 
 
-class GnssPosition(Measurement):
+class _AntennaMeasurement(Measurement):
+    """A GNSS measurement of the antenna, at ``lever_arm`` (body FRD, m) from the IMU."""
+
+    def __init__(self, time_s, values, sigma, lever_arm):
+        super().__init__(time_s, values, sigma)
+        self.lever_arm = np.asarray(lever_arm, dtype=float)
+
+    @property
+    def params(self):
+        p = np.zeros(N_PARAMS)
+        p[0:3] = self.lever_arm
+        return p
+
+
+class GnssPosition(_AntennaMeasurement):
     """GNSS antenna position; ``values`` are (lat rad, lon rad, h m), ``sigma`` NED metres.
 
     The antenna sits at ``lever_arm`` (body FRD, m) from the IMU. A measurement taken between
@@ -118,18 +133,9 @@ class GnssPosition(Measurement):
     code = 0
     reacquire = True
 
-    def __init__(self, time_s, lla, sigma, lever_arm):
-        super().__init__(time_s, lla, sigma)
-        self.lever_arm = np.asarray(lever_arm, dtype=float)
-
-    @property
-    def params(self):
-        p = np.zeros(N_PARAMS)
-        p[0:3] = self.lever_arm
-        return p
 
 
-class GnssVelocity(Measurement):
+class GnssVelocity(_AntennaMeasurement):
     """GNSS antenna velocity, NED m/s, with the lever-arm rotation term."""
 
     name = "gnss_vel"
@@ -137,15 +143,6 @@ class GnssVelocity(Measurement):
     unit = "m/s"
     code = 1
 
-    def __init__(self, time_s, vel_ned, sigma, lever_arm):
-        super().__init__(time_s, vel_ned, sigma)
-        self.lever_arm = np.asarray(lever_arm, dtype=float)
-
-    @property
-    def params(self):
-        p = np.zeros(N_PARAMS)
-        p[0:3] = self.lever_arm
-        return p
 
 
 @njit(cache=True)

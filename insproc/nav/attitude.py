@@ -55,30 +55,57 @@ def skew(v):
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 
 
-@njit(cache=True)
-def quat_multiply(p, q):
-    """Hamilton product ``p * q`` of scalar-first quaternions."""
-    return np.array([
-        p[0] * q[0] - p[1] * q[1] - p[2] * q[2] - p[3] * q[3],
-        p[0] * q[1] + p[1] * q[0] + p[2] * q[3] - p[3] * q[2],
-        p[0] * q[2] - p[1] * q[3] + p[2] * q[0] + p[3] * q[1],
-        p[0] * q[3] + p[1] * q[2] - p[2] * q[1] + p[3] * q[0],
-    ])
+# Scalar forms for the per-sample kernels: tuples in, tuples out, nothing allocated.
+
+@njit(cache=True, inline="always")
+def cross3(a0, a1, a2, b0, b1, b2):
+    """Cross product of two vectors given as scalars, as a tuple (no allocation)."""
+    return a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
 
 
-@njit(cache=True)
-def quat_from_rotvec(v):
-    """Quaternion of the rotation vector ``v`` (rad), accurate for tiny angles too."""
-    a2 = v[0] * v[0] + v[1] * v[1] + v[2] * v[2]
+@njit(cache=True, inline="always")
+def rotvec_quat(x, y, z):
+    """Quaternion of a rotation vector as a tuple (series form for tiny angles)."""
+    a2 = x * x + y * y + z * z
     if a2 < 1e-12:
-        # Taylor series: keeps full precision for the micro-radian increments of one IMU sample.
         s = 0.5 - a2 / 48.0
         c = 1.0 - a2 / 8.0 + a2 * a2 / 384.0
     else:
         a = np.sqrt(a2)
         s = np.sin(0.5 * a) / a
         c = np.cos(0.5 * a)
-    return np.array([c, s * v[0], s * v[1], s * v[2]])
+    return c, s * x, s * y, s * z
+
+
+@njit(cache=True, inline="always")
+def quat_product(a0, a1, a2, a3, b0, b1, b2, b3):
+    """Hamilton product of scalar-first quaternions given as scalars, as a tuple."""
+    return (a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3,
+            a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
+            a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1,
+            a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0)
+
+
+@njit(cache=True, inline="always")
+def quat_rotate(w, x, y, z, v0, v1, v2):
+    """Rotate vector v by unit quaternion (w, x, y, z): C(q) v."""
+    # v + 2w (u x v) + 2 u x (u x v), u = (x, y, z)
+    t0, t1, t2 = cross3(x, y, z, v0, v1, v2)
+    t0, t1, t2 = 2.0 * t0, 2.0 * t1, 2.0 * t2
+    c0, c1, c2 = cross3(x, y, z, t0, t1, t2)
+    return v0 + w * t0 + c0, v1 + w * t1 + c1, v2 + w * t2 + c2
+
+
+@njit(cache=True)
+def quat_multiply(p, q):
+    """Hamilton product ``p * q`` of scalar-first quaternions."""
+    return np.array(quat_product(p[0], p[1], p[2], p[3], q[0], q[1], q[2], q[3]))
+
+
+@njit(cache=True)
+def quat_from_rotvec(v):
+    """Quaternion of the rotation vector ``v`` (rad), accurate for tiny angles too."""
+    return np.array(rotvec_quat(v[0], v[1], v[2]))
 
 
 @njit(cache=True)

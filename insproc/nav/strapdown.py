@@ -21,6 +21,10 @@ Kernels are compiled with numba and cached on disk, so only the very first run p
 import numpy as np
 from numba import njit
 
+from .attitude import cross3 as _cross
+from .attitude import quat_product as _qmul
+from .attitude import quat_rotate as _qrot
+from .attitude import rotvec_quat as _rotvec_quat
 from .earth import E2, OMEGA_IE, A, gravity
 
 NAV_SIZE = 10
@@ -52,43 +56,6 @@ def imu_increments(imu):
     if imu.increments:
         return imu.time_s, imu.sample_intervals(), imu.gyro, imu.accel
     return increments_from_rates(imu.time_s, imu.gyro, imu.accel)
-
-
-@njit(cache=True, inline="always")
-def _cross(a0, a1, a2, b0, b1, b2):
-    return a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
-
-
-@njit(cache=True, inline="always")
-def _rotvec_quat(x, y, z):
-    """Quaternion of a rotation vector as a tuple (series form for tiny angles)."""
-    a2 = x * x + y * y + z * z
-    if a2 < 1e-12:
-        s = 0.5 - a2 / 48.0
-        c = 1.0 - a2 / 8.0 + a2 * a2 / 384.0
-    else:
-        a = np.sqrt(a2)
-        s = np.sin(0.5 * a) / a
-        c = np.cos(0.5 * a)
-    return c, s * x, s * y, s * z
-
-
-@njit(cache=True, inline="always")
-def _qmul(a0, a1, a2, a3, b0, b1, b2, b3):
-    return (a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3,
-            a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
-            a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1,
-            a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0)
-
-
-@njit(cache=True, inline="always")
-def _qrot(w, x, y, z, v0, v1, v2):
-    """Rotate vector v by unit quaternion (w, x, y, z): C(q) v."""
-    # v + 2w (u x v) + 2 u x (u x v), u = (x, y, z)
-    t0, t1, t2 = _cross(x, y, z, v0, v1, v2)
-    t0, t1, t2 = 2.0 * t0, 2.0 * t1, 2.0 * t2
-    c0, c1, c2 = _cross(x, y, z, t0, t1, t2)
-    return v0 + w * t0 + c0, v1 + w * t1 + c1, v2 + w * t2 + c2
 
 
 @njit(cache=True)
