@@ -51,6 +51,10 @@ def read_options(imu=None, imu_rotation=None, accel_unit=None, gyro_unit=None, *
 
 def reader_options(f):
     """Decorator adding the options that choose how a log is read."""
+    for stream in ("odometry", "baro", "mag", "gnss", "imu"):
+        f = click.option(f"--{stream}-topic", default=None, metavar="TOPIC",
+                         help=f"MCAP/ULog topic of the {stream} stream (default: found by "
+                              "message type)")(f)
     f = click.option("--gyro-unit", type=click.Choice(["deg/s", "rad/s"]), default=None,
                      help="unit the log's gyro really stores, when the reader got it wrong")(f)
     f = click.option("--accel-unit", type=click.Choice(["g", "mg", "m/s^2"]), default=None,
@@ -215,7 +219,10 @@ def format_solve_summary(result, outdir, files, wall_s) -> str:
              f"({st['imu_samples_processed']} samples, {st['epochs']} filter epochs)"]
     al = result.alignment
     if al:
-        lines.append(f"alignment at t={al.get('time_s', float('nan')):.2f} s: heading from "
+        win = al.get("window_s")
+        when = (f"on the rest period {win[0]:.2f}-{win[1]:.2f} s" if win
+                else f"at t={al.get('time_s', float('nan')):.2f} s")
+        lines.append(f"alignment {when}: heading from "
                      f"{al.get('heading_source', '?')}, yaw {al.get('yaw_deg', float('nan')):.1f}"
                      f" +/- {al.get('sigma_yaw_deg', float('nan')):.1f} deg")
     for name, u in st["updates"].items():
