@@ -462,3 +462,16 @@ def test_report_lists_many_periods_briefly():
     text = format_alignment(al)
     assert "... 8 more" in text and len(text.splitlines()) < 40
     assert len(al.to_json_dict()["stationary_periods"]) == 20
+
+
+def test_detect_stationary_keeps_a_rest_period_whole_while_the_gyro_bias_wanders():
+    """Consumer gyro biases drift by a fair part of a deg/s over minutes (Gauss-Markov, 360 deg/h
+    over 300 s in the bundled simulated drive); its 30 s rest must not be cut into pieces."""
+    from pathlib import Path
+
+    from insproc.readers import read_log
+
+    log = read_log(Path(__file__).resolve().parents[1] / "sample_logs" / "sim-racetrack")
+    periods = detect_stationary(log.imu, log.gnss)
+    assert periods[0].start_s < 1.0 and periods[0].end_s > 28.0, periods
+    assert all(p.start_s < 30.5 for p in periods)

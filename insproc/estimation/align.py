@@ -268,6 +268,18 @@ def _quantization_variance(x: np.ndarray) -> float:
     return max(q) ** 2 / 12.0
 
 
+#: how far (rad/s per axis) the at-rest gyro reading may wander over a log: several sigma of a
+#: consumer MEMS bias drift
+GYRO_BIAS_WANDER = 0.5 * DEG
+
+
+def _centred_sum(x: np.ndarray, half: int) -> np.ndarray:
+    """Sum of the rows of ``x`` (N, k) within ``half`` rows either side of each row."""
+    c = np.vstack([np.zeros((1, x.shape[1])), np.cumsum(x, axis=0)])
+    idx = np.arange(len(x))
+    return c[np.minimum(idx + half + 1, len(x))] - c[np.maximum(idx - half, 0)]
+
+
 def detect_stationary(imu: ImuData, gnss: GnssData | None = None,
                       min_duration_s: float = 2.0) -> list[StationaryPeriod]:
     """Periods at rest, from sliding-window IMU statistics and, when present, GNSS speed.
@@ -312,7 +324,17 @@ def detect_stationary(imu: ImuData, gnss: GnssData | None = None,
     quiet = (g_var_t <= g_thr) & (a_var_t <= a_thr)
     if not quiet.any():
         return []
-    g_rest = np.median(g_mean[quiet], axis=0)
+    # The at-rest gyro reading is bias plus Earth rate, and a MEMS bias wanders by a fair part
+    # of a deg/s over minutes: compare each window with the quiet windows around it (+-10 s),
+    # not with one value for the whole log.
+    span = max(1, int(round(10.0 * rate / hop)))
+    qf = quiet.astype(float)
+    count = _centred_sum(qf[:, None], span)[:, 0]
+    local = _centred_sum(g_mean * qf[:, None], span)
+    g_global = np.median(g_mean[quiet], axis=0)
+    g_local = np.where(count[:, None] > 0, local / np.maximum(count, 1.0)[:, None], g_global)
+    # a bias wanders, but not by more than this: a steady turn is not a bias
+    g_rest = g_global + np.clip(g_local - g_global, -GYRO_BIAS_WANDER, GYRO_BIAS_WANDER)
     a_norm = np.linalg.norm(a_mean, axis=1)
     a_rest = np.median(a_norm[quiet])
     dg = np.linalg.norm(g_mean - g_rest, axis=1)
