@@ -4,9 +4,10 @@
 log's metadata holds them, the true sensor biases as ``accel_bias_{x,y,z}_m_s2`` and
 ``gyro_bias_{x,y,z}_rad_s`` columns, the same names ``solution.csv`` uses).
 
-Numbers are formatted by a compiled kernel (a 1-hour 400 Hz IMU file is ten million numbers;
-``numpy.savetxt`` needs tens of seconds for that on a small machine). IMU values keep 16
-significant digits, so increments read back to about 1e-16 relative.
+Numbers are formatted by a compiled kernel (:mod:`insproc.writers.textfmt`; a 1-hour 400 Hz
+IMU file is ten million numbers; ``numpy.savetxt`` needs tens of seconds for that on a small
+machine). IMU values keep 16 significant digits, so increments read back to about 1e-16
+relative.
 """
 
 from __future__ import annotations
@@ -16,12 +17,12 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-from numba import njit
 
 from ..errors import InsprocError
 from ..log import Log, Trajectory
 from ..readers.csv import (EULER_COLS, INC_COLS, LLA_COLS, POS_SIGMA_COLS, RATE_COLS,
                            VEL_COLS, VEL_SIGMA_COLS)
+from .textfmt import format_rows
 
 TIME_FMT = "%.9f"
 IMU_FMT = "%.15e"
@@ -30,119 +31,12 @@ GYRO_BIAS_COLS = ["gyro_bias_x_rad_s", "gyro_bias_y_rad_s", "gyro_bias_z_rad_s"]
 _ROWS_PER_CHUNK = 100_000
 
 
-# ----------------------------------------------------------------------------------------------
-# Fast number formatting
-# ----------------------------------------------------------------------------------------------
-
-def _parse_format(fmt: str) -> tuple[int, int]:
-    """'%.9f' -> (0, 9) fixed-point decimals; '%.16e' -> (1, 16) significant digits."""
-    if not (fmt.startswith("%.") and fmt[-1] in "fe"):
-        raise ValueError(f"unsupported number format {fmt!r}; use '%.Nf' or '%.Ne'")
-    digits = int(fmt[2:-1])
-    if fmt[-1] == "e":
-        if not 1 <= digits + 1 <= 16:
-            raise ValueError(f"{fmt!r}: at most 15 digits after the point")
-        return 1, digits + 1
-    if not 0 <= digits <= 15:
-        raise ValueError(f"{fmt!r}: at most 15 decimals")
-    return 0, digits
-
-
-@njit(cache=True)
-def _put_uint(buf, pos, v, width):
-    """Write non-negative integer ``v`` as decimal, zero-padded to ``width`` (0: natural)."""
-    n = 1
-    x = v
-    while x >= 10:
-        x //= 10
-        n += 1
-    if n < width:
-        n = width
-    for i in range(n - 1, -1, -1):
-        buf[pos + i] = 48 + v % 10
-        v //= 10
-    return pos + n
-
-
-@njit(cache=True)
-def _put_word(buf, pos, word):
-    for i in range(len(word)):
-        buf[pos + i] = word[i]
-    return pos + len(word)
-
-
-_POW10 = np.array([10.0 ** k for k in range(19)])
-
-
-@njit(cache=True)
-def _format_rows(data, kinds, digits, pow10):
-    """Rows of ``data`` as comma-separated ASCII lines: column j fixed-point with digits[j]
-    decimals (kind 0) or scientific with digits[j] significant digits (kind 1)."""
-    n, m = data.shape
-    buf = np.empty(n * m * 28 + n, dtype=np.uint8)
-    nan_w = np.array([110, 97, 110], dtype=np.uint8)
-    inf_w = np.array([105, 110, 102], dtype=np.uint8)
-    pos = 0
-    for r in range(n):
-        for j in range(m):
-            if j:
-                buf[pos] = 44  # ','
-                pos += 1
-            x = data[r, j]
-            if np.isnan(x):
-                pos = _put_word(buf, pos, nan_w)
-                continue
-            if x < 0.0 or (x == 0.0 and np.signbit(x)):
-                buf[pos] = 45  # '-'
-                pos += 1
-                x = -x
-            if np.isinf(x):
-                pos = _put_word(buf, pos, inf_w)
-                continue
-            d = digits[j]
-            if kinds[j] == 0:
-                v = np.int64(np.round(x * pow10[d]))
-                scale = np.int64(pow10[d])
-                pos = _put_uint(buf, pos, v // scale, 0)
-                if d:
-                    buf[pos] = 46  # '.'
-                    pos = _put_uint(buf, pos + 1, v % scale, d)
-            else:
-                e = 0
-                mant = np.int64(0)
-                if x > 0.0:
-                    e = int(np.floor(np.log10(x)))
-                    mant = np.int64(np.round(x / 10.0 ** e * pow10[d - 1]))
-                    if mant >= np.int64(pow10[d]):  # rounds up to the next power of ten
-                        e += 1
-                        mant = np.int64(pow10[d - 1])
-                    elif mant < np.int64(pow10[d - 1]):
-                        e -= 1
-                        mant = np.int64(np.round(x / 10.0 ** e * pow10[d - 1]))
-                lead = np.int64(pow10[d - 1])
-                pos = _put_uint(buf, pos, mant // lead, 0)
-                if d > 1:
-                    buf[pos] = 46
-                    pos = _put_uint(buf, pos + 1, mant % lead, d - 1)
-                buf[pos] = 101  # 'e'
-                buf[pos + 1] = 45 if e < 0 else 43
-                pos = _put_uint(buf, pos + 2, abs(e), 2)
-        buf[pos] = 10
-        pos += 1
-    return buf[:pos]
-
-
 def write_table(path: Path, columns: list[str], data: np.ndarray, formats: list[str]) -> None:
     """Write ``data`` (N, len(columns)) as a CSV file with a header row."""
-    spec = [_parse_format(f) for f in formats]
-    kinds = np.array([k for k, _ in spec], dtype=np.int64)
-    digits = np.array([d for _, d in spec], dtype=np.int64)
     data = np.asarray(data, dtype=float)
     with open(path, "wb") as fh:
         fh.write((",".join(columns) + "\n").encode())
-        for k in range(0, len(data), _ROWS_PER_CHUNK):
-            chunk = np.ascontiguousarray(data[k:k + _ROWS_PER_CHUNK])
-            fh.write(_format_rows(chunk, kinds, digits, _POW10).tobytes())
+        fh.writelines(format_rows(data[k:k + _ROWS_PER_CHUNK], formats).tobytes() for k in range(0, len(data), _ROWS_PER_CHUNK))
 
 
 # ----------------------------------------------------------------------------------------------

@@ -28,7 +28,6 @@ import math
 from pathlib import Path
 
 import numpy as np
-from mcap.writer import CompressionType, Writer
 from scipy.stats import chi2
 
 from .. import __version__
@@ -37,6 +36,8 @@ from ..nav.attitude import rotation_from_euler
 from ..nav.earth import lla_to_ned
 from ..solution import InnovationRecord, NavSolution, RunResult
 from .frames import FRD_TO_FLU, cov_ned_to_enu, local_enu, quat_xyzw_flu_enu, stamp
+from .mcap_container import ChannelMessages, write_mcap
+from .textfmt import BOOLEAN, INTEGER, Column, columns, render_json
 
 MAP_FRAME = "map"
 
@@ -127,67 +128,37 @@ JSON_SCHEMAS = {s["title"]: s for s in [LOCATION_FIX_SCHEMA, POSE_IN_FRAME_SCHEM
 
 # --- shared -------------------------------------------------------------------------------
 
-def _compression() -> CompressionType:
+def _compression() -> str:
     """zstd when its module is installed, else lz4, else none (the reader needs the same)."""
     try:
         import zstandard  # noqa: F401
-        return CompressionType.ZSTD
+        return "zstd"
     except ImportError:
         pass
     try:
         import lz4.frame  # noqa: F401
-        return CompressionType.LZ4
+        return "lz4"
     except ImportError:
-        return CompressionType.NONE
-
-
-def _clean(values: np.ndarray) -> list:
-    """Nested lists with NaN/inf as None (JSON has no NaN)."""
-    arr = np.asarray(values, dtype=float)
-    out = arr.astype(object)
-    out[~np.isfinite(arr)] = None
-    return out.tolist()
+        return ""
 
 
 class _Messages:
-    """Collects messages of all channels, then writes them in time order."""
+    """Collects the channels (all their messages at once) in the order they are written."""
 
-    def __init__(self, writer: Writer):
-        self.writer = writer
-        self.schema_ids: dict[str, int] = {}
-        self.counts: dict[str, int] = {}
-        self.times: list[np.ndarray] = []
-        self.channels: list[int] = []
-        self.payloads: list[list[bytes]] = []
+    def __init__(self):
+        self.channels: list[ChannelMessages] = []
 
-    def schema(self, name: str, encoding: str, data: bytes) -> int:
-        if name not in self.schema_ids:
-            self.schema_ids[name] = self.writer.register_schema(name, encoding, data)
-        return self.schema_ids[name]
-
-    def add(self, topic: str, schema_id: int, encoding: str, log_ns: np.ndarray,
-            payloads: list[bytes], metadata: dict | None = None) -> None:
-        if not payloads:
+    def add(self, topic: str, schema: tuple[str, str, bytes], encoding: str, log_ns: np.ndarray,
+            payloads: tuple[np.ndarray, np.ndarray]) -> None:
+        """``payloads``: the messages' bytes and their (N + 1,) offsets."""
+        if len(log_ns) == 0:
             return
-        cid = self.writer.register_channel(topic, encoding, schema_id, metadata or {})
-        self.times.append(np.asarray(log_ns, dtype=np.int64))
-        self.channels.append(cid)
-        self.payloads.append(payloads)
-        self.counts[topic] = len(payloads)
+        data, offsets = payloads
+        self.channels.append(ChannelMessages(topic, encoding, schema, log_ns, data, offsets))
 
-    def flush(self) -> None:
-        if not self.times:
-            return
-        t = np.concatenate(self.times)
-        ch = np.concatenate([np.full(len(p), i) for i, p in enumerate(self.payloads)])
-        idx = np.concatenate([np.arange(len(p)) for p in self.payloads])
-        seq = np.zeros(len(self.payloads), dtype=np.int64)
-        for k in np.argsort(t, kind="stable"):
-            c = ch[k]
-            self.writer.add_message(self.channels[c], log_time=int(t[k]),
-                                    data=self.payloads[c][idx[k]], publish_time=int(t[k]),
-                                    sequence=int(seq[c]))
-            seq[c] += 1
+    @property
+    def counts(self) -> dict[str, int]:
+        return {ch.topic: len(ch) for ch in self.channels}
 
 
 def write_solution_mcap(result: RunResult, path: str | Path, flavor: str = "foxglove",
@@ -200,30 +171,28 @@ def write_solution_mcap(result: RunResult, path: str | Path, flavor: str = "foxg
     if flavor not in ("foxglove", "ros2"):
         raise ValueError(f"mcap flavor must be 'foxglove' or 'ros2', not {flavor!r}")
     origin = _origin(result)
-    with open(path, "wb") as f:
-        writer = Writer(f, compression=_compression())
-        writer.start(profile="ros2" if flavor == "ros2" else "", library=f"insproc {__version__}")
-        writer.add_metadata("insproc", {
-            "version": __version__, "flavor": flavor, "map_frame": f"{MAP_FRAME} (local ENU)",
-            "map_origin_lat_deg": repr(math.degrees(origin[0])),
-            "map_origin_lon_deg": repr(math.degrees(origin[1])),
-            "map_origin_alt_m": repr(float(origin[2]))})
-        msgs = _Messages(writer)
-        sols = [s for s in (result.smoothed, result.forward) if s is not None]
-        if flavor == "foxglove":
-            for sol in sols:
-                _json_solution(msgs, sol, origin)
-            for rec in result.innovations.values():
-                _json_innovations(msgs, rec)
-            if reference is not None:
-                _json_reference(msgs, reference, origin)
-        else:
-            for sol in sols:
-                _ros2_solution(msgs, sol, origin)
-            if reference is not None:
-                _ros2_reference(msgs, reference, origin)
-        msgs.flush()
-        writer.finish()
+    msgs = _Messages()
+    sols = [s for s in (result.smoothed, result.forward) if s is not None]
+    if flavor == "foxglove":
+        for sol in sols:
+            _json_solution(msgs, sol, origin)
+        for rec in result.innovations.values():
+            _json_innovations(msgs, rec)
+        if reference is not None:
+            _json_reference(msgs, reference, origin)
+    else:
+        for sol in sols:
+            _ros2_solution(msgs, sol, origin)
+        if reference is not None:
+            _ros2_reference(msgs, reference, origin)
+    write_mcap(path, msgs.channels, profile="ros2" if flavor == "ros2" else "",
+               library=f"insproc {__version__}", compression=_compression(),
+               metadata={"insproc": {
+                   "version": __version__, "flavor": flavor,
+                   "map_frame": f"{MAP_FRAME} (local ENU)",
+                   "map_origin_lat_deg": repr(math.degrees(origin[0])),
+                   "map_origin_lon_deg": repr(math.degrees(origin[1])),
+                   "map_origin_alt_m": repr(float(origin[2]))}})
     return msgs.counts
 
 
@@ -234,97 +203,86 @@ def _origin(result: RunResult) -> np.ndarray:
 
 
 # --- Foxglove JSON ------------------------------------------------------------------------
+# Each message type is a prototype object whose per-message values are textfmt Columns, turned
+# into all messages' text at once (non-finite numbers as null: JSON has no NaN).
 
-def _json_schema_id(msgs: _Messages, schema: dict) -> int:
-    return msgs.schema(schema["title"], "jsonschema", json.dumps(schema).encode())
-
-
-#: one encoder for all messages (json.dumps with options builds a new one per call)
-_ENCODE = json.JSONEncoder(allow_nan=False, separators=(",", ":")).encode
+def _json_schema(schema: dict) -> tuple[str, str, bytes]:
+    return schema["title"], "jsonschema", json.dumps(schema).encode()
 
 
-def _dumps(objs: list[dict]) -> list[bytes]:
-    return [_ENCODE(o).encode() for o in objs]
-
-
-def _stamps(time_s):
+def _stamps(time_s) -> tuple[dict, np.ndarray]:
+    """The ``timestamp`` prototype of messages at ``time_s``, and their log times in ns."""
     sec, nsec, ns = stamp(time_s)
-    return [{"sec": s, "nsec": n} for s, n in zip(sec.tolist(), nsec.tolist())], ns
+    return {"sec": Column(sec, INTEGER), "nsec": Column(nsec, INTEGER)}, ns
+
+
+def _keyed(values: np.ndarray, keys) -> dict:
+    """{key: Column} for the columns of ``values`` (N, len(keys))."""
+    return dict(zip(keys, columns(values)))
+
+
+NED_KEYS = ["north", "east", "down"]
 
 
 def _json_fix(msgs, topic, time_s, lla, cov_ned, frame_id):
     ok = np.all(np.isfinite(lla), axis=1)
     ts, ns = _stamps(time_s[ok])
-    lat, lon = np.degrees(lla[ok, 0]).tolist(), np.degrees(lla[ok, 1]).tolist()
-    alt = lla[ok, 2].tolist()
     if cov_ned is None:
-        cov, ctype = [[0.0] * 9] * int(ok.sum()), 0
+        cov, ctype = np.zeros((int(ok.sum()), 9)), 0
     else:
-        cov_enu = cov_ned_to_enu(cov_ned[ok]).reshape(-1, 9)
-        cov_enu[~np.all(np.isfinite(cov_enu), axis=1)] = 0.0
-        cov, ctype = cov_enu.tolist(), 3
-    objs = [{"timestamp": t, "frame_id": frame_id, "latitude": a, "longitude": o, "altitude": h,
-             "position_covariance": c, "position_covariance_type": ctype}
-            for t, a, o, h, c in zip(ts, lat, lon, alt, cov)]
-    msgs.add(topic, _json_schema_id(msgs, LOCATION_FIX_SCHEMA), "json", ns, _dumps(objs))
-
-
-def _xyz(rows, keys="xyz"):
-    return [dict(zip(keys, r)) for r in rows]
+        cov = cov_ned_to_enu(cov_ned[ok]).reshape(-1, 9)
+        cov[~np.all(np.isfinite(cov), axis=1)] = 0.0
+        ctype = 3
+    proto = {"timestamp": ts, "frame_id": frame_id, "latitude": Column(np.degrees(lla[ok, 0])),
+             "longitude": Column(np.degrees(lla[ok, 1])), "altitude": Column(lla[ok, 2]),
+             "position_covariance": columns(cov), "position_covariance_type": ctype}
+    msgs.add(topic, _json_schema(LOCATION_FIX_SCHEMA), "json", ns, render_json(proto))
 
 
 def _json_pose(msgs, prefix, child_frame, time_s, lla, euler, origin):
     ok = np.all(np.isfinite(lla), axis=1) & np.all(np.isfinite(euler), axis=1)
     ts, ns = _stamps(time_s[ok])
-    pos = _xyz(local_enu(lla[ok], origin).tolist())
-    quat = _xyz(quat_xyzw_flu_enu(euler[ok]).tolist(), "xyzw")
-    poses = [{"timestamp": t, "frame_id": MAP_FRAME, "pose": {"position": p, "orientation": q}}
-             for t, p, q in zip(ts, pos, quat)]
-    msgs.add(f"{prefix}/pose", _json_schema_id(msgs, POSE_IN_FRAME_SCHEMA), "json", ns,
-             _dumps(poses))
-    tfs = [{"timestamp": t, "parent_frame_id": MAP_FRAME, "child_frame_id": child_frame,
-            "translation": p, "rotation": q} for t, p, q in zip(ts, pos, quat)]
-    msgs.add(f"{prefix}/tf", _json_schema_id(msgs, FRAME_TRANSFORM_SCHEMA), "json", ns,
-             _dumps(tfs))
+    pos = _keyed(local_enu(lla[ok], origin), "xyz")
+    quat = _keyed(quat_xyzw_flu_enu(euler[ok]), "xyzw")
+    pose = {"timestamp": ts, "frame_id": MAP_FRAME,
+            "pose": {"position": pos, "orientation": quat}}
+    msgs.add(f"{prefix}/pose", _json_schema(POSE_IN_FRAME_SCHEMA), "json", ns, render_json(pose))
+    tf = {"timestamp": ts, "parent_frame_id": MAP_FRAME, "child_frame_id": child_frame,
+          "translation": pos, "rotation": quat}
+    msgs.add(f"{prefix}/tf", _json_schema(FRAME_TRANSFORM_SCHEMA), "json", ns, render_json(tf))
 
 
-def nav_state_objects(source: str, time_s, lla=None, vel_ned=None, euler=None, origin=None,
-                      sol: NavSolution | None = None) -> tuple[list[dict], np.ndarray]:
-    """insproc.NavState messages as dicts, and their log times in ns (any part may be None)."""
+def nav_state_prototype(source: str, time_s, lla=None, vel_ned=None, euler=None, origin=None,
+                        sol: NavSolution | None = None) -> tuple[dict, np.ndarray]:
+    """insproc.NavState messages as a textfmt prototype, and their log times in ns (any part
+    may be None)."""
     ts, ns = _stamps(time_s)
-    n = len(ts)
-    cols: dict[str, list] = {}
+    proto: dict = {"timestamp": ts, "source": source}
     if lla is not None:
-        cols["latitude_deg"] = _clean(np.degrees(lla[:, 0]))
-        cols["longitude_deg"] = _clean(np.degrees(lla[:, 1]))
-        cols["altitude_m"] = _clean(lla[:, 2])
-        cols["position_ned_m"] = _xyz(_clean(lla_to_ned(lla, origin)), ["north", "east", "down"])
+        proto["latitude_deg"] = Column(np.degrees(lla[:, 0]))
+        proto["longitude_deg"] = Column(np.degrees(lla[:, 1]))
+        proto["altitude_m"] = Column(lla[:, 2])
+        proto["position_ned_m"] = _keyed(lla_to_ned(lla, origin), NED_KEYS)
     if vel_ned is not None:
-        cols["velocity_ned_m_s"] = _xyz(_clean(vel_ned), ["north", "east", "down"])
-        cols["speed_horizontal_m_s"] = _clean(np.hypot(vel_ned[:, 0], vel_ned[:, 1]))
+        proto["velocity_ned_m_s"] = _keyed(vel_ned, NED_KEYS)
+        proto["speed_horizontal_m_s"] = Column(np.hypot(vel_ned[:, 0], vel_ned[:, 1]))
     if euler is not None:
         deg = np.degrees(euler)
         deg[:, 2] %= 360.0
-        cols["attitude_deg"] = _xyz(_clean(deg), ["roll", "pitch", "yaw"])
+        proto["attitude_deg"] = _keyed(deg, ["roll", "pitch", "yaw"])
     if sol is not None:
         sig = np.hstack([sol.pos_sigma_ned, sol.vel_sigma_ned, np.degrees(sol.euler_sigma)])
-        cols["sigma"] = _xyz(_clean(sig), NAV_STATE_SCHEMA["properties"]["sigma"]["properties"])
+        proto["sigma"] = _keyed(sig, NAV_STATE_SCHEMA["properties"]["sigma"]["properties"])
         deg_h = math.degrees(1.0) * 3600.0
-        cols["accel_bias_m_s2"] = _xyz(_clean(sol.accel_bias))
-        cols["accel_bias_sigma_m_s2"] = _xyz(_clean(sol.accel_bias_sigma))
-        cols["gyro_bias_deg_h"] = _xyz(_clean(sol.gyro_bias * deg_h))
-        cols["gyro_bias_sigma_deg_h"] = _xyz(_clean(sol.gyro_bias_sigma * deg_h))
-    objs = []
-    for i in range(n):
-        o = {"timestamp": ts[i], "source": source}
-        for k, v in cols.items():
-            o[k] = v[i]
-        objs.append(o)
-    return objs, ns
+        proto["accel_bias_m_s2"] = _keyed(sol.accel_bias, "xyz")
+        proto["accel_bias_sigma_m_s2"] = _keyed(sol.accel_bias_sigma, "xyz")
+        proto["gyro_bias_deg_h"] = _keyed(sol.gyro_bias * deg_h, "xyz")
+        proto["gyro_bias_sigma_deg_h"] = _keyed(sol.gyro_bias_sigma * deg_h, "xyz")
+    return proto, ns
 
 
-def _json_state(msgs, topic, objs, ns):
-    msgs.add(topic, _json_schema_id(msgs, NAV_STATE_SCHEMA), "json", ns, _dumps(objs))
+def _json_state(msgs, topic, proto, ns):
+    msgs.add(topic, _json_schema(NAV_STATE_SCHEMA), "json", ns, render_json(proto))
 
 
 def _json_solution(msgs, sol: NavSolution, origin):
@@ -332,9 +290,9 @@ def _json_solution(msgs, sol: NavSolution, origin):
               f"{sol.label}_body")
     _json_pose(msgs, f"/insproc/{sol.label}", f"{sol.label}_body", sol.time_s, sol.lla,
                sol.euler, origin)
-    objs, ns = nav_state_objects(f"insproc {sol.label}", sol.time_s, sol.lla, sol.vel_ned,
-                                 sol.euler, origin, sol)
-    _json_state(msgs, f"/insproc/{sol.label}/state", objs, ns)
+    proto, ns = nav_state_prototype(f"insproc {sol.label}", sol.time_s, sol.lla, sol.vel_ned,
+                                    sol.euler, origin, sol)
+    _json_state(msgs, f"/insproc/{sol.label}/state", proto, ns)
 
 
 def _json_innovations(msgs, rec: InnovationRecord):
@@ -343,14 +301,13 @@ def _json_innovations(msgs, rec: InnovationRecord):
     with np.errstate(divide="ignore", invalid="ignore"):
         normalized = rec.innovation / sigma
     lo, hi = (float(x) for x in chi2.ppf([0.025, 0.975], rec.dim))
-    inn, sig, nrm = _clean(rec.innovation), _clean(sigma), _clean(normalized)
-    nis, acc = _clean(rec.nis), np.asarray(rec.accepted, dtype=bool).tolist()
-    objs = [{"timestamp": ts[i], "measurement": rec.name, "unit": rec.unit,
-             "components": list(rec.components), "innovation": inn[i], "sigma": sig[i],
-             "normalized": nrm[i], "nis": nis[i], "nis_lower_95": lo, "nis_upper_95": hi,
-             "accepted": acc[i]} for i in range(len(ts))]
-    msgs.add(f"/insproc/innovations/{rec.name}", _json_schema_id(msgs, INNOVATION_SCHEMA),
-             "json", ns, _dumps(objs))
+    proto = {"timestamp": ts, "measurement": rec.name, "unit": rec.unit,
+             "components": list(rec.components), "innovation": columns(rec.innovation),
+             "sigma": columns(sigma), "normalized": columns(normalized),
+             "nis": Column(rec.nis), "nis_lower_95": lo, "nis_upper_95": hi,
+             "accepted": Column(np.asarray(rec.accepted, dtype=bool), BOOLEAN)}
+    msgs.add(f"/insproc/innovations/{rec.name}", _json_schema(INNOVATION_SCHEMA), "json", ns,
+             render_json(proto))
 
 
 def _json_reference(msgs, ref: Trajectory, origin):
@@ -359,9 +316,9 @@ def _json_reference(msgs, ref: Trajectory, origin):
         if ref.euler is not None:
             _json_pose(msgs, "/reference", "reference_body", ref.time_s, ref.lla, ref.euler,
                        origin)
-    objs, ns = nav_state_objects(f"onboard {ref.name}", ref.time_s, ref.lla, ref.vel_ned,
-                                 ref.euler, origin)
-    _json_state(msgs, "/reference/state", objs, ns)
+    proto, ns = nav_state_prototype(f"onboard {ref.name}", ref.time_s, ref.lla, ref.vel_ned,
+                                    ref.euler, origin)
+    _json_state(msgs, "/reference/state", proto, ns)
 
 
 # --- ROS 2 CDR ----------------------------------------------------------------------------
@@ -442,9 +399,10 @@ class CdrLayout:
         return arr
 
     @staticmethod
-    def payloads(arr: np.ndarray) -> list[bytes]:
-        buf, k = arr.tobytes(), arr.dtype.itemsize
-        return [buf[i * k:(i + 1) * k] for i in range(len(arr))]
+    def payloads(arr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The messages' bytes (all of them, one after the other) and their (N + 1,) offsets."""
+        data = np.ascontiguousarray(arr).reshape(-1).view(np.uint8)
+        return data, np.arange(len(arr) + 1, dtype=np.int64) * arr.dtype.itemsize
 
 
 def _header(layout: CdrLayout, frame_id: str) -> None:
@@ -453,8 +411,8 @@ def _header(layout: CdrLayout, frame_id: str) -> None:
     layout.string("frame_id", frame_id)
 
 
-def navsatfix_cdr(time_s, lla, cov_ned, frame_id: str) -> tuple[list[bytes], np.ndarray]:
-    """sensor_msgs/msg/NavSatFix CDR payloads and log times (ns)."""
+def navsatfix_cdr(time_s, lla, cov_ned, frame_id: str) -> tuple[tuple, np.ndarray]:
+    """sensor_msgs/msg/NavSatFix CDR payloads (bytes, offsets) and log times (ns)."""
     lay = CdrLayout()
     _header(lay, frame_id)
     lay.field("status.status", "<i1")
@@ -476,8 +434,8 @@ def navsatfix_cdr(time_s, lla, cov_ned, frame_id: str) -> tuple[list[bytes], np.
 
 
 def odometry_cdr(time_s, lla, vel_ned, euler, origin, pos_cov_ned=None, vel_sigma_ned=None,
-                 euler_sigma=None, child_frame_id="base_link") -> tuple[list[bytes], np.ndarray]:
-    """nav_msgs/msg/Odometry CDR payloads and log times (ns).
+                 euler_sigma=None, child_frame_id="base_link") -> tuple[tuple, np.ndarray]:
+    """nav_msgs/msg/Odometry CDR payloads (bytes, offsets) and log times (ns).
 
     Pose: position ENU from ``origin`` in ``map``, orientation of body FLU in ENU; covariance
     rows x, y, z, rot x, rot y, rot z with the ENU position covariance and, as an
@@ -520,13 +478,9 @@ def odometry_cdr(time_s, lla, vel_ned, euler, origin, pos_cov_ned=None, vel_sigm
     return CdrLayout.payloads(arr), ns
 
 
-def _ros2_schema(msgs, name, text):
-    return msgs.schema(name, "ros2msg", text.encode())
-
-
 def _ros2_add(msgs, topic, schema, text, payloads_ns):
     payloads, ns = payloads_ns
-    msgs.add(topic, _ros2_schema(msgs, schema, text), "cdr", ns, payloads)
+    msgs.add(topic, (schema, "ros2msg", text.encode()), "cdr", ns, payloads)
 
 
 def _finite_rows(*arrays):
