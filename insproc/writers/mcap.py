@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import json
 import math
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -146,19 +147,29 @@ class _Messages:
     """Collects the channels (all their messages at once) in the order they are written."""
 
     def __init__(self):
-        self.channels: list[ChannelMessages] = []
+        self.pending: list[tuple] = []
 
     def add(self, topic: str, schema: tuple[str, str, bytes], encoding: str, log_ns: np.ndarray,
-            payloads: tuple[np.ndarray, np.ndarray]) -> None:
-        """``payloads``: the messages' bytes and their (N + 1,) offsets."""
-        if len(log_ns) == 0:
-            return
-        data, offsets = payloads
-        self.channels.append(ChannelMessages(topic, encoding, schema, log_ns, data, offsets))
+            payloads) -> None:
+        """``payloads``: the messages' bytes and their (N + 1,) offsets, or a textfmt JSON
+        prototype of the messages (rendered by :meth:`channels`)."""
+        if len(log_ns):
+            self.pending.append((topic, schema, encoding, log_ns, payloads))
+
+    def channels(self) -> list[ChannelMessages]:
+        """The channels, JSON prototypes rendered two at a time (the kernel releases the GIL)."""
+        prototypes = [p[-1] for p in self.pending if isinstance(p[-1], dict)]
+        with ThreadPoolExecutor(max_workers=2) as pool:
+            rendered = iter(list(pool.map(render_json, prototypes)))
+        out = []
+        for topic, schema, encoding, log_ns, payloads in self.pending:
+            data, offsets = next(rendered) if isinstance(payloads, dict) else payloads
+            out.append(ChannelMessages(topic, encoding, schema, log_ns, data, offsets))
+        return out
 
     @property
     def counts(self) -> dict[str, int]:
-        return {ch.topic: len(ch) for ch in self.channels}
+        return {p[0]: len(p[3]) for p in self.pending}
 
 
 def write_solution_mcap(result: RunResult, path: str | Path, flavor: str = "foxglove",
@@ -185,7 +196,7 @@ def write_solution_mcap(result: RunResult, path: str | Path, flavor: str = "foxg
             _ros2_solution(msgs, sol, origin)
         if reference is not None:
             _ros2_reference(msgs, reference, origin)
-    write_mcap(path, msgs.channels, profile="ros2" if flavor == "ros2" else "",
+    write_mcap(path, msgs.channels(), profile="ros2" if flavor == "ros2" else "",
                library=f"insproc {__version__}", compression=_compression(),
                metadata={"insproc": {
                    "version": __version__, "flavor": flavor,
@@ -236,7 +247,7 @@ def _json_fix(msgs, topic, time_s, lla, cov_ned, frame_id):
     proto = {"timestamp": ts, "frame_id": frame_id, "latitude": Column(np.degrees(lla[ok, 0])),
              "longitude": Column(np.degrees(lla[ok, 1])), "altitude": Column(lla[ok, 2]),
              "position_covariance": columns(cov), "position_covariance_type": ctype}
-    msgs.add(topic, _json_schema(LOCATION_FIX_SCHEMA), "json", ns, render_json(proto))
+    msgs.add(topic, _json_schema(LOCATION_FIX_SCHEMA), "json", ns, proto)
 
 
 def _json_pose(msgs, prefix, child_frame, time_s, lla, euler, origin):
@@ -246,10 +257,10 @@ def _json_pose(msgs, prefix, child_frame, time_s, lla, euler, origin):
     quat = _keyed(quat_xyzw_flu_enu(euler[ok]), "xyzw")
     pose = {"timestamp": ts, "frame_id": MAP_FRAME,
             "pose": {"position": pos, "orientation": quat}}
-    msgs.add(f"{prefix}/pose", _json_schema(POSE_IN_FRAME_SCHEMA), "json", ns, render_json(pose))
+    msgs.add(f"{prefix}/pose", _json_schema(POSE_IN_FRAME_SCHEMA), "json", ns, pose)
     tf = {"timestamp": ts, "parent_frame_id": MAP_FRAME, "child_frame_id": child_frame,
           "translation": pos, "rotation": quat}
-    msgs.add(f"{prefix}/tf", _json_schema(FRAME_TRANSFORM_SCHEMA), "json", ns, render_json(tf))
+    msgs.add(f"{prefix}/tf", _json_schema(FRAME_TRANSFORM_SCHEMA), "json", ns, tf)
 
 
 def nav_state_prototype(source: str, time_s, lla=None, vel_ned=None, euler=None, origin=None,
@@ -282,7 +293,7 @@ def nav_state_prototype(source: str, time_s, lla=None, vel_ned=None, euler=None,
 
 
 def _json_state(msgs, topic, proto, ns):
-    msgs.add(topic, _json_schema(NAV_STATE_SCHEMA), "json", ns, render_json(proto))
+    msgs.add(topic, _json_schema(NAV_STATE_SCHEMA), "json", ns, proto)
 
 
 def _json_solution(msgs, sol: NavSolution, origin):
@@ -307,7 +318,7 @@ def _json_innovations(msgs, rec: InnovationRecord):
              "nis": Column(rec.nis), "nis_lower_95": lo, "nis_upper_95": hi,
              "accepted": Column(np.asarray(rec.accepted, dtype=bool), BOOLEAN)}
     msgs.add(f"/insproc/innovations/{rec.name}", _json_schema(INNOVATION_SCHEMA), "json", ns,
-             render_json(proto))
+             proto)
 
 
 def _json_reference(msgs, ref: Trajectory, origin):

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import struct
 import zlib
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -73,7 +74,7 @@ def _put_le(buf, pos, value, nbytes):
     return pos + nbytes
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _message_records(order, channel, channel_ids, sequence, log_time, starts, lengths,
                      payloads):
     """Message records of the messages ``order`` (indices into the per-message arrays), one
@@ -93,12 +94,16 @@ def _message_records(order, channel, channel_ids, sequence, log_time, starts, le
         pos = _put_le(out, pos, sequence[i], 4)
         pos = _put_le(out, pos, log_time[i], 8)
         pos = _put_le(out, pos, log_time[i], 8)
-        src = payloads[channel[i]]
-        s = starts[i]
-        for k in range(lengths[i]):
-            out[pos + k] = src[s + k]
-        pos += lengths[i]
+        n = lengths[i]
+        out[pos:pos + n] = payloads[channel[i]][starts[i]:starts[i] + n]
+        pos += n
     return out, record_offsets
+
+
+def _pack(records: np.ndarray, compress) -> tuple[bytes, int, int]:
+    """Compressed chunk records, their uncompressed size and CRC."""
+    view = memoryview(records)
+    return compress(view), len(records), zlib.crc32(view)
 
 
 class _File:
@@ -196,16 +201,14 @@ def write_mcap(path: str | Path, channels: list[ChannelMessages], profile: str =
         for rec in schemas + channel_records:
             out.record(rec)
 
-        chunk_indexes = []
-        for sel in np.split(order, bounds) if len(order) else []:
-            records, record_offsets = _message_records(sel, channel, channel_ids, sequence,
-                                                       log_time, starts, lengths, payloads)
-            raw = records.tobytes()
-            packed = compress(raw)
+        chunk_indexes: list[ChunkIndex] = []
+
+        def write_chunk(sel, record_offsets, packing):
+            packed, size, crc = packing.result()
             t = log_time[sel]
             chunk = Chunk(compression=compression, data=packed,
                           message_start_time=int(t.min()), message_end_time=int(t.max()),
-                          uncompressed_crc=zlib.crc32(raw), uncompressed_size=len(raw))
+                          uncompressed_crc=crc, uncompressed_size=size)
             chunk_start, chunk_length = out.record(chunk)
             index_start = out.offset
             index_offsets = {}
@@ -217,7 +220,20 @@ def write_mcap(path: str | Path, channels: list[ChannelMessages], profile: str =
                 message_end_time=chunk.message_end_time, chunk_start_offset=chunk_start,
                 chunk_length=chunk_length, message_index_offsets=index_offsets,
                 message_index_length=out.offset - index_start, compression=compression,
-                compressed_size=len(packed), uncompressed_size=len(raw)))
+                compressed_size=len(packed), uncompressed_size=size))
+
+        # a chunk is compressed (zstd and zlib release the GIL) while the next one is assembled
+        with ThreadPoolExecutor(max_workers=1) as pool:
+            pending = None
+            for sel in np.split(order, bounds) if len(order) else []:
+                records, record_offsets = _message_records(sel, channel, channel_ids, sequence,
+                                                           log_time, starts, lengths, payloads)
+                packing = pool.submit(_pack, records, compress)
+                if pending is not None:
+                    write_chunk(*pending)
+                pending = (sel, record_offsets, packing)
+            if pending is not None:
+                write_chunk(*pending)
         out.record(DataEnd(data_section_crc=out.crc))
 
         summary_start = out.offset

@@ -256,7 +256,7 @@ def _put_number(buf, pos, x, kind, digits, pow10, null_nonfinite):
     return _put_general(buf, pos, x, pow10)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _render(data, kinds, digits, literals, literal_ends, pow10, null_nonfinite):
     n, m = data.shape
     buf = np.empty(n * (literal_ends[-1] + m * _SLOT_BYTES), dtype=np.uint8)
