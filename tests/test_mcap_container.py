@@ -118,7 +118,8 @@ def test_summary_statistics_schemas_channels_metadata(written, channels):
         "/fast": (1, {"kind": "fast"}), "/slow": (2, {"kind": "slow"}),
         "/same_schema": (1, {"kind": "same_schema"}), "/big": (2, {"kind": "big"})}
     assert {s.id: (s.name, s.encoding, s.data) for s in summary.schemas.values()} == {
-        1: ("test.A", "jsonschema", b'{"type": "object"}'), 2: ("test.B", "ros2msg", b"float64 x\n")}
+        1: ("test.A", "jsonschema", b'{"type": "object"}'),
+        2: ("test.B", "ros2msg", b"float64 x\n")}
     # chunks cover disjoint, increasing time ranges
     ranges = [(ci.message_start_time, ci.message_end_time) for ci in summary.chunk_indexes]
     assert all(a[1] <= b[0] for a, b in pairwise(ranges))

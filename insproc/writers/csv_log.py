@@ -36,7 +36,8 @@ def write_table(path: Path, columns: list[str], data: np.ndarray, formats: list[
     data = np.asarray(data, dtype=float)
     with open(path, "wb") as fh:
         fh.write((",".join(columns) + "\n").encode())
-        fh.writelines(format_rows(data[k:k + _ROWS_PER_CHUNK], formats).tobytes() for k in range(0, len(data), _ROWS_PER_CHUNK))
+        for k in range(0, len(data), _ROWS_PER_CHUNK):
+            fh.write(format_rows(data[k:k + _ROWS_PER_CHUNK], formats).tobytes())
 
 
 # ----------------------------------------------------------------------------------------------
