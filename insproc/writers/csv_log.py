@@ -38,11 +38,13 @@ GYRO_BIAS_COLS = ["gyro_bias_x_rad_s", "gyro_bias_y_rad_s", "gyro_bias_z_rad_s"]
 _ROWS_PER_CHUNK = 100_000
 
 
-def write_table(path: Path, columns: list[str], data: np.ndarray, formats: list[str]) -> None:
-    """Write ``data`` (N, len(columns)) as a CSV file with a header row."""
+def write_table(path: Path, columns: list[str], data: np.ndarray, formats: list[str],
+                preamble: str = "") -> None:
+    """Write ``data`` (N, len(columns)) as a CSV file with a header row (after ``preamble``,
+    e.g. a ``# comment`` line)."""
     data = np.asarray(data, dtype=float)
     with open(path, "wb") as fh:
-        fh.write((",".join(columns) + "\n").encode())
+        fh.write((preamble + ",".join(columns) + "\n").encode())
         for k in range(0, len(data), _ROWS_PER_CHUNK):
             fh.write(format_rows(data[k:k + _ROWS_PER_CHUNK], formats).tobytes())
 

@@ -32,6 +32,7 @@ from ..log import Log, Trajectory
 from ..solution import InnovationRecord, NavSolution, RunResult
 from .atomic import output_dir
 from .csv import read_solution_csv, write_solution_csv
+from .csv_log import write_table
 from .mcap import write_solution_mcap
 
 SUMMARY = "summary.json"
@@ -205,10 +206,8 @@ def write_trajectory_csv(traj: Trajectory, path: Path) -> None:
     eul[:, 2] %= 360.0
     data = np.column_stack([traj.time_s, np.degrees(lla[:, 0]), np.degrees(lla[:, 1]), lla[:, 2],
                             vel, eul])
-    df = pd.DataFrame(data, columns=TRAJECTORY_COLS)
-    with open(path, "w") as f:
-        f.write(f"# {traj.name}\n")
-        df.to_csv(f, index=False, float_format="%.10g")
+    formats = ["%.9f", "%.10f", "%.10f"] + ["%.9e"] * (len(TRAJECTORY_COLS) - 3)
+    write_table(path, TRAJECTORY_COLS, data, formats, preamble=f"# {traj.name}\n")
 
 
 def read_trajectory_csv(path: str | Path) -> Trajectory:
