@@ -135,7 +135,7 @@ class _Progress:
 @click.option("--gnss-latency", type=float, default=None, metavar="S",
               help="how late the GNSS time stamps are, seconds (fix at t describes t - S)")
 @click.option("--heading-source", default="auto",
-              type=click.Choice(["auto", "gnss-dual", "mag", "gyrocompass", "motion"]))
+              type=click.Choice(["auto", "gnss-dual", "mag", "gyrocompass", "motion", "course"]))
 @click.option("--initial-yaw", type=float, default=None, metavar="DEG",
               help="initial heading, degrees clockwise from true north")
 @click.option("--initial-yaw-sigma", type=float, default=None, metavar="DEG",
@@ -360,7 +360,7 @@ def _parse_window(text):
 @click.option("--config", "config_path", type=click.Path(), default=None, metavar="TOML",
               help="configuration file (IMU noise model and more)")
 @click.option("--heading-source", default="auto", show_default=True,
-              type=click.Choice(["auto", "gnss-dual", "mag", "gyrocompass", "motion"]),
+              type=click.Choice(["auto", "gnss-dual", "mag", "gyrocompass", "motion", "course"]),
               help="where the heading comes from")
 @click.option("--initial-yaw", type=float, default=None, metavar="DEG",
               help="heading given by the user, degrees clockwise from true north")

@@ -161,7 +161,8 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
     if alignment is None:
         alignment = align(log, config.imu, heading_source=options.heading_source,
                           initial_yaw=options.initial_yaw,
-                          initial_yaw_sigma=options.initial_yaw_sigma)
+                          initial_yaw_sigma=options.initial_yaw_sigma,
+                          ground_vehicle=config.aiding.nhc)
     warnings += list(getattr(alignment, "warnings", []))
     layout = error_model.StateLayout(scale_factors=config.imu.estimate_scale_factors)
     aiding = aiding_setup(log, config, layout, options.gnss_outages)

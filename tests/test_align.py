@@ -475,3 +475,36 @@ def test_detect_stationary_keeps_a_rest_period_whole_while_the_gyro_bias_wanders
     periods = detect_stationary(log.imu, log.gnss)
     assert periods[0].start_s < 1.0 and periods[0].end_s > 28.0, periods
     assert all(p.start_s < 30.5 for p in periods)
+
+
+def test_course_over_ground_heading_for_a_wheeled_vehicle():
+    """A car with a consumer IMU and no magnetometer: its nose points along its GNSS track."""
+    from insproc import sim
+
+    rng_seeds = [4, 5, 6]
+    for seed in rng_seeds:
+        log = sim.simulate(sim.racetrack(120.0, wait_s=20.0, yaw0=np.radians(35.0)),
+                           IMU_PRESETS["consumer"], imu_rate_hz=100.0, gnss_rate_hz=5.0,
+                           seed=seed)
+        al = align(log, IMU_PRESETS["consumer"], heading_source="course")
+        assert al.heading_source == "course"
+        k = np.searchsorted(log.truth.time_s, al.time_s)
+        err = float(wrap_angle(al.euler[2] - log.truth.euler[k, 2]))
+        assert abs(err) < 3 * al.euler_sigma[2], (seed, np.degrees(err))
+        assert al.euler_sigma[2] < np.radians(10.0)
+        assert not al.stationary and np.linalg.norm(al.vel_ned) > 5.0
+
+
+def test_husky_ground_robot_aligns_from_its_track():
+    from pathlib import Path
+
+    from insproc.readers import ReadOptions, read_log
+
+    path = Path(__file__).parent / "data" / "husky-ros2-imu-navsatfix.zstd.mcap"
+    log = read_log(path, ReadOptions(imu_rotation_deg=(90.0, 0.0, 0.0)))
+    with pytest.raises(InsprocError):  # no magnetometer, gentle motion: the bank can't converge
+        align(log, IMU_PRESETS["consumer"])
+    al = align(log, IMU_PRESETS["consumer"], ground_vehicle=True)
+    assert al.heading_source == "course"
+    assert al.euler_sigma[2] < np.radians(10.0)
+    assert "forward (odometry)" in al.heading_note

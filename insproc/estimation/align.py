@@ -39,7 +39,7 @@ from ..nav.attitude import (
 )
 
 DEG = math.pi / 180.0
-HEADING_SOURCES = ("auto", "gnss-dual", "mag", "gyrocompass", "motion")
+HEADING_SOURCES = ("auto", "gnss-dual", "mag", "gyrocompass", "motion", "course")
 
 #: gyrocompassing is refused when its predicted heading sigma exceeds this, rad
 GYROCOMPASS_MAX_SIGMA = 10.0 * DEG
@@ -805,6 +805,82 @@ def _motion_alignment(imu: ImuData, gnss: GnssData | None, t_start: float,
         vel_ned=v_gs[choice].copy(), note=note, warnings=warns)
 
 
+#: course-over-ground heading: track fitted over this long, at least this far, this straight
+COURSE_WINDOW_S = 10.0
+COURSE_MIN_DISTANCE_M = 8.0
+COURSE_MAX_TURN = 5.0 * DEG
+COURSE_MIN_SPEED = 0.5
+#: how far a wheeled vehicle's track may point from its nose (slip, mounting), 1-sigma
+COURSE_CRAB_SIGMA = 3.0 * DEG
+COURSE_MAX_SIGMA = 10.0 * DEG
+
+
+def _course_alignment(imu: ImuData, gnss: GnssData | None, odometry, t_start: float,
+                      roll: float, pitch: float, tilt_sigma: float) -> _MotionResult:
+    """Heading of a wheeled vehicle from its GNSS track: on a straight stretch the nose points
+    along the course over ground (forward, or backward when the odometer says it reverses).
+
+    The track direction is a least-squares line through the fixes of a window of
+    ``COURSE_WINDOW_S``; the window must cover ``COURSE_MIN_DISTANCE_M`` and the gyro must show
+    less than ``COURSE_MAX_TURN`` of turning in it. Works without GNSS velocity and at walking
+    speed, where the Gaussian-sum bank sees too little acceleration.
+    """
+    if gnss is None:
+        raise _Unavailable("no GNSS for a course-over-ground heading")
+    ok = gnss.usable()
+    t = gnss.time_s[ok]
+    t = t[(t >= t_start) & (t <= imu.time_s[-1])]
+    if len(t) < 5:
+        raise _Unavailable("too few GNSS fixes after the rest period")
+    sel = ok & (gnss.time_s >= t_start) & (gnss.time_s <= imu.time_s[-1])
+    ned = earth.lla_to_ned(gnss.lla[sel], gnss.lla[sel][0])[:, :2]
+    pos_sigma = (float(np.nanmedian(gnss.pos_sigma_ned[sel][:, :2]))
+                 if gnss.pos_sigma_ned is not None else 1.5)
+    gyro, _ = imu.rates()
+    # heading change integrated from the gyro (near-level ground vehicle: body z ~ down)
+    turn = np.concatenate([[0.0], np.cumsum(0.5 * (gyro[1:, 2] + gyro[:-1, 2])
+                                            * np.diff(imu.time_s))])
+    for i in range(len(t)):
+        j0 = int(np.searchsorted(t, t[i] - COURSE_WINDOW_S))
+        if t[i] - t[j0] < 0.8 * COURSE_WINDOW_S or i - j0 < 4:
+            continue
+        p = ned[j0:i + 1]
+        dist = float(np.hypot(*(p[-1] - p[0])))
+        if dist < COURSE_MIN_DISTANCE_M or dist / (t[i] - t[j0]) < COURSE_MIN_SPEED:
+            continue
+        d_turn = np.interp([t[j0], t[i]], imu.time_s, turn)
+        if abs(d_turn[1] - d_turn[0]) > COURSE_MAX_TURN:
+            continue
+        # principal direction of the fixes, signed by the direction of travel
+        centred = p - p.mean(axis=0)
+        _, _, vt = np.linalg.svd(centred, full_matrices=False)
+        axis = vt[0] if vt[0] @ (p[-1] - p[0]) > 0 else -vt[0]
+        course = math.atan2(axis[1], axis[0])
+        # direction of a line fitted to n points spread over a length L with noise s:
+        # sigma ~ s sqrt(12 / n) / L; fixes are time-correlated, so n counts seconds, not fixes
+        n_eff = max(2.0, t[i] - t[j0])
+        sig = math.hypot(pos_sigma * math.sqrt(12.0 / n_eff) / dist, COURSE_CRAB_SIGMA)
+        if sig > COURSE_MAX_SIGMA:
+            continue
+        reverse = False
+        note_dir = "forward (assumed: no odometry)"
+        if odometry is not None and len(odometry):
+            m = (odometry.time_s >= t[j0]) & (odometry.time_s <= t[i])
+            if m.any():
+                reverse = float(np.median(odometry.vel_body[m, 0])) < 0.0
+                note_dir = "backward (odometry)" if reverse else "forward (odometry)"
+        yaw = float(wrap_angle(course + (math.pi if reverse else 0.0)))
+        speed = dist / (t[i] - t[j0])
+        vel = np.array([axis[0] * speed, axis[1] * speed, 0.0])
+        note = (f"course over ground of a {dist:.0f} m straight stretch of GNSS track "
+                f"{t[j0]:.1f}-{t[i]:.1f} s, driving {note_dir}")
+        return _MotionResult(time_s=float(t[i]), euler=np.array([roll, pitch, yaw]),
+                             euler_sigma=np.array([tilt_sigma, tilt_sigma, sig]),
+                             vel_ned=vel, note=note, warnings=[])
+    raise _Unavailable(f"no straight GNSS track of {COURSE_MIN_DISTANCE_M:.0f} m within "
+                       f"{COURSE_WINDOW_S:.0f} s after t={t_start:.1f} s")
+
+
 # --------------------------------------------------------------------------------------------
 # Alignment
 # --------------------------------------------------------------------------------------------
@@ -926,10 +1002,12 @@ def _check_first_motion(imu: ImuData, gnss: GnssData | None, t0: float, yaw: flo
 
 def align(log: Log, imu_model: ImuModel, heading_source: str = "auto",
           initial_yaw: float | None = None, initial_yaw_sigma: float | None = None,
-          window: tuple | None = None) -> Alignment:
+          window: tuple | None = None, ground_vehicle: bool = False) -> Alignment:
     """Align on ``log``; see the module docstring. Angles in radians; ``window`` in seconds.
 
     ``initial_yaw`` (rad, with ``initial_yaw_sigma``) overrides every heading source.
+    ``ground_vehicle``: the vehicle rolls on wheels, nose along its track, so the course over
+    ground is a last heading source in ``auto`` (after the in-motion bank).
     Raises InsprocError when no alignment is possible, naming the option that helps.
     """
     if heading_source not in HEADING_SOURCES:
@@ -1020,7 +1098,8 @@ def align(log: Log, imu_model: ImuModel, heading_source: str = "auto",
         yaw_sigma = DEFAULT_USER_YAW_SIGMA if initial_yaw_sigma is None else float(initial_yaw_sigma)
         source, note = "user", "given with --initial-yaw"
     else:
-        order = ["gnss-dual", "mag", "gyrocompass", "motion"] if heading_source == "auto" \
+        order = ["gnss-dual", "mag", "gyrocompass", "motion"] + (
+            ["course"] if ground_vehicle else []) if heading_source == "auto" \
             else [heading_source]
         gyro_noise = max(gyro_arw, imu_model.gyro_arw)
         # vertical Earth rate is known from roll/pitch alone; remove it for the motion bank
@@ -1037,6 +1116,11 @@ def align(log: Log, imu_model: ImuModel, heading_source: str = "auto",
                     yaw, yaw_sigma, note, extra = _heading_gyrocompass(
                         w_mean, roll, pitch, None if lla is None else lat, gyro_noise, duration,
                         imu_model)
+                elif src == "course":
+                    motion = _course_alignment(imu, log.gnss, log.odometry, win[1], roll, pitch,
+                                               tilt_sigma)
+                    yaw, yaw_sigma, note, extra = (motion.euler[2], motion.euler_sigma[2],
+                                                   motion.note, motion.warnings)
                 else:
                     motion = _motion_alignment(
                         imu, log.gnss, win[1], bias_no_heading,
