@@ -132,8 +132,9 @@ class _Progress:
 @click.option("--config", "config_path", default=None, metavar="TOML", help="configuration file")
 @click.option("--lever-arm", default=None, metavar="X,Y,Z",
               help="GNSS antenna position in the body frame (FRD), metres")
-@click.option("--gnss-latency", type=float, default=None, metavar="S",
-              help="how late the GNSS time stamps are, seconds (fix at t describes t - S)")
+@click.option("--gnss-latency", default=None, metavar="S|auto",
+              help="how late the GNSS time stamps are, seconds (a fix stamped t describes "
+                   "t - S), or 'auto' to estimate it from the log (one extra forward pass)")
 @click.option("--heading-source", default="auto",
               type=click.Choice(["auto", "gnss-dual", "mag", "gyrocompass", "motion", "course"]))
 @click.option("--initial-yaw", type=float, default=None, metavar="DEG",
@@ -177,8 +178,14 @@ def solve(log_path, outdir, force, no_smooth, rate, preset, config_path, lever_a
     arm = _triple(lever_arm, "--lever-arm")
     if arm is not None:
         config.gnss.lever_arm_m = np.asarray(arm)
-    if gnss_latency is not None:
-        config.gnss.latency_s = gnss_latency
+    if gnss_latency == "auto":
+        config.gnss.estimate_latency = True
+    elif gnss_latency is not None:
+        try:
+            config.gnss.latency_s = float(gnss_latency)
+        except ValueError:
+            raise InsprocError(f"--gnss-latency '{gnss_latency}': give seconds (e.g. 0.2) "
+                               "or 'auto'") from None
     outdir = Path(outdir) if outdir else Path(Path(log_path).stem + "-insproc")
     prepare_output_dir(outdir, force)  # refuse before a long run, not after it
     alignment = None

@@ -115,6 +115,8 @@ class GnssConfig:
     use_velocity: bool = True
     #: how late the GNSS time stamps are: a fix stamped t describes the antenna at t - latency, s
     latency_s: float = 0.0
+    #: estimate the latency from the log (a first forward pass), starting from latency_s
+    estimate_latency: bool = False
     #: floor under the sigmas a receiver reports (receivers are optimistic), m and m/s
     min_pos_sigma_m: float = 0.3
     min_vel_sigma_m_s: float = 0.05
@@ -257,6 +259,7 @@ _GNSS_KEYS = {
     "lever_arm_m": ("lever_arm_m", 1.0),
     "use_velocity": ("use_velocity", None),
     "latency_s": ("latency_s", 1.0),
+    "estimate_latency": ("estimate_latency", None),
     "min_pos_sigma_m": ("min_pos_sigma_m", 1.0),
     "min_vel_sigma_m_s": ("min_vel_sigma_m_s", 1.0),
 }

@@ -6,6 +6,7 @@ here does navigation mathematics (that lives in :mod:`insproc.nav` and :mod:`ins
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 
@@ -15,6 +16,7 @@ from .config import Config
 from .errors import InsprocError, LogFormatError
 from .estimation import error_model
 from .estimation.ekf import InitialState, run_forward
+from .estimation.latency import estimate_gnss_latency
 from .estimation.measurements import GnssPosition, GnssVelocity, Measurement
 from .estimation.output import solution_from_states
 from .estimation.smoother import smooth
@@ -170,18 +172,48 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
     warnings += aiding.warnings
     init = initial_state(alignment, gnss, config, layout)
     init.aux = aiding.aux_initial
-    measurements = gnss_measurements(gnss, config, options.gnss_outages) + aiding.measurements
-
     rate = config.filter.output_rate_hz
     if not rate > 0:
         raise InsprocError(f"output rate must be positive, got {rate}")
     output_times = np.arange(init.time_s, t_imu[-1] + 1e-9, 1.0 / rate)
 
-    def stage(name):
-        if options.progress is None:
-            return None
-        return lambda frac: options.progress(name, frac)
+    def run_filter(latency_s: float, smooth_too: bool, stage_name: str):
+        g = dataclasses.replace(config.gnss, latency_s=latency_s)
+        measurements = (gnss_measurements(gnss, dataclasses.replace(config, gnss=g),
+                                          options.gnss_outages) + aiding.measurements)
+        progress = None
+        if options.progress is not None:
+            progress = lambda frac: options.progress(stage_name, frac)  # noqa: E731
+        return _filter_and_smooth(t_imu, dt, dtheta, dvel, init, measurements, layout, config,
+                                  output_times, smooth_too, progress)
 
+    latency = config.gnss.latency_s
+    latency_report = None
+    if config.gnss.estimate_latency:
+        # a first forward pass gives the attitude to rotate the accelerometers with
+        first = run_filter(latency, False, "latency")
+        latency_report = estimate_gnss_latency(t_imu, dvel, gnss, first[0])
+        if latency_report["observable"]:
+            latency = latency_report["latency_s"]
+        else:
+            warnings.append(f"GNSS latency not observable in this log "
+                            f"({latency_report['note']}); kept {latency:.3f} s")
+    forward, smoothed, innovations, stats = run_filter(latency, config.filter.smooth, "forward")
+    if latency_report is not None:
+        stats["gnss_latency"] = latency_report
+    stats["gnss_latency_s_used"] = latency
+    stats["aiding"] = aiding.summary
+    stats["imu_rate_hz"] = imu.rate_hz
+    stats["duration_s"] = float(t_imu[-1] - init.time_s)
+    stats["wall_s"] = time.perf_counter() - wall0
+    align_dict = alignment.to_json_dict() if hasattr(alignment, "to_json_dict") else {}
+    return RunResult(forward=forward, smoothed=smoothed, innovations=innovations,
+                     stats=stats, alignment=align_dict, warnings=warnings)
+
+
+def _filter_and_smooth(t_imu, dt, dtheta, dvel, init, measurements, layout, config,
+                       output_times, smooth_too, progress):
+    """Forward filter and (optionally) smoother: (forward, smoothed or None, innovations, stats)."""
     run = run_forward(t_imu, dt, dtheta, dvel, init, measurements, layout,
                       error_model.noise_vector(config.imu, layout), output_times,
                       gate_probability=config.filter.gate_probability,
@@ -189,7 +221,7 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
                       reacquire_s=config.filter.reacquire_after_s,
                       gap=(config.filter.gap_factor * float(np.median(dt)),
                            config.filter.gap_accel_sigma_m_s2, config.filter.gap_rate_sigma_rad_s),
-                      progress=stage("forward"))
+                      progress=progress)
     try:
         sel = np.flatnonzero(run.is_output)
         st = run.store
@@ -198,18 +230,11 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
                                        np.asarray(st.corr[sel]), np.asarray(st.aux[sel]),
                                        np.asarray(st.p_post[sel]), layout)
         smoothed = None
-        if config.filter.smooth:
+        if smooth_too:
             t_s = time.perf_counter()
             nav, corr, aux, P = smooth(run)
             smoothed = solution_from_states("smoothed", times, nav, corr, aux, P, layout)
             run.stats["smoother_wall_s"] = time.perf_counter() - t_s
     finally:
         run.store.close()
-
-    run.stats["aiding"] = aiding.summary
-    run.stats["imu_rate_hz"] = imu.rate_hz
-    run.stats["duration_s"] = float(t_imu[-1] - init.time_s)
-    run.stats["wall_s"] = time.perf_counter() - wall0
-    align_dict = alignment.to_json_dict() if hasattr(alignment, "to_json_dict") else {}
-    return RunResult(forward=forward, smoothed=smoothed, innovations=run.innovations,
-                     stats=run.stats, alignment=align_dict, warnings=warnings)
+    return forward, smoothed, run.innovations, run.stats
