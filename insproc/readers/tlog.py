@@ -383,8 +383,9 @@ def _read_reference(tables: dict, clock, log: Log) -> Trajectory | None:
     rows = np.column_stack([clock(gpi), np.radians(lat), np.radians(lon),
                             gpi.column("alt") * 1e-3 - undulation, gpi.column("vx") * 0.01,
                             gpi.column("vy") * 0.01, gpi.column("vz") * 0.01])
-    # the autopilot sends (near) zero lat/lon until its estimator has an origin
-    valid = (np.abs(lat) > 1e-5) | (np.abs(lon) > 1e-5)
+    # until its estimator has an origin the autopilot sends positions near lat = lon = 0 (its
+    # local offsets); nobody flies within a kilometre of that point in the Gulf of Guinea
+    valid = (np.abs(lat) > 0.01) | (np.abs(lon) > 0.01)
     log.note_dropped("GLOBAL_POSITION_INT: position not initialised (lat = lon = 0)",
                      int((~valid).sum()))
     rows = clean_time(rows[valid], log, "GLOBAL_POSITION_INT")
