@@ -89,3 +89,33 @@ def test_driving_monte_carlo_consistency_and_outage_drift():
         assert lo2 < ratio < hi2, (label, ratio, lo2, hi2)
     # the smoother bridges the outage from both ends: much smaller error inside it
     assert np.mean(rms_s) < 0.5 * np.mean(rms_f), (np.mean(rms_s), np.mean(rms_f))
+
+
+def test_scale_factor_states_are_consistent_and_the_turns_reveal_the_gyro_z_scale():
+    """Optional scale-factor states: estimates within 3 sigma of the simulated scale errors,
+    and the laps' turns (yaw rate) make the gyro z scale observable."""
+    cfg = Config(imu=dataclasses.replace(IMU_PRESETS["industrial"], estimate_scale_factors=True,
+                                         gyro_scale_sigma=2e-3, accel_scale_sigma=2e-3))
+    layout = em.StateLayout(scale_factors=True)
+    for seed in (11, 12):
+        log = sim.simulate(sim.racetrack(300.0, wait_s=10.0), cfg.imu, imu_rate_hz=100.0,
+                           gnss_rate_hz=5.0, seed=seed, scale_factors=True,
+                           gnss=sim.GnssModel(pos_sigma_m=(0.5, 0.5, 1.0),
+                                              vel_sigma_m_s=(0.05, 0.05, 0.1)))
+        t, dt, dth, dv = imu_increments(log.imu)
+        tr, k0 = log.truth, 200
+        P0 = em.initial_covariance(layout, 0.5, 0.05, np.radians([0.2, 0.2, 1.0]), cfg.imu)
+        init = ekf.InitialState(float(t[k0]), tr.lla[k0], tr.vel_ned[k0],
+                                attitude.quat_from_euler(tr.euler[k0]), P0)
+        run = ekf.run_forward(t, dt, dth, dv, init, gnss_measurements(log.gnss, cfg, []),
+                              layout, em.noise_vector(cfg.imu, layout), np.array([t[-1]]))
+        last = np.flatnonzero(run.is_output)[-1]
+        corr = np.array(run.store.corr[last])
+        sig = np.sqrt(np.diag(np.array(run.store.p_post[last])))
+        est = np.concatenate([corr[6:9], corr[9:12]])  # accel then gyro scale
+        true = np.concatenate([log.metadata["true_accel_scale"],
+                               log.metadata["true_gyro_scale"]])
+        sigma = np.concatenate([sig[em.SA], sig[em.SG]])
+        assert np.all(np.abs(est - true) < 3 * sigma + 1e-6), (seed, est, true, sigma)
+        assert sig[em.SG][2] < 0.5 * cfg.imu.gyro_scale_sigma
+        run.store.close()
