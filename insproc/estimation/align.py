@@ -1135,7 +1135,10 @@ def align(log: Log, imu_model: ImuModel, heading_source: str = "auto",
                 reasons.append(f"{src}: {exc}")
         if yaw is None:
             raise InsprocError(f"{log.source}: no heading: " + "; ".join(reasons)
-                               + "; pass --initial-yaw DEG (and --initial-yaw-sigma DEG)")
+                               + "; pass --initial-yaw DEG (and --initial-yaw-sigma DEG)"
+                               + ("" if ground_vehicle else
+                                  ", or --vehicle car|rover for a wheeled vehicle (its heading "
+                                  "follows its GNSS track)"))
         if heading_source == "auto" and reasons:
             note += " (not used: " + "; ".join(reasons) + ")"
 
