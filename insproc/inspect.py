@@ -71,9 +71,7 @@ def summarize(log: Log) -> dict:
         "dropped_total": int(sum(log.dropped.values())),
         "warnings": list(log.warnings),
     }
-    stationary = _stationary_periods(log)
-    if stationary is not None:
-        summary["stationary_periods"] = stationary
+    summary["stationary_periods"] = _stationary_periods(log)
     return _jsonable(summary)
 
 
@@ -200,14 +198,10 @@ def _fix_timeline(t: np.ndarray, fix: np.ndarray) -> list[dict]:
             for s, e in zip(starts[:MAX_FIX_SEGMENTS], ends[:MAX_FIX_SEGMENTS])]
 
 
-def _stationary_periods(log: Log) -> list[dict] | None:
-    """Stationary periods from the alignment module's detector, or None when it is missing."""
-    # Guarded import: detect_stationary is written on the align branch; the lead removes
-    # this guard once both branches are merged.
-    try:
-        from .estimation.align import detect_stationary
-    except ImportError:
-        return None
+def _stationary_periods(log: Log) -> list[dict]:
+    """Stationary periods found by the alignment's detector (one detector for the whole tool)."""
+    from .estimation.align import detect_stationary
+
     if log.imu is None or len(log.imu) < 2:
         return []
     periods = detect_stationary(log.imu, gnss=log.gnss)
