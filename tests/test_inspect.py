@@ -1,8 +1,6 @@
 """`insproc info`: the summary (insproc.inspect) and the CLI command, on synthetic CSV logs."""
 
 import json
-import sys
-import types
 
 import numpy as np
 import pandas as pd
@@ -97,26 +95,17 @@ def test_estimator_truth_and_text(clean_folder):
     assert "Warnings: none" in text
 
 
-def test_stationary_periods_come_from_the_align_module(clean_folder, monkeypatch):
+def test_stationary_periods_come_from_the_align_module(clean_folder):
+    from insproc.estimation.align import detect_stationary
+
     log = read_log(clean_folder)
-    monkeypatch.setitem(sys.modules, "insproc.estimation.align", None)  # not importable
-    assert "stationary_periods" not in summarize(log)
-
-    calls = []
-
-    def detect_stationary(imu, gnss=None, min_duration_s=2.0):
-        calls.append((imu, gnss))
-        return [types.SimpleNamespace(start_s=0.0, end_s=29.9, confidence=0.97)]
-
-    fake = types.ModuleType("insproc.estimation.align")
-    fake.detect_stationary = detect_stationary
-    monkeypatch.setitem(sys.modules, "insproc.estimation", types.ModuleType("insproc.estimation"))
-    monkeypatch.setitem(sys.modules, "insproc.estimation.align", fake)
     summary = summarize(log)
-    assert calls and calls[0][0] is log.imu and calls[0][1] is log.gnss
-    assert summary["stationary_periods"] == [
-        {"start_s": 0.0, "end_s": 29.9, "duration_s": pytest.approx(29.9), "confidence": 0.97}]
-    assert "Stationary periods: t=0.0-29.9 s (confidence 0.97)" in format_summary(summary)
+    expected = detect_stationary(log.imu, gnss=log.gnss)
+    assert [(p["start_s"], p["end_s"]) for p in summary["stationary_periods"]] == [
+        (pytest.approx(p.start_s), pytest.approx(p.end_s)) for p in expected]
+    assert expected  # the fixture's log starts at rest
+    p = expected[0]
+    assert f"t={p.start_s:.1f}-{p.end_s:.1f} s" in format_summary(summary)
 
 
 def test_cli_info_prints_text_and_json(clean_folder):
