@@ -204,7 +204,8 @@ def solve(log_path, outdir, force, no_smooth, rate, preset, config_path, lever_a
         heading_source=heading_source,
         initial_yaw=None if initial_yaw is None else math.radians(initial_yaw),
         initial_yaw_sigma=None if initial_yaw_sigma is None else math.radians(initial_yaw_sigma),
-        alignment=alignment, gnss_outages=_outages(gnss_outage), progress=progress)
+        alignment=alignment, gnss_outages=_outages(gnss_outage), progress=progress,
+        choose_imu=read_kw.get("imu") is None)
     try:
         result = run_solve(log, config, options)
     finally:

@@ -35,6 +35,9 @@ class SolveOptions:
     initial_yaw_sigma: float | None = None  #: rad
     alignment: object | None = None  #: a precomputed insproc.estimation.align.Alignment
     gnss_outages: list[tuple[float, float]] = field(default_factory=list)  #: (start_s, dur_s)
+    #: with several IMUs of the same rate, try each (forward only) and keep the one whose GNSS
+    #: updates the gate rejects least; off when the user named the IMU
+    choose_imu: bool = True
     progress: object | None = None  #: callable(stage: str, fraction: float)
 
 
@@ -155,6 +158,10 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
     options = options or SolveOptions()
     wall0 = time.perf_counter()
     imu, gnss = require_streams(log)
+    imu_choice = None
+    if options.choose_imu and options.alignment is None:
+        log, imu_choice = choose_imu(log, config, options)
+        imu = log.imu
     warnings = list(log.warnings)
     t_imu, dt, dtheta, dvel = imu_increments(imu)
     warnings += imu_gap_warnings(t_imu, dt, config.filter.gap_factor)
@@ -202,6 +209,8 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
     if latency_report is not None:
         stats["gnss_latency"] = latency_report
     stats["gnss_latency_s_used"] = latency
+    if imu_choice is not None:
+        stats["imu_choice"] = imu_choice
     stats["aiding"] = aiding.summary
     stats["imu_rate_hz"] = imu.rate_hz
     stats["duration_s"] = float(t_imu[-1] - init.time_s)
@@ -209,6 +218,46 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
     align_dict = alignment.to_json_dict() if hasattr(alignment, "to_json_dict") else {}
     return RunResult(forward=forward, smoothed=smoothed, innovations=innovations,
                      stats=stats, alignment=align_dict, warnings=warnings)
+
+
+def choose_imu(log: Log, config: Config, options: SolveOptions):
+    """The log with the IMU that fits the GNSS best, and the scores of the candidates.
+
+    Candidates are the IMU streams at the primary one's rate; each gets a forward run (no
+    smoother); the score is the fraction of GNSS velocity updates (position
+    when there is no velocity) that the chi-square gate rejected. Returns ``(log, None)`` when
+    there is nothing to choose.
+    """
+    rate = log.imu.rate_hz
+    candidates = [i for i in [log.imu, *log.other_imus]
+                  if abs(i.rate_hz - rate) < 0.1 * rate and len(i) > 0.9 * len(log.imu)]
+    if len(candidates) < 2:
+        return log, None
+    quick = dataclasses.replace(config, filter=dataclasses.replace(config.filter, smooth=False))
+    quick_opts = dataclasses.replace(options, choose_imu=False, progress=None)
+    scores = {}
+    for cand in candidates:
+        trial = dataclasses.replace(log, imu=cand,
+                                    other_imus=[i for i in candidates if i is not cand])
+        try:
+            result = solve(trial, quick, quick_opts)
+        except InsprocError:
+            scores[cand.name] = float("inf")
+            continue
+        upd = result.stats["updates"]
+        key = "gnss_vel" if upd.get("gnss_vel", {}).get("used", 0) else "gnss_pos"
+        tried = upd[key]["used"] + upd[key]["rejected"]
+        scores[cand.name] = upd[key]["rejected"] / tried if tried else float("inf")
+    best = min(candidates, key=lambda c: scores[c.name])
+    chosen = dataclasses.replace(log, imu=best,
+                                 other_imus=[i for i in log.other_imus + [log.imu] if i is not best],
+                                 warnings=list(log.warnings))
+    if best is not log.imu:
+        listing = ", ".join(f"{n} {v:.0%}" for n, v in scores.items())
+        chosen.warnings.append(
+            f"using IMU {best.name} instead of {log.imu.name}: it fits the GNSS best (updates "
+            f"rejected by the gate: {listing}); --imu N chooses one yourself")
+    return chosen, {"chosen": best.name, "rejected_fraction": scores}
 
 
 def _filter_and_smooth(t_imu, dt, dtheta, dvel, init, measurements, layout, config,

@@ -74,8 +74,12 @@ def test_solve_refuses_to_overwrite_without_force(sim_run, tmp_path):
 
 def test_solve_real_copter_log_agrees_with_onboard_ekf(tmp_path):
     out = tmp_path / "copter"
-    result = run("solve", COPTER, "-o", out, "--imu", 1, "--gnss-latency", 0.3, "--quiet")
+    result = run("solve", COPTER, "-o", out, "--gnss-latency", "auto", "--quiet")
     assert result.exit_code == 0, result.output
+    summary = json.loads((out / "summary.json").read_text())
+    # of its three IMUs the second fits the GNSS best; the receiver stamps fixes ~0.3 s late
+    assert summary["stats"]["imu_choice"]["chosen"] == "imu1"
+    assert summary["stats"]["gnss_latency_s_used"] == pytest.approx(0.3, abs=0.03)
     sol = pd.read_csv(out / "solution.csv")
     ref = pd.read_csv(out / "reference.csv", comment="#")
     flying = (sol["time_s"] > 50) & (sol["time_s"] < 235)  # before the vehicle flips over
@@ -90,7 +94,6 @@ def test_solve_real_copter_log_agrees_with_onboard_ekf(tmp_path):
     # are loose; a divergence or a broken smoother shows as tens of degrees and m/s
     assert diffs["roll_deg"] < 3 and diffs["pitch_deg"] < 3 and diffs["yaw_deg"] < 15, diffs
     assert max(diffs["vn_m_s"], diffs["ve_m_s"]) < 1.0 and diffs["vd_m_s"] < 0.5, diffs
-    summary = json.loads((out / "summary.json").read_text())
     used = summary["updates"]["gnss_pos"]["used"] / summary["updates"]["gnss_pos"]["attempted"]
     assert used > 0.9
 
