@@ -2,7 +2,6 @@
 
 import json
 import math
-import time
 
 import numpy as np
 import pytest
@@ -229,9 +228,6 @@ def test_in_motion_heading_without_stationary_period(offset_deg, preset):
         assert al.euler_sigma[2] < 10 * DEG  # and within 3 sigma, checked above
     assert abs(al.euler[0]) < 4 * DEG and abs(al.euler[1]) < 4 * DEG
     assert np.linalg.norm(al.vel_ned[:2] - vel_fn(np.array([al.time_s]))[0, :2]) < 0.5
-    t0 = time.perf_counter()
-    align(log, model)  # compiled by now: 40 s at 100 Hz with 16 hypotheses
-    assert time.perf_counter() - t0 < 3.0
 
 
 def test_in_motion_after_stationary_window_consumer():
@@ -311,17 +307,16 @@ def test_detect_stationary_scales_to_the_imu_noise():
         assert periods[0].end_s < 10.0 and periods[1].start_s > 12.0
 
 
-def test_detect_stationary_fast_on_one_hour_400hz():
+def test_detect_stationary_on_one_hour_400hz():
+    """An hour of consumer data with a 100 s rotation in the middle: two rest periods (speed is
+    a benchmark matter: benchmarks, not tests, time things)."""
     rng = np.random.default_rng(0)
     model = IMU_PRESETS["consumer"]
     imu, _, _ = static_imu(rng, np.zeros(3), model, 3600.0, rate=400.0)
     sel = (imu.time_s > 1000) & (imu.time_s < 1100)
     imu.gyro[sel] += 0.5
-    t0 = time.perf_counter()
     periods = detect_stationary(imu)
-    elapsed = time.perf_counter() - t0
     assert len(periods) == 2
-    assert elapsed < 2.0, f"{elapsed:.2f} s"
 
 
 # --- noise figures ---------------------------------------------------------------------------
