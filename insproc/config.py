@@ -184,6 +184,11 @@ class AidingConfig:
     odometry_sigma_m_s: float = 0.1
     odometry_rate_hz: float = 5.0
     odometry_scale_sigma: float = 0.05  #: initial 1-sigma of the scale error, dimensionless
+    #: magnetometer heading updates (declination from the World Magnetic Model); on for
+    #: vehicles that hover or stand, where GNSS cannot show the heading
+    mag_heading: bool = False
+    mag_heading_sigma_rad: float = 5.0 * DEG  #: local disturbances and residual calibration
+    mag_rate_hz: float = 2.0
 
 
 #: Defaults per vehicle type: NHC only where wheels keep the body from sliding sideways.
@@ -192,10 +197,10 @@ VEHICLE_PROFILES: dict[str, dict] = {
     "car": {"nhc": True, "nhc_sigma_m_s": np.array([0.1, 0.1])},
     # skid steering slips sideways in turns and its wheel speed is off while it does
     "rover": {"nhc": True, "nhc_sigma_m_s": np.array([0.2, 0.15]), "odometry_sigma_m_s": 0.2},
-    "multirotor": {"nhc": False},
+    "multirotor": {"nhc": False, "mag_heading": True},
     "fixed-wing": {"nhc": False, "zaru_sigma_rad_s": 0.1 * DEG},
     "pedestrian": {"nhc": False, "zupt_sigma_m_s": 0.05, "zaru_sigma_rad_s": 0.2 * DEG,
-                   "odometry": False},
+                   "odometry": False, "mag_heading": True},
 }
 
 
@@ -266,11 +271,12 @@ _GNSS_KEYS = {
 _FILTER_KEYS = {f.name: (f.name, None) for f in dataclasses.fields(FilterConfig)}
 _AIDING_KEYS = {f.name: (f.name, None) for f in dataclasses.fields(AidingConfig)
                 if f.name not in ("vehicle", "zaru_sigma_rad_s", "mount_pitch", "mount_yaw",
-                                  "nhc_sigma_m_s")}
+                                  "nhc_sigma_m_s", "mag_heading_sigma_rad")}
 _AIDING_KEYS.update({
     "zaru_sigma_deg_s": ("zaru_sigma_rad_s", DEG),
     "mount_pitch_deg": ("mount_pitch", DEG),
     "mount_yaw_deg": ("mount_yaw", DEG),
+    "mag_heading_sigma_deg": ("mag_heading_sigma_rad", DEG),
     "nhc_sigma_m_s": ("nhc_sigma_m_s", 1.0),
 })
 

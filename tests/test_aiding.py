@@ -11,6 +11,7 @@ from insproc.errors import InsprocError
 from insproc.estimation import error_model as em
 from insproc.estimation.aiding import (
     BaroAltitude,
+    MagHeading,
     NonHolonomic,
     OdometerSpeed,
     ZeroAngularRate,
@@ -46,6 +47,7 @@ def _measurements(n_states_imu, aux_base):
         ZeroAngularRate(t, np.array([[0.01, -0.02, 0.015]]), np.full((1, 3), 1e-3)),
         NonHolonomic(t, np.full((1, 2), 0.1), np.radians(3.0), np.radians(-5.0)),
         OdometerSpeed(t, [9.7], [0.05], aux_base + 1, np.radians(3.0), np.radians(-5.0)),
+        MagHeading(t, np.array([[2.1e-5, -0.8e-5, 4.3e-5]]), [0.05], np.radians(3.5)),
     ]
 
 
@@ -95,7 +97,7 @@ def test_residual_jacobians_match_finite_differences(scale_factors):
         bad = ~np.isclose(H, H_num, rtol=1e-5, atol=atol)
         assert not bad.any(), (m.name, np.argwhere(bad), H[bad], H_num[bad])
         # and the attitude block really is exercised (not zero) where the model has one
-        if m.name in ("nhc", "odometry", "zaru"):
+        if m.name in ("nhc", "odometry", "zaru", "mag_heading"):
             assert np.abs(H[:, 6:9]).max() > 0
 
 
@@ -306,3 +308,41 @@ def test_nhc_with_a_mounting_yaw_needs_it_configured():
              (("aligned", pos_aligned), ("right", pos_right), ("wrong", pos_wrong))}
     assert drift["right"] == pytest.approx(drift["aligned"], rel=0.01, abs=0.01), drift
     assert drift["wrong"] > 3 * drift["right"], drift
+
+
+def test_magnetometer_heading_holds_a_standing_vehicles_heading():
+    """A vehicle standing (or hovering) for 10 minutes with a consumer IMU: GNSS cannot show
+    its heading; the magnetometer, with the World Magnetic Model declination, does."""
+    import datetime as dt
+
+    from insproc import sim
+    from insproc.config import IMU_PRESETS
+    from insproc.estimation.align import magnetic_model
+    from insproc.nav.attitude import wrap_angle
+    from insproc.pipeline import SolveOptions, solve
+
+    traj = sim.stationary(600.0, yaw=np.radians(60.0))
+    sigmas = {}
+    for mag_on in (False, True):
+        log = sim.simulate(traj, IMU_PRESETS["consumer"], imu_rate_hz=100.0, gnss_rate_hz=5.0,
+                           seed=3)
+        when = dt.datetime(2026, 6, 1, tzinfo=dt.timezone.utc)
+        log.metadata["start_utc"] = when
+        field, _, _, _ = magnetic_model(log.gnss.lla[0], when)
+        log.mag = sim.simulate_mag(sim.Kinematics(traj), 10.0, np.random.default_rng(3),
+                                   field_ned_t=field)
+        cfg = load_config(None, "consumer", "multirotor")
+        cfg.aiding.mag_heading = mag_on
+        cfg.filter.smooth = False
+        result = solve(log, cfg, SolveOptions(initial_yaw=np.radians(65.0),
+                                              initial_yaw_sigma=np.radians(10.0)))
+        fwd = result.forward
+        k = np.clip(np.searchsorted(log.truth.time_s, fwd.time_s), 0, len(log.truth) - 1)
+        err = wrap_angle(fwd.euler[:, 2] - log.truth.euler[k, 2])
+        sigmas[mag_on] = fwd.euler_sigma[-1, 2]
+        if mag_on:
+            assert result.stats["updates"]["mag_heading"]["used"] > 1000
+            late = slice(len(err) // 2, None)
+            assert np.all(np.abs(err[late]) < 3 * fwd.euler_sigma[late, 2])
+            assert np.degrees(np.abs(err[late]).max()) < 3.0
+    assert sigmas[True] < 0.6 * sigmas[False]

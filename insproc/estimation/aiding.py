@@ -155,6 +155,62 @@ class OdometerSpeed(_VehicleFrame):
         return p
 
 
+class MagHeading(Measurement):
+    """Magnetometer heading: the body field (``values``, tesla) must point, once rotated into
+    NED by the estimated attitude, at the declination (``params[0]``, rad); sigma in rad."""
+
+    name = "mag_heading"
+    components = ["heading"]
+    unit = "rad"
+    code = ar.MAG_HEADING
+
+    def __init__(self, time_s, field_t, sigma, declination):
+        super().__init__(time_s, field_t, np.asarray(sigma, dtype=float)[:, None])
+        self.declination = float(declination)
+
+    @property
+    def dim(self) -> int:
+        return 1
+
+    @property
+    def params(self):
+        p = np.zeros(N_PARAMS)
+        p[0] = self.declination
+        return p
+
+
+#: magnetometer samples whose field strength is this far from the log's median are disturbed
+MAG_STRENGTH_TOLERANCE = 0.15
+
+
+def mag_heading_measurements(log: Log, cfg: AidingConfig, warnings: list[str]):
+    """Magnetic heading updates at ``cfg.mag_rate_hz`` from a calibrated magnetometer, with the
+    World Magnetic Model declination at the log's first GNSS fix; samples whose field strength
+    departs from the median by more than 15 % (motors, metal) are left out and counted."""
+    from .align import log_date, magnetic_model
+
+    mag = log.mag
+    if not mag.calibrated:
+        warnings.append("magnetometer offsets not known to be applied; magnetic heading aiding "
+                        "off")
+        return [], {}
+    if log.gnss is None or not log.gnss.usable().any():
+        return [], {}
+    lla0 = log.gnss.lla[np.flatnonzero(log.gnss.usable())[0]]
+    _, declination, decl_sigma, model = magnetic_model(lla0, log_date(log, warnings))
+    ok = np.all(np.isfinite(mag.field_t), axis=1)
+    strength = np.linalg.norm(mag.field_t, axis=1)
+    median = np.median(strength[ok])
+    steady = ok & (np.abs(strength - median) < MAG_STRENGTH_TOLERANCE * median)
+    if steady.sum() < 2:
+        return [], {}
+    t_m, f_m = bin_average(mag.time_s[steady], mag.field_t[steady], cfg.mag_rate_hz)
+    sigma = np.full(len(t_m), np.hypot(cfg.mag_heading_sigma_rad, decl_sigma))
+    summary = {"samples": len(t_m), "declination_deg": float(np.degrees(declination)),
+               "model": model, "disturbed_samples": int((ok & ~steady).sum())}
+    return [MagHeading(t_m, f_m, sigma, declination)], summary
+
+
 @dataclass
 class AidingSetup:
     """What :func:`aiding_measurements` adds to a run."""
@@ -345,6 +401,12 @@ def aiding_measurements(log: Log, config: Config, layout: StateLayout, stationar
             summary["odometry"] = {"samples": len(t_o)}
         else:
             warnings.append("odometry stream has no finite forward speed; odometry aiding off")
+
+    if cfg.mag_heading and log.mag is not None and len(log.mag):
+        m, info = mag_heading_measurements(log, cfg, warnings)
+        meas += m
+        if info:
+            summary["mag_heading"] = info
 
     if cfg.nhc and imu is not None:
         t_n = nhc_times(float(imu.time_s[0]), float(imu.time_s[-1]), stationary_periods, cfg,

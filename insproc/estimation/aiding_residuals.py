@@ -21,7 +21,7 @@ from ..nav.attitude import quat_to_dcm, skew
 from ..nav.earth import OMEGA_IE
 
 #: measurement codes of :func:`insproc.estimation.measurements.residual_kernel`
-BARO, ZUPT, ZARU, NHC, ODOMETRY = 2, 3, 4, 5, 6
+BARO, ZUPT, ZARU, NHC, ODOMETRY, MAG_HEADING = 2, 3, 4, 5, 6, 7
 
 
 @njit(cache=True)
@@ -118,6 +118,29 @@ def odometer_speed(val, sig, params, nav, aux, n_states):
     H[0, 3:6] = scale * h_vel[0]
     H[0, 6:9] = scale * h_att[0]
     H[0, k_idx] = v_vehicle[0]
+    R = np.empty((1, 1))
+    R[0, 0] = sig[0] * sig[0]
+    return y, H, R
+
+
+@njit(cache=True)
+def mag_heading(val, sig, params, nav, n_states):
+    """Magnetic heading: the measured body field ``val`` (any unit), rotated into NED with the
+    estimated attitude, points to magnetic north, whose azimuth is the declination
+    ``params[0]`` (rad). ``y`` is the azimuth of the rotated field minus the declination.
+
+    With ``m = C_est m_b = m_true + psi x m_true`` the azimuth changes by
+    ``psi_D - (m_N m_D psi_N + m_E m_D psi_E) / (m_N^2 + m_E^2)``: mostly the yaw error, plus
+    the tilt error seen through the field's inclination.
+    """
+    m = quat_to_dcm(nav[6:10]) @ val
+    h2 = m[0] * m[0] + m[1] * m[1]
+    y = np.empty(1)
+    y[0] = (np.arctan2(m[1], m[0]) - params[0] + np.pi) % (2.0 * np.pi) - np.pi
+    H = np.zeros((1, n_states))
+    H[0, 6] = -m[0] * m[2] / h2
+    H[0, 7] = -m[1] * m[2] / h2
+    H[0, 8] = 1.0
     R = np.empty((1, 1))
     R[0, 0] = sig[0] * sig[0]
     return y, H, R

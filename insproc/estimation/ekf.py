@@ -261,7 +261,7 @@ def run_forward(t_imu, dt, dtheta, dvel, init: InitialState, measurements: list[
     gates = np.zeros(n_codes)
     reacquire = np.zeros(n_codes)
     for m, o in zip(measurements, offsets):
-        m_val[o:o + len(m), :m.dim] = m.values
+        m_val[o:o + len(m), :m.values.shape[1]] = m.values
         m_sig[o:o + len(m), :m.dim] = m.sigma
         codes_by_row[o:o + len(m)] = m.code
         dim_by_row[o:o + len(m)] = m.dim

@@ -57,7 +57,7 @@ class Measurement:
         and ``aux`` the auxiliary state values (zeros when not given)."""
         val = np.zeros(3)
         sig = np.ones(3)
-        val[:self.dim] = self.values[j]
+        val[:self.values.shape[1]] = self.values[j]
         sig[:self.dim] = self.sigma[j]
         corr = np.zeros(IMU_CORR_SIZE) if corr is None else np.asarray(corr, dtype=float)
         aux = np.zeros(0) if aux is None else np.asarray(aux, dtype=float)
@@ -165,4 +165,6 @@ def residual_kernel(code, val, sig, dt_meas, params, nav, omega_b, corr, aux, n_
         return ar.non_holonomic(sig, params, nav, n_states)
     if code == ar.ODOMETRY:
         return ar.odometer_speed(val, sig, params, nav, aux, n_states)
+    if code == ar.MAG_HEADING:
+        return ar.mag_heading(val, sig, params, nav, n_states)
     return _gnss_velocity(val, sig, params[0:3], nav, omega_b, n_states)
