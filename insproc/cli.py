@@ -328,7 +328,8 @@ def diagnose_cmd(run, as_json, html_path):
     import json as _json
 
     from .diagnostics import diagnose, format_diagnosis
-    from .writers.run import is_run_dir, load_reference, load_run, to_json
+    from .jsonable import to_json
+    from .writers.run import is_run_dir, load_reference, load_run
 
     if not is_run_dir(run):
         raise InsprocError(

@@ -129,12 +129,10 @@ class FilterConfig:
     gate_probability: float = 0.9999  #: chi-square probability inside which innovations pass
     output_rate_hz: float = 10.0
     smooth: bool = True
-    #: initial 1-sigma of the error state beyond what alignment gives
-    init_pos_sigma_m: float = 5.0
+    #: initial velocity 1-sigma when the alignment is in motion (at rest it is 0.05 m/s), m/s
     init_vel_sigma_m_s: float = 0.5
-    #: speed above which GNSS course may seed the heading when nothing better exists, m/s
-    course_min_speed_m_s: float = 3.0
-    #: an IMU gap longer than this many nominal intervals is reported
+    #: an IMU interval longer than this many nominal ones is a gap: the covariance is widened
+    #: across it (the reader's checks report gaps in `info` and the warnings)
     gap_factor: float = 5.0
     #: maximum interval over which the error covariance is propagated in one step, s
     max_propagation_step_s: float = 0.05

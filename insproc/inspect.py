@@ -14,6 +14,7 @@ import math
 
 import numpy as np
 
+from .jsonable import to_json
 from .log import GnssData, ImuData, Log, Trajectory
 from .sanity import counted, find_gaps, find_time_jumps, median_interval, quietest_window
 
@@ -72,7 +73,7 @@ def summarize(log: Log) -> dict:
         "warnings": list(log.warnings),
     }
     summary["stationary_periods"] = _stationary_periods(log)
-    return _jsonable(summary)
+    return to_json(summary)
 
 
 def _all_streams(log: Log):
@@ -208,27 +209,6 @@ def _stationary_periods(log: Log) -> list[dict]:
     return [{"start_s": float(p.start_s), "end_s": float(p.end_s),
              "duration_s": float(p.end_s - p.start_s), "confidence": float(p.confidence)}
             for p in periods]
-
-
-def _jsonable(x):
-    """Plain JSON types: numpy scalars and arrays converted, NaN and infinities become None."""
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    if isinstance(x, (bool, np.bool_)):
-        return bool(x)
-    if isinstance(x, (int, np.integer)):
-        return int(x)
-    if isinstance(x, (float, np.floating)):
-        return float(x) if math.isfinite(x) else None
-    if x is None or isinstance(x, str):
-        return x
-    if isinstance(x, bytes):
-        return x.decode("utf-8", "replace")
-    return str(x)
 
 
 # ---------------------------------------------------------------------------------------------

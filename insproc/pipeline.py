@@ -55,19 +55,6 @@ def require_streams(log: Log) -> tuple[ImuData, GnssData]:
     return log.imu, log.gnss
 
 
-def imu_gap_warnings(t_imu: np.ndarray, dt: np.ndarray, gap_factor: float) -> list[str]:
-    """Report IMU gaps longer than ``gap_factor`` nominal intervals; they are bridged by the
-    mechanization (one long increment) and the covariance grows over them accordingly."""
-    nominal = float(np.median(dt))
-    gaps = np.flatnonzero(dt > gap_factor * nominal)
-    if len(gaps) == 0:
-        return []
-    worst = gaps[np.argmax(dt[gaps])]
-    return [f"IMU has {len(gaps)} gap(s) longer than {gap_factor:g} sample intervals "
-            f"(largest {dt[worst]:.3f} s ending at t={t_imu[worst]:.3f} s); they are bridged "
-            "as single increments and the covariance grows across them"]
-
-
 def gnss_measurements(gnss: GnssData, config: Config,
                       outages: list[tuple[float, float]]) -> list[Measurement]:
     """GNSS position (and velocity) measurement models from the usable fixes."""
@@ -164,7 +151,6 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
         imu = log.imu
     warnings = list(log.warnings)
     t_imu, dt, dtheta, dvel = imu_increments(imu)
-    warnings += imu_gap_warnings(t_imu, dt, config.filter.gap_factor)
 
     alignment = options.alignment
     if alignment is None:

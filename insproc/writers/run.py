@@ -28,6 +28,7 @@ import pandas as pd
 
 from .. import __version__
 from ..errors import InsprocError
+from ..jsonable import to_json
 from ..log import Log, Trajectory
 from ..solution import InnovationRecord, NavSolution, RunResult
 from .atomic import output_dir
@@ -141,27 +142,6 @@ def run_summary(result: RunResult, log: Log | None, config_dict, input_path, mca
                  "dropped": log.dropped} if log is not None else None),
         "warnings": result.warnings,
     }
-
-
-def to_json(obj):
-    """Plain JSON types: numpy scalars/arrays converted, NaN and inf as null, paths as str."""
-    if isinstance(obj, dict):
-        return {str(k): to_json(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [to_json(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return to_json(obj.tolist())
-    if isinstance(obj, (np.bool_, bool)):
-        return bool(obj)
-    if isinstance(obj, (np.integer, int)):
-        return int(obj)
-    if isinstance(obj, (np.floating, float)):
-        return float(obj) if math.isfinite(obj) else None
-    if isinstance(obj, Path):
-        return str(obj)
-    if obj is None or isinstance(obj, str):
-        return obj
-    return str(obj)
 
 
 # --- innovations ----------------------------------------------------------------------------
