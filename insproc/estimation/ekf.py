@@ -166,14 +166,16 @@ def _forward_epochs(k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes
     n = P.shape[0]
     phi = np.eye(n)
     dx = np.zeros(n)
-    omega_b = np.zeros(3)
+    # corrected body rate (rad/s) and specific force (m/s^2) of the epoch's IMU interval
+    motion = np.zeros(6)
     for k in range(k0, k1):
         i_e = epochs[k]
         if k > 0:
             propagate(nav, corr, dtheta, dvel, dt, epochs[k - 1] + 1, i_e + 1, P, phi, noise,
                       max_step, n_imu, scale, gap)
             for j in range(3):
-                omega_b[j] = (dtheta[i_e, j] / dt[i_e] - corr[3 + j]) / (1.0 + corr[9 + j])
+                motion[j] = (dtheta[i_e, j] / dt[i_e] - corr[3 + j]) / (1.0 + corr[9 + j])
+                motion[3 + j] = (dvel[i_e, j] / dt[i_e] - corr[j]) / (1.0 + corr[6 + j])
         else:
             phi[:, :] = np.eye(n)
         st_phi[k] = phi
@@ -184,7 +186,7 @@ def _forward_epochs(k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes
             c = codes[p]
             d = m_dim[p]
             y, H, R = residual_kernel(c, m_val[r], m_sig[r], m_t[r] - t_imu[i_e], params[c],
-                                      nav, omega_b, corr, aux, n)
+                                      nav, motion, corr, aux, n)
             nis, ok, z, S = kalman_update(P, dx, y, H, R, gates[c])
             if not np.isfinite(nis):
                 return k

@@ -50,11 +50,14 @@ class Measurement:
     def __len__(self) -> int:
         return len(self.time_s)
 
-    def residual(self, j: int, nav: np.ndarray, omega_b: np.ndarray, t_epoch: float,
+    def residual(self, j: int, nav: np.ndarray, motion: np.ndarray, t_epoch: float,
                  n_states: int, corr: np.ndarray | None = None, aux: np.ndarray | None = None):
-        """(y, H, R) for sample ``j`` given the nominal state at ``t_epoch``; ``omega_b`` is
-        the corrected body rate (rad/s) of the last IMU interval, ``corr`` the IMU corrections
-        and ``aux`` the auxiliary state values (zeros when not given)."""
+        """(y, H, R) for sample ``j`` given the nominal state at ``t_epoch``; ``motion`` is
+        the corrected body rate (rad/s) and, optionally, specific force (m/s^2, body FRD) of
+        the last IMU interval (3 or 6 numbers), ``corr`` the IMU corrections and ``aux`` the
+        auxiliary state values (zeros when not given)."""
+        m6 = np.zeros(6)
+        m6[:len(motion)] = motion
         val = np.zeros(3)
         sig = np.ones(3)
         val[:self.values.shape[1]] = self.values[j]
@@ -62,7 +65,7 @@ class Measurement:
         corr = np.zeros(IMU_CORR_SIZE) if corr is None else np.asarray(corr, dtype=float)
         aux = np.zeros(0) if aux is None else np.asarray(aux, dtype=float)
         return residual_kernel(self.code, val, sig, self.time_s[j] - t_epoch, self.params,
-                               nav, omega_b, corr, aux, n_states)
+                               nav, m6, corr, aux, n_states)
 
 
 @njit(cache=True)
@@ -146,10 +149,11 @@ class GnssVelocity(_AntennaMeasurement):
 
 
 @njit(cache=True)
-def residual_kernel(code, val, sig, dt_meas, params, nav, omega_b, corr, aux, n_states):
+def residual_kernel(code, val, sig, dt_meas, params, nav, motion, corr, aux, n_states):
     """Dispatch to the residual function of measurement type ``code``.
 
     ``val``/``sig`` are padded to 3 entries; ``dt_meas`` is measurement time minus epoch time;
+    ``motion`` is the corrected body rate (rad/s) and specific force (m/s^2) of the epoch;
     ``corr`` are the current IMU corrections and ``aux`` the auxiliary state values.
     Returns (y, H, R) with y = predicted - measured.
     """
@@ -167,4 +171,4 @@ def residual_kernel(code, val, sig, dt_meas, params, nav, omega_b, corr, aux, n_
         return ar.odometer_speed(val, sig, params, nav, aux, n_states)
     if code == ar.MAG_HEADING:
         return ar.mag_heading(val, sig, params, nav, n_states)
-    return _gnss_velocity(val, sig, params[0:3], nav, omega_b, n_states)
+    return _gnss_velocity(val, sig, params[0:3], nav, motion[0:3], n_states)
