@@ -130,11 +130,13 @@ class _Progress:
               help="output rate in Hz (default 10, or the config file's)")
 @click.option("--preset", default=None, help="IMU grade: consumer, industrial, tactical, navigation")
 @click.option("--config", "config_path", default=None, metavar="TOML", help="configuration file")
-@click.option("--lever-arm", default=None, metavar="X,Y,Z",
-              help="GNSS antenna position in the body frame (FRD), metres")
+@click.option("--lever-arm", default=None, metavar="X,Y,Z|auto",
+              help="GNSS antenna position in the body frame (FRD), metres, or 'auto' to "
+                   "estimate it in the filter (reported with whether the motion showed it)")
 @click.option("--gnss-latency", default=None, metavar="S|auto",
               help="how late the GNSS time stamps are, seconds (a fix stamped t describes "
-                   "t - S), or 'auto' to estimate it from the log (one extra forward pass)")
+                   "t - S), or 'auto' to estimate it from the log (one extra forward pass, "
+                   "then refined as a filter state)")
 @click.option("--heading-source", default="auto",
               type=click.Choice(["auto", "gnss-dual", "mag", "gyrocompass", "motion", "course"]))
 @click.option("--initial-yaw", type=float, default=None, metavar="DEG",
@@ -175,11 +177,15 @@ def solve(log_path, outdir, force, no_smooth, rate, preset, config_path, lever_a
         config.filter.output_rate_hz = rate
     if no_smooth:
         config.filter.smooth = False
-    arm = _triple(lever_arm, "--lever-arm")
-    if arm is not None:
-        config.gnss.lever_arm_m = np.asarray(arm)
+    if lever_arm == "auto":
+        config.gnss.lever_arm_state = True
+    else:
+        arm = _triple(lever_arm, "--lever-arm")
+        if arm is not None:
+            config.gnss.lever_arm_m = np.asarray(arm)
     if gnss_latency == "auto":
         config.gnss.estimate_latency = True
+        config.gnss.latency_state = True
     elif gnss_latency is not None:
         try:
             config.gnss.latency_s = float(gnss_latency)
@@ -235,6 +241,10 @@ def format_solve_summary(result, outdir, files, wall_s) -> str:
                      f" +/- {al.get('sigma_yaw_deg', float('nan')):.1f} deg")
     for name, u in st["updates"].items():
         lines.append(f"{name:>10}: {u['used']} used, {u['rejected']} rejected by the gate")
+    gs = st.get("gnss_states", {})
+    for row in gs.get("lever_arm", []) + ([gs["latency"]] if "latency" in gs else []):
+        lines.append(f"{row['name']:>16}: {row['value']:+.3f} +/- {row['sigma']:.3f} {row['unit']}"
+                     f" (prior 1-sigma {row['prior_sigma']:.3f}): {row['verdict']}")
     s_pos = best.pos_sigma_ned[-1]
     s_att = [math.degrees(x) for x in best.euler_sigma[-1]]
     lines.append(f"final 1-sigma ({best.label}): position N/E/D {s_pos[0]:.2f}/{s_pos[1]:.2f}/"

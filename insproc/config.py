@@ -19,6 +19,8 @@ keys (degrees, deg/sqrt(h), mg, ...) and is converted here, so the rest of the c
     vel_sigma_m_s = [0.1, 0.1, 0.2]
     lever_arm_m = [0.0, 0.0, 0.0]
     latency_s = 0.0              # GNSS fixes describe the antenna at stamp - latency
+    latency_state = false        # refine the latency as a filter state
+    lever_arm_state = false      # estimate the lever arm as filter states
 
     [filter]
     gate_probability = 0.9999
@@ -115,8 +117,15 @@ class GnssConfig:
     use_velocity: bool = True
     #: how late the GNSS time stamps are: a fix stamped t describes the antenna at t - latency, s
     latency_s: float = 0.0
-    #: estimate the latency from the log (a first forward pass), starting from latency_s
+    #: estimate the latency from the log with a first forward pass (velocity changes against
+    #: the accelerometers); with ``latency_state`` the filter then refines it
     estimate_latency: bool = False
+    #: estimate a GNSS delay offset (on top of latency_s) as a filter state, random constant
+    latency_state: bool = False
+    latency_state_sigma_s: float = 0.05  #: its prior 1-sigma around latency_s, s
+    #: estimate the antenna lever arm (offset from lever_arm_m) as three filter states
+    lever_arm_state: bool = False
+    lever_arm_state_sigma_m: float = 0.3  #: their prior 1-sigma per axis, m
     #: floor under the sigmas a receiver reports (receivers are optimistic), m and m/s
     min_pos_sigma_m: float = 0.3
     min_vel_sigma_m_s: float = 0.05
@@ -263,6 +272,10 @@ _GNSS_KEYS = {
     "use_velocity": ("use_velocity", None),
     "latency_s": ("latency_s", 1.0),
     "estimate_latency": ("estimate_latency", None),
+    "latency_state": ("latency_state", None),
+    "latency_state_sigma_s": ("latency_state_sigma_s", 1.0),
+    "lever_arm_state": ("lever_arm_state", None),
+    "lever_arm_state_sigma_m": ("lever_arm_state_sigma_m", 1.0),
     "min_pos_sigma_m": ("min_pos_sigma_m", 1.0),
     "min_vel_sigma_m_s": ("min_vel_sigma_m_s", 1.0),
 }

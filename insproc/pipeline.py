@@ -55,9 +55,10 @@ def require_streams(log: Log) -> tuple[ImuData, GnssData]:
     return log.imu, log.gnss
 
 
-def gnss_measurements(gnss: GnssData, config: Config,
-                      outages: list[tuple[float, float]]) -> list[Measurement]:
-    """GNSS position (and velocity) measurement models from the usable fixes."""
+def gnss_measurements(gnss: GnssData, config: Config, outages: list[tuple[float, float]],
+                      lever_index: int = -1, delay_index: int = -1) -> list[Measurement]:
+    """GNSS position (and velocity) measurement models from the usable fixes; the indices
+    are those of the estimated lever-arm and delay states (-1: not estimated)."""
     ok = gnss.usable()
     for start, duration in outages:
         ok &= ~((gnss.time_s >= start) & (gnss.time_s < start + duration))
@@ -70,7 +71,8 @@ def gnss_measurements(gnss: GnssData, config: Config,
     else:
         pos_sig = np.tile(g.pos_sigma_m, (n, 1))
     t_fix = gnss.time_s - g.latency_s
-    out: list[Measurement] = [GnssPosition(t_fix[ok], gnss.lla[ok], pos_sig, g.lever_arm_m)]
+    out: list[Measurement] = [GnssPosition(t_fix[ok], gnss.lla[ok], pos_sig, g.lever_arm_m,
+                                           lever_index, delay_index)]
     if g.use_velocity and gnss.vel_ned is not None:
         vel_ok = ok & np.all(np.isfinite(gnss.vel_ned), axis=1)
         if gnss.vel_sigma_ned is not None:
@@ -80,7 +82,60 @@ def gnss_measurements(gnss: GnssData, config: Config,
         else:
             vel_sig = np.tile(g.vel_sigma_m_s, (int(vel_ok.sum()), 1))
         out.append(GnssVelocity(t_fix[vel_ok], gnss.vel_ned[vel_ok], vel_sig,
-                                g.lever_arm_m))
+                                g.lever_arm_m, lever_index, delay_index))
+    return out
+
+
+#: after the coarse latency pre-pass, the delay state's prior sigma is this many times the
+#: pre-pass sigma (which ignores correlated GNSS errors), and at least the minimum, s
+LATENCY_STATE_SIGMA_FACTOR = 3.0
+LATENCY_STATE_MIN_SIGMA_S = 0.02
+#: names of the GNSS aux states (lever-arm offsets in body FRD, extra delay)
+LEVER_STATES = ("gnss_lever_x", "gnss_lever_y", "gnss_lever_z")
+DELAY_STATE = "gnss_delay"
+
+
+def gnss_states(config: Config, layout: error_model.StateLayout):
+    """The layout with the optional GNSS lever-arm (3) and delay (1) states appended (random
+    constants), and their indices (-1 when off). Their values are offsets from the configured
+    lever arm and latency, starting at zero."""
+    g = config.gnss
+    aux = list(layout.aux)
+    lever_on = g.lever_arm_state
+    delay_on = g.latency_state
+    if lever_on:
+        aux += [error_model.AuxState(n, g.lever_arm_state_sigma_m, np.inf, 0.0)
+                for n in LEVER_STATES]
+    if delay_on:
+        aux.append(error_model.AuxState(DELAY_STATE, g.latency_state_sigma_s, np.inf, 0.0))
+    new = error_model.StateLayout(scale_factors=layout.scale_factors, aux=aux)
+    lever_index = new.aux_index(LEVER_STATES[0]) if lever_on else -1
+    delay_index = new.aux_index(DELAY_STATE) if delay_on else -1
+    return new, lever_index, delay_index
+
+
+def gnss_state_report(solution, layout, init, config: Config, latency_s: float) -> dict:
+    """Estimated lever arm and GNSS delay at the end of ``solution`` with their observability
+    (posterior against prior sigma, see :mod:`insproc.estimation.observability`)."""
+    from .estimation.observability import state_report
+
+    out = {}
+    prior = np.sqrt(np.diagonal(init.P0))
+    names = [a.name for a in layout.aux]
+    if LEVER_STATES[0] in names:
+        rows = []
+        for axis, name in enumerate(LEVER_STATES):
+            i = layout.aux_index(name)
+            offset = float(solution.extra[name][-1, 0])
+            rows.append(state_report(f"lever arm {'xyz'[axis]}", "m",
+                                     config.gnss.lever_arm_m[axis] + offset,
+                                     prior[i], float(solution.extra_sigma[name][-1, 0])))
+        out["lever_arm"] = rows
+    if DELAY_STATE in names:
+        i = layout.aux_index(DELAY_STATE)
+        out["latency"] = state_report("GNSS latency", "s",
+                                      latency_s + float(solution.extra[DELAY_STATE][-1, 0]),
+                                      prior[i], float(solution.extra_sigma[DELAY_STATE][-1, 0]))
     return out
 
 
@@ -161,23 +216,25 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
     warnings += list(getattr(alignment, "warnings", []))
     layout = error_model.StateLayout(scale_factors=config.imu.estimate_scale_factors)
     aiding = aiding_setup(log, config, layout, options.gnss_outages)
-    layout = aiding.layout
     warnings += aiding.warnings
+    layout, lever_index, delay_index = gnss_states(config, aiding.layout)
     init = initial_state(alignment, gnss, config, layout)
-    init.aux = aiding.aux_initial
+    init.aux = np.concatenate([aiding.aux_initial,
+                               np.zeros(layout.size - aiding.layout.size)])
     rate = config.filter.output_rate_hz
     if not rate > 0:
         raise InsprocError(f"output rate must be positive, got {rate}")
     output_times = np.arange(init.time_s, t_imu[-1] + 1e-9, 1.0 / rate)
 
-    def run_filter(latency_s: float, smooth_too: bool, stage_name: str):
+    def run_filter(latency_s: float, smooth_too: bool, stage_name: str, start=init):
         g = dataclasses.replace(config.gnss, latency_s=latency_s)
         measurements = (gnss_measurements(gnss, dataclasses.replace(config, gnss=g),
-                                          options.gnss_outages) + aiding.measurements)
+                                          options.gnss_outages, lever_index, delay_index)
+                        + aiding.measurements)
         progress = None
         if options.progress is not None:
             progress = lambda frac: options.progress(stage_name, frac)  # noqa: E731
-        return _filter_and_smooth(t_imu, dt, dtheta, dvel, init, measurements, layout, config,
+        return _filter_and_smooth(t_imu, dt, dtheta, dvel, start, measurements, layout, config,
                                   output_times, smooth_too, progress)
 
     latency = config.gnss.latency_s
@@ -188,10 +245,20 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
         latency_report = estimate_gnss_latency(t_imu, dvel, gnss, first[0])
         if latency_report["observable"]:
             latency = latency_report["latency_s"]
+            if delay_index >= 0:
+                # the delay state refines the coarse value, starting from its uncertainty
+                init = dataclasses.replace(init, P0=init.P0.copy())
+                init.P0[delay_index, delay_index] = max(
+                    LATENCY_STATE_SIGMA_FACTOR * latency_report["sigma_s"],
+                    LATENCY_STATE_MIN_SIGMA_S) ** 2
         else:
             warnings.append(f"GNSS latency not observable in this log "
                             f"({latency_report['note']}); kept {latency:.3f} s")
-    forward, smoothed, innovations, stats = run_filter(latency, config.filter.smooth, "forward")
+    forward, smoothed, innovations, stats = run_filter(latency, config.filter.smooth, "forward",
+                                                       init)
+    gnss_report = gnss_state_report(forward, layout, init, config, latency)
+    if gnss_report:
+        stats["gnss_states"] = gnss_report
     if latency_report is not None:
         stats["gnss_latency"] = latency_report
     stats["gnss_latency_s_used"] = latency

@@ -24,6 +24,8 @@ from numba import njit
 from scipy.stats import chi2
 
 from ..errors import FilterDivergedError
+from ..nav.attitude import quat_to_dcm
+from ..nav.earth import gravity
 from ..nav.strapdown import NAV_SIZE, make_nav_state
 from ..solution import InnovationRecord
 from .error_model import IMU_CORR_SIZE, StateLayout, apply_correction, propagate
@@ -31,6 +33,8 @@ from .measurements import N_PARAMS, Measurement, residual_kernel
 
 #: above this many bytes the epoch store goes to disk
 MEMMAP_THRESHOLD_BYTES = 1.5e9
+#: the NED acceleration handed to the measurement kernels is the mean over this window, s
+ACCEL_WINDOW_S = 0.1
 
 
 @dataclass
@@ -166,8 +170,10 @@ def _forward_epochs(k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes
     n = P.shape[0]
     phi = np.eye(n)
     dx = np.zeros(n)
-    # corrected body rate (rad/s) and specific force (m/s^2) of the epoch's IMU interval
+    # corrected body rate of the epoch's IMU interval (rad/s, body) and NED acceleration
+    # over the last ACCEL_WINDOW_S (m/s^2; vibration averaged out), for the measurement kernels
     motion = np.zeros(6)
+    f_sum = np.zeros(3)
     for k in range(k0, k1):
         i_e = epochs[k]
         if k > 0:
@@ -175,7 +181,18 @@ def _forward_epochs(k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes
                       max_step, n_imu, scale, gap)
             for j in range(3):
                 motion[j] = (dtheta[i_e, j] / dt[i_e] - corr[3 + j]) / (1.0 + corr[9 + j])
-                motion[3 + j] = (dvel[i_e, j] / dt[i_e] - corr[j]) / (1.0 + corr[6 + j])
+            f_sum[:] = 0.0
+            t_sum = 0.0
+            i = i_e
+            while i > epochs[0] and t_sum < ACCEL_WINDOW_S:
+                for j in range(3):
+                    f_sum[j] += (dvel[i, j] - corr[j] * dt[i]) / (1.0 + corr[6 + j])
+                t_sum += dt[i]
+                i -= 1
+            a_n = quat_to_dcm(nav[6:10]) @ (f_sum / t_sum)
+            a_n[2] += gravity(nav[0], nav[2])
+            for j in range(3):
+                motion[3 + j] = a_n[j]
         else:
             phi[:, :] = np.eye(n)
         st_phi[k] = phi

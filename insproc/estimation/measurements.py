@@ -53,8 +53,8 @@ class Measurement:
     def residual(self, j: int, nav: np.ndarray, motion: np.ndarray, t_epoch: float,
                  n_states: int, corr: np.ndarray | None = None, aux: np.ndarray | None = None):
         """(y, H, R) for sample ``j`` given the nominal state at ``t_epoch``; ``motion`` is
-        the corrected body rate (rad/s) and, optionally, specific force (m/s^2, body FRD) of
-        the last IMU interval (3 or 6 numbers), ``corr`` the IMU corrections and ``aux`` the
+        the corrected body rate (rad/s, body FRD) of the last IMU interval and, optionally, the
+        NED acceleration (m/s^2) at the epoch (3 or 6 numbers), ``corr`` the IMU corrections and ``aux`` the
         auxiliary state values (zeros when not given)."""
         m6 = np.zeros(6)
         m6[:len(motion)] = motion
@@ -69,7 +69,26 @@ class Measurement:
 
 
 @njit(cache=True)
-def _gnss_position(lla_meas, sigma, dt_meas, lever, nav, n_states):
+def _antenna_states(params, aux, n_states):
+    """Lever arm (body FRD, m) and extra GNSS delay (s) in use, and their error-state indices
+    (-1 when not estimated). ``params = [lever x, y, z, lever state, delay state, ...]``; the
+    estimated states are offsets added to the configured lever arm and latency."""
+    lever = params[0:3].copy()
+    i_lever, i_delay = int(params[3]), int(params[4])
+    n_imu = n_states - aux.shape[0]
+    if i_lever >= 0:
+        for j in range(3):
+            lever[j] += aux[i_lever - n_imu + j]
+    delay = aux[i_delay - n_imu] if i_delay >= 0 else 0.0
+    return lever, delay, i_lever, i_delay
+
+
+@njit(cache=True)
+def _gnss_position(lla_meas, sigma, dt_meas, params, nav, aux, n_states):
+    """Antenna position at the fix time ``dt_meas - delay`` from the epoch (the state is
+    extrapolated by its velocity), lever arm included. With ``tau`` the estimated extra delay,
+    ``d y / d tau = -v``; with ``l`` the estimated lever arm, ``d y / d l = C``."""
+    lever, delay, i_lever, i_delay = _antenna_states(params, aux, n_states)
     c = quat_to_dcm(nav[6:10])
     l_n = c @ lever
     lat, h = lla_meas[0], lla_meas[2]
@@ -78,19 +97,30 @@ def _gnss_position(lla_meas, sigma, dt_meas, lever, nav, n_states):
     r_n = A / np.sqrt(w)
     r_m = r_n * (1.0 - E2) / w
     dlon = (nav[1] - lla_meas[1] + np.pi) % (2.0 * np.pi) - np.pi
+    dt_fix = dt_meas - delay
     y = np.empty(3)
-    y[0] = (nav[0] - lat) * (r_m + h) + l_n[0] + nav[3] * dt_meas
-    y[1] = dlon * (r_n + h) * np.cos(lat) + l_n[1] + nav[4] * dt_meas
-    y[2] = -(nav[2] - h) + l_n[2] + nav[5] * dt_meas
+    y[0] = (nav[0] - lat) * (r_m + h) + l_n[0] + nav[3] * dt_fix
+    y[1] = dlon * (r_n + h) * np.cos(lat) + l_n[1] + nav[4] * dt_fix
+    y[2] = -(nav[2] - h) + l_n[2] + nav[5] * dt_fix
     H = np.zeros((3, n_states))
     for i in range(3):
         H[i, i] = 1.0
     H[:, 6:9] = -_skew(l_n)
+    if i_lever >= 0:
+        H[:, i_lever:i_lever + 3] = c
+    if i_delay >= 0:
+        for i in range(3):
+            H[i, i_delay] = -nav[3 + i]
     return y, H, np.diag(sigma**2)
 
 
 @njit(cache=True)
-def _gnss_velocity(vel_meas, sigma, lever, nav, omega_b, n_states):
+def _gnss_velocity(vel_meas, sigma, dt_meas, params, nav, motion, aux, n_states):
+    """Antenna velocity ``v + C (w_b x l) - w_in x (C l)``, extrapolated to the fix time with
+    the epoch's NED acceleration ``motion[3:6]``: ``d y / d tau = -a``; ``d y / d l =
+    C [w_b x] - [w_in x] C``."""
+    lever, delay, i_lever, i_delay = _antenna_states(params, aux, n_states)
+    omega_b = motion[0:3]
     c = quat_to_dcm(nav[6:10])
     l_n = c @ lever
     lat, h, vn, ve = nav[0], nav[2], nav[3], nav[4]
@@ -100,26 +130,41 @@ def _gnss_velocity(vel_meas, sigma, lever, nav, omega_b, n_states):
     r_m = A * (1.0 - E2) / (w * np.sqrt(w)) + h
     w_in = np.array([OMEGA_IE * cl + ve / r_n, -vn / r_m, -OMEGA_IE * sl - ve * sl / cl / r_n])
     rot = c @ np.cross(omega_b, lever)
-    y = nav[3:6] + rot - np.cross(w_in, l_n) - vel_meas
+    dt_fix = dt_meas - delay
+    y = nav[3:6] + rot - np.cross(w_in, l_n) + motion[3:6] * dt_fix - vel_meas
     H = np.zeros((3, n_states))
     for i in range(3):
         H[i, 3 + i] = 1.0
     H[:, 6:9] = -_skew(rot)
     H[:, 12:15] = c @ _skew(lever)
+    if i_lever >= 0:
+        H[:, i_lever:i_lever + 3] = c @ _skew(omega_b) - _skew(w_in) @ c
+    if i_delay >= 0:
+        for i in range(3):
+            H[i, i_delay] = -motion[3 + i]
     return y, H, np.diag(sigma**2)
 
 
 class _AntennaMeasurement(Measurement):
-    """A GNSS measurement of the antenna, at ``lever_arm`` (body FRD, m) from the IMU."""
+    """A GNSS measurement of the antenna, at ``lever_arm`` (body FRD, m) from the IMU.
 
-    def __init__(self, time_s, values, sigma, lever_arm):
+    ``lever_index`` / ``delay_index``: error-state indices of an estimated lever-arm offset
+    (3 states) and of an estimated extra delay of the fixes (s), or -1 when not estimated.
+    """
+
+    def __init__(self, time_s, values, sigma, lever_arm, lever_index: int = -1,
+                 delay_index: int = -1):
         super().__init__(time_s, values, sigma)
         self.lever_arm = np.asarray(lever_arm, dtype=float)
+        self.lever_index = int(lever_index)
+        self.delay_index = int(delay_index)
 
     @property
     def params(self):
         p = np.zeros(N_PARAMS)
         p[0:3] = self.lever_arm
+        p[3] = self.lever_index
+        p[4] = self.delay_index
         return p
 
 
@@ -153,12 +198,13 @@ def residual_kernel(code, val, sig, dt_meas, params, nav, motion, corr, aux, n_s
     """Dispatch to the residual function of measurement type ``code``.
 
     ``val``/``sig`` are padded to 3 entries; ``dt_meas`` is measurement time minus epoch time;
-    ``motion`` is the corrected body rate (rad/s) and specific force (m/s^2) of the epoch;
+    ``motion`` is the corrected body rate (rad/s, body FRD) and the NED acceleration (m/s^2,
+    over the last 0.1 s) at the epoch;
     ``corr`` are the current IMU corrections and ``aux`` the auxiliary state values.
     Returns (y, H, R) with y = predicted - measured.
     """
     if code == 0:
-        return _gnss_position(val, sig, dt_meas, params[0:3], nav, n_states)
+        return _gnss_position(val, sig, dt_meas, params, nav, aux, n_states)
     if code == ar.BARO:
         return ar.baro_altitude(val, sig, dt_meas, params, nav, aux, n_states)
     if code == ar.ZUPT:
@@ -171,4 +217,4 @@ def residual_kernel(code, val, sig, dt_meas, params, nav, motion, corr, aux, n_s
         return ar.odometer_speed(val, sig, params, nav, aux, n_states)
     if code == ar.MAG_HEADING:
         return ar.mag_heading(val, sig, params, nav, n_states)
-    return _gnss_velocity(val, sig, params[0:3], nav, motion[0:3], n_states)
+    return _gnss_velocity(val, sig, dt_meas, params, nav, motion, aux, n_states)
