@@ -10,6 +10,7 @@ import numpy as np
 from . import __version__
 from .config import VEHICLE_PROFILES
 from .errors import InsprocError
+from .outage_drift import expand_outages
 
 
 class _Group(click.Group):
@@ -84,11 +85,14 @@ def _outages(values):
     out = []
     for text in values:
         try:
-            start, duration = (float(x) for x in text.split(","))
+            spec = tuple(float(x) for x in text.split(","))
+            if len(spec) not in (2, 3):
+                raise ValueError
         except ValueError:
             raise InsprocError(
-                f"--gnss-outage '{text}': give START,DURATION in seconds, e.g. 120,60") from None
-        out.append((start, duration))
+                f"--gnss-outage '{text}': give START,DURATION or START,DURATION,EVERY in "
+                "seconds, e.g. 120,60 or 120,60,180") from None
+        out.append(spec)
     return out
 
 
@@ -145,8 +149,9 @@ class _Progress:
               help="1-sigma of --initial-yaw in degrees (default 10)")
 @click.option("--align", "align_path", default=None, metavar="FILE",
               help="use this alignment (JSON written by `insproc align -o`)")
-@click.option("--gnss-outage", multiple=True, metavar="START,DURATION",
-              help="drop GNSS over [START, START+DURATION) seconds to test outages; repeatable")
+@click.option("--gnss-outage", multiple=True, metavar="START,DURATION[,EVERY]",
+              help="drop GNSS over [START, START+DURATION) seconds (repeated every EVERY s "
+                   "when given) and report the drift inside; repeatable")
 @click.option("--mcap-flavor", type=click.Choice(["foxglove", "ros2"]), default="foxglove",
               help="solution.mcap message types: Foxglove JSON schemas or ROS 2 messages")
 @click.option("-q", "--quiet", is_flag=True, help="no progress bars or summary")
@@ -227,6 +232,8 @@ def format_solve_summary(result, outdir, files, wall_s) -> str:
     """The few lines printed after a run."""
     import math
 
+    from .outage_drift import format_outage_drift
+
     best = result.best
     st = result.stats
     lines = [f"processed {st['duration_s']:.1f} s of IMU data at {st['imu_rate_hz']:.0f} Hz "
@@ -245,6 +252,7 @@ def format_solve_summary(result, outdir, files, wall_s) -> str:
     for row in gs.get("lever_arm", []) + ([gs["latency"]] if "latency" in gs else []):
         lines.append(f"{row['name']:>16}: {row['value']:+.3f} +/- {row['sigma']:.3f} {row['unit']}"
                      f" (prior 1-sigma {row['prior_sigma']:.3f}): {row['verdict']}")
+    lines += format_outage_drift(st.get("outage_drift", []))
     s_pos = best.pos_sigma_ned[-1]
     s_att = [math.degrees(x) for x in best.euler_sigma[-1]]
     lines.append(f"final 1-sigma ({best.label}): position N/E/D {s_pos[0]:.2f}/{s_pos[1]:.2f}/"
@@ -307,7 +315,7 @@ def simulate(outdir, scenario, duration, imu_rate, gnss_rate, preset, seed, outa
         raise InsprocError("--duration and --imu-rate must be positive, --gnss-rate >= 0")
     imu_model = None if preset == "perfect" else preset_imu(preset)
     gnss = sim.GnssModel(lever_arm_m=tuple(_triple(lever_arm, "--lever-arm")),
-                         outages=_outages(outages))
+                         outages=expand_outages(_outages(outages), 0.0, duration))
     stride = 1 if truth_rate is None else max(int(round(imu_rate / truth_rate)), 1)
     trajectory = sim.SCENARIOS[scenario](duration)
     log = sim.simulate(trajectory, imu_model, imu_rate_hz=imu_rate,

@@ -59,6 +59,8 @@ SEP_FLOOR = 0.1
 #: a GNSS gap is an outage when longer than this many median update intervals
 OUTAGE_FACTOR = 3.0
 OUTAGE_SIGMA_FAIL_M = 10.0
+#: a withheld-GNSS outage whose end error exceeds this many predicted sigmas warns
+DRIFT_SIGMA_WARN = 3.0
 #: RMS differences to the onboard estimator: (pass up to, warn up to)
 REFERENCE_LIMITS = {"horizontal_m": (3.0, 10.0), "vertical_m": (5.0, 15.0),
                     "horizontal_speed_m_s": (0.5, 1.5), "roll_pitch_deg": (2.0, 5.0),
@@ -645,7 +647,29 @@ def gnss_outages(result: RunResult) -> dict:
     out["checks"] = [_check(section, "outages", v, len(outages), thr,
                             f"longest {longest['length_s']} s at {longest['start_s']} s; "
                             f"peak horizontal sigma {peak:.2f} m")]
+    drift = (result.stats or {}).get("outage_drift")
+    if drift:
+        out["simulated"] = drift
+        out["checks"].append(_drift_check(section, drift))
     return out
+
+
+def _drift_check(section: str, drift: list[dict]) -> dict:
+    """Outages withheld on purpose (``--gnss-outage``): is the forward filter's horizontal error
+    at the end of each inside DRIFT_SIGMA_WARN of its predicted sigma there?"""
+    ratios = [r["forward"]["horizontal_end_m"] / max(r["forward"]["sigma_h_end_m"], 1e-9)
+              for r in drift if r.get("samples") and "forward" in r]
+    thr = f"forward horizontal error at each outage's end < {DRIFT_SIGMA_WARN} x its sigma"
+    if not ratios:
+        return _check(section, "simulated outage drift", WARN, None, thr,
+                      "no reference samples inside the withheld windows")
+    worst_ratio = max(ratios)
+    worst_row = drift[int(np.argmax(ratios))]
+    detail = (f"{len(ratios)} outages vs {worst_row['reference']}; worst at "
+              f"{worst_row['start_s']:.0f} s: {worst_row['forward']['horizontal_end_m']:.2f} m "
+              f"for a sigma of {worst_row['forward']['sigma_h_end_m']:.2f} m")
+    return _check(section, "simulated outage drift", PASS if worst_ratio < DRIFT_SIGMA_WARN
+                  else WARN, _f(worst_ratio, 2), thr, detail)
 
 
 # ---- all together ---------------------------------------------------------------------------

@@ -23,6 +23,7 @@ from .estimation.smoother import smooth
 from .log import GnssData, ImuData, Log
 from .nav.attitude import quat_from_euler
 from .nav.strapdown import imu_increments
+from .outage_drift import expand_outages, outage_drift
 from .solution import RunResult
 
 
@@ -34,7 +35,9 @@ class SolveOptions:
     initial_yaw: float | None = None  #: rad
     initial_yaw_sigma: float | None = None  #: rad
     alignment: object | None = None  #: a precomputed insproc.estimation.align.Alignment
-    gnss_outages: list[tuple[float, float]] = field(default_factory=list)  #: (start_s, dur_s)
+    #: GNSS withheld over (start_s, duration_s) windows, or (start_s, duration_s, every_s)
+    #: repeating to the end of the log
+    gnss_outages: list[tuple] = field(default_factory=list)
     #: with several IMUs of the same rate, try each (forward only) and keep the one whose GNSS
     #: updates the gate rejects least; off when the user named the IMU
     choose_imu: bool = True
@@ -200,6 +203,8 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
     options = options or SolveOptions()
     wall0 = time.perf_counter()
     imu, gnss = require_streams(log)
+    options = dataclasses.replace(options, gnss_outages=expand_outages(
+        options.gnss_outages, float(imu.time_s[0]), float(imu.time_s[-1])))
     imu_choice = None
     if options.choose_imu and options.alignment is None:
         log, imu_choice = choose_imu(log, config, options)
@@ -259,6 +264,11 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
     gnss_report = gnss_state_report(forward, layout, init, config, latency)
     if gnss_report:
         stats["gnss_states"] = gnss_report
+    if options.gnss_outages:
+        lever = np.array([r["value"] for r in gnss_report["lever_arm"]]) \
+            if "lever_arm" in gnss_report else config.gnss.lever_arm_m
+        stats["outage_drift"] = outage_drift(options.gnss_outages, [forward, smoothed], gnss,
+                                             lever, log.truth)
     if latency_report is not None:
         stats["gnss_latency"] = latency_report
     stats["gnss_latency_s_used"] = latency

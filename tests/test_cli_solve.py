@@ -135,3 +135,15 @@ def test_solve_cli_with_outage_and_no_smooth(tmp_path):
     sig = sol["sigma_n_m"]
     assert sig[inside].max() > 2 * sig[(sol["time_s"] > 80) & (sol["time_s"] < 100)].max()
     assert sig[sol["time_s"] > 140].max() < sig[inside].max()
+    summary = json.loads((out / "summary.json").read_text())
+    (drift,) = summary["stats"]["outage_drift"]
+    assert drift["reference"] == "truth" and "smoothed" not in drift
+    assert drift["forward"]["horizontal_max_m"] > 1.0
+
+
+def test_solve_cli_refuses_a_malformed_outage(tmp_path):
+    result = CliRunner().invoke(cli, ["solve", str(SIM), "-o", str(tmp_path / "o"),
+                                      "--gnss-outage", "100"])
+    assert result.exit_code == 2
+    assert "START,DURATION" in result.output and "Traceback" not in result.output
+    assert not (tmp_path / "o").exists()

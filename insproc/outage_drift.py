@@ -1,0 +1,118 @@
+"""How far the solution drifts inside simulated GNSS outages (``--gnss-outage``).
+
+The way published GNSS/INS evaluations measure aiding: withhold GNSS over chosen windows (for
+example 60 s every 180 s), run the filter, and compare the solution inside each window with an
+independent reference. The reference is the simulator's truth when the log has it, else the
+withheld fixes themselves (the filter never saw them; their own noise, a metre or two for a
+standalone receiver, is part of the figure). Reported for the forward and the smoothed solution:
+the horizontal error at the start of the window, its maximum and its value at the end, the
+maximum vertical error, and the forward filter's predicted horizontal sigma at the end.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import InsprocError
+from .log import GnssData, Trajectory
+from .nav.attitude import rotation_from_euler
+from .nav.earth import lla_difference_ned, radii
+from .solution import NavSolution
+
+
+def expand_outages(specs, t_start: float, t_end: float) -> list[tuple[float, float]]:
+    """Outage windows ``(start_s, duration_s)`` from ``(start, duration)`` or ``(start,
+    duration, every)`` specs; the latter repeats every ``every`` seconds until ``t_end``."""
+    out = []
+    for spec in specs:
+        start, duration = float(spec[0]), float(spec[1])
+        if not duration > 0:
+            raise InsprocError(f"GNSS outage {spec}: the duration must be positive")
+        if len(spec) > 2:
+            every = float(spec[2])
+            if not every > duration:
+                raise InsprocError(f"GNSS outage {spec}: the repeat interval must be longer "
+                                   "than the outage")
+            while start < t_end:
+                out.append((start, duration))
+                start += every
+        else:
+            out.append((start, duration))
+    return sorted(out)
+
+
+def _interp_lla(sol: NavSolution, t: np.ndarray) -> np.ndarray:
+    return np.column_stack([np.interp(t, sol.time_s, sol.lla[:, i]) for i in range(3)])
+
+
+def _antenna_lla(sol: NavSolution, t: np.ndarray, lever_arm_m: np.ndarray) -> np.ndarray:
+    """The solution moved from the IMU to the antenna (body FRD lever arm) at times ``t``."""
+    lla = _interp_lla(sol, t)
+    if not np.any(lever_arm_m):
+        return lla
+    idx = np.clip(np.searchsorted(sol.time_s, t), 0, len(sol.time_s) - 1)
+    lever_ned = rotation_from_euler(sol.euler[idx]).apply(lever_arm_m)
+    r_m, r_n = radii(lla[:, 0])
+    h = lla[:, 2]
+    return np.column_stack([lla[:, 0] + lever_ned[:, 0] / (r_m + h),
+                            lla[:, 1] + lever_ned[:, 1] / ((r_n + h) * np.cos(lla[:, 0])),
+                            h - lever_ned[:, 2]])
+
+
+def outage_drift(outages, solutions: list[NavSolution], gnss: GnssData,
+                 lever_arm_m=np.zeros(3), truth: Trajectory | None = None) -> list[dict]:
+    """Per outage window: the reference used, its sample count, and per solution the errors
+    (m) described in the module docstring. Windows with no reference samples are reported
+    with ``samples = 0`` and no errors."""
+    lever = np.asarray(lever_arm_m, dtype=float)
+    use_truth = truth is not None and truth.lla is not None and len(truth.time_s) > 1
+    rows = []
+    for start, duration in outages:
+        end = start + duration
+        row = {"start_s": float(start), "duration_s": float(duration),
+               "reference": "truth" if use_truth else "withheld GNSS fixes"}
+        if use_truth:
+            inside = (truth.time_s >= start) & (truth.time_s < end)
+            t_ref, lla_ref = truth.time_s[inside], truth.lla[inside]
+        else:
+            inside = gnss.usable() & (gnss.time_s >= start) & (gnss.time_s < end)
+            t_ref, lla_ref = gnss.time_s[inside], gnss.lla[inside]
+        for sol in solutions:
+            if sol is None:
+                continue
+            inside_sol = (t_ref >= sol.time_s[0]) & (t_ref <= sol.time_s[-1])
+            t, ref = t_ref[inside_sol], lla_ref[inside_sol]
+            row["samples"] = int(len(t))
+            if len(t) == 0:
+                continue
+            est = _interp_lla(sol, t) if use_truth else _antenna_lla(sol, t, lever)
+            err = lla_difference_ned(est, ref)
+            h = np.hypot(err[:, 0], err[:, 1])
+            entry = {"horizontal_start_m": float(h[0]), "horizontal_max_m": float(h.max()),
+                     "horizontal_end_m": float(h[-1]),
+                     "vertical_max_m": float(np.abs(err[:, 2]).max())}
+            sig = np.hypot(sol.pos_sigma_ned[:, 0], sol.pos_sigma_ned[:, 1])
+            entry["sigma_h_end_m"] = float(np.interp(t[-1], sol.time_s, sig))
+            row[sol.label] = entry
+        rows.append(row)
+    return rows
+
+
+def format_outage_drift(rows: list[dict]) -> list[str]:
+    """Summary lines: one per outage, forward and smoothed maximum horizontal error."""
+    lines = []
+    for r in rows:
+        if not r.get("samples"):
+            lines.append(f"outage {r['start_s']:.0f}+{r['duration_s']:.0f} s: no "
+                         f"{r['reference']} inside to measure the drift")
+            continue
+        parts = []
+        for label in ("forward", "smoothed"):
+            if label in r:
+                e = r[label]
+                parts.append(f"{label} max {e['horizontal_max_m']:.2f} m (end "
+                             f"{e['horizontal_end_m']:.2f} m, vertical max "
+                             f"{e['vertical_max_m']:.2f} m)")
+        lines.append(f"outage {r['start_s']:.0f}+{r['duration_s']:.0f} s vs {r['reference']}: "
+                     f"horizontal " + "; ".join(parts))
+    return lines
