@@ -235,6 +235,12 @@ def format_solve_summary(result, outdir, files, wall_s) -> str:
                      f" +/- {al.get('sigma_yaw_deg', float('nan')):.1f} deg")
     for name, u in st["updates"].items():
         lines.append(f"{name:>10}: {u['used']} used, {u['rejected']} rejected by the gate")
+    if st.get("gnss_quality"):
+        from .estimation.gnss_quality import summary_note
+
+        note = summary_note(st["gnss_quality"])
+        if note:
+            lines.append(note)
     s_pos = best.pos_sigma_ned[-1]
     s_att = [math.degrees(x) for x in best.euler_sigma[-1]]
     lines.append(f"final 1-sigma ({best.label}): position N/E/D {s_pos[0]:.2f}/{s_pos[1]:.2f}/"

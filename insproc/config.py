@@ -19,6 +19,9 @@ keys (degrees, deg/sqrt(h), mg, ...) and is converted here, so the rest of the c
     vel_sigma_m_s = [0.1, 0.1, 0.2]
     lever_arm_m = [0.0, 0.0, 0.0]
     latency_s = 0.0              # GNSS fixes describe the antenna at stamp - latency
+    min_satellites = 5           # fixes from fewer satellites are not used (0: no check)
+    max_hdop = 5.0               # fixes with a larger HDOP are not used (inf: no check)
+    uere_m = 1.5                 # without receiver accuracies: horizontal sigma = HDOP * uere_m
 
     [filter]
     gate_probability = 0.9999
@@ -107,7 +110,15 @@ IMU_PRESETS: dict[str, ImuModel] = {
 
 @dataclass
 class GnssConfig:
-    """GNSS measurement defaults, used where the log gives no accuracy figures."""
+    """GNSS measurement settings and the quality screen applied to each fix.
+
+    Sigma of each fix and axis, first that applies: the receiver's accuracy field (floored at
+    ``min_pos_sigma_m`` / ``min_vel_sigma_m_s``); with ``dop_scaling`` and a reported HDOP,
+    ``uere_m`` times the dilution of precision (never below HDOP 1, see
+    :mod:`insproc.estimation.gnss_quality`); otherwise ``pos_sigma_m`` / ``vel_sigma_m_s``.
+    Fixes without a 3D fix, from fewer than ``min_satellites`` satellites or with an HDOP above
+    ``max_hdop`` are not used (counted in ``summary.json`` under ``stats.gnss_quality``).
+    """
 
     pos_sigma_m: np.ndarray = field(default_factory=lambda: np.array([1.5, 1.5, 3.0]))
     vel_sigma_m_s: np.ndarray = field(default_factory=lambda: np.array([0.15, 0.15, 0.25]))
@@ -120,6 +131,24 @@ class GnssConfig:
     #: floor under the sigmas a receiver reports (receivers are optimistic), m and m/s
     min_pos_sigma_m: float = 0.3
     min_vel_sigma_m_s: float = 0.05
+    #: without receiver accuracies, scale the sigmas by the reported dilution of precision
+    #: (see insproc.estimation.gnss_quality); off: the defaults above whatever the geometry
+    dop_scaling: bool = True
+    #: range error behind the DOP scaling, expressed as the 1-sigma of one horizontal axis at
+    #: HDOP 1 (UERE / sqrt(2), since HDOP spreads the range error over north and east); 1.5 m
+    #: makes HDOP 1 give the default pos_sigma_m
+    uere_m: float = 1.5
+    #: VDOP assumed per unit HDOP where the receiver gives no VDOP (satellites are all above
+    #: the horizon, so vertical geometry is weaker: open-sky ratios are about 1.3-2); 1.4 makes
+    #: HDOP 1 give the default vertical sigma (sqrt(2) * 1.5 m * 1.4 = 3 m)
+    vdop_per_hdop: float = 1.4
+    #: fixes from fewer satellites are not used: 4 is the minimum for a 3D fix and leaves no
+    #: redundancy, so one bad pseudorange goes straight into the position unnoticed; with 5 the
+    #: receiver can detect a faulty satellite. 0 turns the check off
+    min_satellites: int = 5
+    #: fixes with a larger HDOP are not used (receivers send 99.99 for "no usable geometry");
+    #: inf turns the check off
+    max_hdop: float = 5.0
 
 
 @dataclass
@@ -265,6 +294,11 @@ _GNSS_KEYS = {
     "estimate_latency": ("estimate_latency", None),
     "min_pos_sigma_m": ("min_pos_sigma_m", 1.0),
     "min_vel_sigma_m_s": ("min_vel_sigma_m_s", 1.0),
+    "dop_scaling": ("dop_scaling", None),
+    "uere_m": ("uere_m", 1.0),
+    "vdop_per_hdop": ("vdop_per_hdop", 1.0),
+    "min_satellites": ("min_satellites", None),
+    "max_hdop": ("max_hdop", 1.0),
 }
 _FILTER_KEYS = {f.name: (f.name, None) for f in dataclasses.fields(FilterConfig)}
 _AIDING_KEYS = {f.name: (f.name, None) for f in dataclasses.fields(AidingConfig)

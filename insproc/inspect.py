@@ -14,6 +14,9 @@ import math
 
 import numpy as np
 
+from .config import GnssConfig
+from .estimation.gnss_quality import assess as assess_gnss_quality
+from .estimation.gnss_quality import value_range
 from .jsonable import to_json
 from .log import GnssData, ImuData, Log, Trajectory
 from .sanity import counted, find_gaps, find_time_jumps, median_interval, quietest_window
@@ -160,6 +163,11 @@ def _gnss_fix_summary(gnss: GnssData) -> dict:
                                   if first_lla is not None else None),
         "satellites_min": int(np.min(sats)) if len(sats) else None,
         "satellites_max": int(np.max(sats)) if len(sats) else None,
+        # over the 3D fixes: receivers send 99.99 while they have no fix
+        "satellites_3d_fixes": value_range(_positive(gnss.num_sats, usable)),
+        "hdop_3d_fixes": value_range(_positive(gnss.hdop, usable)),
+        "vdop_3d_fixes": value_range(_positive(gnss.vdop, usable)),
+        "quality_screen": _quality_screen(gnss),
         "accuracy_fields": {"position_sigma": gnss.pos_sigma_ned is not None,
                             "velocity_sigma": gnss.vel_sigma_ned is not None,
                             "velocity": gnss.vel_ned is not None,
@@ -167,6 +175,21 @@ def _gnss_fix_summary(gnss: GnssData) -> dict:
         "outages": _gnss_outages(t, usable),
         "fix_timeline": _fix_timeline(t, fix),
     }
+
+
+def _positive(values, mask: np.ndarray) -> np.ndarray:
+    if values is None:
+        return np.zeros(0)
+    v = np.asarray(values, dtype=float)[mask]
+    return v[v > 0]
+
+
+def _quality_screen(gnss: GnssData) -> dict:
+    """What solve's GNSS quality screen, with the default limits, would leave out."""
+    report = assess_gnss_quality(gnss, GnssConfig()).report
+    return {"min_satellites": report["min_satellites"], "max_hdop": report["max_hdop"],
+            "few_satellites": report["dropped"]["few_satellites"],
+            "high_hdop": report["dropped"]["high_hdop"]}
 
 
 def _gnss_outages(t: np.ndarray, usable: np.ndarray) -> dict:
@@ -283,8 +306,23 @@ def format_summary(summary: dict) -> str:
         where = fix["first_fix_lat_lon_deg"]
         lines.append("  first 3D fix: " + (f"t={first:.3f} s at {where[0]:.6f}, {where[1]:.6f} deg"
                                             if first is not None else "never"))
-        if fix["satellites_min"] is not None:
+        sats = fix.get("satellites_3d_fixes")
+        if sats is not None:
+            lines.append(f"  satellites (3D fixes): {sats['min']:.0f}-{sats['max']:.0f}, "
+                         f"median {sats['median']:.0f}")
+        elif fix["satellites_min"] is not None:
             lines.append(f"  satellites: {fix['satellites_min']}-{fix['satellites_max']}")
+        for key, label in (("hdop_3d_fixes", "HDOP"), ("vdop_3d_fixes", "VDOP")):
+            dop = fix.get(key)
+            if dop is not None:
+                lines.append(f"  {label} (3D fixes): {dop['min']:.2f}-{dop['max']:.2f}, "
+                             f"median {dop['median']:.2f}")
+        screen = fix.get("quality_screen")
+        if screen and (screen["few_satellites"] or screen["high_hdop"]):
+            lines.append(f"  solve leaves out {screen['few_satellites']} fixes with fewer than "
+                         f"{screen['min_satellites']} satellites and {screen['high_hdop']} with "
+                         f"HDOP above {screen['max_hdop']:g} (defaults; [gnss] min_satellites, "
+                         "max_hdop)")
         acc = fix["accuracy_fields"]
         lines.append("  fields: " + ", ".join(f"{k.replace('_', ' ')} {'yes' if v else 'no'}"
                                               for k, v in acc.items()))

@@ -89,6 +89,9 @@ class GnssData:
     in m and m/s, ``None`` when the log gives no accuracy. ``fix_type``: 0 no fix, 1 dead
     reckoning / time only, 2 2D, 3 3D, 4 DGPS, 5 RTK float, 6 RTK fixed (MAVLink
     GPS_FIX_TYPE numbering, shifted so that 3 means a 3D fix); ``None`` when unknown.
+    ``num_sats``: satellites used (or visible, as the format gives it), NaN where unknown.
+    ``hdop`` / ``vdop``: horizontal and vertical dilution of precision (dimensionless), NaN
+    where the receiver did not report it, ``None`` when the format has no such field.
     Rows without a usable fix are kept (for ``info``) and marked by ``fix_type < 3`` or NaN.
     """
 
@@ -99,6 +102,8 @@ class GnssData:
     vel_sigma_ned: np.ndarray | None = None
     fix_type: np.ndarray | None = None
     num_sats: np.ndarray | None = None
+    hdop: np.ndarray | None = None
+    vdop: np.ndarray | None = None
     heading_rad: np.ndarray | None = None
     heading_sigma_rad: np.ndarray | None = None
     name: str = "gnss"
@@ -108,6 +113,10 @@ class GnssData:
         _check_time(self.name, self.time_s, n)
         if self.lla.shape != (n, 3):
             raise ValueError(f"{self.name}: lla must have shape ({n}, 3)")
+        for name in ("hdop", "vdop", "num_sats"):
+            a = getattr(self, name)
+            if a is not None and np.shape(a) != (n,):
+                raise ValueError(f"{self.name}: {name} must have shape ({n},)")
 
     def __len__(self) -> int:
         return len(self.time_s)

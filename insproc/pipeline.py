@@ -16,6 +16,7 @@ from .config import Config
 from .errors import InsprocError, LogFormatError
 from .estimation import error_model
 from .estimation.ekf import InitialState, run_forward
+from .estimation.gnss_quality import assess as assess_gnss_quality
 from .estimation.latency import estimate_gnss_latency
 from .estimation.measurements import GnssPosition, GnssVelocity, Measurement
 from .estimation.output import solution_from_states
@@ -57,30 +58,25 @@ def require_streams(log: Log) -> tuple[ImuData, GnssData]:
 
 def gnss_measurements(gnss: GnssData, config: Config,
                       outages: list[tuple[float, float]]) -> list[Measurement]:
-    """GNSS position (and velocity) measurement models from the usable fixes."""
-    ok = gnss.usable()
+    """GNSS position (and velocity) measurement models from the fixes that pass the quality
+    screen (:func:`insproc.estimation.gnss_quality.assess`), outside the outage windows."""
+    g = config.gnss
+    quality = assess_gnss_quality(gnss, g)
+    ok = quality.usable.copy()
+    if not ok.any() and gnss.usable().any():
+        raise InsprocError(
+            f"{gnss.name}: all {int(gnss.usable().sum())} 3D fixes fail the GNSS quality screen "
+            f"(fewer than {g.min_satellites} satellites or HDOP above {g.max_hdop:g}); relax "
+            "[gnss] min_satellites / max_hdop in a --config file")
     for start, duration in outages:
         ok &= ~((gnss.time_s >= start) & (gnss.time_s < start + duration))
-    g = config.gnss
-    n = int(ok.sum())
-    if gnss.pos_sigma_ned is not None:
-        pos_sig = np.where(np.isfinite(gnss.pos_sigma_ned[ok]), gnss.pos_sigma_ned[ok],
-                           g.pos_sigma_m)
-        pos_sig = np.maximum(pos_sig, g.min_pos_sigma_m)
-    else:
-        pos_sig = np.tile(g.pos_sigma_m, (n, 1))
     t_fix = gnss.time_s - g.latency_s
-    out: list[Measurement] = [GnssPosition(t_fix[ok], gnss.lla[ok], pos_sig, g.lever_arm_m)]
+    out: list[Measurement] = [GnssPosition(t_fix[ok], gnss.lla[ok], quality.pos_sigma_ned[ok],
+                                           g.lever_arm_m)]
     if g.use_velocity and gnss.vel_ned is not None:
         vel_ok = ok & np.all(np.isfinite(gnss.vel_ned), axis=1)
-        if gnss.vel_sigma_ned is not None:
-            vs = gnss.vel_sigma_ned[vel_ok]
-            vel_sig = np.maximum(np.where(np.isfinite(vs), vs, g.vel_sigma_m_s),
-                                 g.min_vel_sigma_m_s)
-        else:
-            vel_sig = np.tile(g.vel_sigma_m_s, (int(vel_ok.sum()), 1))
-        out.append(GnssVelocity(t_fix[vel_ok], gnss.vel_ned[vel_ok], vel_sig,
-                                g.lever_arm_m))
+        out.append(GnssVelocity(t_fix[vel_ok], gnss.vel_ned[vel_ok],
+                                quality.vel_sigma_ned[vel_ok], g.lever_arm_m))
     return out
 
 
@@ -195,6 +191,7 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
     if latency_report is not None:
         stats["gnss_latency"] = latency_report
     stats["gnss_latency_s_used"] = latency
+    stats["gnss_quality"] = assess_gnss_quality(gnss, config.gnss).report
     if imu_choice is not None:
         stats["imu_choice"] = imu_choice
     stats["aiding"] = aiding.summary

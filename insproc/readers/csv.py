@@ -4,7 +4,8 @@
 ``imu.csv``: ``time_s`` and either rates ``gyro_{x,y,z}_rad_s, accel_{x,y,z}_m_s2`` or increments
 ``dtheta_{x,y,z}_rad, dvel_{x,y,z}_m_s``, body FRD.
 ``gnss.csv``: ``time_s, lat_deg, lon_deg, alt_m`` (ellipsoidal), optional ``vn_m_s, ve_m_s,
-vd_m_s``, ``sigma_{n,e,d}_m``, ``sigma_{vn,ve,vd}_m_s``, ``fix_type``, ``num_sats``.
+vd_m_s``, ``sigma_{n,e,d}_m``, ``sigma_{vn,ve,vd}_m_s``, ``fix_type``, ``num_sats``, ``hdop``,
+``vdop`` (dilutions of precision, dimensionless; empty where unknown).
 ``truth.csv`` / ``reference.csv``: ``time_s, lat_deg, lon_deg, alt_m, vn_m_s, ve_m_s, vd_m_s,
 roll_deg, pitch_deg, yaw_deg`` (any subset of the groups).
 """
@@ -57,6 +58,10 @@ def _cols(df: pd.DataFrame, cols: list[str]) -> np.ndarray | None:
     return None
 
 
+def _column(df: pd.DataFrame, name: str) -> np.ndarray | None:
+    return df[name].to_numpy(dtype=float, copy=True) if name in df.columns else None
+
+
 def read_csv_folder(path: Path, options=None) -> Log:
     """Read an insproc CSV log folder (or a bare ``imu.csv`` file)."""
     folder = path if path.is_dir() else path.parent
@@ -92,7 +97,7 @@ def read_csv_folder(path: Path, options=None) -> Log:
             vel_ned=_cols(g, VEL_COLS), pos_sigma_ned=_cols(g, POS_SIGMA_COLS),
             vel_sigma_ned=_cols(g, VEL_SIGMA_COLS),
             fix_type=None if fix is None else np.nan_to_num(fix).astype(int),
-            num_sats=g["num_sats"].to_numpy(dtype=float) if "num_sats" in g.columns else None)
+            num_sats=_column(g, "num_sats"), hdop=_column(g, "hdop"), vdop=_column(g, "vdop"))
         # rows without a usable fix are counted by insproc.sanity.check_log for every format
 
     baro_path = folder / "baro.csv"

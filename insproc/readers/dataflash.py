@@ -328,14 +328,21 @@ def _read_gnss(msgs: _Messages, undulation: float | None, log: Log) -> GnssData 
     status = np.clip(gps["Status"].astype(int), 0, len(_FIX_FROM_STATUS) - 1)
     fix = _FIX_FROM_STATUS[status]
     pos_sigma, vel_sigma = _gnss_sigmas(msgs, inst, t, log)
+    hdop, vdop = _gnss_dops(msgs, inst, gps, t, log)
+    # a 3D fix without satellites cannot be: NSats 0 means the driver does not report them
+    sats = np.where(gps["NSats"] > 0, gps["NSats"], np.nan)
     rows = np.column_stack([t, np.radians(lat), np.radians(lon), alt, vel, fix,
-                            gps["NSats"], pos_sigma, vel_sigma])
+                            sats, pos_sigma, vel_sigma,
+                            np.full(len(t), np.nan) if hdop is None else hdop,
+                            np.full(len(t), np.nan) if vdop is None else vdop])
     rows = clean_time(rows, log, f"GPS[{inst}]")
     have_sigma = np.isfinite(rows[:, 9:12]).any()
     gnss = GnssData(rows[:, 0].copy(), rows[:, 1:4].copy(), vel_ned=rows[:, 4:7].copy(),
                     pos_sigma_ned=rows[:, 9:12].copy() if have_sigma else None,
                     vel_sigma_ned=rows[:, 12:15].copy() if have_sigma else None,
-                    fix_type=rows[:, 7].copy(), num_sats=rows[:, 8].copy(), name="gnss")
+                    fix_type=rows[:, 7].copy(), num_sats=rows[:, 8].copy(),
+                    hdop=None if hdop is None else rows[:, 15].copy(),
+                    vdop=None if vdop is None else rows[:, 16].copy(), name="gnss")
     log.assumptions.append("GPS velocity from ground speed, ground course and VZ (down "
                            "positive): vN = Spd cos(GCrs), vE = Spd sin(GCrs), vD = VZ")
     _gps_clock(gps, t, log)
@@ -362,6 +369,33 @@ def _gnss_sigmas(msgs: _Messages, inst: int, t: np.ndarray, log: Log):
         f"GNSS sigmas from {source}: horizontal accuracy used as the 1-sigma of north and of "
         "east, vertical accuracy for down, speed accuracy for each velocity axis")
     return np.column_stack([h, h, v]), np.column_stack([s, s, s])
+
+
+#: ArduPilot's GPS_UNKNOWN_DOP (UINT16_MAX hundredths): the driver has no DOP to give
+_UNKNOWN_DOP = 655.35
+
+
+def _dop(values: np.ndarray) -> np.ndarray:
+    """DOP values with "not reported" (0, or ArduPilot's unknown marker) as NaN. 99.99, which
+    receivers send while they have no usable geometry, is kept: it means a bad DOP."""
+    v = np.asarray(values, dtype=float)
+    return np.where((v > 0) & (v < _UNKNOWN_DOP - 0.005), v, np.nan)
+
+
+def _gnss_dops(msgs: _Messages, inst: int, gps: Mapping, t: np.ndarray, log: Log):
+    """HDOP from GPS.HDop and VDOP from GPA.VDop (nearest GPA record), each None when absent."""
+    hdop = _dop(gps["HDop"]) if "HDop" in gps else None
+    vdop = None
+    gpa = msgs.instances(["GPA", "GPA2"]).get(inst)
+    if gpa is not None and "VDop" in gpa:
+        idx = _match_nearest(message_time_s(gpa), t, 0.1)
+        vdop = _dop(np.where(idx >= 0, gpa["VDop"][np.maximum(idx, 0)], np.nan))
+    if hdop is not None:
+        log.assumptions.append(
+            "GNSS dilution of precision from GPS.HDop" + (" and GPA.VDop" if vdop is not None
+                                                          else "")
+            + " (logged in hundredths, decoded to plain DOP); 0 and 655.35 mean not reported")
+    return hdop, vdop
 
 
 def _gps_clock(gps: Mapping, t: np.ndarray, log: Log) -> None:

@@ -37,6 +37,7 @@ MAV_AUTOPILOT_ARDUPILOTMEGA = 3
 MAV_AUTOPILOT_INVALID = 8
 MAV_TYPE_GCS = 6
 UINT16_UNKNOWN = 65535
+UINT8_UNKNOWN = 255
 #: MAVLink GPS_FIX_TYPE -> GnssData.fix_type (STATIC counts as 3D, PPP as DGPS-grade)
 _FIX_FROM_MAVLINK = np.array([0, 0, 2, 3, 4, 5, 6, 3, 4], dtype=float)
 
@@ -308,18 +309,26 @@ def _read_gnss(tables: dict, clock, log: Log) -> GnssData | None:
     h_acc, v_acc, s_acc = (np.where(c > 0, c * 1e-3, np.nan)
                            for c in (gps.column("h_acc"), gps.column("v_acc"),
                                      gps.column("vel_acc")))
+    # eph/epv are HDOP/VDOP in hundredths (not metres, despite the names), UINT16_MAX unknown
+    hdop, vdop = (np.where((c > 0) & (c != UINT16_UNKNOWN), c * 0.01, np.nan)
+                  for c in (gps.column("eph"), gps.column("epv")))
+    sats = gps.column("satellites_visible")
+    sats = np.where((sats > 0) & (sats != UINT8_UNKNOWN), sats, np.nan)
     rows = np.column_stack([t, np.radians(lat), np.radians(lon), alt, vn, ve, vd, fix,
-                            gps.column("satellites_visible"), h_acc, h_acc, v_acc,
-                            s_acc, s_acc, s_acc])
+                            sats, h_acc, h_acc, v_acc, s_acc, s_acc, s_acc, hdop, vdop])
     rows = clean_time(rows, log, "GPS_RAW_INT")
     have_sigma = np.isfinite(rows[:, 9:12]).any()
     log.assumptions.append(
         "GPS_RAW_INT velocity: horizontal from vel and cog; it has no vertical velocity, so vD is "
         "NaN. Sigmas from h_acc (north and east), v_acc (down), vel_acc (each axis) when sent")
+    log.assumptions.append(
+        "GPS_RAW_INT eph/epv are HDOP/VDOP x 100 (65535 = unknown); satellites_visible taken as "
+        "the satellites in the solution (0 and 255 = unknown)")
     return GnssData(rows[:, 0].copy(), rows[:, 1:4].copy(), vel_ned=rows[:, 4:7].copy(),
                     pos_sigma_ned=rows[:, 9:12].copy() if have_sigma else None,
                     vel_sigma_ned=rows[:, 12:15].copy() if have_sigma else None,
-                    fix_type=rows[:, 7].copy(), num_sats=rows[:, 8].copy(), name="gnss")
+                    fix_type=rows[:, 7].copy(), num_sats=rows[:, 8].copy(),
+                    hdop=rows[:, 15].copy(), vdop=rows[:, 16].copy(), name="gnss")
 
 
 def _utc_clock(tables: dict, clock, log: Log) -> None:

@@ -252,8 +252,13 @@ def _read_gnss(topics: dict, options, log: Log) -> GnssData | None:
     heading_sigma = d["heading_accuracy"].astype(float) if "heading_accuracy" in d else None
     if heading is None or not np.isfinite(heading).any():
         heading = heading_sigma = None
+    # DOPs of 0 mean "not computed" (PX4's simulated receiver sends 0)
+    dops = [np.where(d[k] > 0, d[k], np.nan).astype(float) if k in d else np.full(len(t), np.nan)
+            for k in ("hdop", "vdop")]
+    if "hdop" in d:
+        log.assumptions.append(f"{name}: hdop/vdop are dilutions of precision (0 = not given)")
     cols = [t[:, None], lla, vel, pos_sigma, vel_sigma, fix_type[:, None].astype(float),
-            d["satellites_used"].astype(float)[:, None]]
+            d["satellites_used"].astype(float)[:, None], dops[0][:, None], dops[1][:, None]]
     if heading is not None:
         cols += [heading[:, None],
                  (heading_sigma if heading_sigma is not None else np.full(len(t), np.nan))[:, None]]
@@ -264,8 +269,10 @@ def _read_gnss(topics: dict, options, log: Log) -> GnssData | None:
     return GnssData(rows[:, 0], rows[:, 1:4], vel_ned=rows[:, 4:7], pos_sigma_ned=rows[:, 7:10],
                     vel_sigma_ned=rows[:, 10:13], fix_type=rows[:, 13].astype(int),
                     num_sats=rows[:, 14].astype(int),
-                    heading_rad=rows[:, 15] if heading is not None else None,
-                    heading_sigma_rad=rows[:, 16] if heading is not None else None,
+                    hdop=rows[:, 15] if "hdop" in d else None,
+                    vdop=rows[:, 16] if "vdop" in d else None,
+                    heading_rad=rows[:, 17] if heading is not None else None,
+                    heading_sigma_rad=rows[:, 18] if heading is not None else None,
                     name=f"gnss ({name})")
 
 

@@ -108,6 +108,8 @@ def write_csv_folder(log: Log, folder: str | Path, truth_stride: int = 1) -> lis
         tab.add(VEL_SIGMA_COLS, g.vel_sigma_ned, "%.6f")
         tab.add(["fix_type"], g.fix_type, "%.0f")
         tab.add(["num_sats"], g.num_sats, "%.0f")
+        tab.add(["hdop"], g.hdop, "%.2f")
+        tab.add(["vdop"], g.vdop, "%.2f")
         tab.write(folder / "gnss.csv")
         written.append(folder / "gnss.csv")
     if log.baro is not None:
@@ -224,7 +226,9 @@ def folder_readme(log: Log, command: str = "", truth_stride: int = 1) -> str:
     ]
     if log.gnss is not None:
         lines.append("  gnss.csv   time_s, lat_deg, lon_deg, alt_m (ellipsoidal), vn/ve/vd_m_s, "
-                     "sigma_n/e/d_m, sigma_vn/ve/vd_m_s, fix_type, num_sats")
+                     "sigma_n/e/d_m, sigma_vn/ve/vd_m_s, fix_type, num_sats"
+                     + (", hdop" if log.gnss.hdop is not None else "")
+                     + (", vdop" if log.gnss.vdop is not None else ""))
     if log.baro is not None:
         lines.append("  baro.csv   time_s, alt_m")
     if log.mag is not None:
