@@ -139,9 +139,9 @@ class GnssConfig:
     #: makes HDOP 1 give the default pos_sigma_m
     uere_m: float = 1.5
     #: VDOP assumed per unit HDOP where the receiver gives no VDOP (satellites are all above
-    #: the horizon, so vertical geometry is weaker: open-sky ratios are about 1.3-2); 1.4 makes
-    #: HDOP 1 give the default vertical sigma (sqrt(2) * 1.5 m * 1.4 = 3 m)
-    vdop_per_hdop: float = 1.4
+    #: the horizon, so vertical geometry is weaker: open-sky ratios are about 1.3-2); sqrt(2)
+    #: makes HDOP 1 give the default vertical sigma (sqrt(2) * 1.5 m * sqrt(2) = 3 m)
+    vdop_per_hdop: float = math.sqrt(2.0)
     #: fixes from fewer satellites are not used: 4 is the minimum for a 3D fix and leaves no
     #: redundancy, so one bad pseudorange goes straight into the position unnoticed; with 5 the
     #: receiver can detect a faulty satellite. 0 turns the check off

@@ -80,6 +80,10 @@ def test_solve_real_copter_log_agrees_with_onboard_ekf(tmp_path):
     # of its three IMUs the second fits the GNSS best; the receiver stamps fixes ~0.3 s late
     assert summary["stats"]["imu_choice"]["chosen"] == "imu1"
     assert summary["stats"]["gnss_latency_s_used"] == pytest.approx(0.3, abs=0.03)
+    # the GNSS quality screen's report: no-fix rows counted, the UBX3 accuracies used
+    quality = summary["stats"]["gnss_quality"]
+    assert quality["dropped"] == {"no_3d_fix": 161, "few_satellites": 0, "high_hdop": 0}
+    assert quality["position_sigma_source"]["horizontal"]["receiver"] == quality["used"]
     sol = pd.read_csv(out / "solution.csv")
     ref = pd.read_csv(out / "reference.csv", comment="#")
     flying = (sol["time_s"] > 50) & (sol["time_s"] < 235)  # before the vehicle flips over
