@@ -248,6 +248,12 @@ def format_solve_summary(result, outdir, files, wall_s) -> str:
                      f" +/- {al.get('sigma_yaw_deg', float('nan')):.1f} deg")
     for name, u in st["updates"].items():
         lines.append(f"{name:>10}: {u['used']} used, {u['rejected']} rejected by the gate")
+    if st.get("gnss_quality"):
+        from .estimation.gnss_quality import summary_note
+
+        note = summary_note(st["gnss_quality"])
+        if note:
+            lines.append(note)
     gs = st.get("gnss_states", {})
     for row in gs.get("lever_arm", []) + ([gs["latency"]] if "latency" in gs else []):
         lines.append(f"{row['name']:>16}: {row['value']:+.3f} +/- {row['sigma']:.3f} {row['unit']}"
