@@ -177,6 +177,9 @@ class FilterConfig:
     #: after this long with every GNSS position update rejected, the filter widens its
     #: covariance and re-acquires GNSS instead of rejecting forever, s
     reacquire_after_s: float = 5.0
+    #: ... but while GNSS velocity keeps passing the gate the INS is tracking, and a position
+    #: disagreement is the receiver's (multipath): then wait this long, s
+    reacquire_vouched_after_s: float = 30.0
     #: motion assumed unknown inside an IMU gap: accelerations and rates of this 1-sigma
     gap_accel_sigma_m_s2: float = 2.0
     gap_rate_sigma_rad_s: float = 0.2

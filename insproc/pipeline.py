@@ -331,6 +331,7 @@ def _filter_and_smooth(t_imu, dt, dtheta, dvel, init, measurements, layout, conf
                       gate_probability=config.filter.gate_probability,
                       max_step=config.filter.max_propagation_step_s,
                       reacquire_s=config.filter.reacquire_after_s,
+                      reacquire_vouched_s=config.filter.reacquire_vouched_after_s,
                       gap=(config.filter.gap_factor * float(np.median(dt)),
                            config.filter.gap_accel_sigma_m_s2, config.filter.gap_rate_sigma_rad_s),
                       progress=progress)

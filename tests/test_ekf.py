@@ -163,12 +163,13 @@ def test_epoch_store_on_disk_gives_the_same_answer():
 
 
 def test_filter_reacquires_after_a_persistent_gnss_step_and_smoother_stays_sane():
-    """A receiver that jumps 40 m and stays there: the gate first rejects, then after the
-    re-acquisition time the filter widens its covariance and follows the GNSS again, and
+    """A receiver that jumps 40 m and stays there: the gate first rejects; GNSS velocity keeps
+    passing, so the filter takes the step for the receiver's (multipath) for the vouched
+    re-acquisition time (30 s), then widens its covariance and follows the GNSS again, and
     neither pass loses its attitude (the real copter log in test_cli_solve.py checks the
     smoother across re-acquisitions against the onboard EKF)."""
     rng = np.random.default_rng(4)
-    t, dt, dth, dv, init, meas, layout, truth = stationary_case(rng, duration=60.0)
+    t, dt, dth, dv, init, meas, layout, truth = stationary_case(rng, duration=90.0)
     pos = meas[0]
     step = pos.time_s >= 30.0
     pos.values[step] = earth.ned_to_lla(np.array([40.0, 0.0, 0.0]), LLA0)  # noise-free step
@@ -177,7 +178,8 @@ def test_filter_reacquires_after_a_persistent_gnss_step_and_smoother_stays_sane(
     u = run.stats["updates"]["gnss_pos"]
     assert u["reacquired"] >= 1
     rec = run.innovations["gnss_pos"]
-    late = rec.time_s > 40.0
+    assert not rec.accepted[(rec.time_s > 30.0) & (rec.time_s < 59.0)].any()
+    late = rec.time_s > 65.0
     assert rec.accepted[late].all()  # following the receiver again, not rejecting forever
     north = earth.lla_difference_ned(nav[:, :3], np.tile(LLA0, (len(nav), 1)))[:, 0]
     assert north[-1] == pytest.approx(40.0, abs=1.0)

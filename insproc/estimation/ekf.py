@@ -35,6 +35,8 @@ from .measurements import N_PARAMS, Measurement, residual_kernel
 MEMMAP_THRESHOLD_BYTES = 1.5e9
 #: the NED acceleration handed to the measurement kernels is the mean over this window, s
 ACCEL_WINDOW_S = 0.1
+#: a measurement accepted this recently vouches for the state (see _reacquire_wait), s
+VOUCH_RECENT_S = 1.0
 
 
 @dataclass
@@ -150,8 +152,22 @@ def build_epochs(t_imu: np.ndarray, i_start: int, measurements: list[Measurement
 
 
 @njit(cache=True)
+def _reacquire_wait(c, t, last_ok, reacquire, vouch, vouch_wait):
+    """How long rejections of type ``c`` must last before it re-acquires: ``reacquire[c]``,
+    or the longer ``vouch_wait[c]`` while the measurement type ``vouch[c]`` (GNSS velocity for
+    GNSS position) has been accepted within the last VOUCH_RECENT_S: then the INS demonstrably
+    tracks the motion, and a position disagreement is far more likely the receiver's
+    (multipath, a bad solution) than the state's."""
+    v = vouch[c]
+    if v >= 0 and t - last_ok[v] <= VOUCH_RECENT_S:
+        return vouch_wait[c]
+    return reacquire[c]
+
+
+@njit(cache=True)
 def _forward_epochs(k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes, m_t, m_val,
-                    m_sig, m_dim, params, gates, reacquire, nav, corr, aux, P, noise,
+                    m_sig, m_dim, params, gates, reacquire, vouch, vouch_wait, nav, corr, aux, P,
+                    noise,
                     max_step, gap, n_imu, scale, last_ok, st_phi, st_p_prior, st_p_post, st_dx,
                     st_nav, st_corr, st_aux,
                     rec_nu, rec_s, rec_nis, rec_ok, rec_reset):
@@ -209,7 +225,8 @@ def _forward_epochs(k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes
                 return k
             if ok:
                 last_ok[c] = m_t[r]
-            elif reacquire[c] > 0.0 and m_t[r] - last_ok[c] > reacquire[c]:
+            elif reacquire[c] > 0.0 and m_t[r] - last_ok[c] > _reacquire_wait(
+                    c, m_t[r], last_ok, reacquire, vouch, vouch_wait):
                 elapsed = m_t[r] - last_ok[c]
                 for a in range(d):
                     # the widening is extra process noise at this epoch: the smoother must see
@@ -247,14 +264,16 @@ def _forward_epochs(k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes
 def run_forward(t_imu, dt, dtheta, dvel, init: InitialState, measurements: list[Measurement],
                 layout: StateLayout, noise: np.ndarray, output_times: np.ndarray,
                 gate_probability: float = 0.9999, max_step: float = 0.05,
-                reacquire_s: float = 5.0, gap=(np.inf, 0.0, 0.0),
+                reacquire_s: float = 5.0, reacquire_vouched_s: float = 30.0,
+                gap=(np.inf, 0.0, 0.0),
                 progress=None, in_memory: bool | None = None) -> ForwardRun:
     """Run the forward filter from ``init`` to the end of the IMU data.
 
     ``t_imu``, ``dt``, ``dtheta``, ``dvel``: IMU increments (each ending at ``t_imu``), body FRD.
     ``reacquire_s``: after this long with every update of a re-acquiring measurement (GNSS
     position) rejected, its covariance is widened and the update retried (see
-    :func:`_forward_epochs`). ``gap``: (threshold s, accel sigma m/s^2, rate sigma rad/s) for
+    :func:`_forward_epochs`); ``reacquire_vouched_s`` replaces it while the measurement
+    named by its ``vouched_by`` (GNSS velocity) keeps being accepted. ``gap``: (threshold s, accel sigma m/s^2, rate sigma rad/s) for
     IMU gaps (see :func:`.error_model.propagate`).
     ``progress``: optional callable taking the fraction done, called now and then.
     """
@@ -279,6 +298,8 @@ def run_forward(t_imu, dt, dtheta, dvel, init: InitialState, measurements: list[
     params = np.zeros((n_codes, N_PARAMS))
     gates = np.zeros(n_codes)
     reacquire = np.zeros(n_codes)
+    vouch = np.full(n_codes, -1, np.int64)
+    vouch_wait = np.zeros(n_codes)
     for m, o in zip(measurements, offsets):
         m_val[o:o + len(m), :m.values.shape[1]] = m.values
         m_sig[o:o + len(m), :m.dim] = m.sigma
@@ -287,6 +308,11 @@ def run_forward(t_imu, dt, dtheta, dvel, init: InitialState, measurements: list[
         params[m.code] = m.params
         gates[m.code] = chi2.ppf(gate_probability, m.dim)
         reacquire[m.code] = reacquire_s if m.reacquire else 0.0
+        if m.reacquire and m.vouched_by is not None:
+            partner = [x.code for x in measurements if x.name == m.vouched_by]
+            if partner:
+                vouch[m.code] = partner[0]
+                vouch_wait[m.code] = reacquire_vouched_s
     ep_by_row = np.concatenate(meas_epoch) if total else np.zeros(0, np.int64)
     valid = np.flatnonzero(ep_by_row >= 0)
     rows = valid[np.argsort(ep_by_row[valid], kind="stable")]
@@ -308,7 +334,8 @@ def run_forward(t_imu, dt, dtheta, dvel, init: InitialState, measurements: list[
         k1 = min(n_ep, k0 + chunk)
         bad = _forward_epochs(
             k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes_by_row[rows], m_t,
-            m_val, m_sig, dim_by_row[rows], params, gates, reacquire, nav, corr, aux, P, noise,
+            m_val, m_sig, dim_by_row[rows], params, gates, reacquire, vouch, vouch_wait, nav,
+            corr, aux, P, noise,
             max_step, gap, layout.n_imu, layout.scale_factors, last_ok,
             np.asarray(store.phi), np.asarray(store.p_prior), np.asarray(store.p_post),
             np.asarray(store.dx), np.asarray(store.nav), np.asarray(store.corr),

@@ -33,6 +33,8 @@ class Measurement:
     code = -1
     #: re-acquire after a long run of rejections (see insproc.estimation.ekf)
     reacquire = False
+    #: name of a measurement whose acceptance makes the re-acquisition wait longer
+    vouched_by: str | None = None
 
     def __init__(self, time_s: np.ndarray, values: np.ndarray, sigma: np.ndarray):
         self.time_s = np.asarray(time_s, dtype=float)
@@ -180,6 +182,7 @@ class GnssPosition(_AntennaMeasurement):
     unit = "m"
     code = 0
     reacquire = True
+    vouched_by = "gnss_vel"
 
 
 
