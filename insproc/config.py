@@ -177,6 +177,9 @@ class AidingConfig:
     #: IMU mounting in the vehicle frame (yaw, then pitch), rad; used by NHC and odometry
     mount_pitch: float = 0.0
     mount_yaw: float = 0.0
+    #: the point where NHC holds and the odometer measures (rear axle centre of a car, centre
+    #: of a skid-steer rover), from the IMU in body FRD, m
+    nhc_lever_arm_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
     #: odometer forward speed with a scale-factor state (random constant)
     odometry: bool = True
     odometry_sigma_m_s: float = 0.1
@@ -269,13 +272,14 @@ _GNSS_KEYS = {
 _FILTER_KEYS = {f.name: (f.name, None) for f in dataclasses.fields(FilterConfig)}
 _AIDING_KEYS = {f.name: (f.name, None) for f in dataclasses.fields(AidingConfig)
                 if f.name not in ("vehicle", "zaru_sigma_rad_s", "mount_pitch", "mount_yaw",
-                                  "nhc_sigma_m_s", "mag_heading_sigma_rad")}
+                                  "nhc_sigma_m_s", "mag_heading_sigma_rad", "nhc_lever_arm_m")}
 _AIDING_KEYS.update({
     "zaru_sigma_deg_s": ("zaru_sigma_rad_s", DEG),
     "mount_pitch_deg": ("mount_pitch", DEG),
     "mount_yaw_deg": ("mount_yaw", DEG),
     "mag_heading_sigma_deg": ("mag_heading_sigma_rad", DEG),
     "nhc_sigma_m_s": ("nhc_sigma_m_s", 1.0),
+    "nhc_lever_arm_m": ("nhc_lever_arm_m", 1.0),
 })
 
 

@@ -330,6 +330,57 @@ class ConingTrajectory(TrajectoryModel):
         return c, w_nb, np.zeros((len(t), 3)), np.zeros((len(t), 3))
 
 
+@dataclass
+class OffsetTrajectory(TrajectoryModel):
+    """The motion of a point fixed to another trajectory's body at ``offset_b`` (body FRD, m),
+    e.g. an IMU mounted ahead of the rear axle of a car whose axle follows ``base``.
+
+    Same attitude as ``base``; velocity ``v + C (w_nb x d)`` and acceleration
+    ``a + C (w_nb x (w_nb x d) + dw_nb/dt x d)``. The transport rate's share of the point's
+    velocity (``w_en x C d``, about 1e-6 m/s for metres of offset) is left out, so the point
+    moves rigidly with the body relative to the local level frame. ``dw_nb/dt`` is a
+    difference quotient of the exact rate over ``1e-6`` s, one-sided next to the base's
+    breakpoints (where the angular acceleration jumps), so it is exact to about 1e-9 rad/s^2.
+    """
+
+    base: TrajectoryModel | None = None
+    offset_b: tuple = (0.0, 0.0, 0.0)
+
+    _STEP: ClassVar[float] = 1e-6
+
+    @property
+    def euler_form(self) -> bool:  # type: ignore[override]
+        return self.base.euler_form
+
+    def breakpoints(self) -> np.ndarray:
+        return self.base.breakpoints()
+
+    def motion(self, t):
+        t = np.asarray(t, dtype=float)
+        att, att_rate, vel, acc = self.base.motion(t)
+        d = np.asarray(self.offset_b, dtype=float)
+        c, w = self.base.attitude(t)
+        h = self._STEP
+        # stencil direction: central, or away from a breakpoint closer than 2 h
+        bp = np.asarray(self.base.breakpoints(), dtype=float)
+        side = np.zeros(len(t))
+        if len(bp):
+            i = np.searchsorted(bp, t)
+            lo, hi = bp[np.maximum(i - 1, 0)], bp[np.minimum(i, len(bp) - 1)]
+            nearest = np.where(np.abs(t - lo) < np.abs(t - hi), lo, hi)
+            side = np.where(np.abs(t - nearest) < 2.0 * h, np.where(t >= nearest, 1.0, -1.0), 0.0)
+        w_p1 = self.base.attitude(t + h * np.where(side == 0.0, 1.0, side))[1]
+        w_p2 = self.base.attitude(t + 2.0 * h * side)[1]  # == w where side is 0
+        w_m1 = self.base.attitude(t - h * (side == 0.0))[1]
+        central = (w_p1 - w_m1) / (2.0 * h)
+        one_sided = (4.0 * w_p1 - 3.0 * w - w_p2) / (2.0 * h) * side[:, None]
+        w_dot = np.where((side == 0.0)[:, None], central, one_sided)
+        wxd = np.cross(w, d)
+        vel = vel + np.einsum("nij,nj->ni", c, wxd)
+        acc = acc + np.einsum("nij,nj->ni", c, np.cross(w, wxd) + np.cross(w_dot, d))
+        return att, att_rate, vel, acc
+
+
 class CourseBuilder:
     """Builds a :class:`CourseTrajectory` from manoeuvres executed one after another.
 
@@ -464,6 +515,16 @@ def coning(duration_s: float, half_angle: float = 1.0 * DEG, frequency: float = 
     return ConingTrajectory(lla0=_lla(lat, lon, h), t_start=0.0, t_end=float(duration_s),
                             name="coning", half_angle=half_angle, frequency_hz=frequency,
                             yaw0=yaw0)
+
+
+def offset_point(trajectory: TrajectoryModel, offset_b) -> OffsetTrajectory:
+    """The trajectory of the point ``offset_b`` (body FRD, m) from ``trajectory``'s point, e.g.
+    ``offset_point(racetrack(600), (1.5, 0, 0))`` for an IMU 1.5 m ahead of a car's rear axle
+    (the racetrack has no sideslip at its own point)."""
+    return OffsetTrajectory(lla0=np.asarray(trajectory.lla0, dtype=float),
+                            t_start=trajectory.t_start, t_end=trajectory.t_end,
+                            name=f"{trajectory.name}-offset", base=trajectory,
+                            offset_b=tuple(float(x) for x in offset_b))
 
 
 SCENARIOS = {"stationary": stationary, "racetrack": racetrack, "coning": coning,

@@ -47,6 +47,11 @@ def _measurements(n_states_imu, aux_base):
         ZeroAngularRate(t, np.array([[0.01, -0.02, 0.015]]), np.full((1, 3), 1e-3)),
         NonHolonomic(t, np.full((1, 2), 0.1), np.radians(3.0), np.radians(-5.0)),
         OdometerSpeed(t, [9.7], [0.05], aux_base + 1, np.radians(3.0), np.radians(-5.0)),
+        # the constraint point off the IMU: the body-rate term and its gyro columns
+        NonHolonomic(t, np.full((1, 2), 0.1), np.radians(3.0), np.radians(-5.0),
+                     [-1.5, 0.3, 0.4]),
+        OdometerSpeed(t, [9.7], [0.05], aux_base + 1, np.radians(3.0), np.radians(-5.0),
+                      [-1.5, 0.3, 0.4]),
         MagHeading(t, np.array([[2.1e-5, -0.8e-5, 4.3e-5]]), [0.05], np.radians(3.5)),
     ]
 
@@ -99,6 +104,9 @@ def test_residual_jacobians_match_finite_differences(scale_factors):
         # and the attitude block really is exercised (not zero) where the model has one
         if m.name in ("nhc", "odometry", "zaru", "mag_heading"):
             assert np.abs(H[:, 6:9]).max() > 0
+        if m.name in ("nhc", "odometry") and np.any(m.lever_arm):
+            assert np.abs(H[:, 12:15]).max() > 0.1
+            assert not scale_factors or np.abs(H[:, 18:21]).max() > 0.01
 
 
 # ---------------------------------------------------------------- building and configuration

@@ -12,6 +12,7 @@ from scipy.stats import chi2
 from insproc import sim
 from insproc.cli import cli
 from insproc.config import IMU_PRESETS, ImuModel
+from insproc.nav import attitude
 from insproc.nav.attitude import quat_to_dcm
 from insproc.nav.earth import OMEGA_IE, gravity, lla_difference_ned, radii
 from insproc.readers.csv import read_csv_folder
@@ -480,3 +481,28 @@ def test_sideways_scenario_moves_sideways():
     course = np.arctan2(vel[moving, 1], vel[moving, 0])
     crab = np.angle(np.exp(1j * (euler[moving, 2] - course)))
     assert moving.sum() > 100 and np.allclose(crab, np.pi / 2, atol=1e-12)
+
+
+def test_offset_point_moves_rigidly_with_the_base_trajectory():
+    """An IMU 1.5 m ahead of a car's rear axle: the start position is the base's (the offset
+    trajectory starts at the same lla0, it is the same body shifted), a perfect IMU on it
+    mechanizes to its own truth, and its velocity minus the rotation term is the base's."""
+    from insproc.nav import strapdown as sd
+
+    base = sim.racetrack(120.0, wait_s=5.0)
+    d = np.array([1.5, 0.0, 0.0])
+    tr = sim.offset_point(base, d)
+    log = sim.simulate(tr, None, imu_rate_hz=100.0, gnss_rate_hz=None)
+    t, dt, dth, dv = sd.imu_increments(log.imu)
+    start = sim.Kinematics(tr).truth(np.array([0.0]))
+    nav0 = sd.make_nav_state(start.lla[0], start.vel_ned[0],
+                             attitude.quat_from_euler(start.euler[0]))
+    out = sd.integrate(nav0, dth, dv, dt, True)[1:]
+    assert np.abs(lla_difference_ned(out[:, :3], log.truth.lla)).max() < 0.002  # as for the base
+    c, w = tr.attitude(t)
+    v_b = np.einsum("nji,nj->ni", c, log.truth.vel_ned)
+    assert np.abs(v_b[:, 1]).max() > 0.3  # the IMU slides sideways in the turns
+    v_point = v_b - np.cross(w, d)
+    assert np.abs(v_point[:, 1:]).max() < 1e-9
+    v_base = np.einsum("nji,nj->ni", c, base.velocity(t)[0])
+    assert np.abs(v_point - v_base).max() < 1e-9

@@ -17,8 +17,12 @@ Models (residual functions in :mod:`.aiding_residuals`):
   the angle random walk over that window plus the resting vehicle's vibration.
 * **NHC**: lateral and vertical velocity in the vehicle frame are zero, outside stationary
   periods and where a known speed (GNSS, else odometry) is above a threshold. The vehicle frame
-  is the IMU body frame turned by the configured mounting yaw and pitch.
-* **odometry**: ``v_odo = (1 + k) v_forward + noise``; ``k`` is a constant auxiliary state.
+  is the IMU body frame turned by the configured mounting yaw and pitch. The constraint holds
+  at one point of the vehicle (a car's rear axle centre, a skid-steer rover's centre), at
+  ``nhc_lever_arm_m`` (body FRD) from the IMU: its velocity is ``C^T v + w_eb x l``, so an IMU
+  ahead of the rear axle is not taken to slide sideways in turns.
+* **odometry**: ``v_odo = (1 + k) v_forward + noise`` at the same point; ``k`` is a constant
+  auxiliary state.
 """
 
 from __future__ import annotations
@@ -109,16 +113,19 @@ class ZeroAngularRate(Measurement):
 
 
 class _VehicleFrame(Measurement):
-    """Measurements in the vehicle frame (IMU turned by the mounting yaw and pitch, rad)."""
+    """Measurements in the vehicle frame (IMU turned by the mounting yaw and pitch, rad) at the
+    vehicle's constraint point, ``lever_arm`` (body FRD, m) from the IMU."""
 
-    def __init__(self, time_s, values, sigma, mount_pitch=0.0, mount_yaw=0.0):
+    def __init__(self, time_s, values, sigma, mount_pitch=0.0, mount_yaw=0.0, lever_arm=None):
         super().__init__(time_s, values, sigma)
         self.mount = (float(mount_pitch), float(mount_yaw))
+        self.lever_arm = np.zeros(3) if lever_arm is None else np.asarray(lever_arm, float)
 
     @property
     def params(self):
         p = np.zeros(N_PARAMS)
         p[0:2] = self.mount
+        p[3:6] = self.lever_arm
         return p
 
 
@@ -130,8 +137,9 @@ class NonHolonomic(_VehicleFrame):
     unit = "m/s"
     code = ar.NHC
 
-    def __init__(self, time_s, sigma, mount_pitch=0.0, mount_yaw=0.0):
-        super().__init__(time_s, np.zeros((len(time_s), 2)), sigma, mount_pitch, mount_yaw)
+    def __init__(self, time_s, sigma, mount_pitch=0.0, mount_yaw=0.0, lever_arm=None):
+        super().__init__(time_s, np.zeros((len(time_s), 2)), sigma, mount_pitch, mount_yaw,
+                         lever_arm)
 
 
 class OdometerSpeed(_VehicleFrame):
@@ -143,9 +151,10 @@ class OdometerSpeed(_VehicleFrame):
     unit = "m/s"
     code = ar.ODOMETRY
 
-    def __init__(self, time_s, speed, sigma, scale_index: int, mount_pitch=0.0, mount_yaw=0.0):
+    def __init__(self, time_s, speed, sigma, scale_index: int, mount_pitch=0.0, mount_yaw=0.0,
+                 lever_arm=None):
         super().__init__(time_s, np.reshape(speed, (-1, 1)), np.reshape(sigma, (-1, 1)),
-                         mount_pitch, mount_yaw)
+                         mount_pitch, mount_yaw, lever_arm)
         self.scale_index = int(scale_index)
 
     @property
@@ -397,7 +406,7 @@ def aiding_measurements(log: Log, config: Config, layout: StateLayout, stationar
             aux0.append(0.0)
             meas.append(OdometerSpeed(t_o, v_o, np.full(len(t_o), cfg.odometry_sigma_m_s),
                                       new_layout.aux_index("odometry_scale"),
-                                      cfg.mount_pitch, cfg.mount_yaw))
+                                      cfg.mount_pitch, cfg.mount_yaw, cfg.nhc_lever_arm_m))
             summary["odometry"] = {"samples": len(t_o)}
         else:
             warnings.append("odometry stream has no finite forward speed; odometry aiding off")
@@ -413,6 +422,6 @@ def aiding_measurements(log: Log, config: Config, layout: StateLayout, stationar
                         speeds)
         if len(t_n):
             meas.append(NonHolonomic(t_n, np.tile(cfg.nhc_sigma_m_s, (len(t_n), 1)),
-                                     cfg.mount_pitch, cfg.mount_yaw))
+                                     cfg.mount_pitch, cfg.mount_yaw, cfg.nhc_lever_arm_m))
         summary["nhc"] = {"samples": len(t_n)}
     return AidingSetup(new_layout, meas, np.array(aux0, dtype=float), warnings, summary)

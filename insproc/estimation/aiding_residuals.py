@@ -86,37 +86,61 @@ def zero_angular_rate(val, sig, nav, corr, aux, n_states):
 
 
 @njit(cache=True)
-def _vehicle_velocity(nav, params):
-    """Velocity in the vehicle frame and its Jacobians wrt velocity and attitude errors."""
+def _vehicle_velocity(nav, params, omega_b, corr, n_imu):
+    """Velocity (m/s, vehicle frame) of the constraint point at ``params[3:6]`` (body FRD, m,
+    from the IMU) and its Jacobian ``(3, n_imu)`` over the IMU error states.
+
+    The point moves relative to the Earth at ``C^T v + w_eb x l`` (body axes) with
+    ``w_eb = w_ib - C^T w_ie``; ``omega_b`` is the corrected gyro rate ``w_ib`` of the epoch.
+    The transport rate (``v / R`` times the lever arm, below 1e-5 m/s) is left out. The
+    corrected rate is ``(raw - b) / (1 + s)``, so its error is ``-db / (1 + s) - w ds / (1 + s)``
+    per axis and ``d(w x l) = -[l x] d(w)`` gives the gyro bias and scale-factor columns.
+    """
     c = quat_to_dcm(nav[6:10])
-    mct = mount_matrix(params[0], params[1]) @ c.T
-    v_vehicle = mct @ nav[3:6]
-    return v_vehicle, mct, mct @ skew(nav[3:6])
+    m = mount_matrix(params[0], params[1])
+    lever = params[3:6]
+    sl, cl = np.sin(nav[0]), np.cos(nav[0])
+    w_ie = np.array([OMEGA_IE * cl, 0.0, -OMEGA_IE * sl])
+    w_eb = omega_b - c.T @ w_ie
+    v_vehicle = m @ (c.T @ nav[3:6] + np.cross(w_eb, lever))
+    J = np.zeros((3, n_imu))
+    mct = m @ c.T
+    J[:, 3:6] = mct
+    # C_est^T u = C^T u + C^T [u x] psi, for u = v and (through -w_eb x l) u = w_ie
+    J[:, 6:9] = mct @ skew(nav[3:6]) + m @ skew(lever) @ c.T @ skew(w_ie)
+    ml = m @ skew(lever)
+    for j in range(3):
+        J[:, 12 + j] = ml[:, j] / (1.0 + corr[9 + j])
+        if n_imu > 15:
+            J[:, 18 + j] = ml[:, j] * omega_b[j] / (1.0 + corr[9 + j])
+    return v_vehicle, J
 
 
 @njit(cache=True)
-def non_holonomic(sig, params, nav, n_states):
-    """NHC: a ground vehicle's lateral and vertical velocity (vehicle frame) are zero."""
-    v_vehicle, h_vel, h_att = _vehicle_velocity(nav, params)
+def non_holonomic(sig, params, nav, omega_b, corr, aux, n_states):
+    """NHC: a ground vehicle's lateral and vertical velocity (vehicle frame) at its constraint
+    point (lever arm ``params[3:6]``, body FRD m) are zero."""
+    n_imu = n_states - aux.shape[0]
+    v_vehicle, J = _vehicle_velocity(nav, params, omega_b, corr, n_imu)
     y = v_vehicle[1:3].copy()
     H = np.zeros((2, n_states))
-    H[:, 3:6] = h_vel[1:3]
-    H[:, 6:9] = h_att[1:3]
+    H[:, 0:n_imu] = J[1:3]
     return y, H, np.diag(sig[0:2] ** 2)
 
 
 @njit(cache=True)
-def odometer_speed(val, sig, params, nav, aux, n_states):
-    """Odometer forward speed ``val[0]`` = (1 + k) * true forward speed + noise, with the scale
-    error ``k`` the aux state at ``params[2]``."""
+def odometer_speed(val, sig, params, nav, omega_b, corr, aux, n_states):
+    """Odometer forward speed ``val[0]`` = (1 + k) * true forward speed of the constraint point
+    (lever arm ``params[3:6]``) + noise, with the scale error ``k`` the aux state at
+    ``params[2]``."""
     k_idx = int(params[2])
+    n_imu = n_states - aux.shape[0]
     scale = 1.0 + _aux_value(aux, k_idx, n_states)
-    v_vehicle, h_vel, h_att = _vehicle_velocity(nav, params)
+    v_vehicle, J = _vehicle_velocity(nav, params, omega_b, corr, n_imu)
     y = np.empty(1)
     y[0] = scale * v_vehicle[0] - val[0]
     H = np.zeros((1, n_states))
-    H[0, 3:6] = scale * h_vel[0]
-    H[0, 6:9] = scale * h_att[0]
+    H[0, 0:n_imu] = scale * J[0]
     H[0, k_idx] = v_vehicle[0]
     R = np.empty((1, 1))
     R[0, 0] = sig[0] * sig[0]

@@ -166,9 +166,9 @@ def residual_kernel(code, val, sig, dt_meas, params, nav, motion, corr, aux, n_s
     if code == ar.ZARU:
         return ar.zero_angular_rate(val, sig, nav, corr, aux, n_states)
     if code == ar.NHC:
-        return ar.non_holonomic(sig, params, nav, n_states)
+        return ar.non_holonomic(sig, params, nav, motion[0:3], corr, aux, n_states)
     if code == ar.ODOMETRY:
-        return ar.odometer_speed(val, sig, params, nav, aux, n_states)
+        return ar.odometer_speed(val, sig, params, nav, motion[0:3], corr, aux, n_states)
     if code == ar.MAG_HEADING:
         return ar.mag_heading(val, sig, params, nav, n_states)
     return _gnss_velocity(val, sig, params[0:3], nav, motion[0:3], n_states)
