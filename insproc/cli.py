@@ -132,6 +132,9 @@ class _Progress:
 @click.option("--config", "config_path", default=None, metavar="TOML", help="configuration file")
 @click.option("--lever-arm", default=None, metavar="X,Y,Z",
               help="GNSS antenna position in the body frame (FRD), metres")
+@click.option("--nhc-lever-arm", default=None, metavar="X,Y,Z",
+              help="where the non-holonomic constraint and the odometer apply (a car's rear "
+                   "axle centre) from the IMU, body frame (FRD), metres")
 @click.option("--gnss-latency", default=None, metavar="S|auto",
               help="how late the GNSS time stamps are, seconds (a fix stamped t describes "
                    "t - S), or 'auto' to estimate it from the log (one extra forward pass)")
@@ -154,8 +157,8 @@ class _Progress:
                    "for car/rover); default: the config file's, else generic")
 @reader_options
 def solve(log_path, outdir, force, no_smooth, rate, preset, config_path, lever_arm,
-          gnss_latency, heading_source, initial_yaw, initial_yaw_sigma, align_path, gnss_outage,
-          mcap_flavor, quiet, vehicle, **read_kw):
+          nhc_lever_arm, gnss_latency, heading_source, initial_yaw, initial_yaw_sigma,
+          align_path, gnss_outage, mcap_flavor, quiet, vehicle, **read_kw):
     """Align, run the forward EKF and the RTS smoother on LOG; write solution files."""
     import json
     import math
@@ -178,6 +181,9 @@ def solve(log_path, outdir, force, no_smooth, rate, preset, config_path, lever_a
     arm = _triple(lever_arm, "--lever-arm")
     if arm is not None:
         config.gnss.lever_arm_m = np.asarray(arm)
+    nhc_arm = _triple(nhc_lever_arm, "--nhc-lever-arm")
+    if nhc_arm is not None:
+        config.aiding.nhc_lever_arm_m = np.asarray(nhc_arm)
     if gnss_latency == "auto":
         config.gnss.estimate_latency = True
     elif gnss_latency is not None:

@@ -144,8 +144,10 @@ def test_vehicle_profiles_and_aiding_section(tmp_path):
     assert not load_config(vehicle="multirotor").aiding.nhc
     assert not load_config().aiding.nhc and load_config().aiding.zupt
     path = tmp_path / "c.toml"
-    path.write_text('[aiding]\nvehicle = "rover"\nmount_yaw_deg = 2.0\nbaro = false\n')
+    path.write_text('[aiding]\nvehicle = "rover"\nmount_yaw_deg = 2.0\nbaro = false\n'
+                    'nhc_lever_arm_m = [-0.4, 0.0, 0.2]\n')
     cfg = load_config(path)
+    assert np.allclose(cfg.aiding.nhc_lever_arm_m, [-0.4, 0.0, 0.2])
     assert cfg.aiding.vehicle == "rover" and cfg.aiding.nhc and not cfg.aiding.baro
     assert cfg.aiding.mount_yaw == pytest.approx(np.radians(2.0))
     # the command-line vehicle wins over the file's; the file's keys still apply
@@ -354,3 +356,32 @@ def test_magnetometer_heading_holds_a_standing_vehicles_heading():
             assert np.all(np.abs(err[late]) < 3 * fwd.euler_sigma[late, 2])
             assert np.degrees(np.abs(err[late]).max()) < 3.0
     assert sigmas[True] < 0.6 * sigmas[False]
+
+
+def test_nhc_at_the_rear_axle_of_a_car_with_the_imu_ahead_of_it():
+    """A car on the racetrack with the IMU 1.5 m ahead of the rear axle: the IMU slides 0.4 m/s
+    sideways in the turns while the axle does not. With the lever arm configured, NHC sees
+    consistent innovations in the turns and bounds the outage drift; without it the turns
+    contradict the constraint and the drift is several times larger."""
+    from insproc import sim
+
+    outage = (100.0, 60.0)
+    s = simulate(sim.offset_point(sim.racetrack(200.0, wait_s=10.0), (1.5, 0.0, 0.0)),
+                 np.random.default_rng(0))
+    tr = s.log.truth
+    yaw_rate = np.gradient(np.unwrap(tr.euler[:, 2]), tr.time_s)
+    out = {}
+    for name, arm in (("with", [-1.5, 0.0, 0.0]), ("without", [0.0, 0.0, 0.0])):
+        cfg = config_for(vehicle="car", baro=False, odometry=False,
+                         nhc_lever_arm_m=np.array(arm))
+        run, pos_err, _, pos_sig, _ = _outage_error(s, cfg, outage)
+        rec = run.innovations["nhc"]
+        turn = np.abs(np.interp(rec.time_s, tr.time_s, yaw_rate)) > 0.1
+        assert turn.sum() > 100
+        out[name] = {"drift": np.hypot(*pos_err[:, :2].T).max(), "nis_turn": rec.nis[turn].mean(),
+                     "consistent": bool(np.all(np.abs(pos_err[:, :2]) < 3 * pos_sig[:, :2]))}
+    # NHC sigma (0.1 m/s) covers road roughness the simulation lacks, so the NIS is small
+    assert out["with"]["nis_turn"] < 0.5 and out["without"]["nis_turn"] > 2.0, out
+    assert out["with"]["nis_turn"] < 0.1 * out["without"]["nis_turn"], out
+    assert out["with"]["drift"] < 0.3 * out["without"]["drift"], out
+    assert out["with"]["consistent"], out

@@ -121,13 +121,22 @@ def test_bad_input_gives_one_line_error_and_no_output(tmp_path, case):
         assert "IMU" in lines[0]
 
 
+def test_nhc_lever_arm_option_needs_three_numbers(tmp_path):
+    result = CliRunner().invoke(cli, ["solve", str(SIM), "-o", str(tmp_path / "o"),
+                                      "--nhc-lever-arm", "1.5,0"])
+    assert result.exit_code == 2
+    assert "--nhc-lever-arm '1.5,0': give three comma-separated numbers" in result.output
+
+
 def test_solve_cli_with_outage_and_no_smooth(tmp_path):
     out = tmp_path / "o"
     shutil.copytree(SIM, tmp_path / "log")
     result = run("solve", tmp_path / "log", "-o", out, "--no-smooth", "--rate", 2,
-                 "--gnss-outage", "100,20", "--quiet")
+                 "--gnss-outage", "100,20", "--quiet", "--nhc-lever-arm", "-1.2,0,0.3")
     assert result.exit_code == 0, result.output
     assert not (out / "solution_forward.csv").exists()
+    config = json.loads((out / "summary.json").read_text())["configuration"]
+    assert config["aiding"]["nhc_lever_arm_m"] == [-1.2, 0.0, 0.3]
     sol = pd.read_csv(out / "solution.csv")
     assert np.median(np.diff(sol["time_s"])) == pytest.approx(0.5, abs=0.01)
     inside = (sol["time_s"] > 100) & (sol["time_s"] < 120)
