@@ -160,6 +160,9 @@ class AidingConfig:
     baro_bias_init_sigma_m: float = 3.0  #: around the first GNSS height minus baro altitude
     baro_bias_sigma_m: float = 10.0  #: steady-state sigma of the bias process
     baro_bias_tau_s: float = 3600.0
+    #: a scale-error state (random constant): baro_alt = h + b + s (h - h at the bias start)
+    baro_scale: bool = False
+    baro_scale_sigma: float = 0.05  #: initial 1-sigma of s, dimensionless
     #: zero-velocity and zero-angular-rate updates in detected stationary periods
     zupt: bool = True
     zaru: bool = True

@@ -900,11 +900,15 @@ def simulate_gnss(kin: Kinematics, rate_hz: float, model: GnssModel,
 
 
 def simulate_baro(kin: Kinematics, rate_hz: float, rng: np.random.Generator,
-                  sigma_m: float = 0.5, bias_m: float = 0.0) -> BaroData:
-    """Barometric altitude: true ellipsoidal height + constant ``bias_m`` + white noise."""
+                  sigma_m: float = 0.5, bias_m: float = 0.0, scale: float = 0.0) -> BaroData:
+    """Barometric altitude: true ellipsoidal height ``h`` + constant ``bias_m`` + ``scale``
+    times the height change since the start ``h - h(t_start)`` + white noise."""
     tr = kin.trajectory
     t = _sample_times(tr.t_start, tr.t_end, rate_hz, 0.0)
-    alt = kin.lla(t)[:, 2] + bias_m + rng.normal(0.0, sigma_m, len(t))
+    h = kin.lla(t)[:, 2]
+    alt = h + bias_m + rng.normal(0.0, sigma_m, len(t))
+    if scale:
+        alt += scale * (h - kin.lla(np.array([tr.t_start]))[0, 2])
     return BaroData(t, alt)
 
 
@@ -925,14 +929,15 @@ def simulate(trajectory: TrajectoryModel, imu_model: ImuModel | None = None,
              scale_factors: bool = False, misalignment_sigma: float = 0.0,
              gyro_bias0=None, accel_bias0=None, gyro_quantum: float | None = None,
              accel_quantum: float | None = None, baro_rate_hz: float | None = None,
-             baro_sigma_m: float = 0.5, baro_bias_m: float = 0.0,
+             baro_sigma_m: float = 0.5, baro_bias_m: float = 0.0, baro_scale: float = 0.0,
              mag_rate_hz: float | None = None, n_nodes: int = 4) -> Log:
     """Simulate a complete log of ``trajectory``.
 
     IMU samples at ``t_start + k / imu_rate_hz`` (k = 1, 2, ...), each the increment over the
     interval ending at it (or, with ``increments=False``, the rates at that instant), with the
     errors of ``imu_model`` (``None``: a perfect IMU). GNSS fixes at ``gnss_rate_hz`` with the
-    errors of ``gnss`` (``None`` rate: no GNSS). Optional baro and magnetometer streams.
+    errors of ``gnss`` (``None`` rate: no GNSS). Optional baro (``baro_scale``: its altitude
+    changes are ``1 + baro_scale`` times the true ones) and magnetometer streams.
 
     ``Log.truth`` holds the true trajectory at the IMU times; ``Log.metadata`` holds
     ``true_gyro_bias`` (rad/s) and ``true_accel_bias`` (m/s^2) as (N, 3) arrays aligned with
@@ -968,7 +973,8 @@ def simulate(trajectory: TrajectoryModel, imu_model: ImuModel | None = None,
         meta["gnss_true_lla"] = info["lla"]
         meta["gnss_true_vel_ned"] = info["vel_ned"]
     if baro_rate_hz:
-        log.baro = simulate_baro(kin, baro_rate_hz, baro_rng, baro_sigma_m, baro_bias_m)
+        log.baro = simulate_baro(kin, baro_rate_hz, baro_rng, baro_sigma_m, baro_bias_m,
+                                 baro_scale)
     if mag_rate_hz:
         log.mag = simulate_mag(kin, mag_rate_hz, mag_rng)
     meta["simulation"] = {

@@ -39,6 +39,16 @@ def drive(duration_s=200.0, speed=10.0):
     return b.build(duration_s, name="aiding-drive")
 
 
+def climb(duration_s=260.0, speed=15.0):
+    """Straight and level at ``speed``, then climbing 200 m at 2 m/s, level again, and from
+    190 s descending 100 m at 2 m/s."""
+    b = simulator.CourseBuilder(LLA0, course0=np.radians(30.0))
+    b.wait(3.0).accelerate(speed, 5.0).straight(20.0)
+    b.climb(2.0, 4.0).straight(96.0).climb(0.0, 4.0).straight(190.0 - b.t - 4.0)
+    b.climb(-2.0, 4.0).straight(46.0).climb(0.0, 4.0)
+    return b.build(duration_s, name="aiding-climb")
+
+
 def still(duration_s=150.0):
     return simulator.stationary(duration_s, *LLA0, yaw=np.radians(30.0))
 
@@ -54,14 +64,15 @@ class Sim:
 
 def simulate(trajectory, rng, imu_preset="industrial", fs=100.0, gnss_hz=5.0,
              gnss_sigma=(1.0, 1.0, 2.0), gnss_vel_sigma=0.1, baro_sigma=0.3,
-             baro_offset_m=37.0, odo_scale=0.03, odo_sigma=0.05):
+             baro_offset_m=37.0, odo_scale=0.03, odo_sigma=0.05, baro_scale=0.0):
     """Simulated log of ``trajectory`` with IMU errors of the preset (drifting biases), GNSS,
-    20 Hz baro (height + offset + noise) and a 50 Hz odometer ((1 + scale) * true forward
-    speed + noise)."""
+    20 Hz baro (height + offset + ``baro_scale`` * height change + noise) and a 50 Hz odometer
+    ((1 + scale) * true forward speed + noise)."""
     gnss = simulator.GnssModel(pos_sigma_m=gnss_sigma, vel_sigma_m_s=(gnss_vel_sigma,) * 3)
     log = simulator.simulate(trajectory, IMU_PRESETS[imu_preset], imu_rate_hz=fs,
                              gnss_rate_hz=gnss_hz, seed=rng, gnss=gnss, baro_rate_hz=20.0,
-                             baro_sigma_m=baro_sigma, baro_bias_m=baro_offset_m)
+                             baro_sigma_m=baro_sigma, baro_bias_m=baro_offset_m,
+                             baro_scale=baro_scale)
     tr = log.truth
     truth = np.column_stack([tr.lla, tr.vel_ned, attitude.quat_from_euler(tr.euler)])
     step = int(round(fs / 50.0))

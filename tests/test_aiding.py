@@ -28,7 +28,16 @@ from insproc.log import BaroData, ImuData, Log
 from insproc.nav import attitude
 from insproc.nav import strapdown as sd
 
-from .aiding_truth import body_velocity, config_for, drive, errors, run_filter, simulate, still
+from .aiding_truth import (
+    body_velocity,
+    climb,
+    config_for,
+    drive,
+    errors,
+    run_filter,
+    simulate,
+    still,
+)
 
 OUTAGE = (120.0, 60.0)
 
@@ -43,6 +52,7 @@ def _measurements(n_states_imu, aux_base):
         GnssPosition(t, lla, np.ones((1, 3)), [0.3, -0.2, -0.5]),
         GnssVelocity(t, np.array([[4.0, -2.0, 0.3]]), np.ones((1, 3)), [0.3, -0.2, -0.5]),
         BaroAltitude(t, [548.0], [0.5], aux_base),
+        BaroAltitude(t, [548.0], [0.5], aux_base, aux_base + 2, 480.0),  # with a scale state
         ZeroVelocity(t, np.full((1, 3), 0.02)),
         ZeroAngularRate(t, np.array([[0.01, -0.02, 0.015]]), np.full((1, 3), 1e-3)),
         NonHolonomic(t, np.full((1, 2), 0.1), np.radians(3.0), np.radians(-5.0)),
@@ -62,13 +72,14 @@ def test_residual_jacobians_match_finite_differences(scale_factors):
     made with apply_correction (so the error convention, estimate minus truth, is the filter's)."""
     rng = np.random.default_rng(4)
     layout = em.StateLayout(scale_factors, [em.AuxState("baro_bias", 3, 3600, 0.01),
-                                            em.AuxState("odometry_scale", 0.05, np.inf, 0)])
+                                            em.AuxState("odometry_scale", 0.05, np.inf, 0),
+                                            em.AuxState("baro_scale", 0.05, np.inf, 0)])
     n, n_imu = layout.size, layout.n_imu
     q = attitude.quat_from_euler(np.radians([4.0, -7.0, 130.0]))
     nav = sd.make_nav_state([np.radians(47.4), np.radians(8.5), 510.0], [6.0, -7.0, 0.4], q)
     corr = np.concatenate([rng.normal(0, 0.05, 3), rng.normal(0, 0.01, 3),
                            rng.normal(0, 0.01, 6) if scale_factors else np.zeros(6)])
-    aux = np.array([35.0, 0.03])
+    aux = np.array([35.0, 0.03, -0.02])
     raw_rate = np.array([0.1, -0.2, 0.3])
 
     def omega(c):  # the filter corrects the epoch's body rate with the current estimates
@@ -104,6 +115,8 @@ def test_residual_jacobians_match_finite_differences(scale_factors):
         # and the attitude block really is exercised (not zero) where the model has one
         if m.name in ("nhc", "odometry", "zaru", "mag_heading"):
             assert np.abs(H[:, 6:9]).max() > 0
+        if m.name == "baro":
+            assert (abs(H[0, n_imu + 2]) > 20.0) == (m.scale_index >= 0)
         if m.name in ("nhc", "odometry") and np.any(m.lever_arm):
             assert np.abs(H[:, 12:15]).max() > 0.1
             assert not scale_factors or np.abs(H[:, 18:21]).max() > 0.01
@@ -145,9 +158,11 @@ def test_vehicle_profiles_and_aiding_section(tmp_path):
     assert not load_config().aiding.nhc and load_config().aiding.zupt
     path = tmp_path / "c.toml"
     path.write_text('[aiding]\nvehicle = "rover"\nmount_yaw_deg = 2.0\nbaro = false\n'
-                    'nhc_lever_arm_m = [-0.4, 0.0, 0.2]\n')
+                    'nhc_lever_arm_m = [-0.4, 0.0, 0.2]\nbaro_scale = true\n'
+                    'baro_scale_sigma = 0.02\n')
     cfg = load_config(path)
     assert np.allclose(cfg.aiding.nhc_lever_arm_m, [-0.4, 0.0, 0.2])
+    assert cfg.aiding.baro_scale and cfg.aiding.baro_scale_sigma == 0.02
     assert cfg.aiding.vehicle == "rover" and cfg.aiding.nhc and not cfg.aiding.baro
     assert cfg.aiding.mount_yaw == pytest.approx(np.radians(2.0))
     # the command-line vehicle wins over the file's; the file's keys still apply
@@ -250,6 +265,28 @@ def test_baro_bounds_vertical_error_through_a_gnss_outage():
         # the bias state found the simulated offset
         k = run.layout.aux_index("baro_bias") - run.layout.n_imu
         assert run.store.aux[-1, k] == pytest.approx(sim.baro_offset_m, abs=1.0)
+
+
+def test_baro_scale_state_keeps_a_descent_through_an_outage_on_height():
+    """Climb 200 m with GNSS, then descend 100 m in a 60 s GNSS outage, with a baro whose
+    height changes are 3 % too large: the bias alone leaves the baro 3 m off at the bottom;
+    the scale state, learnt during the climb, keeps the vertical error well below that."""
+    outage = (186.0, 60.0)
+    for seed in range(2):
+        s = simulate(climb(), np.random.default_rng(seed), imu_preset="consumer",
+                     baro_scale=0.03)
+        down = {}
+        for with_scale in (False, True):
+            cfg = config_for("consumer", odometry=False, baro_scale=with_scale)
+            run, pos_err, _, pos_sig, _ = _outage_error(s, cfg, outage, seed=seed)
+            down[with_scale] = np.abs(pos_err[:, 2]).max()
+            assert np.all(np.abs(pos_err[:, 2]) < 3 * pos_sig[:, 2])
+        assert down[True] < 0.5 * down[False] and down[False] > 2.0, down
+        # the scale state found the simulated 3 %
+        k = run.layout.aux_index("baro_scale")
+        i0 = np.searchsorted(run.epoch_time_s, outage[0])
+        sigma = np.sqrt(run.store.p_post[i0, k, k])
+        assert sigma < 0.02 and abs(run.store.aux[i0, k - run.layout.n_imu] - 0.03) < 3 * sigma
 
 
 def test_zupt_bounds_a_stationary_drift_without_gnss():

@@ -7,8 +7,11 @@ Models (residual functions in :mod:`.aiding_residuals`):
 * **baro**: ``baro_alt = h + b + noise``; ``b`` is an auxiliary state (first-order Gauss-Markov,
   long correlation time) that absorbs the offset between pressure altitude and ellipsoidal
   height and its weather drift. It starts at the median of ``baro_alt - h_gnss`` over the first
-  seconds of GNSS. Logged pressure alone is converted with the ISA troposphere
-  (:func:`pressure_altitude_isa`). Samples are averaged to a few Hz.
+  seconds of GNSS. Optionally (``baro_scale``) ``baro_alt = h + b + s (h - h_ref)`` with a
+  constant scale error ``s`` (a baro whose altitude changes are a few per cent off) and
+  ``h_ref`` the GNSS height where the bias was initialised. Logged pressure alone is
+  converted with the ISA troposphere (:func:`pressure_altitude_isa`). Samples are averaged to
+  a few Hz.
 * **ZUPT**: NED velocity is zero; **ZARU**: the gyro, corrected by the current bias (and scale)
   estimates, senses only Earth rate. Both at a few Hz inside stationary periods (given as
   ``(start_s, end_s)``; the pipeline takes them from ``align.detect_stationary``), minus a short
@@ -72,21 +75,25 @@ def bin_average(time_s: np.ndarray, values: np.ndarray, rate_hz: float):
 
 
 class BaroAltitude(Measurement):
-    """Baro altitude (m, up) = height + bias (aux state ``bias_index``) + noise."""
+    """Baro altitude (m, up) = height + bias (aux state ``bias_index``) + noise, optionally
+    + scale (aux state ``scale_index``, -1: none) * (height - ``h_ref`` m)."""
 
     name = "baro"
     components = ["up"]
     unit = "m"
     code = ar.BARO
 
-    def __init__(self, time_s, alt_m, sigma_m, bias_index: int):
+    def __init__(self, time_s, alt_m, sigma_m, bias_index: int, scale_index: int = -1,
+                 h_ref: float = 0.0):
         super().__init__(time_s, np.reshape(alt_m, (-1, 1)), np.reshape(sigma_m, (-1, 1)))
         self.bias_index = int(bias_index)
+        self.scale_index = int(scale_index)
+        self.h_ref = float(h_ref)
 
     @property
     def params(self):
         p = np.zeros(N_PARAMS)
-        p[0] = self.bias_index
+        p[0:3] = self.bias_index, self.scale_index, self.h_ref
         return p
 
 
@@ -253,8 +260,9 @@ def baro_altitude_series(baro: BaroData) -> tuple[np.ndarray, np.ndarray, str]:
     return np.asarray(baro.time_s, float)[ok], alt[ok], source
 
 
-def baro_bias_initial(t_baro, alt_baro, gnss: GnssData, gnss_ok: np.ndarray) -> float | None:
-    """Median of baro altitude minus GNSS height over the first seconds of overlap."""
+def baro_bias_initial(t_baro, alt_baro, gnss: GnssData, gnss_ok: np.ndarray):
+    """Median of baro altitude minus GNSS height over the first seconds of overlap, and the
+    median GNSS height there (m), or None without overlap."""
     t_g = gnss.time_s[gnss_ok]
     h_g = gnss.lla[gnss_ok, 2]
     inside = (t_g >= t_baro[0]) & (t_g <= t_baro[-1])
@@ -262,7 +270,8 @@ def baro_bias_initial(t_baro, alt_baro, gnss: GnssData, gnss_ok: np.ndarray) -> 
         return None
     t_g, h_g = t_g[inside], h_g[inside]
     first = t_g <= t_g[0] + BARO_INIT_WINDOW_S
-    return float(np.median(np.interp(t_g[first], t_baro, alt_baro) - h_g[first]))
+    bias = float(np.median(np.interp(t_g[first], t_baro, alt_baro) - h_g[first]))
+    return bias, float(np.median(h_g[first]))
 
 
 def stationary_updates(imu: ImuData, periods, cfg: AidingConfig, gyro_arw: float,
@@ -375,21 +384,29 @@ def aiding_measurements(log: Log, config: Config, layout: StateLayout, stationar
             warnings.append("baro stream has no finite altitude or pressure; baro aiding off")
         else:
             t_avg, alt_avg = bin_average(t_b, alt_b, cfg.baro_rate_hz)
-            b0, sigma0 = None, cfg.baro_bias_init_sigma_m
+            init, sigma0 = None, cfg.baro_bias_init_sigma_m
             if gnss_ok.any():
-                b0 = baro_bias_initial(t_b, alt_b, log.gnss, gnss_ok)
-            if b0 is None:
+                init = baro_bias_initial(t_b, alt_b, log.gnss, gnss_ok)
+            if init is None:
                 # no GNSS while the baro logs: the offset is unknown, so start wide
-                b0, sigma0 = 0.0, max(cfg.baro_bias_sigma_m, 1000.0)
+                init, sigma0 = (0.0, float(alt_b[0])), max(cfg.baro_bias_sigma_m, 1000.0)
                 warnings.append("baro and GNSS do not overlap in time; the baro bias starts "
                                 "unknown (1-sigma 1 km)")
+            b0, h_ref = init
             aux.append(AuxState("baro_bias", sigma0, cfg.baro_bias_tau_s,
                                 2.0 * cfg.baro_bias_sigma_m**2 / cfg.baro_bias_tau_s))
             aux0.append(b0)
+            scale_index = -1
+            if cfg.baro_scale:
+                aux.append(AuxState("baro_scale", cfg.baro_scale_sigma, np.inf, 0.0))
+                aux0.append(0.0)
+                scale_index = new_layout.aux_index("baro_scale")
             meas.append(BaroAltitude(t_avg, alt_avg, np.full(len(t_avg), cfg.baro_sigma_m),
-                                     new_layout.aux_index("baro_bias")))
+                                     new_layout.aux_index("baro_bias"), scale_index, h_ref))
             summary["baro"] = {"samples": len(t_avg), "source": source,
                                "initial_bias_m": b0}
+            if cfg.baro_scale:
+                summary["baro"]["scale_reference_height_m"] = h_ref
 
     if (cfg.zupt or cfg.zaru) and imu is not None:
         st = stationary_updates(imu, stationary_periods, cfg, config.imu.gyro_arw, speeds)

@@ -7,7 +7,8 @@ the error state (estimate minus truth), so that ``y ≈ H dx - noise``. With the
 
     C_est^T v_est ≈ C^T v_true + C^T dv + C^T [v x] psi
 
-which is where the attitude blocks below come from. Auxiliary states (baro bias, odometer scale)
+which is where the attitude blocks below come from. Auxiliary states (baro bias and scale,
+odometer scale)
 are read from ``aux``; their position in the error state is a parameter of the measurement, and
 their index in ``aux`` is that minus the number of IMU states (``n_states - len(aux)``).
 """
@@ -40,14 +41,23 @@ def _aux_value(aux, state_index, n_states):
 
 @njit(cache=True)
 def baro_altitude(val, sig, dt_meas, params, nav, aux, n_states):
-    """Baro altitude ``val[0]`` (m, up) = true height + bias + noise; the bias is the aux state
-    at ``params[0]``. The state is extrapolated to the sample time by its vertical velocity."""
+    """Baro altitude ``val[0]`` (m, up) = true height + bias + scale * (height - h_ref) + noise;
+    the bias is the aux state at ``params[0]``, the scale error the one at ``params[1]`` (none
+    when negative) and ``h_ref = params[2]`` (m) the height where the bias was initialised.
+    The state is extrapolated to the sample time by its vertical velocity."""
     k = int(params[0])
+    k_s = int(params[1])
+    h = nav[2] - nav[5] * dt_meas
     y = np.empty(1)
-    y[0] = nav[2] - nav[5] * dt_meas + _aux_value(aux, k, n_states) - val[0]
+    y[0] = h + _aux_value(aux, k, n_states) - val[0]
     H = np.zeros((1, n_states))
     H[0, 2] = -1.0  # h_est - h_true = -dr_D
     H[0, k] = 1.0
+    if k_s >= 0:
+        s = _aux_value(aux, k_s, n_states)
+        y[0] += s * (h - params[2])
+        H[0, 2] = -(1.0 + s)
+        H[0, k_s] = h - params[2]
     R = np.empty((1, 1))
     R[0, 0] = sig[0] * sig[0]
     return y, H, R
