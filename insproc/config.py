@@ -193,6 +193,9 @@ class AidingConfig:
     mag_heading: bool = False
     mag_heading_sigma_rad: float = 5.0 * DEG  #: local disturbances and residual calibration
     mag_rate_hz: float = 2.0
+    #: samples whose field inclination (dip, against the accelerometer's down, where the
+    #: vehicle does not accelerate much) is further than this from the model's are disturbed
+    mag_inclination_tolerance_rad: float = 10.0 * DEG
 
 
 #: Defaults per vehicle type: NHC only where wheels keep the body from sliding sideways.
@@ -275,12 +278,14 @@ _GNSS_KEYS = {
 _FILTER_KEYS = {f.name: (f.name, None) for f in dataclasses.fields(FilterConfig)}
 _AIDING_KEYS = {f.name: (f.name, None) for f in dataclasses.fields(AidingConfig)
                 if f.name not in ("vehicle", "zaru_sigma_rad_s", "mount_pitch", "mount_yaw",
-                                  "nhc_sigma_m_s", "mag_heading_sigma_rad", "nhc_lever_arm_m")}
+                                  "nhc_sigma_m_s", "mag_heading_sigma_rad", "nhc_lever_arm_m",
+                                  "mag_inclination_tolerance_rad")}
 _AIDING_KEYS.update({
     "zaru_sigma_deg_s": ("zaru_sigma_rad_s", DEG),
     "mount_pitch_deg": ("mount_pitch", DEG),
     "mount_yaw_deg": ("mount_yaw", DEG),
     "mag_heading_sigma_deg": ("mag_heading_sigma_rad", DEG),
+    "mag_inclination_tolerance_deg": ("mag_inclination_tolerance_rad", DEG),
     "nhc_sigma_m_s": ("nhc_sigma_m_s", 1.0),
     "nhc_lever_arm_m": ("nhc_lever_arm_m", 1.0),
 })

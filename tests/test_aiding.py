@@ -159,10 +159,11 @@ def test_vehicle_profiles_and_aiding_section(tmp_path):
     path = tmp_path / "c.toml"
     path.write_text('[aiding]\nvehicle = "rover"\nmount_yaw_deg = 2.0\nbaro = false\n'
                     'nhc_lever_arm_m = [-0.4, 0.0, 0.2]\nbaro_scale = true\n'
-                    'baro_scale_sigma = 0.02\n')
+                    'baro_scale_sigma = 0.02\nmag_inclination_tolerance_deg = 15\n')
     cfg = load_config(path)
     assert np.allclose(cfg.aiding.nhc_lever_arm_m, [-0.4, 0.0, 0.2])
     assert cfg.aiding.baro_scale and cfg.aiding.baro_scale_sigma == 0.02
+    assert cfg.aiding.mag_inclination_tolerance_rad == pytest.approx(np.radians(15.0))
     assert cfg.aiding.vehicle == "rover" and cfg.aiding.nhc and not cfg.aiding.baro
     assert cfg.aiding.mount_yaw == pytest.approx(np.radians(2.0))
     # the command-line vehicle wins over the file's; the file's keys still apply
@@ -422,3 +423,79 @@ def test_nhc_at_the_rear_axle_of_a_car_with_the_imu_ahead_of_it():
     assert out["with"]["nis_turn"] < 0.1 * out["without"]["nis_turn"], out
     assert out["with"]["drift"] < 0.3 * out["without"]["drift"], out
     assert out["with"]["consistent"], out
+
+
+def _standing_with_mag(field_ned, disturbed=None, dip_change=0.0, seconds=120.0):
+    """A vehicle standing (heading 60 deg) with a 10 Hz magnetometer; inside ``disturbed``
+    ((start, end) s) the field's dip is turned by ``dip_change`` (rad), strength unchanged."""
+    import datetime as dt
+
+    from insproc import sim
+    from insproc.config import IMU_PRESETS
+
+    traj = sim.stationary(seconds, yaw=np.radians(60.0))
+    log = sim.simulate(traj, IMU_PRESETS["consumer"], imu_rate_hz=100.0, gnss_rate_hz=5.0,
+                       seed=3)
+    log.metadata["start_utc"] = dt.datetime(2026, 6, 1, tzinfo=dt.timezone.utc)
+    kin = sim.Kinematics(traj)
+    log.mag = sim.simulate_mag(kin, 10.0, np.random.default_rng(3), field_ned_t=field_ned)
+    if disturbed is not None:
+        h, down = np.hypot(*field_ned[:2]), field_ned[2]
+        dip = np.arctan2(down, h) + dip_change
+        strength, az = np.linalg.norm(field_ned), np.arctan2(field_ned[1], field_ned[0])
+        turned = strength * np.array([np.cos(dip) * np.cos(az), np.cos(dip) * np.sin(az),
+                                      np.sin(dip)])
+        other = sim.simulate_mag(kin, 10.0, np.random.default_rng(4), field_ned_t=turned)
+        inside = (log.mag.time_s >= disturbed[0]) & (log.mag.time_s < disturbed[1])
+        log.mag.field_t[inside] = other.field_t[inside]
+    return log
+
+
+def test_magnetometer_inclination_check_drops_a_dip_disturbance():
+    """30 s with the field's dip turned by 20 degrees at the same strength: the strength test
+    passes them, the inclination test drops them (and only them)."""
+    import datetime as dt
+
+    from insproc.estimation.aiding import mag_heading_measurements
+    from insproc.estimation.align import magnetic_model
+
+    field, _, _, _ = magnetic_model(np.array([np.radians(47.4), np.radians(8.5), 500.0]),
+                                    dt.datetime(2026, 6, 1, tzinfo=dt.timezone.utc))
+    cfg = load_config(None, "consumer", "multirotor").aiding
+    log = _standing_with_mag(field, (40.0, 70.0), np.radians(-20.0))
+    warnings = []
+    (m,), info = mag_heading_measurements(log, cfg, warnings)
+    assert info["disturbed_samples"] == 0  # same strength
+    assert info["inclination_rejected_samples"] == pytest.approx(300, abs=3)
+    assert info["inclination_checked_samples"] > 1100
+    assert not np.any((m.time_s > 40.5) & (m.time_s < 69.5))
+    assert len(m) == pytest.approx(90 * 2, abs=3) and not warnings
+    # a tolerance wider than the disturbance lets it through
+    wide = dataclasses.replace(cfg, mag_inclination_tolerance_rad=np.radians(25.0))
+    (m_wide,), info = mag_heading_measurements(log, wide, [])
+    assert info["inclination_rejected_samples"] == 0 and len(m_wide) > len(m) + 55
+
+
+def test_magnetometer_with_a_wrong_inclination_throughout_is_switched_off():
+    """A compass whose calibration is off disagrees with the model's dip everywhere: one
+    warning, no magnetic heading updates. The VTOL sample log is such a case (its field is
+    ~83 deg off the model's inclination)."""
+    from pathlib import Path
+
+    from insproc.estimation.aiding import mag_heading_measurements
+    from insproc.readers import read_log
+
+    cfg = load_config(None, "consumer", "multirotor").aiding
+    field = np.array([21.5e-6, 0.8e-6, 43.0e-6])
+    log = _standing_with_mag(field, (0.0, 200.0), np.radians(40.0), seconds=30.0)
+    warnings = []
+    m, info = mag_heading_measurements(log, cfg, warnings)
+    assert m == [] and info["off"]
+    (w,) = [w for w in warnings if "inclination" in w]
+    assert "compass calibration is off" in w and "mag_heading = false" in w and "\n" not in w
+    log = read_log(Path(__file__).resolve().parents[1] / "sample_logs" / "vtol-cubeorange-short.ulg")
+    warnings = []
+    m, info = mag_heading_measurements(log, cfg, warnings)
+    assert m == [] and info["inclination_rejected_samples"] == info["inclination_checked_samples"]
+    (w,) = [w for w in warnings if "inclination" in w]
+    assert "-83 deg off" in w

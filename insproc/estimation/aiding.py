@@ -197,12 +197,54 @@ class MagHeading(Measurement):
 
 #: magnetometer samples whose field strength is this far from the log's median are disturbed
 MAG_STRENGTH_TOLERANCE = 0.15
+#: the accelerometer shows the down direction where |specific force| is this close to gravity
+#: (relative); 2 % still allows ~0.2 g of horizontal acceleration, about 11 deg of tilt error
+MAG_LEVEL_TOLERANCE = 0.02
+#: the specific force is averaged over this window around each magnetometer sample, s
+MAG_LEVEL_WINDOW_S = 0.5
+#: if more than this share of the checked samples fail the inclination test, the compass (not
+#: the surroundings) is off and magnetic heading aiding is switched off
+MAG_INCLINATION_FAIL_SHARE = 0.5
+#: fewer checked samples than this say nothing about the calibration as a whole
+MAG_INCLINATION_MIN_CHECKED = 20
+
+
+def measured_inclination(imu: ImuData, time_s: np.ndarray, field_b: np.ndarray, g: float):
+    """Inclination (dip, rad, positive down) of the body field ``field_b`` (M, 3) against the
+    down direction the accelerometer shows at ``time_s``, and the mask of the samples where it
+    does: the mean specific force over :data:`MAG_LEVEL_WINDOW_S` has a magnitude within
+    :data:`MAG_LEVEL_TOLERANCE` of the resting one (the log's median, or ``g`` m/s^2 when that
+    is more than 10 % off), so the vehicle is not accelerating much.
+    Elsewhere the dip is NaN."""
+    _, accel = imu.rates()
+    csum = np.vstack([np.zeros(3), np.cumsum(accel, axis=0)])
+    lo = np.searchsorted(imu.time_s, time_s - 0.5 * MAG_LEVEL_WINDOW_S)
+    hi = np.searchsorted(imu.time_s, time_s + 0.5 * MAG_LEVEL_WINDOW_S)
+    count = hi - lo
+    f = (csum[hi] - csum[lo]) / np.maximum(count, 1)[:, None]
+    f_norm = np.linalg.norm(f, axis=1)
+    # an accelerometer bias or scale error (tens of mg on consumer parts) moves the resting
+    # magnitude off g; the log's median magnitude is the resting one unless the vehicle
+    # accelerates most of the time, so it is the reference where it is near g
+    ref = float(np.median(f_norm[count > 0])) if np.any(count > 0) else g
+    ref = ref if abs(ref - g) < 0.1 * g else g
+    level = (count > 0) & (np.abs(f_norm - ref) < MAG_LEVEL_TOLERANCE * ref)
+    m_norm = np.linalg.norm(field_b, axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        # down = -f / |f|; sin(dip) = m . down / |m|
+        sin_dip = -np.einsum("ij,ij->i", field_b, f) / (f_norm * m_norm)
+    dip = np.where(level, np.arcsin(np.clip(sin_dip, -1.0, 1.0)), np.nan)
+    return dip, level & np.isfinite(dip)
 
 
 def mag_heading_measurements(log: Log, cfg: AidingConfig, warnings: list[str]):
     """Magnetic heading updates at ``cfg.mag_rate_hz`` from a calibrated magnetometer, with the
-    World Magnetic Model declination at the log's first GNSS fix; samples whose field strength
-    departs from the median by more than 15 % (motors, metal) are left out and counted."""
+    World Magnetic Model declination at the log's first GNSS fix. Disturbed samples are left
+    out and counted: field strength more than 15 % from the median (motors, metal), or, where
+    the accelerometer shows the down direction, an inclination (dip) more than
+    ``cfg.mag_inclination_tolerance_rad`` from the model's. When most checked samples fail the
+    dip test the calibration is off, and the aiding is switched off with a warning."""
+    from ..nav.earth import gravity
     from .align import log_date, magnetic_model
 
     mag = log.mag
@@ -213,17 +255,41 @@ def mag_heading_measurements(log: Log, cfg: AidingConfig, warnings: list[str]):
     if log.gnss is None or not log.gnss.usable().any():
         return [], {}
     lla0 = log.gnss.lla[np.flatnonzero(log.gnss.usable())[0]]
-    _, declination, decl_sigma, model = magnetic_model(lla0, log_date(log, warnings))
+    field_ned, declination, decl_sigma, model = magnetic_model(lla0, log_date(log, warnings))
+    dip_model = float(np.arctan2(field_ned[2], np.hypot(field_ned[0], field_ned[1])))
     ok = np.all(np.isfinite(mag.field_t), axis=1)
     strength = np.linalg.norm(mag.field_t, axis=1)
     median = np.median(strength[ok])
     steady = ok & (np.abs(strength - median) < MAG_STRENGTH_TOLERANCE * median)
+    summary = {"declination_deg": float(np.degrees(declination)), "model": model,
+               "inclination_model_deg": float(np.degrees(dip_model)),
+               "disturbed_samples": int((ok & ~steady).sum())}
+    dip_bad = np.zeros(len(mag), bool)
+    if log.imu is not None and len(log.imu):
+        dip, checked = measured_inclination(log.imu, mag.time_s, mag.field_t,
+                                            float(gravity(lla0[0], lla0[2])))
+        checked &= steady
+        dip_bad = checked & (np.abs(dip - dip_model) > cfg.mag_inclination_tolerance_rad)
+        summary["inclination_checked_samples"] = int(checked.sum())
+        summary["inclination_rejected_samples"] = int(dip_bad.sum())
+        if checked.any():
+            summary["inclination_median_deg"] = float(np.degrees(np.median(dip[checked])))
+        if (checked.sum() >= MAG_INCLINATION_MIN_CHECKED
+                and dip_bad.sum() > MAG_INCLINATION_FAIL_SHARE * checked.sum()):
+            off = np.degrees(np.median(dip[checked]) - dip_model)
+            warnings.append(
+                f"magnetometer inclination is {off:+.0f} deg off the World Magnetic Model's "
+                f"({np.degrees(dip_model):.0f} deg) in {dip_bad.sum()} of {checked.sum()} level "
+                "samples: the compass calibration is off; magnetic heading aiding off "
+                "(recalibrate the compass, or set mag_heading = false in [aiding])")
+            summary["off"] = "inclination disagrees with the World Magnetic Model"
+            return [], summary
+    steady &= ~dip_bad
     if steady.sum() < 2:
         return [], {}
     t_m, f_m = bin_average(mag.time_s[steady], mag.field_t[steady], cfg.mag_rate_hz)
     sigma = np.full(len(t_m), np.hypot(cfg.mag_heading_sigma_rad, decl_sigma))
-    summary = {"samples": len(t_m), "declination_deg": float(np.degrees(declination)),
-               "model": model, "disturbed_samples": int((ok & ~steady).sum())}
+    summary = {"samples": len(t_m), **summary}
     return [MagHeading(t_m, f_m, sigma, declination)], summary
 
 
