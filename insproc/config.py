@@ -201,6 +201,9 @@ class AidingConfig:
     baro_bias_init_sigma_m: float = 3.0  #: around the first GNSS height minus baro altitude
     baro_bias_sigma_m: float = 10.0  #: steady-state sigma of the bias process
     baro_bias_tau_s: float = 3600.0
+    #: a scale-error state (random constant): baro_alt = h + b + s (h - h at the bias start)
+    baro_scale: bool = False
+    baro_scale_sigma: float = 0.05  #: initial 1-sigma of s, dimensionless
     #: zero-velocity and zero-angular-rate updates in detected stationary periods
     zupt: bool = True
     zaru: bool = True
@@ -218,6 +221,9 @@ class AidingConfig:
     #: IMU mounting in the vehicle frame (yaw, then pitch), rad; used by NHC and odometry
     mount_pitch: float = 0.0
     mount_yaw: float = 0.0
+    #: the point where NHC holds and the odometer measures (rear axle centre of a car, centre
+    #: of a skid-steer rover), from the IMU in body FRD, m
+    nhc_lever_arm_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
     #: odometer forward speed with a scale-factor state (random constant)
     odometry: bool = True
     odometry_sigma_m_s: float = 0.1
@@ -228,6 +234,9 @@ class AidingConfig:
     mag_heading: bool = False
     mag_heading_sigma_rad: float = 5.0 * DEG  #: local disturbances and residual calibration
     mag_rate_hz: float = 2.0
+    #: samples whose field inclination (dip, against the accelerometer's down, where the
+    #: vehicle does not accelerate much) is further than this from the model's are disturbed
+    mag_inclination_tolerance_rad: float = 10.0 * DEG
 
 
 #: Defaults per vehicle type: NHC only where wheels keep the body from sliding sideways.
@@ -319,13 +328,16 @@ _GNSS_KEYS = {
 _FILTER_KEYS = {f.name: (f.name, None) for f in dataclasses.fields(FilterConfig)}
 _AIDING_KEYS = {f.name: (f.name, None) for f in dataclasses.fields(AidingConfig)
                 if f.name not in ("vehicle", "zaru_sigma_rad_s", "mount_pitch", "mount_yaw",
-                                  "nhc_sigma_m_s", "mag_heading_sigma_rad")}
+                                  "nhc_sigma_m_s", "mag_heading_sigma_rad", "nhc_lever_arm_m",
+                                  "mag_inclination_tolerance_rad")}
 _AIDING_KEYS.update({
     "zaru_sigma_deg_s": ("zaru_sigma_rad_s", DEG),
     "mount_pitch_deg": ("mount_pitch", DEG),
     "mount_yaw_deg": ("mount_yaw", DEG),
     "mag_heading_sigma_deg": ("mag_heading_sigma_rad", DEG),
+    "mag_inclination_tolerance_deg": ("mag_inclination_tolerance_rad", DEG),
     "nhc_sigma_m_s": ("nhc_sigma_m_s", 1.0),
+    "nhc_lever_arm_m": ("nhc_lever_arm_m", 1.0),
 })
 
 

@@ -330,6 +330,57 @@ class ConingTrajectory(TrajectoryModel):
         return c, w_nb, np.zeros((len(t), 3)), np.zeros((len(t), 3))
 
 
+@dataclass
+class OffsetTrajectory(TrajectoryModel):
+    """The motion of a point fixed to another trajectory's body at ``offset_b`` (body FRD, m),
+    e.g. an IMU mounted ahead of the rear axle of a car whose axle follows ``base``.
+
+    Same attitude as ``base``; velocity ``v + C (w_nb x d)`` and acceleration
+    ``a + C (w_nb x (w_nb x d) + dw_nb/dt x d)``. The transport rate's share of the point's
+    velocity (``w_en x C d``, about 1e-6 m/s for metres of offset) is left out, so the point
+    moves rigidly with the body relative to the local level frame. ``dw_nb/dt`` is a
+    difference quotient of the exact rate over ``1e-6`` s, one-sided next to the base's
+    breakpoints (where the angular acceleration jumps), so it is exact to about 1e-9 rad/s^2.
+    """
+
+    base: TrajectoryModel | None = None
+    offset_b: tuple = (0.0, 0.0, 0.0)
+
+    _STEP: ClassVar[float] = 1e-6
+
+    @property
+    def euler_form(self) -> bool:  # type: ignore[override]
+        return self.base.euler_form
+
+    def breakpoints(self) -> np.ndarray:
+        return self.base.breakpoints()
+
+    def motion(self, t):
+        t = np.asarray(t, dtype=float)
+        att, att_rate, vel, acc = self.base.motion(t)
+        d = np.asarray(self.offset_b, dtype=float)
+        c, w = self.base.attitude(t)
+        h = self._STEP
+        # stencil direction: central, or away from a breakpoint closer than 2 h
+        bp = np.asarray(self.base.breakpoints(), dtype=float)
+        side = np.zeros(len(t))
+        if len(bp):
+            i = np.searchsorted(bp, t)
+            lo, hi = bp[np.maximum(i - 1, 0)], bp[np.minimum(i, len(bp) - 1)]
+            nearest = np.where(np.abs(t - lo) < np.abs(t - hi), lo, hi)
+            side = np.where(np.abs(t - nearest) < 2.0 * h, np.where(t >= nearest, 1.0, -1.0), 0.0)
+        w_p1 = self.base.attitude(t + h * np.where(side == 0.0, 1.0, side))[1]
+        w_p2 = self.base.attitude(t + 2.0 * h * side)[1]  # == w where side is 0
+        w_m1 = self.base.attitude(t - h * (side == 0.0))[1]
+        central = (w_p1 - w_m1) / (2.0 * h)
+        one_sided = (4.0 * w_p1 - 3.0 * w - w_p2) / (2.0 * h) * side[:, None]
+        w_dot = np.where((side == 0.0)[:, None], central, one_sided)
+        wxd = np.cross(w, d)
+        vel = vel + np.einsum("nij,nj->ni", c, wxd)
+        acc = acc + np.einsum("nij,nj->ni", c, np.cross(w, wxd) + np.cross(w_dot, d))
+        return att, att_rate, vel, acc
+
+
 class CourseBuilder:
     """Builds a :class:`CourseTrajectory` from manoeuvres executed one after another.
 
@@ -464,6 +515,16 @@ def coning(duration_s: float, half_angle: float = 1.0 * DEG, frequency: float = 
     return ConingTrajectory(lla0=_lla(lat, lon, h), t_start=0.0, t_end=float(duration_s),
                             name="coning", half_angle=half_angle, frequency_hz=frequency,
                             yaw0=yaw0)
+
+
+def offset_point(trajectory: TrajectoryModel, offset_b) -> OffsetTrajectory:
+    """The trajectory of the point ``offset_b`` (body FRD, m) from ``trajectory``'s point, e.g.
+    ``offset_point(racetrack(600), (1.5, 0, 0))`` for an IMU 1.5 m ahead of a car's rear axle
+    (the racetrack has no sideslip at its own point)."""
+    return OffsetTrajectory(lla0=np.asarray(trajectory.lla0, dtype=float),
+                            t_start=trajectory.t_start, t_end=trajectory.t_end,
+                            name=f"{trajectory.name}-offset", base=trajectory,
+                            offset_b=tuple(float(x) for x in offset_b))
 
 
 SCENARIOS = {"stationary": stationary, "racetrack": racetrack, "coning": coning,
@@ -839,11 +900,15 @@ def simulate_gnss(kin: Kinematics, rate_hz: float, model: GnssModel,
 
 
 def simulate_baro(kin: Kinematics, rate_hz: float, rng: np.random.Generator,
-                  sigma_m: float = 0.5, bias_m: float = 0.0) -> BaroData:
-    """Barometric altitude: true ellipsoidal height + constant ``bias_m`` + white noise."""
+                  sigma_m: float = 0.5, bias_m: float = 0.0, scale: float = 0.0) -> BaroData:
+    """Barometric altitude: true ellipsoidal height ``h`` + constant ``bias_m`` + ``scale``
+    times the height change since the start ``h - h(t_start)`` + white noise."""
     tr = kin.trajectory
     t = _sample_times(tr.t_start, tr.t_end, rate_hz, 0.0)
-    alt = kin.lla(t)[:, 2] + bias_m + rng.normal(0.0, sigma_m, len(t))
+    h = kin.lla(t)[:, 2]
+    alt = h + bias_m + rng.normal(0.0, sigma_m, len(t))
+    if scale:
+        alt += scale * (h - kin.lla(np.array([tr.t_start]))[0, 2])
     return BaroData(t, alt)
 
 
@@ -864,14 +929,15 @@ def simulate(trajectory: TrajectoryModel, imu_model: ImuModel | None = None,
              scale_factors: bool = False, misalignment_sigma: float = 0.0,
              gyro_bias0=None, accel_bias0=None, gyro_quantum: float | None = None,
              accel_quantum: float | None = None, baro_rate_hz: float | None = None,
-             baro_sigma_m: float = 0.5, baro_bias_m: float = 0.0,
+             baro_sigma_m: float = 0.5, baro_bias_m: float = 0.0, baro_scale: float = 0.0,
              mag_rate_hz: float | None = None, n_nodes: int = 4) -> Log:
     """Simulate a complete log of ``trajectory``.
 
     IMU samples at ``t_start + k / imu_rate_hz`` (k = 1, 2, ...), each the increment over the
     interval ending at it (or, with ``increments=False``, the rates at that instant), with the
     errors of ``imu_model`` (``None``: a perfect IMU). GNSS fixes at ``gnss_rate_hz`` with the
-    errors of ``gnss`` (``None`` rate: no GNSS). Optional baro and magnetometer streams.
+    errors of ``gnss`` (``None`` rate: no GNSS). Optional baro (``baro_scale``: its altitude
+    changes are ``1 + baro_scale`` times the true ones) and magnetometer streams.
 
     ``Log.truth`` holds the true trajectory at the IMU times; ``Log.metadata`` holds
     ``true_gyro_bias`` (rad/s) and ``true_accel_bias`` (m/s^2) as (N, 3) arrays aligned with
@@ -907,7 +973,8 @@ def simulate(trajectory: TrajectoryModel, imu_model: ImuModel | None = None,
         meta["gnss_true_lla"] = info["lla"]
         meta["gnss_true_vel_ned"] = info["vel_ned"]
     if baro_rate_hz:
-        log.baro = simulate_baro(kin, baro_rate_hz, baro_rng, baro_sigma_m, baro_bias_m)
+        log.baro = simulate_baro(kin, baro_rate_hz, baro_rng, baro_sigma_m, baro_bias_m,
+                                 baro_scale)
     if mag_rate_hz:
         log.mag = simulate_mag(kin, mag_rate_hz, mag_rng)
     meta["simulation"] = {

@@ -28,7 +28,16 @@ from insproc.log import BaroData, ImuData, Log
 from insproc.nav import attitude
 from insproc.nav import strapdown as sd
 
-from .aiding_truth import body_velocity, config_for, drive, errors, run_filter, simulate, still
+from .aiding_truth import (
+    body_velocity,
+    climb,
+    config_for,
+    drive,
+    errors,
+    run_filter,
+    simulate,
+    still,
+)
 
 OUTAGE = (120.0, 60.0)
 
@@ -43,10 +52,16 @@ def _measurements(n_states_imu, aux_base):
         GnssPosition(t, lla, np.ones((1, 3)), [0.3, -0.2, -0.5]),
         GnssVelocity(t, np.array([[4.0, -2.0, 0.3]]), np.ones((1, 3)), [0.3, -0.2, -0.5]),
         BaroAltitude(t, [548.0], [0.5], aux_base),
+        BaroAltitude(t, [548.0], [0.5], aux_base, aux_base + 2, 480.0),  # with a scale state
         ZeroVelocity(t, np.full((1, 3), 0.02)),
         ZeroAngularRate(t, np.array([[0.01, -0.02, 0.015]]), np.full((1, 3), 1e-3)),
         NonHolonomic(t, np.full((1, 2), 0.1), np.radians(3.0), np.radians(-5.0)),
         OdometerSpeed(t, [9.7], [0.05], aux_base + 1, np.radians(3.0), np.radians(-5.0)),
+        # the constraint point off the IMU: the body-rate term and its gyro columns
+        NonHolonomic(t, np.full((1, 2), 0.1), np.radians(3.0), np.radians(-5.0),
+                     [-1.5, 0.3, 0.4]),
+        OdometerSpeed(t, [9.7], [0.05], aux_base + 1, np.radians(3.0), np.radians(-5.0),
+                      [-1.5, 0.3, 0.4]),
         MagHeading(t, np.array([[2.1e-5, -0.8e-5, 4.3e-5]]), [0.05], np.radians(3.5)),
     ]
 
@@ -57,13 +72,14 @@ def test_residual_jacobians_match_finite_differences(scale_factors):
     made with apply_correction (so the error convention, estimate minus truth, is the filter's)."""
     rng = np.random.default_rng(4)
     layout = em.StateLayout(scale_factors, [em.AuxState("baro_bias", 3, 3600, 0.01),
-                                            em.AuxState("odometry_scale", 0.05, np.inf, 0)])
+                                            em.AuxState("odometry_scale", 0.05, np.inf, 0),
+                                            em.AuxState("baro_scale", 0.05, np.inf, 0)])
     n, n_imu = layout.size, layout.n_imu
     q = attitude.quat_from_euler(np.radians([4.0, -7.0, 130.0]))
     nav = sd.make_nav_state([np.radians(47.4), np.radians(8.5), 510.0], [6.0, -7.0, 0.4], q)
     corr = np.concatenate([rng.normal(0, 0.05, 3), rng.normal(0, 0.01, 3),
                            rng.normal(0, 0.01, 6) if scale_factors else np.zeros(6)])
-    aux = np.array([35.0, 0.03])
+    aux = np.array([35.0, 0.03, -0.02])
     raw_rate = np.array([0.1, -0.2, 0.3])
 
     def omega(c):  # the filter corrects the epoch's body rate with the current estimates
@@ -99,6 +115,11 @@ def test_residual_jacobians_match_finite_differences(scale_factors):
         # and the attitude block really is exercised (not zero) where the model has one
         if m.name in ("nhc", "odometry", "zaru", "mag_heading"):
             assert np.abs(H[:, 6:9]).max() > 0
+        if m.name == "baro":
+            assert (abs(H[0, n_imu + 2]) > 20.0) == (m.scale_index >= 0)
+        if m.name in ("nhc", "odometry") and np.any(m.lever_arm):
+            assert np.abs(H[:, 12:15]).max() > 0.1
+            assert not scale_factors or np.abs(H[:, 18:21]).max() > 0.01
 
 
 # ---------------------------------------------------------------- building and configuration
@@ -136,8 +157,13 @@ def test_vehicle_profiles_and_aiding_section(tmp_path):
     assert not load_config(vehicle="multirotor").aiding.nhc
     assert not load_config().aiding.nhc and load_config().aiding.zupt
     path = tmp_path / "c.toml"
-    path.write_text('[aiding]\nvehicle = "rover"\nmount_yaw_deg = 2.0\nbaro = false\n')
+    path.write_text('[aiding]\nvehicle = "rover"\nmount_yaw_deg = 2.0\nbaro = false\n'
+                    'nhc_lever_arm_m = [-0.4, 0.0, 0.2]\nbaro_scale = true\n'
+                    'baro_scale_sigma = 0.02\nmag_inclination_tolerance_deg = 15\n')
     cfg = load_config(path)
+    assert np.allclose(cfg.aiding.nhc_lever_arm_m, [-0.4, 0.0, 0.2])
+    assert cfg.aiding.baro_scale and cfg.aiding.baro_scale_sigma == 0.02
+    assert cfg.aiding.mag_inclination_tolerance_rad == pytest.approx(np.radians(15.0))
     assert cfg.aiding.vehicle == "rover" and cfg.aiding.nhc and not cfg.aiding.baro
     assert cfg.aiding.mount_yaw == pytest.approx(np.radians(2.0))
     # the command-line vehicle wins over the file's; the file's keys still apply
@@ -240,6 +266,28 @@ def test_baro_bounds_vertical_error_through_a_gnss_outage():
         # the bias state found the simulated offset
         k = run.layout.aux_index("baro_bias") - run.layout.n_imu
         assert run.store.aux[-1, k] == pytest.approx(sim.baro_offset_m, abs=1.0)
+
+
+def test_baro_scale_state_keeps_a_descent_through_an_outage_on_height():
+    """Climb 200 m with GNSS, then descend 100 m in a 60 s GNSS outage, with a baro whose
+    height changes are 3 % too large: the bias alone leaves the baro 3 m off at the bottom;
+    the scale state, learnt during the climb, keeps the vertical error well below that."""
+    outage = (186.0, 60.0)
+    for seed in range(2):
+        s = simulate(climb(), np.random.default_rng(seed), imu_preset="consumer",
+                     baro_scale=0.03)
+        down = {}
+        for with_scale in (False, True):
+            cfg = config_for("consumer", odometry=False, baro_scale=with_scale)
+            run, pos_err, _, pos_sig, _ = _outage_error(s, cfg, outage, seed=seed)
+            down[with_scale] = np.abs(pos_err[:, 2]).max()
+            assert np.all(np.abs(pos_err[:, 2]) < 3 * pos_sig[:, 2])
+        assert down[True] < 0.5 * down[False] and down[False] > 2.0, down
+        # the scale state found the simulated 3 %
+        k = run.layout.aux_index("baro_scale")
+        i0 = np.searchsorted(run.epoch_time_s, outage[0])
+        sigma = np.sqrt(run.store.p_post[i0, k, k])
+        assert sigma < 0.02 and abs(run.store.aux[i0, k - run.layout.n_imu] - 0.03) < 3 * sigma
 
 
 def test_zupt_bounds_a_stationary_drift_without_gnss():
@@ -346,3 +394,108 @@ def test_magnetometer_heading_holds_a_standing_vehicles_heading():
             assert np.all(np.abs(err[late]) < 3 * fwd.euler_sigma[late, 2])
             assert np.degrees(np.abs(err[late]).max()) < 3.0
     assert sigmas[True] < 0.6 * sigmas[False]
+
+
+def test_nhc_at_the_rear_axle_of_a_car_with_the_imu_ahead_of_it():
+    """A car on the racetrack with the IMU 1.5 m ahead of the rear axle: the IMU slides 0.4 m/s
+    sideways in the turns while the axle does not. With the lever arm configured, NHC sees
+    consistent innovations in the turns and bounds the outage drift; without it the turns
+    contradict the constraint and the drift is several times larger."""
+    from insproc import sim
+
+    outage = (100.0, 60.0)
+    s = simulate(sim.offset_point(sim.racetrack(200.0, wait_s=10.0), (1.5, 0.0, 0.0)),
+                 np.random.default_rng(0))
+    tr = s.log.truth
+    yaw_rate = np.gradient(np.unwrap(tr.euler[:, 2]), tr.time_s)
+    out = {}
+    for name, arm in (("with", [-1.5, 0.0, 0.0]), ("without", [0.0, 0.0, 0.0])):
+        cfg = config_for(vehicle="car", baro=False, odometry=False,
+                         nhc_lever_arm_m=np.array(arm))
+        run, pos_err, _, pos_sig, _ = _outage_error(s, cfg, outage)
+        rec = run.innovations["nhc"]
+        turn = np.abs(np.interp(rec.time_s, tr.time_s, yaw_rate)) > 0.1
+        assert turn.sum() > 100
+        out[name] = {"drift": np.hypot(*pos_err[:, :2].T).max(), "nis_turn": rec.nis[turn].mean(),
+                     "consistent": bool(np.all(np.abs(pos_err[:, :2]) < 3 * pos_sig[:, :2]))}
+    # NHC sigma (0.1 m/s) covers road roughness the simulation lacks, so the NIS is small
+    assert out["with"]["nis_turn"] < 0.5 and out["without"]["nis_turn"] > 2.0, out
+    assert out["with"]["nis_turn"] < 0.1 * out["without"]["nis_turn"], out
+    assert out["with"]["drift"] < 0.3 * out["without"]["drift"], out
+    assert out["with"]["consistent"], out
+
+
+def _standing_with_mag(field_ned, disturbed=None, dip_change=0.0, seconds=120.0):
+    """A vehicle standing (heading 60 deg) with a 10 Hz magnetometer; inside ``disturbed``
+    ((start, end) s) the field's dip is turned by ``dip_change`` (rad), strength unchanged."""
+    import datetime as dt
+
+    from insproc import sim
+    from insproc.config import IMU_PRESETS
+
+    traj = sim.stationary(seconds, yaw=np.radians(60.0))
+    log = sim.simulate(traj, IMU_PRESETS["consumer"], imu_rate_hz=100.0, gnss_rate_hz=5.0,
+                       seed=3)
+    log.metadata["start_utc"] = dt.datetime(2026, 6, 1, tzinfo=dt.timezone.utc)
+    kin = sim.Kinematics(traj)
+    log.mag = sim.simulate_mag(kin, 10.0, np.random.default_rng(3), field_ned_t=field_ned)
+    if disturbed is not None:
+        h, down = np.hypot(*field_ned[:2]), field_ned[2]
+        dip = np.arctan2(down, h) + dip_change
+        strength, az = np.linalg.norm(field_ned), np.arctan2(field_ned[1], field_ned[0])
+        turned = strength * np.array([np.cos(dip) * np.cos(az), np.cos(dip) * np.sin(az),
+                                      np.sin(dip)])
+        other = sim.simulate_mag(kin, 10.0, np.random.default_rng(4), field_ned_t=turned)
+        inside = (log.mag.time_s >= disturbed[0]) & (log.mag.time_s < disturbed[1])
+        log.mag.field_t[inside] = other.field_t[inside]
+    return log
+
+
+def test_magnetometer_inclination_check_drops_a_dip_disturbance():
+    """30 s with the field's dip turned by 20 degrees at the same strength: the strength test
+    passes them, the inclination test drops them (and only them)."""
+    import datetime as dt
+
+    from insproc.estimation.aiding import mag_heading_measurements
+    from insproc.estimation.align import magnetic_model
+
+    field, _, _, _ = magnetic_model(np.array([np.radians(47.4), np.radians(8.5), 500.0]),
+                                    dt.datetime(2026, 6, 1, tzinfo=dt.timezone.utc))
+    cfg = load_config(None, "consumer", "multirotor").aiding
+    log = _standing_with_mag(field, (40.0, 70.0), np.radians(-20.0))
+    warnings = []
+    (m,), info = mag_heading_measurements(log, cfg, warnings)
+    assert info["disturbed_samples"] == 0  # same strength
+    assert info["inclination_rejected_samples"] == pytest.approx(300, abs=3)
+    assert info["inclination_checked_samples"] > 1100
+    assert not np.any((m.time_s > 40.5) & (m.time_s < 69.5))
+    assert len(m) == pytest.approx(90 * 2, abs=3) and not warnings
+    # a tolerance wider than the disturbance lets it through
+    wide = dataclasses.replace(cfg, mag_inclination_tolerance_rad=np.radians(25.0))
+    (m_wide,), info = mag_heading_measurements(log, wide, [])
+    assert info["inclination_rejected_samples"] == 0 and len(m_wide) > len(m) + 55
+
+
+def test_magnetometer_with_a_wrong_inclination_throughout_is_switched_off():
+    """A compass whose calibration is off disagrees with the model's dip everywhere: one
+    warning, no magnetic heading updates. The VTOL sample log is such a case (its field is
+    ~83 deg off the model's inclination)."""
+    from pathlib import Path
+
+    from insproc.estimation.aiding import mag_heading_measurements
+    from insproc.readers import read_log
+
+    cfg = load_config(None, "consumer", "multirotor").aiding
+    field = np.array([21.5e-6, 0.8e-6, 43.0e-6])
+    log = _standing_with_mag(field, (0.0, 200.0), np.radians(40.0), seconds=30.0)
+    warnings = []
+    m, info = mag_heading_measurements(log, cfg, warnings)
+    assert m == [] and info["off"]
+    (w,) = [w for w in warnings if "inclination" in w]
+    assert "compass calibration is off" in w and "mag_heading = false" in w and "\n" not in w
+    log = read_log(Path(__file__).resolve().parents[1] / "sample_logs" / "vtol-cubeorange-short.ulg")
+    warnings = []
+    m, info = mag_heading_measurements(log, cfg, warnings)
+    assert m == [] and info["inclination_rejected_samples"] == info["inclination_checked_samples"]
+    (w,) = [w for w in warnings if "inclination" in w]
+    assert "-83 deg off" in w

@@ -7,8 +7,11 @@ Models (residual functions in :mod:`.aiding_residuals`):
 * **baro**: ``baro_alt = h + b + noise``; ``b`` is an auxiliary state (first-order Gauss-Markov,
   long correlation time) that absorbs the offset between pressure altitude and ellipsoidal
   height and its weather drift. It starts at the median of ``baro_alt - h_gnss`` over the first
-  seconds of GNSS. Logged pressure alone is converted with the ISA troposphere
-  (:func:`pressure_altitude_isa`). Samples are averaged to a few Hz.
+  seconds of GNSS. Optionally (``baro_scale``) ``baro_alt = h + b + s (h - h_ref)`` with a
+  constant scale error ``s`` (a baro whose altitude changes are a few per cent off) and
+  ``h_ref`` the GNSS height where the bias was initialised. Logged pressure alone is
+  converted with the ISA troposphere (:func:`pressure_altitude_isa`). Samples are averaged to
+  a few Hz.
 * **ZUPT**: NED velocity is zero; **ZARU**: the gyro, corrected by the current bias (and scale)
   estimates, senses only Earth rate. Both at a few Hz inside stationary periods (given as
   ``(start_s, end_s)``; the pipeline takes them from ``align.detect_stationary``), minus a short
@@ -17,8 +20,12 @@ Models (residual functions in :mod:`.aiding_residuals`):
   the angle random walk over that window plus the resting vehicle's vibration.
 * **NHC**: lateral and vertical velocity in the vehicle frame are zero, outside stationary
   periods and where a known speed (GNSS, else odometry) is above a threshold. The vehicle frame
-  is the IMU body frame turned by the configured mounting yaw and pitch.
-* **odometry**: ``v_odo = (1 + k) v_forward + noise``; ``k`` is a constant auxiliary state.
+  is the IMU body frame turned by the configured mounting yaw and pitch. The constraint holds
+  at one point of the vehicle (a car's rear axle centre, a skid-steer rover's centre), at
+  ``nhc_lever_arm_m`` (body FRD) from the IMU: its velocity is ``C^T v + w_eb x l``, so an IMU
+  ahead of the rear axle is not taken to slide sideways in turns.
+* **odometry**: ``v_odo = (1 + k) v_forward + noise`` at the same point; ``k`` is a constant
+  auxiliary state.
 """
 
 from __future__ import annotations
@@ -68,21 +75,25 @@ def bin_average(time_s: np.ndarray, values: np.ndarray, rate_hz: float):
 
 
 class BaroAltitude(Measurement):
-    """Baro altitude (m, up) = height + bias (aux state ``bias_index``) + noise."""
+    """Baro altitude (m, up) = height + bias (aux state ``bias_index``) + noise, optionally
+    + scale (aux state ``scale_index``, -1: none) * (height - ``h_ref`` m)."""
 
     name = "baro"
     components = ["up"]
     unit = "m"
     code = ar.BARO
 
-    def __init__(self, time_s, alt_m, sigma_m, bias_index: int):
+    def __init__(self, time_s, alt_m, sigma_m, bias_index: int, scale_index: int = -1,
+                 h_ref: float = 0.0):
         super().__init__(time_s, np.reshape(alt_m, (-1, 1)), np.reshape(sigma_m, (-1, 1)))
         self.bias_index = int(bias_index)
+        self.scale_index = int(scale_index)
+        self.h_ref = float(h_ref)
 
     @property
     def params(self):
         p = np.zeros(N_PARAMS)
-        p[0] = self.bias_index
+        p[0:3] = self.bias_index, self.scale_index, self.h_ref
         return p
 
 
@@ -109,16 +120,19 @@ class ZeroAngularRate(Measurement):
 
 
 class _VehicleFrame(Measurement):
-    """Measurements in the vehicle frame (IMU turned by the mounting yaw and pitch, rad)."""
+    """Measurements in the vehicle frame (IMU turned by the mounting yaw and pitch, rad) at the
+    vehicle's constraint point, ``lever_arm`` (body FRD, m) from the IMU."""
 
-    def __init__(self, time_s, values, sigma, mount_pitch=0.0, mount_yaw=0.0):
+    def __init__(self, time_s, values, sigma, mount_pitch=0.0, mount_yaw=0.0, lever_arm=None):
         super().__init__(time_s, values, sigma)
         self.mount = (float(mount_pitch), float(mount_yaw))
+        self.lever_arm = np.zeros(3) if lever_arm is None else np.asarray(lever_arm, float)
 
     @property
     def params(self):
         p = np.zeros(N_PARAMS)
         p[0:2] = self.mount
+        p[3:6] = self.lever_arm
         return p
 
 
@@ -130,8 +144,9 @@ class NonHolonomic(_VehicleFrame):
     unit = "m/s"
     code = ar.NHC
 
-    def __init__(self, time_s, sigma, mount_pitch=0.0, mount_yaw=0.0):
-        super().__init__(time_s, np.zeros((len(time_s), 2)), sigma, mount_pitch, mount_yaw)
+    def __init__(self, time_s, sigma, mount_pitch=0.0, mount_yaw=0.0, lever_arm=None):
+        super().__init__(time_s, np.zeros((len(time_s), 2)), sigma, mount_pitch, mount_yaw,
+                         lever_arm)
 
 
 class OdometerSpeed(_VehicleFrame):
@@ -143,9 +158,10 @@ class OdometerSpeed(_VehicleFrame):
     unit = "m/s"
     code = ar.ODOMETRY
 
-    def __init__(self, time_s, speed, sigma, scale_index: int, mount_pitch=0.0, mount_yaw=0.0):
+    def __init__(self, time_s, speed, sigma, scale_index: int, mount_pitch=0.0, mount_yaw=0.0,
+                 lever_arm=None):
         super().__init__(time_s, np.reshape(speed, (-1, 1)), np.reshape(sigma, (-1, 1)),
-                         mount_pitch, mount_yaw)
+                         mount_pitch, mount_yaw, lever_arm)
         self.scale_index = int(scale_index)
 
     @property
@@ -181,12 +197,54 @@ class MagHeading(Measurement):
 
 #: magnetometer samples whose field strength is this far from the log's median are disturbed
 MAG_STRENGTH_TOLERANCE = 0.15
+#: the accelerometer shows the down direction where |specific force| is this close to gravity
+#: (relative); 2 % still allows ~0.2 g of horizontal acceleration, about 11 deg of tilt error
+MAG_LEVEL_TOLERANCE = 0.02
+#: the specific force is averaged over this window around each magnetometer sample, s
+MAG_LEVEL_WINDOW_S = 0.5
+#: if more than this share of the checked samples fail the inclination test, the compass (not
+#: the surroundings) is off and magnetic heading aiding is switched off
+MAG_INCLINATION_FAIL_SHARE = 0.5
+#: fewer checked samples than this say nothing about the calibration as a whole
+MAG_INCLINATION_MIN_CHECKED = 20
+
+
+def measured_inclination(imu: ImuData, time_s: np.ndarray, field_b: np.ndarray, g: float):
+    """Inclination (dip, rad, positive down) of the body field ``field_b`` (M, 3) against the
+    down direction the accelerometer shows at ``time_s``, and the mask of the samples where it
+    does: the mean specific force over :data:`MAG_LEVEL_WINDOW_S` has a magnitude within
+    :data:`MAG_LEVEL_TOLERANCE` of the resting one (the log's median, or ``g`` m/s^2 when that
+    is more than 10 % off), so the vehicle is not accelerating much.
+    Elsewhere the dip is NaN."""
+    _, accel = imu.rates()
+    csum = np.vstack([np.zeros(3), np.cumsum(accel, axis=0)])
+    lo = np.searchsorted(imu.time_s, time_s - 0.5 * MAG_LEVEL_WINDOW_S)
+    hi = np.searchsorted(imu.time_s, time_s + 0.5 * MAG_LEVEL_WINDOW_S)
+    count = hi - lo
+    f = (csum[hi] - csum[lo]) / np.maximum(count, 1)[:, None]
+    f_norm = np.linalg.norm(f, axis=1)
+    # an accelerometer bias or scale error (tens of mg on consumer parts) moves the resting
+    # magnitude off g; the log's median magnitude is the resting one unless the vehicle
+    # accelerates most of the time, so it is the reference where it is near g
+    ref = float(np.median(f_norm[count > 0])) if np.any(count > 0) else g
+    ref = ref if abs(ref - g) < 0.1 * g else g
+    level = (count > 0) & (np.abs(f_norm - ref) < MAG_LEVEL_TOLERANCE * ref)
+    m_norm = np.linalg.norm(field_b, axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        # down = -f / |f|; sin(dip) = m . down / |m|
+        sin_dip = -np.einsum("ij,ij->i", field_b, f) / (f_norm * m_norm)
+    dip = np.where(level, np.arcsin(np.clip(sin_dip, -1.0, 1.0)), np.nan)
+    return dip, level & np.isfinite(dip)
 
 
 def mag_heading_measurements(log: Log, cfg: AidingConfig, warnings: list[str]):
     """Magnetic heading updates at ``cfg.mag_rate_hz`` from a calibrated magnetometer, with the
-    World Magnetic Model declination at the log's first GNSS fix; samples whose field strength
-    departs from the median by more than 15 % (motors, metal) are left out and counted."""
+    World Magnetic Model declination at the log's first GNSS fix. Disturbed samples are left
+    out and counted: field strength more than 15 % from the median (motors, metal), or, where
+    the accelerometer shows the down direction, an inclination (dip) more than
+    ``cfg.mag_inclination_tolerance_rad`` from the model's. When most checked samples fail the
+    dip test the calibration is off, and the aiding is switched off with a warning."""
+    from ..nav.earth import gravity
     from .align import log_date, magnetic_model
 
     mag = log.mag
@@ -197,17 +255,41 @@ def mag_heading_measurements(log: Log, cfg: AidingConfig, warnings: list[str]):
     if log.gnss is None or not log.gnss.usable().any():
         return [], {}
     lla0 = log.gnss.lla[np.flatnonzero(log.gnss.usable())[0]]
-    _, declination, decl_sigma, model = magnetic_model(lla0, log_date(log, warnings))
+    field_ned, declination, decl_sigma, model = magnetic_model(lla0, log_date(log, warnings))
+    dip_model = float(np.arctan2(field_ned[2], np.hypot(field_ned[0], field_ned[1])))
     ok = np.all(np.isfinite(mag.field_t), axis=1)
     strength = np.linalg.norm(mag.field_t, axis=1)
     median = np.median(strength[ok])
     steady = ok & (np.abs(strength - median) < MAG_STRENGTH_TOLERANCE * median)
+    summary = {"declination_deg": float(np.degrees(declination)), "model": model,
+               "inclination_model_deg": float(np.degrees(dip_model)),
+               "disturbed_samples": int((ok & ~steady).sum())}
+    dip_bad = np.zeros(len(mag), bool)
+    if log.imu is not None and len(log.imu):
+        dip, checked = measured_inclination(log.imu, mag.time_s, mag.field_t,
+                                            float(gravity(lla0[0], lla0[2])))
+        checked &= steady
+        dip_bad = checked & (np.abs(dip - dip_model) > cfg.mag_inclination_tolerance_rad)
+        summary["inclination_checked_samples"] = int(checked.sum())
+        summary["inclination_rejected_samples"] = int(dip_bad.sum())
+        if checked.any():
+            summary["inclination_median_deg"] = float(np.degrees(np.median(dip[checked])))
+        if (checked.sum() >= MAG_INCLINATION_MIN_CHECKED
+                and dip_bad.sum() > MAG_INCLINATION_FAIL_SHARE * checked.sum()):
+            off = np.degrees(np.median(dip[checked]) - dip_model)
+            warnings.append(
+                f"magnetometer inclination is {off:+.0f} deg off the World Magnetic Model's "
+                f"({np.degrees(dip_model):.0f} deg) in {dip_bad.sum()} of {checked.sum()} level "
+                "samples: the compass calibration is off; magnetic heading aiding off "
+                "(recalibrate the compass, or set mag_heading = false in [aiding])")
+            summary["off"] = "inclination disagrees with the World Magnetic Model"
+            return [], summary
+    steady &= ~dip_bad
     if steady.sum() < 2:
         return [], {}
     t_m, f_m = bin_average(mag.time_s[steady], mag.field_t[steady], cfg.mag_rate_hz)
     sigma = np.full(len(t_m), np.hypot(cfg.mag_heading_sigma_rad, decl_sigma))
-    summary = {"samples": len(t_m), "declination_deg": float(np.degrees(declination)),
-               "model": model, "disturbed_samples": int((ok & ~steady).sum())}
+    summary = {"samples": len(t_m), **summary}
     return [MagHeading(t_m, f_m, sigma, declination)], summary
 
 
@@ -244,8 +326,9 @@ def baro_altitude_series(baro: BaroData) -> tuple[np.ndarray, np.ndarray, str]:
     return np.asarray(baro.time_s, float)[ok], alt[ok], source
 
 
-def baro_bias_initial(t_baro, alt_baro, gnss: GnssData, gnss_ok: np.ndarray) -> float | None:
-    """Median of baro altitude minus GNSS height over the first seconds of overlap."""
+def baro_bias_initial(t_baro, alt_baro, gnss: GnssData, gnss_ok: np.ndarray):
+    """Median of baro altitude minus GNSS height over the first seconds of overlap, and the
+    median GNSS height there (m), or None without overlap."""
     t_g = gnss.time_s[gnss_ok]
     h_g = gnss.lla[gnss_ok, 2]
     inside = (t_g >= t_baro[0]) & (t_g <= t_baro[-1])
@@ -253,7 +336,8 @@ def baro_bias_initial(t_baro, alt_baro, gnss: GnssData, gnss_ok: np.ndarray) -> 
         return None
     t_g, h_g = t_g[inside], h_g[inside]
     first = t_g <= t_g[0] + BARO_INIT_WINDOW_S
-    return float(np.median(np.interp(t_g[first], t_baro, alt_baro) - h_g[first]))
+    bias = float(np.median(np.interp(t_g[first], t_baro, alt_baro) - h_g[first]))
+    return bias, float(np.median(h_g[first]))
 
 
 def stationary_updates(imu: ImuData, periods, cfg: AidingConfig, gyro_arw: float,
@@ -366,21 +450,29 @@ def aiding_measurements(log: Log, config: Config, layout: StateLayout, stationar
             warnings.append("baro stream has no finite altitude or pressure; baro aiding off")
         else:
             t_avg, alt_avg = bin_average(t_b, alt_b, cfg.baro_rate_hz)
-            b0, sigma0 = None, cfg.baro_bias_init_sigma_m
+            init, sigma0 = None, cfg.baro_bias_init_sigma_m
             if gnss_ok.any():
-                b0 = baro_bias_initial(t_b, alt_b, log.gnss, gnss_ok)
-            if b0 is None:
+                init = baro_bias_initial(t_b, alt_b, log.gnss, gnss_ok)
+            if init is None:
                 # no GNSS while the baro logs: the offset is unknown, so start wide
-                b0, sigma0 = 0.0, max(cfg.baro_bias_sigma_m, 1000.0)
+                init, sigma0 = (0.0, float(alt_b[0])), max(cfg.baro_bias_sigma_m, 1000.0)
                 warnings.append("baro and GNSS do not overlap in time; the baro bias starts "
                                 "unknown (1-sigma 1 km)")
+            b0, h_ref = init
             aux.append(AuxState("baro_bias", sigma0, cfg.baro_bias_tau_s,
                                 2.0 * cfg.baro_bias_sigma_m**2 / cfg.baro_bias_tau_s))
             aux0.append(b0)
+            scale_index = -1
+            if cfg.baro_scale:
+                aux.append(AuxState("baro_scale", cfg.baro_scale_sigma, np.inf, 0.0))
+                aux0.append(0.0)
+                scale_index = new_layout.aux_index("baro_scale")
             meas.append(BaroAltitude(t_avg, alt_avg, np.full(len(t_avg), cfg.baro_sigma_m),
-                                     new_layout.aux_index("baro_bias")))
+                                     new_layout.aux_index("baro_bias"), scale_index, h_ref))
             summary["baro"] = {"samples": len(t_avg), "source": source,
                                "initial_bias_m": b0}
+            if cfg.baro_scale:
+                summary["baro"]["scale_reference_height_m"] = h_ref
 
     if (cfg.zupt or cfg.zaru) and imu is not None:
         st = stationary_updates(imu, stationary_periods, cfg, config.imu.gyro_arw, speeds)
@@ -397,7 +489,7 @@ def aiding_measurements(log: Log, config: Config, layout: StateLayout, stationar
             aux0.append(0.0)
             meas.append(OdometerSpeed(t_o, v_o, np.full(len(t_o), cfg.odometry_sigma_m_s),
                                       new_layout.aux_index("odometry_scale"),
-                                      cfg.mount_pitch, cfg.mount_yaw))
+                                      cfg.mount_pitch, cfg.mount_yaw, cfg.nhc_lever_arm_m))
             summary["odometry"] = {"samples": len(t_o)}
         else:
             warnings.append("odometry stream has no finite forward speed; odometry aiding off")
@@ -413,6 +505,6 @@ def aiding_measurements(log: Log, config: Config, layout: StateLayout, stationar
                         speeds)
         if len(t_n):
             meas.append(NonHolonomic(t_n, np.tile(cfg.nhc_sigma_m_s, (len(t_n), 1)),
-                                     cfg.mount_pitch, cfg.mount_yaw))
+                                     cfg.mount_pitch, cfg.mount_yaw, cfg.nhc_lever_arm_m))
         summary["nhc"] = {"samples": len(t_n)}
     return AidingSetup(new_layout, meas, np.array(aux0, dtype=float), warnings, summary)

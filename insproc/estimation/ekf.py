@@ -273,8 +273,8 @@ def run_forward(t_imu, dt, dtheta, dvel, init: InitialState, measurements: list[
     ``reacquire_s``: after this long with every update of a re-acquiring measurement (GNSS
     position) rejected, its covariance is widened and the update retried (see
     :func:`_forward_epochs`); ``reacquire_vouched_s`` replaces it while the measurement
-    named by its ``vouched_by`` (GNSS velocity) keeps being accepted. ``gap``: (threshold s, accel sigma m/s^2, rate sigma rad/s) for
-    IMU gaps (see :func:`.error_model.propagate`).
+    named by its ``vouched_by`` (GNSS velocity) keeps being accepted. ``gap``: (threshold s,
+    accel sigma m/s^2, rate sigma rad/s) for IMU gaps (see :func:`.error_model.propagate`).
     ``progress``: optional callable taking the fraction done, called now and then.
     """
     wall0 = time.perf_counter()
