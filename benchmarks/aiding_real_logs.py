@@ -1,16 +1,17 @@
 """Outage drift on a real log with and without each aiding source.
 
-There is no truth in a real log, so the reference is the smoothed solution with all GNSS and
-the vehicle profile's aiding; each variant drops GNSS over one window and its forward solution
-is compared with the reference inside the window. Needs the readers and alignment of the
-merged project (ROS 2 MCAP reader, align.detect_stationary), e.g.:
+A real log has no truth, so the reference is the GNSS itself: each run withholds GNSS over
+periodic windows (``--gnss-outage START,DURATION,EVERY`` semantics) and `solve`'s outage report
+compares the forward and smoothed solutions inside each window with the withheld fixes (their
+own noise, a metre or two, is part of the figure). Printed per variant: the mean over the
+windows of the maximum horizontal and vertical error, forward and smoothed, e.g.:
 
     /work/venv/bin/python benchmarks/aiding_real_logs.py \\
         /work/shared/logs/mcap/husky-ros2-imu-navsatfix.mcap --vehicle rover \\
-        --imu-rotation 90,0,0 --initial-yaw -40 --outage 100 --outage 200 --outage 300
+        --imu-rotation 90,0,0 --start 60 --duration 60 --every 120
 
-(the Husky IMU is mounted on its side, gravity on +Y; its log has no heading source, and the
-first GNSS track heads about -40 deg). Outage starts are seconds after the first GNSS fix.
+(the Husky IMU is mounted on its side, gravity on +Y). ``--start`` is seconds after the first
+GNSS fix. Variants whose aid the log lacks, or the profile leaves off, are skipped.
 """
 
 from __future__ import annotations
@@ -24,18 +25,13 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from insproc.config import load_config  # noqa: E402
-from insproc.nav import earth  # noqa: E402
 from insproc.pipeline import SolveOptions, solve  # noqa: E402
 from insproc.readers import ReadOptions, read_log  # noqa: E402
 
-VARIANTS = {  # label: (vehicle profile, aiding switches turned off)
-    "GNSS only": ("generic", ("baro", "odometry", "zupt", "zaru", "nhc")),
-    "profile without NHC": (None, ("nhc",)),
-    "profile without odometry": (None, ("odometry",)),
-    "profile without baro": (None, ("baro",)),
-    "profile without ZUPT/ZARU": (None, ("zupt", "zaru")),
-    "profile": (None, ()),
-}
+AIDS = ("baro", "mag_heading", "zupt", "nhc", "odometry")
+#: the measurement names that show an aid took part in a run
+AID_UPDATES = {"baro": "baro", "mag_heading": "mag_heading", "zupt": "zupt", "nhc": "nhc",
+               "odometry": "odometry"}
 
 
 def main():
@@ -44,41 +40,43 @@ def main():
     ap.add_argument("--vehicle", default="generic")
     ap.add_argument("--preset", default="consumer")
     ap.add_argument("--imu-rotation", default=None)
-    ap.add_argument("--initial-yaw", type=float, default=None, help="deg")
-    ap.add_argument("--initial-yaw-sigma", type=float, default=20.0, help="deg")
-    ap.add_argument("--outage", type=float, action="append", default=[],
-                    help="outage start, s after the first GNSS fix (repeatable)")
+    ap.add_argument("--gnss-latency", type=float, default=None, help="s (default: the config's)")
+    ap.add_argument("--start", type=float, default=60.0, help="s after the first GNSS fix")
     ap.add_argument("--duration", type=float, default=60.0)
+    ap.add_argument("--every", type=float, default=180.0)
     args = ap.parse_args()
     rot = tuple(float(x) for x in args.imu_rotation.split(",")) if args.imu_rotation else None
     log = read_log(args.log, ReadOptions(imu_rotation_deg=rot))
-    yaw = None if args.initial_yaw is None else np.radians(args.initial_yaw)
-    yaw_sigma = None if yaw is None else np.radians(args.initial_yaw_sigma)
+    t0 = float(log.gnss.time_s[log.gnss.usable()][0])
+    outage = [(t0 + args.start, args.duration, args.every)]
 
-    def run(vehicle, off, outages):
-        cfg = load_config(preset=args.preset, vehicle=vehicle or args.vehicle)
+    def run(off):
+        cfg = load_config(preset=args.preset, vehicle=args.vehicle)
+        if args.gnss_latency is not None:
+            cfg.gnss.latency_s = args.gnss_latency
         for key in off:
             setattr(cfg.aiding, key, False)
-        return solve(log, cfg, SolveOptions(initial_yaw=yaw, initial_yaw_sigma=yaw_sigma,
-                                            gnss_outages=outages))
+        return solve(log, cfg, SolveOptions(gnss_outages=outage))
 
-    ref = run(None, (), [])
-    print(f"{args.log}: vehicle {args.vehicle}, reference updates "
-          + ", ".join(f"{k} {v['used']}/{v['rejected']}" for k, v in ref.stats["updates"].items())
-          + " (used/rejected)")
-    t0 = float(log.gnss.time_s[log.gnss.usable()][0])
-    for start in args.outage:
-        window = (t0 + start, args.duration)
-        print(f"\noutage {start:g} s + {args.duration:g} s: max error inside vs reference")
-        for label, (vehicle, off) in VARIANTS.items():
-            res = run(vehicle, off, [window])
-            f = res.forward
-            inside = (f.time_s >= window[0]) & (f.time_s < window[0] + window[1])
-            j = np.searchsorted(ref.smoothed.time_s, f.time_s[inside] - 1e-9)
-            e = earth.lla_difference_ned(f.lla[inside], ref.smoothed.lla[j])
-            rejected = res.stats["updates"]["gnss_pos"]["rejected"]
-            print(f"  {label:>26}: horizontal {np.hypot(*e[:, :2].T).max():8.2f} m   "
-                  f"vertical {np.abs(e[:, 2]).max():7.2f} m   GNSS rejected {rejected}")
+    full = run(())
+    present = [a for a in AIDS if full.stats["updates"].get(AID_UPDATES[a], {}).get("used")]
+    variants = {"GNSS + IMU only": tuple(AIDS), f"{args.vehicle} profile": ()}
+    variants.update({f"profile without {a}": (a,) for a in present})
+    print(f"{args.log}: vehicle {args.vehicle}, aids in use: {', '.join(present) or 'none'}")
+    print(f"outages: {args.duration:g} s every {args.every:g} s from {args.start:g} s after the "
+          "first fix; mean over the outages of the maximum error vs the withheld fixes, m")
+    print(f"{'variant':>28}  {'n':>2}  {'fwd horiz':>9}  {'fwd vert':>8}  {'smo horiz':>9}  "
+          f"{'smo vert':>8}")
+    for label, off in variants.items():
+        res = full if not off else run(off)
+        rows = [r for r in res.stats["outage_drift"] if r.get("samples")]
+
+        def mean(label_, key):
+            return np.mean([r[label_][key] for r in rows if label_ in r])
+        print(f"{label:>28}  {len(rows):>2}  {mean('forward', 'horizontal_max_m'):9.2f}  "
+              f"{mean('forward', 'vertical_max_m'):8.2f}  "
+              f"{mean('smoothed', 'horizontal_max_m'):9.2f}  "
+              f"{mean('smoothed', 'vertical_max_m'):8.2f}")
 
 
 if __name__ == "__main__":

@@ -60,27 +60,37 @@ def _antenna_lla(sol: NavSolution, t: np.ndarray, lever_arm_m: np.ndarray) -> np
 
 
 def outage_drift(outages, solutions: list[NavSolution], gnss: GnssData,
-                 lever_arm_m=np.zeros(3), truth: Trajectory | None = None) -> list[dict]:
+                 lever_arm_m=np.zeros(3), truth: Trajectory | None = None,
+                 latency_s: float = 0.0) -> list[dict]:
     """Per outage window: the reference used, its sample count, and per solution the errors
     (m) described in the module docstring. Windows with no reference samples are reported
-    with ``samples = 0`` and no errors."""
+    with ``samples = 0`` and no errors.
+
+    Windows are in GNSS time stamps (as ``--gnss-outage`` drops fixes); a fix stamped ``t``
+    describes ``t - latency_s``, so the filter runs without GNSS over the window shifted by the
+    latency, and only solution epochs inside that shifted window are compared (the first
+    epoch after it has already seen GNSS again)."""
     lever = np.asarray(lever_arm_m, dtype=float)
     use_truth = truth is not None and truth.lla is not None and len(truth.time_s) > 1
     rows = []
     for start, duration in outages:
-        end = start + duration
+        t0, t1 = start - latency_s, start + duration - latency_s  # no GNSS in the filter
         row = {"start_s": float(start), "duration_s": float(duration),
                "reference": "truth" if use_truth else "withheld GNSS fixes"}
         if use_truth:
-            inside = (truth.time_s >= start) & (truth.time_s < end)
+            inside = (truth.time_s >= t0) & (truth.time_s < t1)
             t_ref, lla_ref = truth.time_s[inside], truth.lla[inside]
         else:
-            inside = gnss.usable() & (gnss.time_s >= start) & (gnss.time_s < end)
-            t_ref, lla_ref = gnss.time_s[inside], gnss.lla[inside]
+            stamp = gnss.time_s
+            inside = gnss.usable() & (stamp >= start) & (stamp < start + duration)
+            t_ref, lla_ref = stamp[inside] - latency_s, gnss.lla[inside]
         for sol in solutions:
             if sol is None:
                 continue
-            inside_sol = (t_ref >= sol.time_s[0]) & (t_ref <= sol.time_s[-1])
+            # the solution epoch after each reference time must be inside the window too
+            nxt = np.searchsorted(sol.time_s, t_ref)
+            inside_sol = (t_ref >= sol.time_s[0]) & (nxt < len(sol.time_s))
+            inside_sol[inside_sol] &= sol.time_s[nxt[inside_sol]] < t1
             t, ref = t_ref[inside_sol], lla_ref[inside_sol]
             row["samples"] = int(len(t))
             if len(t) == 0:

@@ -85,6 +85,8 @@ def gnss_measurements(gnss: GnssData, config: Config, outages: list[tuple[float,
     return out
 
 
+#: vehicle profiles whose nose points along their track (course-over-ground heading)
+WHEELED_VEHICLES = ("car", "rover")
 #: after the coarse latency pre-pass, the delay state's prior sigma is this many times the
 #: pre-pass sigma (which ignores correlated GNSS errors), and at least the minimum, s
 LATENCY_STATE_SIGMA_FACTOR = 3.0
@@ -216,7 +218,8 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
         alignment = align(log, config.imu, heading_source=options.heading_source,
                           initial_yaw=options.initial_yaw,
                           initial_yaw_sigma=options.initial_yaw_sigma,
-                          ground_vehicle=config.aiding.nhc)
+                          ground_vehicle=config.aiding.nhc
+                          or config.aiding.vehicle in WHEELED_VEHICLES)
     warnings += list(getattr(alignment, "warnings", []))
     layout = error_model.StateLayout(scale_factors=config.imu.estimate_scale_factors)
     aiding = aiding_setup(log, config, layout, options.gnss_outages)
@@ -267,7 +270,7 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
         lever = np.array([r["value"] for r in gnss_report["lever_arm"]]) \
             if "lever_arm" in gnss_report else config.gnss.lever_arm_m
         stats["outage_drift"] = outage_drift(options.gnss_outages, [forward, smoothed], gnss,
-                                             lever, log.truth)
+                                             lever, log.truth, latency)
     if latency_report is not None:
         stats["gnss_latency"] = latency_report
     stats["gnss_latency_s_used"] = latency
