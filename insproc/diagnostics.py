@@ -23,6 +23,7 @@ import math
 import numpy as np
 from scipy.stats import chi2
 
+from .estimation import observability
 from .log import Trajectory
 from .nav.attitude import wrap_angle
 from .nav.earth import lla_difference_ned
@@ -36,7 +37,8 @@ DEG_H = math.degrees(1.0) * 3600.0  # rad/s -> deg/h
 #: a sigma has settled once 90% of its total reduction (initial -> steady level) is done
 SETTLE_FRACTION = 0.9
 #: steady level / initial sigma below which a state counts as observable, and as not observable
-OBSERVABLE_RATIO, UNOBSERVABLE_RATIO = 0.5, 0.9
+#: (the same thresholds as the estimator's own report of its estimated sensor parameters)
+OBSERVABLE_RATIO, UNOBSERVABLE_RATIO = observability.OBSERVABLE_RATIO, observability.WEAK_RATIO
 #: a position/velocity/attitude sigma ending above this multiple of its initial value warns
 SIGMA_GROWTH_WARN = 2.0
 #: mean NIS / dimension: pass inside the first band, warn inside the second
@@ -145,14 +147,29 @@ def settle(time_s: np.ndarray, sigma: np.ndarray) -> dict:
 def _observability(ratio) -> tuple[str, str]:
     if ratio is None or not math.isfinite(ratio):
         return WARN, "no sigma"
-    if ratio < OBSERVABLE_RATIO:
-        return PASS, "observable"
-    if ratio < UNOBSERVABLE_RATIO:
-        return WARN, "weakly observable"
-    return WARN, "not observable in this log (needs motion / excitation)"
+    what = observability.observability_verdict(ratio)
+    if what == "not observable":
+        return WARN, "not observable in this log (needs motion / excitation)"
+    return (PASS if what == "observable" else WARN), what
 
 
-def convergence(sol: NavSolution) -> dict:
+def estimated_parameters(stats: dict) -> list[dict]:
+    """Observability checks of the GNSS lever arm and delay when the run estimated them (from
+    the run's ``stats["gnss_states"]``, see insproc.pipeline.gnss_state_report)."""
+    gs = (stats or {}).get("gnss_states") or {}
+    rows = list(gs.get("lever_arm", [])) + ([gs["latency"]] if "latency" in gs else [])
+    thr = (f"observable if final/prior sigma < {OBSERVABLE_RATIO}; warn between; "
+           f"not observable (warn) if >= {UNOBSERVABLE_RATIO}")
+    out = []
+    for r in rows:
+        v, what = _observability(r["sigma_ratio"])
+        out.append(_check("observability", r["name"], v, _f(r["sigma_ratio"], 3), thr,
+                          f"{what}: {r['value']:+.3f} +/- {r['sigma']:.3f} {r['unit']} (prior "
+                          f"1-sigma {r['prior_sigma']:.3f})"))
+    return out
+
+
+def convergence(sol: NavSolution, stats: dict | None = None) -> dict:
     """Convergence of the forward filter (the smoother's sigmas are small everywhere)."""
     groups = {}
     for name, (sig, unit) in sigma_groups(sol).items():
@@ -191,6 +208,7 @@ def convergence(sol: NavSolution) -> dict:
     obs(["heading"], "heading")
     obs([f"accel_bias_{a}" for a in "xyz"], "accel bias")
     obs([f"gyro_bias_{a}" for a in "xyz"], "gyro bias")
+    checks += estimated_parameters(stats)
     return {"solution": sol.label, "groups": groups, "checks": checks}
 
 
@@ -683,7 +701,7 @@ def diagnose(result: RunResult, reference: Trajectory | None = None,
         "solution": {"smoothed": result.smoothed is not None, "epochs": len(best),
                      "start_s": _f(best.time_s[0], 3) if len(best) else None,
                      "end_s": _f(best.time_s[-1], 3) if len(best) else None},
-        "convergence": convergence(result.forward),
+        "convergence": convergence(result.forward, result.stats),
         "consistency": {n: consistency(r) for n, r in result.innovations.items()},
         "forward_vs_smoothed": forward_vs_smoothed(result),
         "reference": compare_trajectory(best, reference) if reference is not None else None,
