@@ -191,6 +191,7 @@ def solve(log_path, outdir, force, no_smooth, rate, preset, config_path, lever_a
         arm = _triple(lever_arm, "--lever-arm")
         if arm is not None:
             config.gnss.lever_arm_m = np.asarray(arm)
+            config.gnss.lever_arm_from_log = False
     nhc_arm = _triple(nhc_lever_arm, "--nhc-lever-arm")
     if nhc_arm is not None:
         config.aiding.nhc_lever_arm_m = np.asarray(nhc_arm)

@@ -125,6 +125,9 @@ class GnssConfig:
     pos_sigma_m: np.ndarray = field(default_factory=lambda: np.array([1.5, 1.5, 3.0]))
     vel_sigma_m_s: np.ndarray = field(default_factory=lambda: np.array([0.15, 0.15, 0.25]))
     lever_arm_m: np.ndarray = field(default_factory=lambda: np.zeros(3))  #: antenna in body FRD
+    #: take the lever arm from the log's autopilot parameters when it has them (cleared when
+    #: the user gives one: --lever-arm or [gnss] lever_arm_m)
+    lever_arm_from_log: bool = True
     use_velocity: bool = True
     #: how late the GNSS time stamps are: a fix stamped t describes the antenna at t - latency, s
     latency_s: float = 0.0
@@ -383,5 +386,7 @@ def load_config(path: str | Path | None = None, preset: str | None = None,
     _apply(aiding, cfg.aiding, _AIDING_KEYS, str(path), "aiding")
     _apply(data.get("imu", {}), cfg.imu, _IMU_KEYS, str(path), "imu")
     _apply(data.get("gnss", {}), cfg.gnss, _GNSS_KEYS, str(path), "gnss")
+    if "lever_arm_m" in data.get("gnss", {}):
+        cfg.gnss.lever_arm_from_log = False
     _apply(data.get("filter", {}), cfg.filter, _FILTER_KEYS, str(path), "filter")
     return cfg

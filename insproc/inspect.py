@@ -71,6 +71,10 @@ def summarize(log: Log) -> dict:
         "gnss_fix": _gnss_fix_summary(log.gnss) if log.gnss is not None else None,
         "onboard_estimator": _trajectory_summary(log.reference),
         "truth": _trajectory_summary(log.truth),
+        "installation": {
+            "antenna_lever_arm_m": None if log.antenna_lever_arm_m is None
+            else [float(x) for x in log.antenna_lever_arm_m],
+            "onboard_gnss_delay_s": log.metadata.get("onboard_gnss_delay_s")},
         "dropped": dict(log.dropped),
         "dropped_total": int(sum(log.dropped.values())),
         "warnings": list(log.warnings),
@@ -341,6 +345,14 @@ def format_summary(summary: dict) -> str:
         lines.append(f"{label}: " + (f"{traj['name']} ({', '.join(traj['fields']) or 'no fields'}"
                                      f", {traj['samples']:,} samples)"
                                      if traj["present"] else "none"))
+    inst = summary["installation"]
+    if inst["antenna_lever_arm_m"] is not None or inst["onboard_gnss_delay_s"]:
+        arm = inst["antenna_lever_arm_m"]
+        delays = inst["onboard_gnss_delay_s"] or {}
+        lines.append("Installation (autopilot parameters): " + "; ".join(
+            ([f"GNSS lever arm {arm[0]:.3f}, {arm[1]:.3f}, {arm[2]:.3f} m (body FRD)"]
+             if arm is not None else [])
+            + [f"onboard GNSS delay {name} = {1e3 * v:.0f} ms" for name, v in delays.items()]))
     if "stationary_periods" in summary:
         periods = summary["stationary_periods"]
         lines.append("Stationary periods: " + ("none" if not periods else "; ".join(

@@ -200,6 +200,9 @@ class Log:
     odometry: OdometryData | None = None
     reference: Trajectory | None = None
     truth: Trajectory | None = None
+    #: GNSS antenna position from the IMU as the autopilot was configured (body FRD, m), or
+    #: None when the log does not say
+    antenna_lever_arm_m: np.ndarray | None = None
     metadata: dict = field(default_factory=dict)
     assumptions: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)

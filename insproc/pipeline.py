@@ -140,6 +140,18 @@ def gnss_state_report(solution, layout, init, config: Config, latency_s: float) 
     return out
 
 
+def lever_arm_from_log(log: Log, config: Config, warnings: list[str]) -> Config:
+    """The configuration with the GNSS lever arm the log's autopilot parameters give, unless
+    the user gave one; a non-zero one is said in the warnings, so nobody is surprised."""
+    arm = log.antenna_lever_arm_m
+    if not config.gnss.lever_arm_from_log or arm is None or not np.any(arm):
+        return config
+    warnings.append(f"GNSS lever arm ({arm[0]:.3f}, {arm[1]:.3f}, {arm[2]:.3f}) m (body FRD) "
+                    "taken from the log's autopilot parameters; --lever-arm X,Y,Z overrides it")
+    return dataclasses.replace(config, gnss=dataclasses.replace(
+        config.gnss, lever_arm_m=np.asarray(arm, float).copy(), lever_arm_from_log=False))
+
+
 def aiding_setup(log: Log, config: Config, layout: error_model.StateLayout,
                  outages: list[tuple[float, float]]):
     """Baro, ZUPT/ZARU, NHC and odometry measurements with their aux states (see
@@ -212,6 +224,7 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
         imu = log.imu
     warnings = list(log.warnings)
     t_imu, dt, dtheta, dvel = imu_increments(imu)
+    config = lever_arm_from_log(log, config, warnings)
 
     alignment = options.alignment
     if alignment is None:
@@ -274,6 +287,7 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
     if latency_report is not None:
         stats["gnss_latency"] = latency_report
     stats["gnss_latency_s_used"] = latency
+    stats["gnss_lever_arm_m_used"] = [float(x) for x in config.gnss.lever_arm_m]
     stats["gnss_quality"] = assess_gnss_quality(gnss, config.gnss).report
     if imu_choice is not None:
         stats["imu_choice"] = imu_choice

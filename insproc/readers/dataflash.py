@@ -29,6 +29,7 @@ from ..nav.earth import ned_to_lla
 from .clean import clean_time
 from .dataflash_decode import Columns, DataFlashRecords
 from .gps_time import gps_seconds, gps_to_utc, log_clock_offset
+from .installation import apply_installation_parameters
 
 FORMAT_NAME = "ArduPilot DataFlash"
 MILLIGAUSS_TO_TESLA = 1e-7
@@ -166,6 +167,7 @@ def _read_metadata(msgs: _Messages, log: Log) -> None:
     if parm is not None:
         log.metadata["parameters"] = dict(zip(_strings(parm, "Name"),
                                               parm["Value"].tolist()))
+        apply_installation_parameters(log, log.metadata["parameters"], "ArduPilot")
     units = _field_units(msgs)
     if units:
         log.metadata["units"] = {m: {c: (f"{u}" if k in (0.0, 1.0) else f"{k:.6g} {u}")

@@ -34,6 +34,7 @@ from ..log import BaroData, GnssData, ImuData, Log, MagData, Trajectory
 from ..nav.attitude import euler_from_rotation, rotation_from_quat
 from ..nav.earth import ned_to_lla
 from .clean import clean_time
+from .installation import apply_installation_parameters
 
 GAUSS_TO_TESLA = 1e-4
 #: PX4's marker for "this sensor did not update" in sensor_combined *_timestamp_relative fields
@@ -81,6 +82,7 @@ def read_ulog(path: Path, options) -> Log:
     topics = {(d.name, d.multi_id): d.data for d in ulog.data_list}
     log.metadata["topics"] = sorted({name for name, _ in topics})
     log.assumptions.append("PX4 body frame FRD and local frame NED used as is")
+    apply_installation_parameters(log, ulog.initial_parameters, "PX4")
 
     _read_imu(topics, options, log)
     log.gnss = _read_gnss(topics, options, log)
