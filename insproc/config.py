@@ -140,6 +140,13 @@ class GnssConfig:
     #: estimate the antenna lever arm (offset from lever_arm_m) as three filter states
     lever_arm_state: bool = False
     lever_arm_state_sigma_m: float = 0.3  #: their prior 1-sigma per axis, m
+    #: model the receiver's position error as white noise plus a slowly varying part (three
+    #: first-order Gauss-Markov states): real GNSS errors (multipath, atmosphere, orbits) are
+    #: correlated over minutes, and treating them as white makes the filter average them down
+    #: as if independent, i.e. overconfident
+    correlated_errors: bool = False
+    correlated_fraction: float = 0.8  #: share of each fix's variance that is slowly varying
+    correlation_time_s: float = 120.0  #: its correlation time, s
     #: floor under the sigmas a receiver reports (receivers are optimistic), m and m/s
     min_pos_sigma_m: float = 0.3
     min_vel_sigma_m_s: float = 0.05
@@ -320,6 +327,9 @@ _GNSS_KEYS = {
     "latency_state_sigma_s": ("latency_state_sigma_s", 1.0),
     "lever_arm_state": ("lever_arm_state", None),
     "lever_arm_state_sigma_m": ("lever_arm_state_sigma_m", 1.0),
+    "correlated_errors": ("correlated_errors", None),
+    "correlated_fraction": ("correlated_fraction", None),
+    "correlation_time_s": ("correlation_time_s", 1.0),
     "min_pos_sigma_m": ("min_pos_sigma_m", 1.0),
     "min_vel_sigma_m_s": ("min_vel_sigma_m_s", 1.0),
     "dop_scaling": ("dop_scaling", None),

@@ -60,10 +60,13 @@ def require_streams(log: Log) -> tuple[ImuData, GnssData]:
 
 
 def gnss_measurements(gnss: GnssData, config: Config, outages: list[tuple[float, float]],
-                      lever_index: int = -1, delay_index: int = -1) -> list[Measurement]:
+                      lever_index: int = -1, delay_index: int = -1,
+                      error_index: int = -1) -> list[Measurement]:
     """GNSS position (and velocity) measurement models from the fixes that pass the quality
     screen (:func:`insproc.estimation.gnss_quality.assess`), outside the outage windows; the
-    indices are those of the estimated lever-arm and delay states (-1: not estimated)."""
+    indices are those of the estimated lever-arm, delay and correlated position error states
+    (-1: not estimated). With the correlated error states, the position measurement noise is
+    the white share of each fix's variance."""
     g = config.gnss
     quality = assess_gnss_quality(gnss, g)
     ok = quality.usable.copy()
@@ -75,8 +78,11 @@ def gnss_measurements(gnss: GnssData, config: Config, outages: list[tuple[float,
     for start, duration in outages:
         ok &= ~((gnss.time_s >= start) & (gnss.time_s < start + duration))
     t_fix = gnss.time_s - g.latency_s
-    out: list[Measurement] = [GnssPosition(t_fix[ok], gnss.lla[ok], quality.pos_sigma_ned[ok],
-                                           g.lever_arm_m, lever_index, delay_index)]
+    pos_sigma = quality.pos_sigma_ned[ok]
+    if error_index >= 0:
+        pos_sigma = pos_sigma * np.sqrt(1.0 - g.correlated_fraction)
+    out: list[Measurement] = [GnssPosition(t_fix[ok], gnss.lla[ok], pos_sigma, g.lever_arm_m,
+                                           lever_index, delay_index, error_index)]
     if g.use_velocity and gnss.vel_ned is not None:
         vel_ok = ok & np.all(np.isfinite(gnss.vel_ned), axis=1)
         out.append(GnssVelocity(t_fix[vel_ok], gnss.vel_ned[vel_ok],
@@ -94,25 +100,36 @@ LATENCY_STATE_MIN_SIGMA_S = 0.02
 #: names of the GNSS aux states (lever-arm offsets in body FRD, extra delay)
 LEVER_STATES = ("gnss_lever_x", "gnss_lever_y", "gnss_lever_z")
 DELAY_STATE = "gnss_delay"
+ERROR_STATES = ("gnss_err_n", "gnss_err_e", "gnss_err_d")
 
 
-def gnss_states(config: Config, layout: error_model.StateLayout):
-    """The layout with the optional GNSS lever-arm (3) and delay (1) states appended (random
-    constants), and their indices (-1 when off). Their values are offsets from the configured
-    lever arm and latency, starting at zero."""
+def gnss_states(config: Config, layout: error_model.StateLayout, gnss: GnssData):
+    """The layout with the optional GNSS states appended, and their indices (-1 when off):
+    lever-arm (3) and delay (1) offsets from the configured values, random constants starting
+    at zero; the receiver's correlated position error (3, NED m, first-order Gauss-Markov with
+    the correlated share of the median fix variance)."""
     g = config.gnss
     aux = list(layout.aux)
-    lever_on = g.lever_arm_state
-    delay_on = g.latency_state
+    lever_on, delay_on, error_on = g.lever_arm_state, g.latency_state, g.correlated_errors
     if lever_on:
         aux += [error_model.AuxState(n, g.lever_arm_state_sigma_m, np.inf, 0.0)
                 for n in LEVER_STATES]
     if delay_on:
         aux.append(error_model.AuxState(DELAY_STATE, g.latency_state_sigma_s, np.inf, 0.0))
+    if error_on:
+        if not (0.0 < g.correlated_fraction < 1.0 and g.correlation_time_s > 0):
+            raise InsprocError("[gnss] correlated_fraction must be between 0 and 1 and "
+                               "correlation_time_s positive")
+        quality = assess_gnss_quality(gnss, g)
+        typical = np.nanmedian(quality.pos_sigma_ned[quality.usable], axis=0)
+        for name, sigma in zip(ERROR_STATES, typical * np.sqrt(g.correlated_fraction)):
+            aux.append(error_model.AuxState(name, float(sigma), g.correlation_time_s,
+                                            2.0 * float(sigma) ** 2 / g.correlation_time_s))
     new = error_model.StateLayout(scale_factors=layout.scale_factors, aux=aux)
     lever_index = new.aux_index(LEVER_STATES[0]) if lever_on else -1
     delay_index = new.aux_index(DELAY_STATE) if delay_on else -1
-    return new, lever_index, delay_index
+    error_index = new.aux_index(ERROR_STATES[0]) if error_on else -1
+    return new, lever_index, delay_index, error_index
 
 
 def gnss_state_report(solution, layout, init, config: Config, latency_s: float) -> dict:
@@ -237,7 +254,7 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
     layout = error_model.StateLayout(scale_factors=config.imu.estimate_scale_factors)
     aiding = aiding_setup(log, config, layout, options.gnss_outages)
     warnings += aiding.warnings
-    layout, lever_index, delay_index = gnss_states(config, aiding.layout)
+    layout, lever_index, delay_index, error_index = gnss_states(config, aiding.layout, gnss)
     init = initial_state(alignment, gnss, config, layout)
     init.aux = np.concatenate([aiding.aux_initial,
                                np.zeros(layout.size - aiding.layout.size)])
@@ -249,7 +266,8 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
     def run_filter(latency_s: float, smooth_too: bool, stage_name: str, start=init):
         g = dataclasses.replace(config.gnss, latency_s=latency_s)
         measurements = (gnss_measurements(gnss, dataclasses.replace(config, gnss=g),
-                                          options.gnss_outages, lever_index, delay_index)
+                                          options.gnss_outages, lever_index, delay_index,
+                                          error_index)
                         + aiding.measurements)
         progress = None
         if options.progress is not None:

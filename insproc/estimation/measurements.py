@@ -108,6 +108,13 @@ def _gnss_position(lla_meas, sigma, dt_meas, params, nav, aux, n_states):
     for i in range(3):
         H[i, i] = 1.0
     H[:, 6:9] = -_skew(l_n)
+    i_err = int(params[5])
+    if i_err >= 0:
+        # the receiver's slowly varying position error (NED m) is part of the prediction
+        n_imu = n_states - aux.shape[0]
+        for i in range(3):
+            y[i] += aux[i_err - n_imu + i]
+            H[i, i_err + i] = 1.0
     if i_lever >= 0:
         H[:, i_lever:i_lever + 3] = c
     if i_delay >= 0:
@@ -151,15 +158,18 @@ class _AntennaMeasurement(Measurement):
     """A GNSS measurement of the antenna, at ``lever_arm`` (body FRD, m) from the IMU.
 
     ``lever_index`` / ``delay_index``: error-state indices of an estimated lever-arm offset
-    (3 states) and of an estimated extra delay of the fixes (s), or -1 when not estimated.
+    (3 states) and of an estimated extra delay of the fixes (s), or -1 when not estimated;
+    ``error_index``: first of three states of the receiver's time-correlated position error
+    (NED m, used by the position measurement), or -1.
     """
 
     def __init__(self, time_s, values, sigma, lever_arm, lever_index: int = -1,
-                 delay_index: int = -1):
+                 delay_index: int = -1, error_index: int = -1):
         super().__init__(time_s, values, sigma)
         self.lever_arm = np.asarray(lever_arm, dtype=float)
         self.lever_index = int(lever_index)
         self.delay_index = int(delay_index)
+        self.error_index = int(error_index)
 
     @property
     def params(self):
@@ -167,6 +177,7 @@ class _AntennaMeasurement(Measurement):
         p[0:3] = self.lever_arm
         p[3] = self.lever_index
         p[4] = self.delay_index
+        p[5] = self.error_index
         return p
 
 
