@@ -28,7 +28,7 @@ from ..nav.attitude import quat_to_dcm
 from ..nav.earth import gravity
 from ..nav.strapdown import NAV_SIZE, make_nav_state
 from ..solution import InnovationRecord
-from .error_model import IMU_CORR_SIZE, StateLayout, apply_correction, propagate
+from .error_model import FORCE_SMOOTHING_S, IMU_CORR_SIZE, StateLayout, apply_correction, propagate
 from .measurements import N_PARAMS, Measurement, residual_kernel
 
 #: above this many bytes the epoch store goes to disk
@@ -169,7 +169,7 @@ def _forward_epochs(k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes
                     m_sig, m_dim, params, gates, reacquire, vouch, vouch_wait, nav, corr, aux, P,
                     noise,
                     max_step, gap, n_imu, scale, last_ok, st_phi, st_p_prior, st_p_post, st_dx,
-                    st_nav, st_corr, st_aux,
+                    st_nav, st_corr, st_aux, f_smooth,
                     rec_nu, rec_s, rec_nis, rec_ok, rec_reset):
     """Epochs ``k0 .. k1-1`` of the forward filter; state arrays are updated in place.
 
@@ -194,7 +194,7 @@ def _forward_epochs(k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes
         i_e = epochs[k]
         if k > 0:
             propagate(nav, corr, dtheta, dvel, dt, epochs[k - 1] + 1, i_e + 1, P, phi, noise,
-                      max_step, n_imu, scale, gap)
+                      max_step, n_imu, scale, gap, f_smooth)
             for j in range(3):
                 motion[j] = (dtheta[i_e, j] / dt[i_e] - corr[3 + j]) / (1.0 + corr[9 + j])
             f_sum[:] = 0.0
@@ -247,6 +247,11 @@ def _forward_epochs(k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes
             rec_ok[r] = ok
         if starts[k + 1] > starts[k]:
             apply_correction(nav, corr, aux, dx, n_imu, scale)
+            if not np.isnan(f_smooth[0]):
+                # the low-passed specific force follows the corrected velocity: a correction
+                # is a velocity step, i.e. an impulse into the filter (see propagate)
+                for j in range(3):
+                    f_smooth[j] -= dx[3 + j] / FORCE_SMOOTHING_S
             for i in range(n):
                 if not (P[i, i] > 0.0):
                     return k
@@ -329,6 +334,7 @@ def run_forward(t_imu, dt, dtheta, dvel, init: InitialState, measurements: list[
     corr = init.imu_corr.astype(float).copy()
     aux = init.aux.astype(float).copy()
     P = init.P0.astype(float).copy()
+    f_smooth = np.full(3, np.nan)  # specific force for the dynamics matrix (see propagate)
     chunk = max(1, n_ep // 50)
     for k0 in range(0, n_ep, chunk):
         k1 = min(n_ep, k0 + chunk)
@@ -339,7 +345,7 @@ def run_forward(t_imu, dt, dtheta, dvel, init: InitialState, measurements: list[
             max_step, gap, layout.n_imu, layout.scale_factors, last_ok,
             np.asarray(store.phi), np.asarray(store.p_prior), np.asarray(store.p_post),
             np.asarray(store.dx), np.asarray(store.nav), np.asarray(store.corr),
-            np.asarray(store.aux), rec_nu, rec_s, rec_nis, rec_ok, rec_reset)
+            np.asarray(store.aux), f_smooth, rec_nu, rec_s, rec_nis, rec_ok, rec_reset)
         if bad >= 0:
             raise FilterDivergedError(
                 f"covariance stopped being positive definite at t={t_imu[epochs[bad]]:.3f} s "

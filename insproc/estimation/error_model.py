@@ -43,6 +43,11 @@ from ..nav.attitude import quat_product, quat_to_dcm, rotvec_quat
 from ..nav.earth import E2, OMEGA_IE, A, gravity
 from ..nav.strapdown import strapdown_step
 
+#: time constant of the low-pass on the specific force used in the dynamics matrix, s
+FORCE_SMOOTHING_S = 0.3
+#: noise level of that low-passed specific force, horizontally (see propagate), m/s^2
+HORIZONTAL_FORCE_NOISE_M_S2 = 0.1
+
 POS, VEL, ATT, BA, BG, SA, SG = (slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12),
                                  slice(12, 15), slice(15, 18), slice(18, 21))
 N_CORE = 15
@@ -119,10 +124,11 @@ def _corrected(dtheta, dvel, dt, corr, out_dth, out_dv):
 
 
 @njit(cache=True)
-def fill_dynamics(F, nav, f_b, w_b, noise, n_imu, scale):
+def fill_dynamics(F, nav, f_n, w_b, noise, n_imu, scale):
     """Write the continuous error-dynamics matrix for the state at ``nav`` into ``F``.
 
-    ``f_b``: mean corrected specific force (m/s^2, body); ``w_b``: mean corrected rate (rad/s).
+    ``f_n``: specific force (m/s^2, NED), smoothed (see :func:`propagate`); ``w_b``: mean
+    corrected rate (rad/s, body).
     """
     F[:, :] = 0.0
     lat, h = nav[0], nav[2]
@@ -134,7 +140,7 @@ def fill_dynamics(F, nav, f_b, w_b, noise, n_imu, scale):
     r_m = A * (1.0 - E2) / (w * np.sqrt(w)) + h
     g = gravity(lat, h)
     c = quat_to_dcm(nav[6:10])
-    f_n = c @ f_b
+    f_b = c.T @ f_n
 
     w_ie = np.array([OMEGA_IE * cl, 0.0, -OMEGA_IE * sl])
     w_en = np.array([ve / r_n, -vn / r_m, -ve * tl / r_n])
@@ -209,7 +215,7 @@ def _noise_diag(n, noise, n_imu):
 
 @njit(cache=True)
 def propagate(nav, corr, dtheta, dvel, dt, i0, i1, P, phi_out, noise, max_step, n_imu, scale,
-              gap):
+              gap, f_smooth):
     """Mechanize IMU samples ``i0 .. i1-1`` and propagate the error covariance over them.
 
     ``nav`` (nominal navigation state) and ``P`` are updated in place; ``phi_out`` receives the
@@ -221,6 +227,15 @@ def propagate(nav, corr, dtheta, dvel, dt, i0, i1, P, phi_out, noise, max_step, 
     is a gap in the data, bridged by one increment that cannot know the motion inside it; the
     velocity and attitude covariance grow by ``(accel_sigma dt)^2`` and ``(rate_sigma dt)^2``
     across it, so the filter does not trust a guess.
+
+    ``f_smooth`` (3, NED m/s^2, in/out; NaN to start afresh) is the specific force the
+    dynamics matrix uses: the measured one low-passed with time constant FORCE_SMOOTHING_S,
+    and (in the filter loop) pushed by every velocity correction, so that it is the specific
+    force of the *corrected* trajectory. The raw measured one would not do: its noise, and
+    the horizontal part that an uncorrected bias or tilt leaves in it at rest, look like known
+    horizontal accelerations that turn a heading error into velocity error, so the filter would
+    "see" its heading while standing still (a consumer IMU claimed 3 deg of heading it could
+    not have); at rest the corrected trajectory does not accelerate.
     """
     n = P.shape[0]
     eye = np.eye(n)
@@ -235,6 +250,7 @@ def propagate(nav, corr, dtheta, dvel, dt, i0, i1, P, phi_out, noise, max_step, 
         _corrected(dtheta[i0 - 1], dvel[i0 - 1], dt[i0 - 1], corr, prev_dth, prev_dv)
     sum_dth = np.zeros(3)
     sum_dv = np.zeros(3)
+    f_used = np.zeros(3)
     sum_t = 0.0
     for k in range(i0, i1):
         _corrected(dtheta[k], dvel[k], dt[k], corr, dth_c, dv_c)
@@ -249,7 +265,20 @@ def propagate(nav, corr, dtheta, dvel, dt, i0, i1, P, phi_out, noise, max_step, 
                 P[3 + j, 3 + j] += (gap[1] * dt[k]) ** 2
                 P[6 + j, 6 + j] += (gap[2] * dt[k]) ** 2
         if sum_t >= max_step or k == i1 - 1:
-            fill_dynamics(F, nav, sum_dv / sum_t, sum_dth / sum_t, noise, n_imu, scale)
+            f_now = quat_to_dcm(nav[6:10]) @ (sum_dv / sum_t)
+            if np.isnan(f_smooth[0]):
+                f_smooth[:] = f_now
+            else:
+                f_smooth += (f_now - f_smooth) * (sum_t / (FORCE_SMOOTHING_S + sum_t))
+            # horizontal specific force at the level of its own noise is no acceleration the
+            # filter may learn heading from: shrink it towards zero (0.5 m/s^2 keeps 96 %,
+            # 0.2 m/s^2 80 %, 0.02 m/s^2 4 %)
+            h2 = f_smooth[0] * f_smooth[0] + f_smooth[1] * f_smooth[1]
+            shrink = h2 / (h2 + HORIZONTAL_FORCE_NOISE_M_S2 * HORIZONTAL_FORCE_NOISE_M_S2)
+            f_used[0] = f_smooth[0] * shrink
+            f_used[1] = f_smooth[1] * shrink
+            f_used[2] = f_smooth[2]
+            fill_dynamics(F, nav, f_used, sum_dth / sum_t, noise, n_imu, scale)
             ft = F * sum_t
             phi = eye + ft + 0.5 * (ft @ ft)
             # trapezoidal discretisation of the white process noise
