@@ -327,13 +327,18 @@ def render_report(result: RunResult, diagnosis: dict, reference: Trajectory | No
     if diagnosis.get("warnings"):
         body.append("<h2>Warnings</h2><ul>" + "".join(
             f"<li>{html.escape(w)}</li>" for w in diagnosis["warnings"]) + "</ul>")
-    body.append(_outage_table(diagnosis))
-    body.append(_outlier_table(diagnosis))
+    # plots before the long tables: they are what a reader looks at first
     body.append("<h2>Plots</h2>")
     for pid, ptitle, b64 in plots:
         body.append(f"<h3 id=\"{pid}\">{html.escape(ptitle)}</h3>"
                     f"<img data-plot=\"{pid}\" alt=\"{html.escape(ptitle)}\" "
                     f"src=\"data:image/png;base64,{b64}\">")
+    body.append(_outage_table(diagnosis))
+    outliers = _outlier_table(diagnosis)
+    if outliers:
+        # one row per gated update can run to hundreds: folded until asked for
+        body.append("<details><summary>Gated outliers (every update the gate rejected)"
+                    "</summary>" + outliers + "</details>")
     return ("<!DOCTYPE html><html><head><meta charset=\"utf-8\">"
             f"<title>{html.escape(title)}</title><style>{_CSS}</style></head><body>"
             + "\n".join(body) + "</body></html>\n")
