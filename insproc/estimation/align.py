@@ -271,6 +271,8 @@ def _quantization_variance(x: np.ndarray) -> float:
 #: how far (rad/s per axis) the at-rest gyro reading may wander over a log: several sigma of a
 #: consumer MEMS bias drift
 GYRO_BIAS_WANDER = 0.5 * DEG
+#: ... and the specific-force magnitude at rest by at most this fraction of itself
+ACCEL_BIAS_WANDER = 0.05
 
 
 def _centred_sum(x: np.ndarray, half: int) -> np.ndarray:
@@ -336,11 +338,17 @@ def detect_stationary(imu: ImuData, gnss: GnssData | None = None,
     # a bias wanders, but not by more than this: a steady turn is not a bias
     g_rest = g_global + np.clip(g_local - g_global, -GYRO_BIAS_WANDER, GYRO_BIAS_WANDER)
     a_norm = np.linalg.norm(a_mean, axis=1)
-    a_rest = np.median(a_norm[quiet])
+    a_global = np.median(a_norm[quiet])
+    # so does an accelerometer bias (tens of mg for a consumer part): the at-rest specific-force
+    # magnitude is also taken locally, within the same limit of wander
+    a_local = _centred_sum((a_norm * qf)[:, None], span)[:, 0]
+    a_local = np.where(count > 0, a_local / np.maximum(count, 1.0), a_global)
+    a_rest = a_global + np.clip(a_local - a_global, -ACCEL_BIAS_WANDER * a_global,
+                                ACCEL_BIAS_WANDER * a_global)
     dg = np.linalg.norm(g_mean - g_rest, axis=1)
     da = np.abs(a_norm - a_rest)
     dg_thr = max(6.0 * math.sqrt(g_ref / win), 0.2 * DEG)
-    da_thr = max(6.0 * math.sqrt(a_ref / win), 0.02 * a_rest)
+    da_thr = np.maximum(6.0 * math.sqrt(a_ref / win), 0.02 * a_rest)
     ratio = np.maximum.reduce([g_var_t / g_thr, a_var_t / a_thr, dg / dg_thr, da / da_thr])
     centre_t = imu.time_s[np.arange(len(ratio)) * hop + win // 2]
     have_gnss = False
