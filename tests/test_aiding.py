@@ -102,14 +102,6 @@ def test_residual_jacobians_match_finite_differences(scale_factors):
             H_num[:, i] = (ys[0] - ys[1]) / (2 * eps[i])
         scale = np.abs(H).max()
         atol = np.full(n, 1e-6 * scale)
-        if m.name == "gnss_vel":
-            # GNSS velocity leaves out d(w_in x l_n)/dpsi (Earth rate times the lever arm,
-            # ~5e-5) and, with scale factors, the 1/(1+s) of the gyro-bias columns and the
-            # gyro scale-factor columns of the lever-arm rotation term (s ~ 1e-2 here)
-            atol[6:9] = 1e-4
-            if scale_factors:
-                atol[12:15] = 0.02 * scale
-                atol[18:21] = 1e3
         bad = ~np.isclose(H, H_num, rtol=1e-5, atol=atol)
         assert not bad.any(), (m.name, np.argwhere(bad), H[bad], H_num[bad])
         # and the attitude block really is exercised (not zero) where the model has one

@@ -124,7 +124,7 @@ def _gnss_position(lla_meas, sigma, dt_meas, params, nav, aux, n_states):
 
 
 @njit(cache=True)
-def _gnss_velocity(vel_meas, sigma, dt_meas, params, nav, motion, aux, n_states):
+def _gnss_velocity(vel_meas, sigma, dt_meas, params, nav, motion, corr, aux, n_states):
     """Antenna velocity ``v + C (w_b x l) - w_in x (C l)``, extrapolated to the fix time with
     the epoch's NED acceleration ``motion[3:6]``: ``d y / d tau = -a``; ``d y / d l =
     C [w_b x] - [w_in x] C``."""
@@ -144,8 +144,16 @@ def _gnss_velocity(vel_meas, sigma, dt_meas, params, nav, motion, aux, n_states)
     H = np.zeros((3, n_states))
     for i in range(3):
         H[i, 3 + i] = 1.0
-    H[:, 6:9] = -_skew(rot)
-    H[:, 12:15] = c @ _skew(lever)
+    # C_est u = C u + psi x (C u) for u = w_b x l and u = l (under -w_in x)
+    H[:, 6:9] = -_skew(rot) + _skew(w_in) @ _skew(l_n)
+    # corrected rate (raw - b) / (1 + s): d(w x l) = -[l x] dw gives the gyro bias and
+    # scale-factor columns
+    cl = c @ _skew(lever)
+    n_imu = n_states - aux.shape[0]
+    for j in range(3):
+        H[:, 12 + j] = cl[:, j] / (1.0 + corr[9 + j])
+        if n_imu > 15:
+            H[:, 18 + j] = cl[:, j] * omega_b[j] / (1.0 + corr[9 + j])
     if i_lever >= 0:
         H[:, i_lever:i_lever + 3] = c @ _skew(omega_b) - _skew(w_in) @ c
     if i_delay >= 0:
@@ -231,4 +239,4 @@ def residual_kernel(code, val, sig, dt_meas, params, nav, motion, corr, aux, n_s
         return ar.odometer_speed(val, sig, params, nav, motion[0:3], corr, aux, n_states)
     if code == ar.MAG_HEADING:
         return ar.mag_heading(val, sig, params, nav, n_states)
-    return _gnss_velocity(val, sig, dt_meas, params, nav, motion, aux, n_states)
+    return _gnss_velocity(val, sig, dt_meas, params, nav, motion, corr, aux, n_states)
