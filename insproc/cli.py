@@ -201,6 +201,7 @@ def solve(log_path, outdir, force, no_smooth, rate, preset, config_path, lever_a
     elif gnss_latency is not None:
         try:
             config.gnss.latency_s = float(gnss_latency)
+            config.gnss.latency_from_log = False
         except ValueError:
             raise InsprocError(f"--gnss-latency '{gnss_latency}': give seconds (e.g. 0.2) "
                                "or 'auto'") from None

@@ -131,6 +131,9 @@ class GnssConfig:
     use_velocity: bool = True
     #: how late the GNSS time stamps are: a fix stamped t describes the antenna at t - latency, s
     latency_s: float = 0.0
+    #: take the latency from the GNSS delay the log's onboard estimator was configured with
+    #: when it has one (cleared when the user gives one: --gnss-latency or [gnss] latency_s)
+    latency_from_log: bool = True
     #: estimate the latency from the log with a first forward pass (velocity changes against
     #: the accelerometers); with ``latency_state`` the filter then refines it
     estimate_latency: bool = False
@@ -398,5 +401,7 @@ def load_config(path: str | Path | None = None, preset: str | None = None,
     _apply(data.get("gnss", {}), cfg.gnss, _GNSS_KEYS, str(path), "gnss")
     if "lever_arm_m" in data.get("gnss", {}):
         cfg.gnss.lever_arm_from_log = False
+    if "latency_s" in data.get("gnss", {}):
+        cfg.gnss.latency_from_log = False
     _apply(data.get("filter", {}), cfg.filter, _FILTER_KEYS, str(path), "filter")
     return cfg

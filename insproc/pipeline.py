@@ -169,6 +169,23 @@ def lever_arm_from_log(log: Log, config: Config, warnings: list[str]) -> Config:
         config.gnss, lever_arm_m=np.asarray(arm, float).copy(), lever_arm_from_log=False))
 
 
+def latency_from_log(log: Log, config: Config, warnings: list[str]) -> Config:
+    """The configuration with the GNSS delay the log's onboard estimator assumes (ArduPilot
+    ``GPS_DELAY_MS`` / ``EK*_GPS_DELAY`` / ``EKF_POS_DELAY``, PX4 ``EKF2_GPS_DELAY``) as the
+    latency, unless the user gave one; said in the warnings. With ``--gnss-latency auto`` it is
+    the value kept when the log cannot show the latency."""
+    delays = log.metadata.get("onboard_gnss_delay_s") or {}
+    if not config.gnss.latency_from_log or not delays:
+        return config
+    name, value = next(iter(delays.items()))
+    if not config.gnss.estimate_latency:
+            warnings.append(f"GNSS latency {value:.3f} s taken from the log's onboard estimator "
+                        f"parameter {name}; --gnss-latency S overrides it, --gnss-latency auto "
+                        "estimates it from the log")
+    return dataclasses.replace(config, gnss=dataclasses.replace(
+        config.gnss, latency_s=float(value), latency_from_log=False))
+
+
 def aiding_setup(log: Log, config: Config, layout: error_model.StateLayout,
                  outages: list[tuple[float, float]]):
     """Baro, ZUPT/ZARU, NHC and odometry measurements with their aux states (see
@@ -241,7 +258,7 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
         imu = log.imu
     warnings = list(log.warnings)
     t_imu, dt, dtheta, dvel = imu_increments(imu)
-    config = lever_arm_from_log(log, config, warnings)
+    config = latency_from_log(log, lever_arm_from_log(log, config, warnings), warnings)
 
     alignment = options.alignment
     if alignment is None:

@@ -1,6 +1,7 @@
 """Lever arm and onboard GNSS delay from the autopilot's parameters."""
 
 import dataclasses
+import json
 from pathlib import Path
 
 import numpy as np
@@ -62,3 +63,21 @@ def test_solve_takes_the_logs_lever_arm_unless_the_user_gives_one(tmp_path):
     zero = dataclasses.replace(log, antenna_lever_arm_m=np.zeros(3))
     quiet = []
     assert lever_arm_from_log(zero, Config(), quiet) is not None and not quiet
+
+
+def test_solve_takes_the_onboard_gnss_delay_as_latency_unless_told_otherwise(tmp_path):
+    from click.testing import CliRunner
+
+    from insproc.cli import cli
+
+    used = {}
+    for label, extra in (("log", []), ("user", ["--gnss-latency", "0.05"])):
+        out = tmp_path / label
+        result = CliRunner().invoke(cli, ["solve", str(DATA / "sitl-events.ulg"), "-o", str(out),
+                                          "--quiet", "--no-smooth", *extra])
+        assert result.exit_code == 0, result.output
+        summary = json.loads((out / "summary.json").read_text())
+        used[label] = summary["stats"]["gnss_latency_s_used"]
+        warned = any("EKF2_GPS_DELAY" in w for w in summary["warnings"])
+        assert warned == (label == "log")
+    assert used == {"log": pytest.approx(0.11), "user": pytest.approx(0.05)}
