@@ -367,7 +367,10 @@ def consistency(rec: InnovationRecord) -> dict:
                          f"Ljung-Box over {lags} lags, Bonferroni p: fail if p < {WHITE_P_FAIL} "
                          f"and max |r| > {WHITE_R_FAIL}, warn if p < {WHITE_P_WARN}",
                          f"max |autocorrelation| {r_max:.2f} (band +-{band:.3f})"
-                         + ("; time-correlated errors or mistuned noise" if vw != PASS else "")))
+                         + ("; time-correlated errors or mistuned noise" if vw != PASS else "")
+                         + ("; GNSS errors correlated over minutes can be modelled with [gnss] "
+                            "correlated_errors = true" if vw != PASS and name == "gnss_pos"
+                            else "")))
     am = abs(m_worst)
     vb = FAIL if am >= BIAS_FAIL_SIGMA else WARN if am >= BIAS_WARN_SIGMA else PASS
     checks.append(_check(name, "bias", vb, _f(m_worst),
