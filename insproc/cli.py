@@ -136,14 +136,16 @@ class _Progress:
 @click.option("--config", "config_path", default=None, metavar="TOML", help="configuration file")
 @click.option("--lever-arm", default=None, metavar="X,Y,Z|auto",
               help="GNSS antenna position in the body frame (FRD), metres, or 'auto' to "
-                   "estimate it in the filter (reported with whether the motion showed it)")
+                   "estimate it in the filter (reported with whether the motion showed it); "
+                   "default: the log's autopilot parameters, else 0,0,0")
 @click.option("--nhc-lever-arm", default=None, metavar="X,Y,Z",
               help="where the non-holonomic constraint and the odometer apply (a car's rear "
                    "axle centre) from the IMU, body frame (FRD), metres")
 @click.option("--gnss-latency", default=None, metavar="S|auto",
               help="how late the GNSS time stamps are, seconds (a fix stamped t describes "
                    "t - S), or 'auto' to estimate it from the log (one extra forward pass, "
-                   "then refined as a filter state)")
+                   "then refined as a filter state); default: the delay the log's onboard "
+                   "estimator assumes, else 0")
 @click.option("--heading-source", default="auto",
               type=click.Choice(["auto", "gnss-dual", "mag", "gyrocompass", "motion", "course"]))
 @click.option("--initial-yaw", type=float, default=None, metavar="DEG",
