@@ -265,9 +265,13 @@ def format_solve_summary(result, outdir, files, wall_s) -> str:
         if note:
             lines.append(note)
     gs = st.get("gnss_states", {})
-    for row in gs.get("lever_arm", []) + ([gs["latency"]] if "latency" in gs else []):
+    rows = gs.get("lever_arm", []) + ([gs["latency"]] if "latency" in gs else [])
+    for row in rows:
         lines.append(f"{row['name']:>16}: {row['value']:+.3f} +/- {row['sigma']:.3f} {row['unit']}"
                      f" (prior 1-sigma {row['prior_sigma']:.3f}): {row['verdict']}")
+    if any(r["verdict"] != "observable" for r in rows):
+        lines.append("                  (the motion did not show those: their values are "
+                     "about the prior's; measure them and pass --lever-arm / --gnss-latency)")
     lines += format_outage_drift(st.get("outage_drift", []))
     s_pos = best.pos_sigma_ned[-1]
     s_att = [math.degrees(x) for x in best.euler_sigma[-1]]
