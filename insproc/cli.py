@@ -92,6 +92,9 @@ def _outages(values):
             raise InsprocError(
                 f"--gnss-outage '{text}': give START,DURATION or START,DURATION,EVERY in "
                 "seconds, e.g. 120,60 or 120,60,180") from None
+        if not spec[1] > 0 or (len(spec) == 3 and not spec[2] > spec[1]):
+            raise InsprocError(f"--gnss-outage '{text}': DURATION must be positive and EVERY "
+                               "longer than DURATION, e.g. 120,60,180")
         out.append(spec)
     return out
 
