@@ -349,7 +349,8 @@ def choose_imu(log: Log, config: Config, options: SolveOptions):
     if len(candidates) < 2:
         return log, None
     quick = dataclasses.replace(config, filter=dataclasses.replace(config.filter, smooth=False))
-    quick_opts = dataclasses.replace(options, choose_imu=False, progress=None)
+    # chosen on all the GNSS: outages withheld on purpose test the chosen IMU, not the choice
+    quick_opts = dataclasses.replace(options, choose_imu=False, progress=None, gnss_outages=[])
     scores = {}
     for cand in candidates:
         trial = dataclasses.replace(log, imu=cand,

@@ -37,6 +37,8 @@ MEMMAP_THRESHOLD_BYTES = 1.5e9
 ACCEL_WINDOW_S = 0.1
 #: a measurement accepted this recently vouches for the state (see _reacquire_wait), s
 VOUCH_RECENT_S = 1.0
+#: ... for rejections that began within this long of the last accepted update, s
+VOUCH_TRACKING_GAP_S = 2.0
 
 
 @dataclass
@@ -152,14 +154,17 @@ def build_epochs(t_imu: np.ndarray, i_start: int, measurements: list[Measurement
 
 
 @njit(cache=True)
-def _reacquire_wait(c, t, last_ok, reacquire, vouch, vouch_wait):
+def _reacquire_wait(c, t, last_ok, run_gap, reacquire, vouch, vouch_wait):
     """How long rejections of type ``c`` must last before it re-acquires: ``reacquire[c]``,
     or the longer ``vouch_wait[c]`` while the measurement type ``vouch[c]`` (GNSS velocity for
-    GNSS position) has been accepted within the last VOUCH_RECENT_S: then the INS demonstrably
-    tracks the motion, and a position disagreement is far more likely the receiver's
-    (multipath, a bad solution) than the state's."""
+    GNSS position) has been accepted within the last VOUCH_RECENT_S, if the run of rejections
+    began while ``c`` was being accepted (``run_gap[c]``, the time from its last acceptance
+    to the run's first rejection, at most VOUCH_TRACKING_GAP_S): then the INS demonstrably
+    tracks the motion, and a position disagreement that appears out of a tracking state is far
+    more likely the receiver's (multipath, a bad solution) than the state's. After a GNSS
+    outage the INS has drifted while velocity recovers first: no vouching there."""
     v = vouch[c]
-    if v >= 0 and t - last_ok[v] <= VOUCH_RECENT_S:
+    if v >= 0 and t - last_ok[v] <= VOUCH_RECENT_S and run_gap[c] <= VOUCH_TRACKING_GAP_S:
         return vouch_wait[c]
     return reacquire[c]
 
@@ -168,7 +173,8 @@ def _reacquire_wait(c, t, last_ok, reacquire, vouch, vouch_wait):
 def _forward_epochs(k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes, m_t, m_val,
                     m_sig, m_dim, params, gates, reacquire, vouch, vouch_wait, nav, corr, aux, P,
                     noise,
-                    max_step, gap, n_imu, scale, last_ok, st_phi, st_p_prior, st_p_post, st_dx,
+                    max_step, gap, n_imu, scale, last_ok, run_gap, st_phi, st_p_prior, st_p_post,
+                    st_dx,
                     st_nav, st_corr, st_aux, f_smooth,
                     rec_nu, rec_s, rec_nis, rec_ok, rec_reset):
     """Epochs ``k0 .. k1-1`` of the forward filter; state arrays are updated in place.
@@ -225,8 +231,11 @@ def _forward_epochs(k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes
                 return k
             if ok:
                 last_ok[c] = m_t[r]
-            elif reacquire[c] > 0.0 and m_t[r] - last_ok[c] > _reacquire_wait(
-                    c, m_t[r], last_ok, reacquire, vouch, vouch_wait):
+                run_gap[c] = np.nan
+            elif np.isnan(run_gap[c]):
+                run_gap[c] = m_t[r] - last_ok[c]
+            if not ok and reacquire[c] > 0.0 and m_t[r] - last_ok[c] > _reacquire_wait(
+                    c, m_t[r], last_ok, run_gap, reacquire, vouch, vouch_wait):
                 elapsed = m_t[r] - last_ok[c]
                 for a in range(d):
                     # the widening is extra process noise at this epoch: the smoother must see
@@ -238,6 +247,7 @@ def _forward_epochs(k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes
                     st_p_prior[k, 3 + a, 3 + a] += grow_v
                 nis, ok, z, S = kalman_update(P, dx, y, H, R, gates[c])
                 last_ok[c] = m_t[r]
+                run_gap[c] = np.nan
                 rec_reset[r] = True
             for a in range(d):
                 rec_nu[r, a] = -z[a]
@@ -328,6 +338,7 @@ def run_forward(t_imu, dt, dtheta, dvel, init: InitialState, measurements: list[
     rec_ok = np.zeros(total, np.bool_)
     rec_reset = np.zeros(total, np.bool_)
     last_ok = np.full(n_codes, init.time_s)
+    run_gap = np.full(n_codes, np.nan)  # see _reacquire_wait
     gap = np.asarray(gap, dtype=float)
 
     nav = make_nav_state(init.lla, init.vel_ned, init.quat)
@@ -342,7 +353,7 @@ def run_forward(t_imu, dt, dtheta, dvel, init: InitialState, measurements: list[
             k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes_by_row[rows], m_t,
             m_val, m_sig, dim_by_row[rows], params, gates, reacquire, vouch, vouch_wait, nav,
             corr, aux, P, noise,
-            max_step, gap, layout.n_imu, layout.scale_factors, last_ok,
+            max_step, gap, layout.n_imu, layout.scale_factors, last_ok, run_gap,
             np.asarray(store.phi), np.asarray(store.p_prior), np.asarray(store.p_post),
             np.asarray(store.dx), np.asarray(store.nav), np.asarray(store.corr),
             np.asarray(store.aux), f_smooth, rec_nu, rec_s, rec_nis, rec_ok, rec_reset)
