@@ -82,6 +82,10 @@ class BaroAltitude(Measurement):
     components = ["up"]
     unit = "m"
     code = ar.BARO
+    #: a baro the filter rejects for long has not failed: the INS height has run off (a tilt
+    #: error in aggressive flight); widen the height and re-acquire, as for GNSS
+    reacquire = True
+    reacquire_state = 2
 
     def __init__(self, time_s, alt_m, sigma_m, bias_index: int, scale_index: int = -1,
                  h_ref: float = 0.0):

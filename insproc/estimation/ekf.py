@@ -171,7 +171,8 @@ def _reacquire_wait(c, t, last_ok, run_gap, reacquire, vouch, vouch_wait):
 
 @njit(cache=True)
 def _forward_epochs(k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes, m_t, m_val,
-                    m_sig, m_dim, params, gates, reacquire, vouch, vouch_wait, nav, corr, aux, P,
+                    m_sig, m_dim, params, gates, reacquire, reacq_state, vouch, vouch_wait, nav,
+                    corr, aux, P,
                     noise,
                     max_step, gap, n_imu, scale, last_ok, run_gap, st_phi, st_p_prior, st_p_post,
                     st_dx,
@@ -241,10 +242,11 @@ def _forward_epochs(k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes
                     # the widening is extra process noise at this epoch: the smoother must see
                     # it in the prior covariance too
                     grow_p, grow_v = z[a] * z[a], (z[a] / elapsed) ** 2
-                    P[a, a] += grow_p
-                    P[3 + a, 3 + a] += grow_v
-                    st_p_prior[k, a, a] += grow_p
-                    st_p_prior[k, 3 + a, 3 + a] += grow_v
+                    i_p = reacq_state[c] + a
+                    P[i_p, i_p] += grow_p
+                    P[3 + i_p, 3 + i_p] += grow_v
+                    st_p_prior[k, i_p, i_p] += grow_p
+                    st_p_prior[k, 3 + i_p, 3 + i_p] += grow_v
                 nis, ok, z, S = kalman_update(P, dx, y, H, R, gates[c])
                 last_ok[c] = m_t[r]
                 run_gap[c] = np.nan
@@ -313,6 +315,7 @@ def run_forward(t_imu, dt, dtheta, dvel, init: InitialState, measurements: list[
     params = np.zeros((n_codes, N_PARAMS))
     gates = np.zeros(n_codes)
     reacquire = np.zeros(n_codes)
+    reacq_state = np.zeros(n_codes, np.int64)
     vouch = np.full(n_codes, -1, np.int64)
     vouch_wait = np.zeros(n_codes)
     for m, o in zip(measurements, offsets):
@@ -323,6 +326,7 @@ def run_forward(t_imu, dt, dtheta, dvel, init: InitialState, measurements: list[
         params[m.code] = m.params
         gates[m.code] = chi2.ppf(gate_probability, m.dim)
         reacquire[m.code] = reacquire_s if m.reacquire else 0.0
+        reacq_state[m.code] = m.reacquire_state
         if m.reacquire and m.vouched_by is not None:
             partner = [x.code for x in measurements if x.name == m.vouched_by]
             if partner:
@@ -351,7 +355,8 @@ def run_forward(t_imu, dt, dtheta, dvel, init: InitialState, measurements: list[
         k1 = min(n_ep, k0 + chunk)
         bad = _forward_epochs(
             k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes_by_row[rows], m_t,
-            m_val, m_sig, dim_by_row[rows], params, gates, reacquire, vouch, vouch_wait, nav,
+            m_val, m_sig, dim_by_row[rows], params, gates, reacquire, reacq_state, vouch,
+            vouch_wait, nav,
             corr, aux, P, noise,
             max_step, gap, layout.n_imu, layout.scale_factors, last_ok, run_gap,
             np.asarray(store.phi), np.asarray(store.p_prior), np.asarray(store.p_post),

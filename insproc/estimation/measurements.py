@@ -31,8 +31,11 @@ class Measurement:
     components: list[str] = []
     unit = ""
     code = -1
-    #: re-acquire after a long run of rejections (see insproc.estimation.ekf)
+    #: re-acquire after a long run of rejections (see insproc.estimation.ekf); the
+    #: measurement's components are positions along the position states from this index on
+    #: (0: north, east, down; 2: down only), whose covariance (and their velocities') is widened
     reacquire = False
+    reacquire_state = 0
     #: name of a measurement whose acceptance makes the re-acquisition wait longer
     vouched_by: str | None = None
 
