@@ -112,10 +112,10 @@ def gnss_states(config: Config, layout: error_model.StateLayout, gnss: GnssData)
     aux = list(layout.aux)
     lever_on, delay_on, error_on = g.lever_arm_state, g.latency_state, g.correlated_errors
     if lever_on:
-        aux += [error_model.AuxState(n, g.lever_arm_state_sigma_m, np.inf, 0.0)
+        aux += [error_model.AuxState(n, g.lever_arm_state_sigma_m, np.inf, 0.0, "m")
                 for n in LEVER_STATES]
     if delay_on:
-        aux.append(error_model.AuxState(DELAY_STATE, g.latency_state_sigma_s, np.inf, 0.0))
+        aux.append(error_model.AuxState(DELAY_STATE, g.latency_state_sigma_s, np.inf, 0.0, "s"))
     if error_on:
         if not (0.0 < g.correlated_fraction < 1.0 and g.correlation_time_s > 0):
             raise InsprocError("[gnss] correlated_fraction must be between 0 and 1 and "
@@ -124,7 +124,7 @@ def gnss_states(config: Config, layout: error_model.StateLayout, gnss: GnssData)
         typical = np.nanmedian(quality.pos_sigma_ned[quality.usable], axis=0)
         for name, sigma in zip(ERROR_STATES, typical * np.sqrt(g.correlated_fraction)):
             aux.append(error_model.AuxState(name, float(sigma), g.correlation_time_s,
-                                            2.0 * float(sigma) ** 2 / g.correlation_time_s))
+                                            2.0 * float(sigma) ** 2 / g.correlation_time_s, "m"))
     new = error_model.StateLayout(scale_factors=layout.scale_factors, aux=aux)
     lever_index = new.aux_index(LEVER_STATES[0]) if lever_on else -1
     delay_index = new.aux_index(DELAY_STATE) if delay_on else -1

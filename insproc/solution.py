@@ -36,6 +36,7 @@ class NavSolution:
     pos_cov_ned: np.ndarray
     extra: dict[str, np.ndarray] = field(default_factory=dict)
     extra_sigma: dict[str, np.ndarray] = field(default_factory=dict)
+    extra_units: dict[str, str] = field(default_factory=dict)  #: SI unit per extra, "" if none
 
     def __len__(self) -> int:
         return len(self.time_s)

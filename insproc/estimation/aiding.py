@@ -464,7 +464,7 @@ def aiding_measurements(log: Log, config: Config, layout: StateLayout, stationar
                                 "unknown (1-sigma 1 km)")
             b0, h_ref = init
             aux.append(AuxState("baro_bias", sigma0, cfg.baro_bias_tau_s,
-                                2.0 * cfg.baro_bias_sigma_m**2 / cfg.baro_bias_tau_s))
+                                2.0 * cfg.baro_bias_sigma_m**2 / cfg.baro_bias_tau_s, "m"))
             aux0.append(b0)
             scale_index = -1
             if cfg.baro_scale:

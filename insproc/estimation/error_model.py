@@ -62,6 +62,7 @@ class AuxState:
     sigma0: float  #: initial 1-sigma
     tau_s: float  #: correlation time; inf for a random walk
     psd: float  #: driving noise power spectral density, unit^2/s
+    unit: str = ""  #: SI unit of the state ("" for dimensionless), for the output columns
 
 
 @dataclass

@@ -31,12 +31,14 @@ def solution_from_states(label, time_s, nav, corr, aux, P, layout: StateLayout) 
     euler = euler_from_quat(nav[:, 6:10])
     diag = np.sqrt(np.maximum(np.einsum("nii->ni", P), 0.0))
     eul_cov = attitude_error_to_euler(euler, P[:, ATT, ATT])
-    extra, extra_sigma = {}, {}
+    extra, extra_sigma, units = {}, {}, {}
     if layout.scale_factors:
         extra["accel_scale"], extra_sigma["accel_scale"] = corr[:, 6:9], diag[:, SA]
         extra["gyro_scale"], extra_sigma["gyro_scale"] = corr[:, 9:12], diag[:, SG]
+        units["accel_scale"] = units["gyro_scale"] = ""
     for i, a in enumerate(layout.aux):
         extra[a.name] = aux[:, i:i + 1]
+        units[a.name] = a.unit
         extra_sigma[a.name] = diag[:, layout.n_imu + i:layout.n_imu + i + 1]
     return NavSolution(
         label=label, time_s=np.asarray(time_s, float), lla=nav[:, 0:3].copy(),
@@ -45,4 +47,5 @@ def solution_from_states(label, time_s, nav, corr, aux, P, layout: StateLayout) 
         euler_sigma=np.sqrt(np.maximum(np.einsum("nii->ni", eul_cov), 0.0)),
         accel_bias=corr[:, 0:3].copy(), gyro_bias=corr[:, 3:6].copy(),
         accel_bias_sigma=diag[:, BA], gyro_bias_sigma=diag[:, BG],
-        pos_cov_ned=P[:, POS, POS].copy(), extra=extra, extra_sigma=extra_sigma)
+        pos_cov_ned=P[:, POS, POS].copy(), extra=extra, extra_sigma=extra_sigma,
+        extra_units=units)

@@ -2,7 +2,9 @@
 
 Columns, in order: time and state (``time_s, lat_deg, lon_deg, alt_m, vn_m_s, ve_m_s, vd_m_s,
 roll_deg, pitch_deg, yaw_deg``), their 1-sigma (``sigma_n_m ... sigma_yaw_deg``), the estimated
-biases and their sigmas, then any extra states. ``alt_m`` is the height the log's GNSS gives
+biases and their sigmas, then any extra states with their sigmas, named with their SI unit
+(``baro_bias_m``, ``gnss_delay_s``, ``gnss_lever_x_m``, ``odometry_scale``, ``accel_scale_x``
+...). ``alt_m`` is the height the log's GNSS gives
 (ellipsoidal unless the reader said otherwise); yaw is in [0, 360).
 """
 
@@ -44,9 +46,14 @@ def solution_table(sol: NavSolution) -> pd.DataFrame:
                          np.hstack([sol.accel_bias_sigma, sol.gyro_bias_sigma]).T)))
     for name, values in sol.extra.items():
         values = values.reshape(len(sol), -1)
+        sigmas = sol.extra_sigma[name].reshape(len(sol), -1)
+        unit = sol.extra_units.get(name, "")
         for i in range(values.shape[1]):
-            cols[f"{name}_{i}"] = values[:, i]
-            cols[f"sigma_{name}_{i}"] = sol.extra_sigma[name].reshape(len(sol), -1)[:, i]
+            # one column per axis (x, y, z) or just the name, then the SI unit if any
+            col = name + (f"_{'xyz'[i]}" if values.shape[1] == 3 else
+                          f"_{i}" if values.shape[1] > 1 else "") + (f"_{unit}" if unit else "")
+            cols[col] = values[:, i]
+            cols[f"sigma_{col}"] = sigmas[:, i]
     return pd.DataFrame(cols)
 
 
