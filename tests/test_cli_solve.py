@@ -160,3 +160,16 @@ def test_solve_cli_refuses_a_malformed_outage(tmp_path):
     assert result.exit_code == 2
     assert "START,DURATION" in result.output and "Traceback" not in result.output
     assert not (tmp_path / "o").exists()
+
+
+def test_estimated_states_get_named_columns_with_units(tmp_path):
+    out = tmp_path / "o"
+    result = run("solve", SIM, "-o", out, "--no-smooth", "--rate", 1, "--lever-arm", "auto",
+                 "--gnss-latency", "auto", "--quiet")
+    assert result.exit_code == 0, result.output
+    cols = list(pd.read_csv(out / "solution.csv", nrows=1).columns)
+    for name in ("gnss_lever_x_m", "gnss_lever_z_m", "gnss_delay_s"):
+        assert name in cols and f"sigma_{name}" in cols, cols
+    assert not any(c.endswith("_0") for c in cols), cols
+    states = json.loads((out / "summary.json").read_text())["stats"]["gnss_states"]
+    assert {r["name"] for r in states["lever_arm"]} == {"lever arm x", "lever arm y", "lever arm z"}
