@@ -193,6 +193,10 @@ class FilterConfig:
     #: ... but while GNSS velocity keeps passing the gate the INS is tracking, and a position
     #: disagreement is the receiver's (multipath): then wait this long, s
     reacquire_vouched_after_s: float = 30.0
+    #: after a re-acquisition that followed an outage, run the forward filter again with the
+    #: process noise over that outage raised to match the drift found, so that the smoother
+    #: can bring the outage back to the fixes on both sides (one extra forward pass)
+    reacquire_rerun: bool = True
     #: motion assumed unknown inside an IMU gap: accelerations and rates of this 1-sigma
     gap_accel_sigma_m_s2: float = 2.0
     gap_rate_sigma_rad_s: float = 0.2

@@ -15,7 +15,7 @@ import numpy as np
 from .config import Config
 from .errors import InsprocError, LogFormatError
 from .estimation import error_model
-from .estimation.ekf import InitialState, run_forward
+from .estimation.ekf import InitialState, reacquisition_boosts, run_forward
 from .estimation.gnss_quality import assess as assess_gnss_quality
 from .estimation.latency import estimate_gnss_latency
 from .estimation.measurements import GnssPosition, GnssVelocity, Measurement
@@ -91,6 +91,10 @@ def gnss_measurements(gnss: GnssData, config: Config, outages: list[tuple[float,
     return out
 
 
+#: extra forward passes at most, and the largest process-noise factor, for outages that end in
+#: a re-acquisition (see _filter_and_smooth)
+REACQUIRE_RERUNS = 3
+MAX_NOISE_BOOST = 1e6
 #: vehicle profiles whose nose points along their track (course-over-ground heading)
 WHEELED_VEHICLES = ("car", "rover")
 #: after the coarse latency pre-pass, the delay state's prior sigma is this many times the
@@ -378,16 +382,40 @@ def choose_imu(log: Log, config: Config, options: SolveOptions):
 
 def _filter_and_smooth(t_imu, dt, dtheta, dvel, init, measurements, layout, config,
                        output_times, smooth_too, progress):
-    """Forward filter and (optionally) smoother: (forward, smoothed or None, innovations, stats)."""
-    run = run_forward(t_imu, dt, dtheta, dvel, init, measurements, layout,
-                      error_model.noise_vector(config.imu, layout), output_times,
-                      gate_probability=config.filter.gate_probability,
-                      max_step=config.filter.max_propagation_step_s,
-                      reacquire_s=config.filter.reacquire_after_s,
-                      reacquire_vouched_s=config.filter.reacquire_vouched_after_s,
-                      gap=(config.filter.gap_factor * float(np.median(dt)),
-                           config.filter.gap_accel_sigma_m_s2, config.filter.gap_rate_sigma_rad_s),
-                      progress=progress)
+    """Forward filter and (optionally) smoother: (forward, smoothed or None, innovations, stats).
+
+    When the forward filter had to re-acquire after an outage and the smoother will run, the
+    forward pass is repeated with the process noise over each such outage raised to the drift
+    it showed (:func:`insproc.estimation.ekf.reacquisition_boosts`)."""
+    def forward_pass(boosts=()):
+        return run_forward(t_imu, dt, dtheta, dvel, init, measurements, layout,
+                           error_model.noise_vector(config.imu, layout), output_times,
+                           gate_probability=config.filter.gate_probability,
+                           max_step=config.filter.max_propagation_step_s,
+                           reacquire_s=config.filter.reacquire_after_s,
+                           reacquire_vouched_s=config.filter.reacquire_vouched_after_s,
+                           gap=(config.filter.gap_factor * float(np.median(dt)),
+                                config.filter.gap_accel_sigma_m_s2,
+                                config.filter.gap_rate_sigma_rad_s),
+                           progress=progress, noise_boosts=boosts)
+
+    run = forward_pass()
+    first = run.stats["reacquisitions"]
+    boosts: dict = {}
+    for _ in range(REACQUIRE_RERUNS if smooth_too and config.filter.reacquire_rerun else 0):
+        # the process noise drives only part of the covariance growth, so one boost may not be
+        # enough: repeat (a few times at most) while an outage still ends in a re-acquisition
+        new = reacquisition_boosts(run)
+        if not new:
+            break
+        for t0, t1, factor in new:
+            boosts[(t0, t1)] = min(boosts.get((t0, t1), 1.0) * factor, MAX_NOISE_BOOST)
+        run.store.close()
+        run = forward_pass([(a, b, f) for (a, b), f in boosts.items()])
+    if boosts:
+        run.stats["reacquisition_boosts"] = [
+            {"start_s": a, "end_s": b, "noise_factor": f} for (a, b), f in boosts.items()]
+        run.stats["reacquisitions_first_pass"] = first
     try:
         sel = np.flatnonzero(run.is_output)
         st = run.store

@@ -15,9 +15,10 @@ from insproc.nav import earth
 from insproc.pipeline import SolveOptions, solve
 
 
-def _vertical_error_after_baro_returns(log, reacquire, monkeypatch):
+def _vertical_error_after_baro_returns(log, reacquire, monkeypatch, rerun=False):
     monkeypatch.setattr(aiding.BaroAltitude, "reacquire", reacquire)
     cfg = load_config(None, "tactical")  # the simulated IMU is consumer grade
+    cfg.filter.reacquire_rerun = rerun  # the boosted re-run would hide the mechanism
     result = solve(log, cfg, SolveOptions(initial_yaw=0.0, initial_yaw_sigma=np.radians(3.0),
                                           gnss_outages=[(100.0, 80.0)]))
     f, tr = result.forward, log.truth
@@ -43,3 +44,6 @@ def test_rejected_baro_is_reacquired_and_bounds_the_height(log, monkeypatch):
     without, _ = _vertical_error_after_baro_returns(log, False, monkeypatch)
     assert updates["reacquired"] >= 1
     assert with_it < 2.0 and without > 20.0, (with_it, without)  # measured: 0.6 m and 139 m
+    # with the re-run over the baro's silence the height stays bounded too (1.1 m measured)
+    rerun, _ = _vertical_error_after_baro_returns(log, True, monkeypatch, rerun=True)
+    assert rerun < 2.0, rerun

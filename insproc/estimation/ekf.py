@@ -177,7 +177,7 @@ def _forward_epochs(k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes
                     max_step, gap, n_imu, scale, last_ok, run_gap, st_phi, st_p_prior, st_p_post,
                     st_dx,
                     st_nav, st_corr, st_aux, f_smooth,
-                    rec_nu, rec_s, rec_nis, rec_ok, rec_reset):
+                    q_scale, rec_nu, rec_s, rec_nis, rec_ok, rec_reset):
     """Epochs ``k0 .. k1-1`` of the forward filter; state arrays are updated in place.
 
     Returns -1 on success, or the epoch at which the covariance stopped being positive definite
@@ -201,7 +201,7 @@ def _forward_epochs(k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes
         i_e = epochs[k]
         if k > 0:
             propagate(nav, corr, dtheta, dvel, dt, epochs[k - 1] + 1, i_e + 1, P, phi, noise,
-                      max_step, n_imu, scale, gap, f_smooth)
+                      max_step, n_imu, scale, gap, f_smooth, q_scale[k])
             for j in range(3):
                 motion[j] = (dtheta[i_e, j] / dt[i_e] - corr[3 + j]) / (1.0 + corr[9 + j])
             f_sum[:] = 0.0
@@ -278,12 +278,58 @@ def _forward_epochs(k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes
     return -1
 
 
+def _reset_event(m: Measurement, r: int, ok, attempted, residual, epoch: int, t_start: float):
+    """One re-acquisition of measurement ``m`` at its sample ``r``: when, how long after the
+    last accepted update, whether the rejections began out of tracking (within
+    VOUCH_TRACKING_GAP_S of that update) or after a gap (an outage), and the residual."""
+    t = m.time_s
+    before = np.flatnonzero(ok[:r])
+    t_ok = float(t[before[-1]]) if len(before) else float(t_start)
+    tried = np.flatnonzero(attempted[:r] & ~ok[:r] & (t[:r] > t_ok))
+    first_rejected = float(t[tried[0]]) if len(tried) else float(t[r])
+    return {"measurement": m.name, "time_s": float(t[r]), "epoch": int(epoch),
+            "last_accepted_s": t_ok, "after_gap": bool(first_rejected - t_ok
+                                                       > VOUCH_TRACKING_GAP_S),
+            "residual": float(np.linalg.norm(residual)), "position_state": int(m.reacquire_state),
+            "dim": int(m.dim)}
+
+
+def reacquisition_boosts(run: ForwardRun, max_factor: float = 1e6) -> list:
+    """Process-noise boosts that would have kept the forward covariance honest across each
+    re-acquisition that followed a gap (an outage): ``(t0, t1, factor)`` with ``t0`` the last
+    accepted update, ``t1`` the re-acquisition and ``factor`` the ratio of the residual's square
+    to the position variance the filter added over the interval.
+
+    Re-acquisition widens the covariance at one epoch, which the smoother reads as a jump of
+    the state there: it cannot then pull the drifted outage towards the fixes after it. Run
+    again with these boosts, the drift is spread over the outage, where it happened. Rejection
+    runs that began out of tracking (a receiver jump, multipath) are left alone.
+    """
+    st = run.store
+    t_ep = run.epoch_time_s
+    out = []
+    for ev in run.stats["reacquisitions"]:
+        if not ev["after_gap"]:
+            continue
+        k1 = ev["epoch"] - 1
+        k0 = int(np.searchsorted(t_ep, ev["last_accepted_s"]))
+        if k1 <= k0:
+            continue
+        idx = slice(ev["position_state"], ev["position_state"] + ev["dim"])
+        grown = float(np.trace(st.p_post[k1][idx, idx]) - np.trace(st.p_post[k0][idx, idx]))
+        factor = float(np.clip(ev["residual"] ** 2 / max(grown, 1e-9), 1.0, max_factor))
+        if factor > 1.0:
+            out.append((float(t_ep[k0]), float(ev["time_s"]), factor))
+    return out
+
+
 def run_forward(t_imu, dt, dtheta, dvel, init: InitialState, measurements: list[Measurement],
                 layout: StateLayout, noise: np.ndarray, output_times: np.ndarray,
                 gate_probability: float = 0.9999, max_step: float = 0.05,
                 reacquire_s: float = 5.0, reacquire_vouched_s: float = 30.0,
                 gap=(np.inf, 0.0, 0.0),
-                progress=None, in_memory: bool | None = None) -> ForwardRun:
+                progress=None, in_memory: bool | None = None,
+                noise_boosts=()) -> ForwardRun:
     """Run the forward filter from ``init`` to the end of the IMU data.
 
     ``t_imu``, ``dt``, ``dtheta``, ``dvel``: IMU increments (each ending at ``t_imu``), body FRD.
@@ -292,6 +338,8 @@ def run_forward(t_imu, dt, dtheta, dvel, init: InitialState, measurements: list[
     :func:`_forward_epochs`); ``reacquire_vouched_s`` replaces it while the measurement
     named by its ``vouched_by`` (GNSS velocity) keeps being accepted. ``gap``: (threshold s,
     accel sigma m/s^2, rate sigma rad/s) for IMU gaps (see :func:`.error_model.propagate`).
+    ``noise_boosts``: ``(t0, t1, factor)`` intervals over which the process noise is
+    multiplied by ``factor`` (see :func:`reacquisition_boosts`).
     ``progress``: optional callable taking the fraction done, called now and then.
     """
     wall0 = time.perf_counter()
@@ -343,6 +391,10 @@ def run_forward(t_imu, dt, dtheta, dvel, init: InitialState, measurements: list[
     rec_reset = np.zeros(total, np.bool_)
     last_ok = np.full(n_codes, init.time_s)
     run_gap = np.full(n_codes, np.nan)  # see _reacquire_wait
+    q_scale = np.ones(n_ep)
+    t_ep = t_imu[epochs]
+    for t0, t1, factor in noise_boosts:
+        q_scale[(t_ep > t0) & (t_ep <= t1)] *= factor
     gap = np.asarray(gap, dtype=float)
 
     nav = make_nav_state(init.lla, init.vel_ned, init.quat)
@@ -361,7 +413,7 @@ def run_forward(t_imu, dt, dtheta, dvel, init: InitialState, measurements: list[
             max_step, gap, layout.n_imu, layout.scale_factors, last_ok, run_gap,
             np.asarray(store.phi), np.asarray(store.p_prior), np.asarray(store.p_post),
             np.asarray(store.dx), np.asarray(store.nav), np.asarray(store.corr),
-            np.asarray(store.aux), f_smooth, rec_nu, rec_s, rec_nis, rec_ok, rec_reset)
+            np.asarray(store.aux), f_smooth, q_scale, rec_nu, rec_s, rec_nis, rec_ok, rec_reset)
         if bad >= 0:
             raise FilterDivergedError(
                 f"covariance stopped being positive definite at t={t_imu[epochs[bad]]:.3f} s "
@@ -374,11 +426,14 @@ def run_forward(t_imu, dt, dtheta, dvel, init: InitialState, measurements: list[
         raise FilterDivergedError("final covariance is not positive definite; the filter "
                                   "diverged (check IMU units, preset and GNSS sigmas)") from None
 
-    innovations, updates = {}, {}
+    innovations, updates, resets = {}, {}, []
     for m, o in zip(measurements, offsets):
         sl = slice(o, o + len(m))
         attempted = ep_by_row[sl] >= 0
         ok = rec_ok[sl]
+        for r in np.flatnonzero(rec_reset[sl]):
+            resets.append(_reset_event(m, r, ok, attempted, rec_nu[o + r, :m.dim],
+                                       ep_by_row[o + r], init.time_s))
         innovations[m.name] = InnovationRecord(
             name=m.name, components=list(m.components), unit=m.unit,
             time_s=m.time_s[attempted], innovation=rec_nu[sl][attempted, :m.dim],
@@ -388,6 +443,7 @@ def run_forward(t_imu, dt, dtheta, dvel, init: InitialState, measurements: list[
                            "outside_imu_span": int((~attempted).sum()),
                            "reacquired": int(rec_reset[sl].sum())}
     stats = {
+        "reacquisitions": resets,
         "epochs": int(n_ep),
         "imu_samples_processed": int(epochs[-1] - i_start),
         "start_time_s": float(t_imu[i_start]),

@@ -216,7 +216,7 @@ def _noise_diag(n, noise, n_imu):
 
 @njit(cache=True)
 def propagate(nav, corr, dtheta, dvel, dt, i0, i1, P, phi_out, noise, max_step, n_imu, scale,
-              gap, f_smooth):
+              gap, f_smooth, q_scale=1.0):
     """Mechanize IMU samples ``i0 .. i1-1`` and propagate the error covariance over them.
 
     ``nav`` (nominal navigation state) and ``P`` are updated in place; ``phi_out`` receives the
@@ -228,6 +228,10 @@ def propagate(nav, corr, dtheta, dvel, dt, i0, i1, P, phi_out, noise, max_step, 
     is a gap in the data, bridged by one increment that cannot know the motion inside it; the
     velocity and attitude covariance grow by ``(accel_sigma dt)^2`` and ``(rate_sigma dt)^2``
     across it, so the filter does not trust a guess.
+
+    ``q_scale`` multiplies the INS process noise (not the aiding sensors' states) over the
+    interval (see
+    insproc.estimation.ekf.run_forward's ``noise_boosts``).
 
     ``f_smooth`` (3, NED m/s^2, in/out; NaN to start afresh) is the specific force the
     dynamics matrix uses: the measured one low-passed with time constant FORCE_SMOOTHING_S,
@@ -243,6 +247,9 @@ def propagate(nav, corr, dtheta, dvel, dt, i0, i1, P, phi_out, noise, max_step, 
     phi_out[:, :] = eye
     F = np.zeros((n, n))
     qdiag = _noise_diag(n, noise, n_imu)
+    # a boost concerns the INS (how far it may drift), not the aiding sensors' own states
+    for i in range(n_imu):
+        qdiag[i] *= q_scale
     dth_c = np.zeros(3)
     dv_c = np.zeros(3)
     prev_dth = np.zeros(3)
