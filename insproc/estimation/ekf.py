@@ -294,22 +294,34 @@ def _reset_event(m: Measurement, r: int, ok, attempted, residual, epoch: int, t_
             "dim": int(m.dim)}
 
 
+def _vouched(run: ForwardRun, ev: dict) -> bool:
+    """Whether GNSS velocity was passing the gate when ``ev`` re-acquired GNSS position (the
+    INS was tracking: the receiver jumped), as in :func:`_reacquire_wait`."""
+    if ev["measurement"] != "gnss_pos" or "gnss_vel" not in run.innovations:
+        return False
+    vel = run.innovations["gnss_vel"]
+    ok_t = vel.time_s[np.asarray(vel.accepted, bool)]
+    return bool(np.any((ok_t <= ev["time_s"]) & (ok_t >= ev["time_s"] - VOUCH_RECENT_S)))
+
+
 def reacquisition_boosts(run: ForwardRun, max_factor: float = 1e6) -> list:
     """Process-noise boosts that would have kept the forward covariance honest across each
-    re-acquisition that followed a gap (an outage): ``(t0, t1, factor)`` with ``t0`` the last
-    accepted update, ``t1`` the re-acquisition and ``factor`` the ratio of the residual's square
-    to the position variance the filter added over the interval.
+    re-acquisition that followed a gap (an outage) or a divergence of the INS (GNSS velocity
+    rejected too): ``(t0, t1, factor)`` with ``t0`` the last accepted update, ``t1`` the
+    re-acquisition and ``factor`` the ratio of the residual's square to the position variance
+    the filter added over the interval.
 
     Re-acquisition widens the covariance at one epoch, which the smoother reads as a jump of
     the state there: it cannot then pull the drifted outage towards the fixes after it. Run
     again with these boosts, the drift is spread over the outage, where it happened. Rejection
-    runs that began out of tracking (a receiver jump, multipath) are left alone.
+    runs that began out of tracking while GNSS velocity still passed (a receiver jump,
+    multipath) are left alone.
     """
     st = run.store
     t_ep = run.epoch_time_s
     out = []
     for ev in run.stats["reacquisitions"]:
-        if not ev["after_gap"]:
+        if not ev["after_gap"] and _vouched(run, ev):
             continue
         k1 = ev["epoch"] - 1
         k0 = int(np.searchsorted(t_ep, ev["last_accepted_s"]))
