@@ -100,6 +100,11 @@ def test_solve_real_copter_log_agrees_with_onboard_ekf(tmp_path):
     assert max(diffs["vn_m_s"], diffs["ve_m_s"]) < 1.0 and diffs["vd_m_s"] < 0.5, diffs
     used = summary["updates"]["gnss_pos"]["used"] / summary["updates"]["gnss_pos"]["attempted"]
     assert used > 0.9
+    # the flip at t=240 s is bridged by the forward re-run with raised process noise (before
+    # it, 49 positions were gated out after the flip and the smoother could not join them)
+    boosts = summary["stats"]["reacquisition_boosts"]
+    assert any(b["start_s"] < 242.0 < b["end_s"] + 5.0 for b in boosts), boosts
+    assert used > 0.99
 
 
 @pytest.mark.parametrize("case", ["no-imu", "empty", "not-a-log", "missing"])
