@@ -275,6 +275,12 @@ def format_solve_summary(result, outdir, files, wall_s) -> str:
     if any(r["verdict"] != "observable" for r in rows):
         lines.append("                  (the motion did not show those: their values are "
                      "about the prior's; measure them and pass --lever-arm / --gnss-latency)")
+    boosts = st.get("reacquisition_boosts") or []
+    if boosts:
+        spans = ", ".join(f"{b['start_s']:.1f}-{b['end_s']:.1f} s" for b in boosts)
+        lines.append(f"re-ran the forward filter with raised INS process noise over {spans}: "
+                     "GNSS had to be re-acquired after it, so the INS drifted more than its "
+                     "model allowed there")
     lines += format_outage_drift(st.get("outage_drift", []))
     s_pos = best.pos_sigma_ned[-1]
     s_att = [math.degrees(x) for x in best.euler_sigma[-1]]
