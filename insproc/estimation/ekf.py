@@ -183,12 +183,15 @@ def _forward_epochs(k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes
     Returns -1 on success, or the epoch at which the covariance stopped being positive definite
     (or the state became non-finite).
 
-    Re-acquisition: a measurement type with ``reacquire[code] > 0`` (GNSS position) that has
-    been rejected for longer than that many seconds means the state has left the truth behind
-    (after an IMU gap, a bad alignment, a long outage); its covariance is then widened to the
-    size of the residual (position) and residual over elapsed time (velocity) and the update is
-    tried again, so the filter recovers instead of rejecting forever. ``last_ok[code]`` holds
-    the time of the last accepted update of each type (updated here).
+    Re-acquisition: a measurement type with ``reacquire[code] > 0`` (GNSS position, baro)
+    that has been rejected for longer than that many seconds (see :func:`_reacquire_wait`)
+    means the state has left the truth behind (after an IMU gap, a bad alignment, a long
+    outage); the covariance of the position states it measures (from ``reacq_state[code]``)
+    is then widened to the size of the residual, and that of their velocities to the residual
+    over the elapsed time, and the update is tried again, so the filter recovers instead of
+    rejecting forever. ``last_ok[code]`` holds the time of the last accepted update of each
+    type and ``run_gap[code]`` how long before the current run of rejections began (both
+    updated here). ``q_scale[k]`` multiplies the INS process noise up to epoch ``k``.
     """
     n = P.shape[0]
     phi = np.eye(n)
