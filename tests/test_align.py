@@ -121,7 +121,13 @@ def test_levelling_within_accel_bias(seed):
     assert al.window is not None and al.window[1] - al.window[0] > 25.0
     # gyro bias with the Earth rate removed, to the noise of the mean
     assert np.all(np.abs(al.gyro_bias - b_g) < 4 * al.gyro_bias_sigma + 1e-9)
-    assert np.all(al.accel_bias == 0) and np.allclose(al.accel_bias_sigma, model.accel_bias_sigma)
+    # accel bias: its component along gravity (|f| - g) is found, to the scale-factor level;
+    # across gravity it is indistinguishable from tilt and keeps the preset's sigma
+    u = f / np.linalg.norm(f)
+    along_sigma = float(np.sqrt(np.sum((al.accel_bias_sigma * u) ** 2)))
+    assert along_sigma < 0.5 * model.accel_bias_sigma
+    assert abs(al.accel_bias @ u - b_a @ u) < 3 * along_sigma
+    assert abs(al.accel_bias_sigma[0] - model.accel_bias_sigma) < 0.01 * model.accel_bias_sigma
 
 
 # --- magnetometer ----------------------------------------------------------------------------

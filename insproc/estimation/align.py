@@ -271,6 +271,8 @@ def _quantization_variance(x: np.ndarray) -> float:
 #: how far (rad/s per axis) the at-rest gyro reading may wander over a log: several sigma of a
 #: consumer MEMS bias drift
 GYRO_BIAS_WANDER = 0.5 * DEG
+#: how well normal gravity (Somigliana, with height) matches the local gravity, m/s^2
+GRAVITY_MODEL_SIGMA = 1e-3
 #: ... and the specific-force magnitude at rest by at most this fraction of itself
 ACCEL_BIAS_WANDER = 0.05
 
@@ -898,6 +900,23 @@ def _level_from_specific_force(f: np.ndarray) -> tuple[float, float]:
     return float(math.atan2(-f[1], -f[2])), float(math.atan2(f[0], math.hypot(f[1], f[2])))
 
 
+def _accel_bias_along_gravity(f_mean, g_normal, f_noise_mean, imu_model,
+                              position_known: bool):
+    """Accelerometer bias (body, m/s^2) and per-axis 1-sigma from one attitude at rest: the
+    component along the measured specific force is ``|f| - g``; across it nothing is known.
+    Without a position (gravity at an assumed latitude and height) nothing is estimated."""
+    sigma_h = imu_model.accel_bias_sigma
+    if not position_known:
+        return np.zeros(3), np.full(3, sigma_h)
+    u = np.asarray(f_mean, float) / max(float(np.linalg.norm(f_mean)), 1e-9)
+    along = float(np.linalg.norm(f_mean)) - g_normal
+    sigma_v = math.sqrt(f_noise_mean ** 2 + (imu_model.accel_scale_sigma * g_normal) ** 2
+                        + GRAVITY_MODEL_SIGMA ** 2)
+    if sigma_v >= sigma_h:
+        return np.zeros(3), np.full(3, sigma_h)
+    return along * u, np.sqrt(sigma_h ** 2 * (1.0 - u ** 2) + sigma_v ** 2 * u ** 2)
+
+
 def _position_near(gnss: GnssData | None, t: float) -> np.ndarray | None:
     """Median of the usable GNSS positions within 30 s of ``t``, else the first usable one."""
     if gnss is None:
@@ -1170,10 +1189,12 @@ def align(log: Log, imu_model: ImuModel, heading_source: str = "auto",
             f"gyro bias {np.round(gyro_bias / DEG * 3600, 1).tolist()} deg/h exceeds 3x the "
             f"configured sigma {imu_model.gyro_bias_sigma / DEG * 3600:.1f} deg/h; choose a "
             "noisier --preset or set gyro_bias_sigma_deg_h in --config")
-    # accelerometer bias: with one attitude only its component along gravity shows, mixed with
-    # the gravity model error; it is reported as zero with the configured sigma
-    accel_bias = np.zeros(3)
-    accel_bias_sigma = np.full(3, imu_model.accel_bias_sigma)
+    # accelerometer bias: with one attitude only its component along gravity shows, as the
+    # specific-force magnitude minus normal gravity (the gravity model is good to ~1e-4 m/s^2;
+    # a scale-factor error of the vertical axis mixes in, hence that term of the sigma). The
+    # horizontal components are indistinguishable from tilt and keep the configured sigma.
+    accel_bias, accel_bias_sigma = _accel_bias_along_gravity(
+        f_mean, g_normal, f_noise_mean, imu_model, position_known=lla is not None)
 
     if motion is None:
         euler = np.array([roll, pitch, yaw])
@@ -1278,7 +1299,7 @@ def format_alignment(al: Alignment) -> str:
                  + ")")
     lines.append("  accel bias    " + ", ".join(f"{v * 1e3 / G0:+.2f}" for v in al.accel_bias)
                  + " mg  (sigma " + ", ".join(f"{v * 1e3 / G0:.2f}" for v in al.accel_bias_sigma)
-                 + ", unobservable at one attitude)")
+                 + ", only the component along gravity is observable at one attitude)")
     if al.gravity_residual_m_s2 is not None:
         lines.append(f"  gravity residual {al.gravity_residual_m_s2 * 1e3 / G0:+.2f} mg")
     if al.gyro_arw_rad_sqrt_s is not None:
