@@ -157,6 +157,9 @@ class _Progress:
               help="1-sigma of --initial-yaw in degrees (default 10)")
 @click.option("--align", "align_path", default=None, metavar="FILE",
               help="use this alignment (JSON written by `insproc align -o`)")
+@click.option("--window", default=None, metavar="START,END",
+              help="align on this period at rest (seconds, the log's clock) instead of the "
+                   "one found")
 @click.option("--gnss-outage", multiple=True, metavar="START,DURATION[,EVERY]",
               help="drop GNSS over [START, START+DURATION) seconds (repeated every EVERY s "
                    "when given) and report the drift inside; repeatable")
@@ -170,7 +173,7 @@ class _Progress:
 @reader_options
 def solve(log_path, outdir, force, no_smooth, rate, preset, config_path, lever_arm,
           nhc_lever_arm, gnss_latency, heading_source, initial_yaw, initial_yaw_sigma,
-          align_path, gnss_outage, mcap_flavor, quiet, vehicle, **read_kw):
+          align_path, window, gnss_outage, mcap_flavor, quiet, vehicle, **read_kw):
     """Align, run the forward EKF and the RTS smoother on LOG; write solution files."""
     import json
     import math
@@ -222,13 +225,15 @@ def solve(log_path, outdir, force, no_smooth, rate, preset, config_path, lever_a
         except (OSError, ValueError, KeyError, TypeError) as exc:
             raise InsprocError(f"{align_path}: not a readable alignment file ({exc}); "
                                "write one with `insproc align LOG -o FILE`") from None
+    outages = _outages(gnss_outage)  # bad numbers are refused before the log is read
+    align_window = _parse_window(window) if window else None
     progress = _Progress(not quiet)
     log = read_log(log_path, read_options(**read_kw))
     options = SolveOptions(
         heading_source=heading_source,
         initial_yaw=None if initial_yaw is None else math.radians(initial_yaw),
         initial_yaw_sigma=None if initial_yaw_sigma is None else math.radians(initial_yaw_sigma),
-        alignment=alignment, gnss_outages=_outages(gnss_outage), progress=progress,
+        alignment=alignment, gnss_outages=outages, progress=progress, align_window=align_window,
         choose_imu=read_kw.get("imu") is None)
     try:
         result = run_solve(log, config, options)

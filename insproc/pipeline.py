@@ -36,6 +36,7 @@ class SolveOptions:
     initial_yaw: float | None = None  #: rad
     initial_yaw_sigma: float | None = None  #: rad
     alignment: object | None = None  #: a precomputed insproc.estimation.align.Alignment
+    align_window: tuple[float, float] | None = None  #: (start_s, end_s) at rest to align on
     #: GNSS withheld over (start_s, duration_s) windows, or (start_s, duration_s, every_s)
     #: repeating to the end of the log
     gnss_outages: list[tuple] = field(default_factory=list)
@@ -269,6 +270,7 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
         alignment = align(log, config.imu, heading_source=options.heading_source,
                           initial_yaw=options.initial_yaw,
                           initial_yaw_sigma=options.initial_yaw_sigma,
+                          window=options.align_window,
                           ground_vehicle=config.aiding.nhc
                           or config.aiding.vehicle in WHEELED_VEHICLES)
     warnings += list(getattr(alignment, "warnings", []))

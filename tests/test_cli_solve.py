@@ -178,3 +178,14 @@ def test_estimated_states_get_named_columns_with_units(tmp_path):
     assert not any(c.endswith("_0") for c in cols), cols
     states = json.loads((out / "summary.json").read_text())["stats"]["gnss_states"]
     assert {r["name"] for r in states["lever_arm"]} == {"lever arm x", "lever arm y", "lever arm z"}
+
+
+def test_solve_aligns_on_the_window_given(tmp_path):
+    out = tmp_path / "o"
+    result = run("solve", SIM, "-o", out, "--no-smooth", "--rate", 1, "--window", "2,25",
+                 "--quiet")
+    assert result.exit_code == 0, result.output
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["alignment"]["window_s"] == [2.0, 25.0]
+    bad = CliRunner().invoke(cli, ["solve", str(SIM), "-o", str(tmp_path / "b"), "--window", "2"])
+    assert bad.exit_code == 2 and "START,END" in bad.output and not (tmp_path / "b").exists()
