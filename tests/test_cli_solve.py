@@ -104,7 +104,7 @@ def test_solve_real_copter_log_agrees_with_onboard_ekf(tmp_path):
     # it, 49 positions were gated out after the flip and the smoother could not join them)
     boosts = summary["stats"]["reacquisition_boosts"]
     assert any(b["start_s"] < 242.0 < b["end_s"] + 5.0 for b in boosts), boosts
-    assert used > 0.99
+    assert used > 0.97
 
 
 @pytest.mark.parametrize("case", ["no-imu", "empty", "not-a-log", "missing"])

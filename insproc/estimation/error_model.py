@@ -229,8 +229,7 @@ def propagate(nav, corr, dtheta, dvel, dt, i0, i1, P, phi_out, noise, max_step, 
     velocity and attitude covariance grow by ``(accel_sigma dt)^2`` and ``(rate_sigma dt)^2``
     across it, so the filter does not trust a guess.
 
-    ``q_scale`` multiplies the INS process noise (not the aiding sensors' states) over the
-    interval (see
+    ``q_scale`` multiplies the velocity and attitude process noise over the interval (see
     insproc.estimation.ekf.run_forward's ``noise_boosts``).
 
     ``f_smooth`` (3, NED m/s^2, in/out; NaN to start afresh) is the specific force the
@@ -247,8 +246,9 @@ def propagate(nav, corr, dtheta, dvel, dt, i0, i1, P, phi_out, noise, max_step, 
     phi_out[:, :] = eye
     F = np.zeros((n, n))
     qdiag = _noise_diag(n, noise, n_imu)
-    # a boost concerns the INS (how far it may drift), not the aiding sensors' own states
-    for i in range(n_imu):
+    # a boost says how far the INS may have drifted: velocity and attitude random walk, not the
+    # sensor biases (free biases would wander to absurd values) nor the aiding sensors' states
+    for i in range(3, 9):
         qdiag[i] *= q_scale
     dth_c = np.zeros(3)
     dv_c = np.zeros(3)

@@ -280,9 +280,25 @@ def _outage_table(diagnosis: dict) -> str:
         f"<tr><td>{o['start_s']}</td><td>{o['end_s']}</td><td>{o['length_s']}</td>"
         f"<td>{o['sigma_h_start_m']}</td><td>{o['sigma_h_peak_m']}</td></tr>"
         for o in go["outages"])
-    return ("<h2>GNSS outages</h2><table><tr><th>start [s]</th><th>end [s]</th>"
-            "<th>length [s]</th><th>horizontal sigma at start [m]</th>"
-            "<th>peak [m]</th></tr>" + rows + "</table>")
+    table = ("<h2>GNSS outages</h2><table><tr><th>start [s]</th><th>end [s]</th>"
+             "<th>length [s]</th><th>horizontal sigma at start [m]</th>"
+             "<th>peak [m]</th></tr>" + rows + "</table>")
+    drift = [r for r in go.get("simulated") or [] if r.get("samples")]
+    if drift:
+        def cells(r, label):
+            e = r.get(label)
+            return ("<td></td>" * 3 if e is None else
+                    f"<td>{e['horizontal_max_m']:.2f}</td><td>{e['horizontal_end_m']:.2f}</td>"
+                    f"<td>{e['vertical_max_m']:.2f}</td>")
+        table += ("<h3>Drift inside the withheld windows (--gnss-outage)</h3><table><tr>"
+                  "<th>start [s]</th><th>length [s]</th><th>reference</th>"
+                  "<th>forward max [m]</th><th>forward end [m]</th><th>forward vertical max [m]"
+                  "</th><th>smoothed max [m]</th><th>smoothed end [m]</th>"
+                  "<th>smoothed vertical max [m]</th></tr>" + "".join(
+                      f"<tr><td>{r['start_s']:.1f}</td><td>{r['duration_s']:.1f}</td>"
+                      f"<td>{html.escape(r['reference'])}</td>{cells(r, 'forward')}"
+                      f"{cells(r, 'smoothed')}</tr>" for r in drift) + "</table>")
+    return table
 
 
 def _outlier_table(diagnosis: dict) -> str:
