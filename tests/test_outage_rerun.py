@@ -31,7 +31,7 @@ def _drift(log, rerun):
 def test_rerun_lets_the_smoother_close_an_outage_the_filter_was_overconfident_about(log):
     plain, _ = _drift(log, False)
     boosted, stats = _drift(log, True)
-    # measured: forward 471 m either way; smoothed 343 m without the re-run, 26 m with it
+    # measured: forward 471 m either way; smoothed 343 m without the re-run, 30 m with it
     assert plain["forward"]["horizontal_max_m"] > 100.0
     assert plain["smoothed"]["horizontal_max_m"] > 0.5 * plain["forward"]["horizontal_max_m"]
     assert boosted["smoothed"]["horizontal_max_m"] < 0.15 * plain["smoothed"]["horizontal_max_m"]
