@@ -184,7 +184,7 @@ def latency_from_log(log: Log, config: Config, warnings: list[str]) -> Config:
         return config
     name, value = next(iter(delays.items()))
     if not config.gnss.estimate_latency:
-            warnings.append(f"GNSS latency {value:.3f} s taken from the log's onboard estimator "
+        warnings.append(f"GNSS latency {value:.3f} s taken from the log's onboard estimator "
                         f"parameter {name}; --gnss-latency S overrides it, --gnss-latency auto "
                         "estimates it from the log")
     return dataclasses.replace(config, gnss=dataclasses.replace(
