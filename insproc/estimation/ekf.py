@@ -24,7 +24,6 @@ from numba import njit
 from scipy.stats import chi2
 
 from ..errors import FilterDivergedError
-from ..nav.attitude import quat_to_dcm
 from ..nav.earth import gravity
 from ..nav.strapdown import NAV_SIZE, make_nav_state
 from ..solution import InnovationRecord
@@ -33,8 +32,6 @@ from .measurements import N_PARAMS, Measurement, residual_kernel
 
 #: above this many bytes the epoch store goes to disk
 MEMMAP_THRESHOLD_BYTES = 1.5e9
-#: the NED acceleration handed to the measurement kernels is the mean over this window, s
-ACCEL_WINDOW_S = 0.1
 #: a measurement accepted this recently vouches for the state (see _reacquire_wait), s
 VOUCH_RECENT_S = 1.0
 #: ... for rejections that began within this long of the last accepted update, s
@@ -197,9 +194,8 @@ def _forward_epochs(k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes
     phi = np.eye(n)
     dx = np.zeros(n)
     # corrected body rate of the epoch's IMU interval (rad/s, body) and NED acceleration
-    # over the last ACCEL_WINDOW_S (m/s^2; vibration averaged out), for the measurement kernels
+    # (m/s^2, vibration filtered out), for the measurement kernels
     motion = np.zeros(6)
-    f_sum = np.zeros(3)
     for k in range(k0, k1):
         i_e = epochs[k]
         if k > 0:
@@ -207,18 +203,12 @@ def _forward_epochs(k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes
                       max_step, n_imu, scale, gap, f_smooth, q_scale[k])
             for j in range(3):
                 motion[j] = (dtheta[i_e, j] / dt[i_e] - corr[3 + j]) / (1.0 + corr[9 + j])
-            f_sum[:] = 0.0
-            t_sum = 0.0
-            i = i_e
-            while i > epochs[0] and t_sum < ACCEL_WINDOW_S:
+            # the NED acceleration: the low-passed specific force of the corrected trajectory
+            # (see propagate) plus gravity
+            if not np.isnan(f_smooth[0]):
                 for j in range(3):
-                    f_sum[j] += (dvel[i, j] - corr[j] * dt[i]) / (1.0 + corr[6 + j])
-                t_sum += dt[i]
-                i -= 1
-            a_n = quat_to_dcm(nav[6:10]) @ (f_sum / t_sum)
-            a_n[2] += gravity(nav[0], nav[2])
-            for j in range(3):
-                motion[3 + j] = a_n[j]
+                    motion[3 + j] = f_smooth[j]
+                motion[5] += gravity(nav[0], nav[2])
         else:
             phi[:, :] = np.eye(n)
         st_phi[k] = phi
