@@ -15,7 +15,7 @@ import numpy as np
 from .config import Config
 from .errors import InsprocError, LogFormatError
 from .estimation import error_model
-from .estimation.ekf import InitialState, reacquisition_boosts, run_forward
+from .estimation.ekf import MAX_NOISE_BOOST, InitialState, reacquisition_boosts, run_forward
 from .estimation.gnss_quality import assess as assess_gnss_quality
 from .estimation.latency import estimate_gnss_latency
 from .estimation.measurements import GnssPosition, GnssVelocity, Measurement
@@ -92,10 +92,9 @@ def gnss_measurements(gnss: GnssData, config: Config, outages: list[tuple[float,
     return out
 
 
-#: extra forward passes at most, and the largest process-noise factor, for outages that end in
-#: a re-acquisition (see _filter_and_smooth)
+#: extra forward passes at most for outages that end in a re-acquisition (see
+#: _filter_and_smooth)
 REACQUIRE_RERUNS = 3
-MAX_NOISE_BOOST = 1e6
 #: vehicle profiles whose nose points along their track (course-over-ground heading)
 WHEELED_VEHICLES = ("car", "rover")
 #: after the coarse latency pre-pass, the delay state's prior sigma is this many times the

@@ -35,7 +35,7 @@ def mount_matrix(pitch, yaw):
 
 
 @njit(cache=True)
-def _aux_value(aux, state_index, n_states):
+def aux_value(aux, state_index, n_states):
     return aux[state_index - (n_states - aux.shape[0])]
 
 
@@ -49,12 +49,12 @@ def baro_altitude(val, sig, dt_meas, params, nav, aux, n_states):
     k_s = int(params[1])
     h = nav[2] - nav[5] * dt_meas
     y = np.empty(1)
-    y[0] = h + _aux_value(aux, k, n_states) - val[0]
+    y[0] = h + aux_value(aux, k, n_states) - val[0]
     H = np.zeros((1, n_states))
     H[0, 2] = -1.0  # h_est - h_true = -dr_D
     H[0, k] = 1.0
     if k_s >= 0:
-        s = _aux_value(aux, k_s, n_states)
+        s = aux_value(aux, k_s, n_states)
         y[0] += s * (h - params[2])
         H[0, 2] = -(1.0 + s)
         H[0, k_s] = h - params[2]
@@ -145,7 +145,7 @@ def odometer_speed(val, sig, params, nav, omega_b, corr, aux, n_states):
     ``params[2]``."""
     k_idx = int(params[2])
     n_imu = n_states - aux.shape[0]
-    scale = 1.0 + _aux_value(aux, k_idx, n_states)
+    scale = 1.0 + aux_value(aux, k_idx, n_states)
     v_vehicle, J = _vehicle_velocity(nav, params, omega_b, corr, n_imu)
     y = np.empty(1)
     y[0] = scale * v_vehicle[0] - val[0]

@@ -36,6 +36,8 @@ MEMMAP_THRESHOLD_BYTES = 1.5e9
 VOUCH_RECENT_S = 1.0
 #: ... for rejections that began within this long of the last accepted update, s
 VOUCH_TRACKING_GAP_S = 2.0
+#: the largest factor by which a re-run raises the process noise (see reacquisition_boosts)
+MAX_NOISE_BOOST = 1e6
 
 
 @dataclass
@@ -297,7 +299,7 @@ def _vouched(run: ForwardRun, ev: dict) -> bool:
     return bool(np.any((ok_t <= ev["time_s"]) & (ok_t >= ev["time_s"] - VOUCH_RECENT_S)))
 
 
-def reacquisition_boosts(run: ForwardRun, max_factor: float = 1e6) -> list:
+def reacquisition_boosts(run: ForwardRun) -> list:
     """Process-noise boosts that would have kept the forward covariance honest across each
     re-acquisition that followed a gap (an outage) or a divergence of the INS (GNSS velocity
     rejected too): ``(t0, t1, factor)`` with ``t0`` the last accepted update, ``t1`` the
@@ -322,7 +324,7 @@ def reacquisition_boosts(run: ForwardRun, max_factor: float = 1e6) -> list:
             continue
         idx = slice(ev["position_state"], ev["position_state"] + ev["dim"])
         grown = float(np.trace(st.p_post[k1][idx, idx]) - np.trace(st.p_post[k0][idx, idx]))
-        factor = float(np.clip(ev["residual"] ** 2 / max(grown, 1e-9), 1.0, max_factor))
+        factor = float(np.clip(ev["residual"] ** 2 / max(grown, 1e-9), 1.0, MAX_NOISE_BOOST))
         if factor > 1.0:
             out.append((float(t_ep[k0]), float(ev["time_s"]), factor))
     return out

@@ -80,11 +80,10 @@ def _antenna_states(params, aux, n_states):
     estimated states are offsets added to the configured lever arm and latency."""
     lever = params[0:3].copy()
     i_lever, i_delay = int(params[3]), int(params[4])
-    n_imu = n_states - aux.shape[0]
     if i_lever >= 0:
         for j in range(3):
-            lever[j] += aux[i_lever - n_imu + j]
-    delay = aux[i_delay - n_imu] if i_delay >= 0 else 0.0
+            lever[j] += ar.aux_value(aux, i_lever + j, n_states)
+    delay = ar.aux_value(aux, i_delay, n_states) if i_delay >= 0 else 0.0
     return lever, delay, i_lever, i_delay
 
 
@@ -114,9 +113,8 @@ def _gnss_position(lla_meas, sigma, dt_meas, params, nav, aux, n_states):
     i_err = int(params[5])
     if i_err >= 0:
         # the receiver's slowly varying position error (NED m) is part of the prediction
-        n_imu = n_states - aux.shape[0]
         for i in range(3):
-            y[i] += aux[i_err - n_imu + i]
+            y[i] += ar.aux_value(aux, i_err + i, n_states)
             H[i, i_err + i] = 1.0
     if i_lever >= 0:
         H[:, i_lever:i_lever + 3] = c

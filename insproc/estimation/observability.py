@@ -8,8 +8,6 @@ the ratio says plainly which of the two a run got.
 
 from __future__ import annotations
 
-import numpy as np
-
 #: posterior/prior sigma below which a state counts as observable, and as weakly observable
 OBSERVABLE_RATIO = 0.5
 WEAK_RATIO = 0.9
@@ -32,8 +30,3 @@ def state_report(name: str, unit: str, value: float, prior_sigma: float,
             "prior_sigma": float(prior_sigma), "sigma": float(final_sigma),
             "sigma_ratio": ratio, "verdict": observability_verdict(ratio)}
 
-
-def sigmas(P: np.ndarray, index: int, count: int = 1) -> np.ndarray:
-    """1-sigma of ``count`` consecutive states starting at ``index`` of covariance ``P``."""
-    d = np.diagonal(P)[index:index + count]
-    return np.sqrt(np.maximum(d, 0.0))
