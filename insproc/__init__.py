@@ -13,3 +13,10 @@ Conventions used everywhere inside the package (readers convert to these at the 
 """
 
 __version__ = "0.1.0"
+
+from pathlib import Path as _Path
+
+from .kernel_cache import use_source_keyed_cache as _use_source_keyed_cache
+
+# Before any compiled kernel is decorated: a cache keyed by all sources never goes stale.
+KERNEL_CACHE_DIR = _use_source_keyed_cache(_Path(__file__).parent)

@@ -1,0 +1,101 @@
+"""Where numba keeps insproc's compiled kernels, so that a cached kernel never outlives its source.
+
+numba's own cache (``@njit(cache=True)``) is keyed by the time stamp of the file that holds the
+decorated function only. A kernel that calls a kernel in another file keeps its cached machine
+code when the callee changes, so tests can pass on code that is no longer there (and reverting
+an edit can bring back the edited version). Here the cache folder is named after a hash of
+every source file of the package (and the numba and Python versions): any edit anywhere gives
+a fresh folder, so every kernel is compiled from the sources as they are.
+
+This must run before the first ``@njit(cache=True)`` decorator of the package is executed: numba
+chooses a function's cache location when the function is decorated. ``insproc/__init__.py``
+calls :func:`use_source_keyed_cache` first thing.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+
+#: Cache folders of other source versions kept beside the current one (most recently used).
+KEEP_OTHER_VERSIONS = 6
+
+
+def source_digest(package_dir: Path) -> str:
+    """Hash (hex, 16 characters) of every ``.py`` file below ``package_dir``, names and bytes.
+
+    The numba and Python versions are part of it, since their caches are not interchangeable.
+    """
+    h = hashlib.sha256()
+    try:
+        import importlib.metadata as md
+        h.update(md.version("numba").encode())
+    except Exception:  # numba not installed as a distribution: its version is unknown here
+        h.update(b"numba-unknown")
+    h.update(sys.version.encode())
+    for path in sorted(package_dir.rglob("*.py")):
+        h.update(path.relative_to(package_dir).as_posix().encode())
+        h.update(b"\0")
+        h.update(path.read_bytes())
+        h.update(b"\0")
+    return h.hexdigest()[:16]
+
+
+def cache_root() -> Path:
+    """The folder that holds one cache folder per source version.
+
+    ``INSPROC_CACHE_DIR`` if set, else ``$XDG_CACHE_HOME/insproc/kernels`` (``~/.cache/...``),
+    else a folder in the temporary directory when the home folder cannot be written.
+    """
+    explicit = os.environ.get("INSPROC_CACHE_DIR")
+    if explicit:
+        return Path(explicit)
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "insproc" / "kernels"
+
+
+def _writable_root() -> Path:
+    root = cache_root()
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        probe = tempfile.NamedTemporaryFile(dir=root, prefix=".probe-", delete=True)
+        probe.close()
+        return root
+    except OSError:
+        fallback = Path(tempfile.gettempdir()) / f"insproc-kernels-{os.getuid()}"
+        fallback.mkdir(parents=True, exist_ok=True)
+        return fallback
+
+
+def _prune(root: Path, current: Path) -> None:
+    """Remove cache folders of old source versions beyond the most recent few (best effort)."""
+    try:
+        others = [p for p in root.iterdir() if p.is_dir() and p != current]
+        others.sort(key=lambda p: p.stat().st_mtime, reverse=True)
+        for old in others[KEEP_OTHER_VERSIONS:]:
+            shutil.rmtree(old, ignore_errors=True)
+    except OSError:
+        pass
+
+
+def use_source_keyed_cache(package_dir: Path) -> Path:
+    """Point numba's cache at the folder for the current sources of ``package_dir``; return it.
+
+    Sets ``NUMBA_CACHE_DIR``, which numba reads when it is imported (numba is not imported
+    here, so that commands that never compile start fast); when numba is already imported,
+    its ``config.CACHE_DIR`` is set as well. Kernels decorated after this call cache there;
+    numba then keys each entry by its file as usual.
+    """
+    folder = _writable_root() / source_digest(package_dir)
+    folder.mkdir(parents=True, exist_ok=True)
+    os.utime(folder)  # most recently used: pruning keeps it
+    _prune(folder.parent, folder)
+    os.environ["NUMBA_CACHE_DIR"] = str(folder)
+    numba_config = sys.modules.get("numba.core.config")
+    if numba_config is not None:
+        numba_config.CACHE_DIR = str(folder)
+    return folder

@@ -1,0 +1,121 @@
+"""Compiled kernels cannot go stale: the cache folder follows a hash of all the sources.
+
+numba's own cache=True keeps a caller's machine code when a callee in another file changes;
+these tests rebuild that case in a throw-away package and check that the package's cache
+set-up (insproc.kernel_cache) compiles the edited callee, and compiles the reverted one again.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import insproc
+from insproc import kernel_cache
+
+REPO = Path(__file__).resolve().parents[1]
+
+CALLER = """
+from numba import njit
+from .callee import value
+
+@njit(cache=True)
+def caller():
+    return value() * 10
+"""
+
+
+def _write_package(root: Path, callee_value: int, keyed: bool) -> None:
+    pkg = root / "fakekernels"
+    pkg.mkdir(exist_ok=True)
+    init = ""
+    if keyed:
+        init = textwrap.dedent("""
+            from pathlib import Path
+            from insproc.kernel_cache import use_source_keyed_cache
+            use_source_keyed_cache(Path(__file__).parent)
+        """)
+    (pkg / "__init__.py").write_text(init)
+    (pkg / "caller.py").write_text(CALLER)
+    (pkg / "callee.py").write_text(
+        f"from numba import njit\n\n@njit(cache=True)\ndef value():\n    return {callee_value}\n")
+
+
+def _run(root: Path, cache_dir: Path) -> int:
+    env = dict(os.environ)
+    env["INSPROC_CACHE_DIR"] = str(cache_dir)
+    env["PYTHONPATH"] = os.pathsep.join([str(root), str(REPO)])
+    env.pop("NUMBA_CACHE_DIR", None)
+    out = subprocess.run(
+        [sys.executable, "-c", "from fakekernels.caller import caller; print(caller())"],
+        cwd=root, env=env, capture_output=True, text=True, check=True)
+    return int(out.stdout.strip())
+
+
+def test_plain_numba_cache_goes_stale_across_files(tmp_path):
+    """The failure this module exists for: without the keyed folder, an edit is not seen."""
+    _write_package(tmp_path, 1, keyed=False)
+    assert _run(tmp_path, tmp_path / "cache") == 10
+    _write_package(tmp_path, 2, keyed=False)  # only the callee's file changes
+    assert _run(tmp_path, tmp_path / "cache") == 10  # numba still runs the old callee
+
+
+def test_source_keyed_cache_follows_edits_and_reverts(tmp_path):
+    _write_package(tmp_path, 1, keyed=True)
+    assert _run(tmp_path, tmp_path / "cache") == 10
+    _write_package(tmp_path, 2, keyed=True)
+    assert _run(tmp_path, tmp_path / "cache") == 20
+    _write_package(tmp_path, 1, keyed=True)  # reverting must not bring back the edited one
+    assert _run(tmp_path, tmp_path / "cache") == 10
+    # one folder with compiled entries per source version (insproc's own folder, empty, beside)
+    compiled = [p for p in (tmp_path / "cache").iterdir() if any(p.rglob("*.nbi"))]
+    assert len(compiled) == 2
+
+
+def test_digest_changes_with_any_source_file(tmp_path):
+    pkg = tmp_path / "p"
+    (pkg / "sub").mkdir(parents=True)
+    (pkg / "a.py").write_text("x = 1\n")
+    (pkg / "sub" / "b.py").write_text("y = 1\n")
+    first = kernel_cache.source_digest(pkg)
+    assert kernel_cache.source_digest(pkg) == first
+    (pkg / "sub" / "b.py").write_text("y = 2\n")
+    assert kernel_cache.source_digest(pkg) != first
+    (pkg / "sub" / "b.py").write_text("y = 1\n")
+    assert kernel_cache.source_digest(pkg) == first
+    (pkg / "c.py").write_text("")
+    assert kernel_cache.source_digest(pkg) != first
+
+
+def test_insproc_kernels_use_the_keyed_folder():
+    from numba.core import config as numba_config
+
+    import insproc.nav.strapdown  # noqa: F401  (decorates kernels)
+
+    assert Path(numba_config.CACHE_DIR) == insproc.KERNEL_CACHE_DIR
+    assert insproc.KERNEL_CACHE_DIR.name == kernel_cache.source_digest(Path(insproc.__file__).parent)
+    # nothing is cached next to the sources any more
+    assert not list(Path(insproc.__file__).parent.rglob("*.nbi"))
+
+
+def test_old_versions_are_pruned(tmp_path, monkeypatch):
+    from numba.core import config as numba_config
+
+    # the call below re-points numba: restore the package's folder afterwards
+    monkeypatch.setattr(numba_config, "CACHE_DIR", numba_config.CACHE_DIR)
+    monkeypatch.setenv("NUMBA_CACHE_DIR", os.environ["NUMBA_CACHE_DIR"])
+    monkeypatch.setenv("INSPROC_CACHE_DIR", str(tmp_path))
+    for i in range(kernel_cache.KEEP_OTHER_VERSIONS + 3):
+        d = tmp_path / f"old{i}"
+        d.mkdir()
+        os.utime(d, (1000 + i, 1000 + i))
+    pkg = tmp_path.parent / (tmp_path.name + "-pkg")
+    pkg.mkdir()
+    (pkg / "m.py").write_text("")
+    current = kernel_cache.use_source_keyed_cache(pkg)
+    left = sorted(p.name for p in tmp_path.iterdir() if p.is_dir() and p != current)
+    assert len(left) == kernel_cache.KEEP_OTHER_VERSIONS
+    assert "old0" not in left and f"old{kernel_cache.KEEP_OTHER_VERSIONS + 2}" in left
