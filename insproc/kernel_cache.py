@@ -19,10 +19,14 @@ import os
 import shutil
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 #: Cache folders of other source versions kept beside the current one (most recently used).
 KEEP_OTHER_VERSIONS = 6
+#: A folder used this recently is never pruned: another process (another checkout, a second
+#: installed version) may be compiling into it right now, s.
+PRUNE_MIN_AGE_S = 24 * 3600.0
 
 
 def source_digest(package_dir: Path) -> str:
@@ -72,12 +76,15 @@ def _writable_root() -> Path:
 
 
 def _prune(root: Path, current: Path) -> None:
-    """Remove cache folders of old source versions beyond the most recent few (best effort)."""
+    """Remove cache folders of old source versions beyond the most recent few, unless used
+    within :data:`PRUNE_MIN_AGE_S` (best effort)."""
     try:
+        now = time.time()
         others = [p for p in root.iterdir() if p.is_dir() and p != current]
         others.sort(key=lambda p: p.stat().st_mtime, reverse=True)
         for old in others[KEEP_OTHER_VERSIONS:]:
-            shutil.rmtree(old, ignore_errors=True)
+            if now - old.stat().st_mtime > PRUNE_MIN_AGE_S:
+                shutil.rmtree(old, ignore_errors=True)
     except OSError:
         pass
 

@@ -11,6 +11,7 @@ import os
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 
 import insproc
@@ -112,10 +113,18 @@ def test_old_versions_are_pruned(tmp_path, monkeypatch):
         d = tmp_path / f"old{i}"
         d.mkdir()
         os.utime(d, (1000 + i, 1000 + i))
+    busy = tmp_path / "in-use-elsewhere"  # old by rank, but used a minute ago: kept
+    busy.mkdir()
+    os.utime(busy, (1000, 1000))
+    recent = time.time() - 60
+    os.utime(busy, (recent, recent))
+    for i in range(3):  # rank it below the kept ones
+        d = tmp_path / f"new{i}"
+        d.mkdir()
     pkg = tmp_path.parent / (tmp_path.name + "-pkg")
     pkg.mkdir()
     (pkg / "m.py").write_text("")
     current = kernel_cache.use_source_keyed_cache(pkg)
     left = sorted(p.name for p in tmp_path.iterdir() if p.is_dir() and p != current)
-    assert len(left) == kernel_cache.KEEP_OTHER_VERSIONS
     assert "old0" not in left and f"old{kernel_cache.KEEP_OTHER_VERSIONS + 2}" in left
+    assert "in-use-elsewhere" in left and all(f"new{i}" in left for i in range(3))
