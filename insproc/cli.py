@@ -144,6 +144,14 @@ class _Progress:
 @click.option("--nhc-lever-arm", default=None, metavar="X,Y,Z",
               help="where the non-holonomic constraint and the odometer apply (a car's rear "
                    "axle centre) from the IMU, body frame (FRD), metres")
+@click.option("--mounting", default=None, metavar="R,P,Y|auto|off",
+              help="IMU mounting on the vehicle, roll,pitch,yaw degrees of the IMU frame in "
+                   "the vehicle frame (applied after --imu-rotation), for NHC/odometry; "
+                   "'auto' (default with those) estimates yaw and pitch from a first pass "
+                   "without them, 'off' takes the IMU axes as the vehicle's")
+@click.option("--mag-calibration", type=click.Choice(["auto", "off"]), default=None,
+              help="fit hard-iron offsets (and soft-iron scale) of a magnetometer whose "
+                   "offsets the log does not say are applied; default auto")
 @click.option("--gnss-latency", default=None, metavar="S|auto",
               help="how late the GNSS time stamps are, seconds (a fix stamped t describes "
                    "t - S), or 'auto' to estimate it from the log (one extra forward pass, "
@@ -172,7 +180,7 @@ class _Progress:
                    "for car/rover); default: the config file's, else generic")
 @reader_options
 def solve(log_path, outdir, force, no_smooth, rate, preset, config_path, lever_arm,
-          nhc_lever_arm, gnss_latency, heading_source, initial_yaw, initial_yaw_sigma,
+          nhc_lever_arm, mounting, mag_calibration, gnss_latency, heading_source, initial_yaw, initial_yaw_sigma,
           align_path, window, gnss_outage, mcap_flavor, quiet, vehicle, **read_kw):
     """Align, run the forward EKF and the RTS smoother on LOG; write solution files."""
     import json
@@ -203,6 +211,12 @@ def solve(log_path, outdir, force, no_smooth, rate, preset, config_path, lever_a
     nhc_arm = _triple(nhc_lever_arm, "--nhc-lever-arm")
     if nhc_arm is not None:
         config.aiding.nhc_lever_arm_m = np.asarray(nhc_arm)
+    if mounting is not None:
+        from .config import parse_mounting
+
+        config.aiding.mounting = parse_mounting(mounting)
+    if mag_calibration is not None:
+        config.aiding.mag_calibration = mag_calibration
     if gnss_latency == "auto":
         config.gnss.estimate_latency = True
         config.gnss.latency_state = True
@@ -280,6 +294,11 @@ def format_solve_summary(result, outdir, files, wall_s) -> str:
     if any(r["verdict"] != "observable" for r in rows):
         lines.append("                  (the motion did not show those: their values are "
                      "about the prior's; measure them and pass --lever-arm / --gnss-latency)")
+    from .estimation.mag_calibration import format_calibration
+    from .estimation.mounting import format_mounting
+
+    lines += format_mounting(st.get("mounting") or {})
+    lines += format_calibration(st.get("mag_calibration") or {})
     boosts = st.get("reacquisition_boosts") or []
     if boosts:
         spans = ", ".join(f"{b['start_s']:.1f}-{b['end_s']:.1f} s" for b in boosts)

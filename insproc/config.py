@@ -238,6 +238,10 @@ class AidingConfig:
     #: IMU mounting in the vehicle frame (yaw, then pitch), rad; used by NHC and odometry
     mount_pitch: float = 0.0
     mount_yaw: float = 0.0
+    #: IMU mounting on the vehicle when NHC or odometry is used (insproc.estimation.mounting):
+    #: "auto" estimates it from a first pass without them, "off" leaves the IMU frame as the
+    #: vehicle frame, or (roll, pitch, yaw) rad given; the IMU samples are turned by it
+    mounting: object = "auto"
     #: the point where NHC holds and the odometer measures (rear axle centre of a car, centre
     #: of a skid-steer rover), from the IMU in body FRD, m
     nhc_lever_arm_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
@@ -254,6 +258,9 @@ class AidingConfig:
     #: samples whose field inclination (dip, against the accelerometer's down, where the
     #: vehicle does not accelerate much) is further than this from the model's are disturbed
     mag_inclination_tolerance_rad: float = 10.0 * DEG
+    #: hard-iron (and soft-iron scale) fit of a magnetometer whose offsets the log does not
+    #: say are applied (insproc.estimation.mag_calibration): "auto" or "off"
+    mag_calibration: str = "auto"
 
 
 #: Defaults per vehicle type: NHC only where wheels keep the body from sliding sideways.
@@ -349,7 +356,7 @@ _FILTER_KEYS = {f.name: (f.name, None) for f in dataclasses.fields(FilterConfig)
 _AIDING_KEYS = {f.name: (f.name, None) for f in dataclasses.fields(AidingConfig)
                 if f.name not in ("vehicle", "zaru_sigma_rad_s", "mount_pitch", "mount_yaw",
                                   "nhc_sigma_m_s", "mag_heading_sigma_rad", "nhc_lever_arm_m",
-                                  "mag_inclination_tolerance_rad")}
+                                  "mag_inclination_tolerance_rad", "mounting")}
 _AIDING_KEYS.update({
     "zaru_sigma_deg_s": ("zaru_sigma_rad_s", DEG),
     "mount_pitch_deg": ("mount_pitch", DEG),
@@ -378,6 +385,24 @@ def _apply(section: dict, target, keys: dict, path: str, name: str) -> None:
         setattr(target, attr, value)
 
 
+def parse_mounting(value, where: str = "--mounting"):
+    """A mounting setting from the user: "auto", "off", or roll, pitch, yaw in degrees (a
+    list, or text "R,P,Y"), returned as "auto", "off" or a tuple in radians."""
+    if isinstance(value, str):
+        text = value.strip().lower()
+        if text in ("auto", "off"):
+            return text
+        value = text.split(",")
+    try:
+        rpy = tuple(float(x) * DEG for x in value)
+        if len(rpy) != 3 or not all(math.isfinite(a) for a in rpy):
+            raise ValueError
+    except (TypeError, ValueError):
+        raise InsprocError(f"{where} '{value}': give auto, off or roll,pitch,yaw in degrees, "
+                           "e.g. 0,-6,8") from None
+    return rpy
+
+
 def load_config(path: str | Path | None = None, preset: str | None = None,
                 vehicle: str | None = None) -> Config:
     """Defaults, then the preset named in the file (or ``preset``) and the vehicle profile
@@ -400,7 +425,11 @@ def load_config(path: str | Path | None = None, preset: str | None = None,
     aiding = dict(data.get("aiding", {}))
     cfg.aiding = aiding_profile(vehicle or aiding.pop("vehicle", "generic"))
     aiding.pop("vehicle", None)
+    if "mounting" in aiding:
+        cfg.aiding.mounting = parse_mounting(aiding.pop("mounting"), f"{path}: [aiding] mounting")
     _apply(aiding, cfg.aiding, _AIDING_KEYS, str(path), "aiding")
+    if cfg.aiding.mag_calibration not in ("auto", "off"):
+        raise InsprocError(f"{path}: [aiding] mag_calibration must be \"auto\" or \"off\"")
     _apply(data.get("imu", {}), cfg.imu, _IMU_KEYS, str(path), "imu")
     _apply(data.get("gnss", {}), cfg.gnss, _GNSS_KEYS, str(path), "gnss")
     if "lever_arm_m" in data.get("gnss", {}):

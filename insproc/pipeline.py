@@ -14,7 +14,7 @@ import numpy as np
 
 from .config import Config
 from .errors import InsprocError, LogFormatError
-from .estimation import error_model
+from .estimation import constraint_check, error_model
 from .estimation.ekf import MAX_NOISE_BOOST, InitialState, reacquisition_boosts, run_forward
 from .estimation.gnss_quality import assess as assess_gnss_quality
 from .estimation.latency import estimate_gnss_latency
@@ -261,8 +261,11 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
         log, imu_choice = choose_imu(log, config, options)
         imu = log.imu
     warnings = list(log.warnings)
-    t_imu, dt, dtheta, dvel = imu_increments(imu)
     config = latency_from_log(log, lever_arm_from_log(log, config, warnings), warnings)
+    log, config, mounting_report = vehicle_mounting(log, config, options, warnings)
+    log, mag_report = magnetometer_calibration(log, config, warnings)
+    imu = log.imu
+    t_imu, dt, dtheta, dvel = imu_increments(imu)
 
     alignment = options.alignment
     if alignment is None:
@@ -316,6 +319,36 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
                             f"({latency_report['note']}); kept {latency:.3f} s")
     forward, smoothed, innovations, stats = run_filter(latency, config.filter.smooth, "forward",
                                                        init)
+    backoff = []
+    baseline = (mounting_report or {}).get("first_pass_gnss_rejected")
+    for step in ("inflate", "off"):
+        # a vehicle constraint that GNSS contradicts must not pull the solution off
+        if baseline is None and constraint_check.gnss_suspect(innovations):
+            # GNSS often rejected: is it the constraints? a forward pass without them says
+            with_them = aiding
+            aiding = dataclasses.replace(
+                aiding, measurements=constraint_check.backed_off(aiding.measurements, "off"))
+            baseline = constraint_check.gnss_rejected_share(
+                run_filter(latency, False, "baseline", init)[2])
+            aiding = with_them
+        reason = constraint_check.contradiction(innovations, baseline)
+        if reason is None:
+            break
+        aiding = dataclasses.replace(
+            aiding, measurements=constraint_check.backed_off(aiding.measurements, step))
+        what = (f"their noise inflated {constraint_check.INFLATION:g}x" if step == "inflate"
+                else "switched off for this run")
+        warnings.append(f"vehicle constraints (NHC/odometry) disagree with GNSS ({reason}); "
+                        f"{what} (check --vehicle, --mounting and --nhc-lever-arm)")
+        backoff.append({"step": step, "reason": reason})
+        forward, smoothed, innovations, stats = run_filter(latency, config.filter.smooth,
+                                                           "forward", init)
+    if backoff:
+        stats["constraint_backoff"] = backoff
+    if mounting_report is not None:
+        stats["mounting"] = mounting_report
+    if mag_report is not None:
+        stats["mag_calibration"] = mag_report
     gnss_report = gnss_state_report(forward, layout, init, config, latency)
     if gnss_report:
         stats["gnss_states"] = gnss_report
@@ -338,6 +371,74 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
     align_dict = alignment.to_json_dict() if hasattr(alignment, "to_json_dict") else {}
     return RunResult(forward=forward, smoothed=smoothed, innovations=innovations,
                      stats=stats, alignment=align_dict, warnings=warnings)
+
+
+def vehicle_mounting(log: Log, config: Config, options: SolveOptions, warnings: list[str]):
+    """The log and configuration with the IMU turned into the vehicle frame when a vehicle
+    constraint (NHC, odometry) is used, and the mounting report (None when not used).
+
+    ``[aiding] mounting`` "auto" runs the log once without the constraints (forward and
+    smoother) and takes the mounting from it (:mod:`insproc.estimation.mounting`); a given
+    (roll, pitch, yaw) is applied as it is; "off", or ``mount_pitch``/``mount_yaw`` set, leave
+    the samples alone."""
+    from .estimation import mounting
+
+    a = config.aiding
+    uses_odometry = a.odometry and log.odometry is not None and len(log.odometry) > 0
+    if not (a.nhc or uses_odometry) or a.mounting == "off" or a.mount_pitch or a.mount_yaw:
+        return log, config, None
+    if a.mounting != "auto":
+        rpy = np.asarray(a.mounting, float)
+        report = {"source": "given", "applied_deg": np.degrees(rpy).tolist()}
+    else:
+        off = dataclasses.replace(a, nhc=False, odometry=False, mounting="off")
+        flt = dataclasses.replace(config.filter, smooth=True, reacquire_rerun=False)
+        gnss = dataclasses.replace(config.gnss, estimate_latency=False)
+        first = solve(log, dataclasses.replace(config, aiding=off, filter=flt, gnss=gnss),
+                      dataclasses.replace(options, choose_imu=False, progress=None))
+        report = mounting.estimate_mounting(first.best, a.nhc_lever_arm_m,
+                                            max(mounting.MIN_SPEED_M_S, a.nhc_min_speed_m_s))
+        report["source"] = "auto"
+        report["first_pass_gnss_rejected"] = constraint_check.gnss_rejected_share(
+            first.innovations)
+        rpy = mounting.applicable_mounting(report)
+        if rpy is None:
+            reason = report.get("note") or ", ".join(
+                f"{n} {r['value_deg']:+.1f} +/- {r['sigma_deg']:.1f} deg" for n, r in
+                report["axes"].items() if n != "roll") + ": too uncertain to apply"
+            warnings.append(f"IMU mounting on the vehicle not estimated ({reason}); NHC/"
+                            "odometry act on the IMU axes: give --mounting R,P,Y if the IMU "
+                            "is not aligned with the vehicle")
+            report["applied_deg"] = None
+            return log, config, report
+        report["applied_deg"] = np.degrees(rpy).tolist()
+        pitch, yaw = report["axes"]["pitch"], report["axes"]["yaw"]
+        if max(abs(rpy[1]), abs(rpy[2])) > mounting.LARGE_ANGLE:
+            warnings.append(
+                f"the IMU is mounted {yaw['value_deg']:+.1f} +/- {yaw['sigma_deg']:.1f} deg in "
+                f"yaw and {pitch['value_deg']:+.1f} +/- {pitch['sigma_deg']:.1f} deg in pitch "
+                "off the vehicle's axes (from a first pass without NHC/odometry); applied, so "
+                "the solution's attitude is the vehicle's (--mounting R,P,Y or off overrides)")
+    log, config = mounting.apply_mounting(log, config, rpy)
+    return log, config, report
+
+
+def magnetometer_calibration(log: Log, config: Config, warnings: list[str]):
+    """The log with its magnetometer calibrated (hard iron, soft-iron scale where the motion
+    shows it) when magnetic heading aiding is on and the log does not say the offsets are
+    applied, and the calibration report (None when nothing was tried); see
+    :mod:`insproc.estimation.mag_calibration`."""
+    from .estimation import mag_calibration
+
+    a = config.aiding
+    mag = log.mag
+    if (not a.mag_heading or a.mag_calibration == "off" or mag is None or mag.calibrated
+            or len(mag) < 10):
+        return log, None
+    report, calibrated = mag_calibration.calibrate_log(log, warnings)
+    if calibrated is not None:
+        log = dataclasses.replace(log, mag=calibrated)
+    return log, report
 
 
 def choose_imu(log: Log, config: Config, options: SolveOptions):

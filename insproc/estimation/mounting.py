@@ -1,0 +1,188 @@
+"""IMU mounting on the vehicle (the installation angles the vehicle constraints need), found
+from a first pass without those constraints, and applied by turning the IMU samples into the
+vehicle frame.
+
+A wheeled vehicle moves along its own forward axis: where it drives straight at speed, the
+velocity of its constraint point (rear-axle centre, ``nhc_lever_arm_m`` from the IMU) in the
+IMU body frame points along the vehicle's x axis. Its direction gives the mounting yaw and
+pitch. Convention as ``--imu-rotation``: the mounting ``(roll, pitch, yaw)`` is the ZYX
+attitude of the IMU frame in the vehicle FRD frame, ``v_vehicle = C(rpy) v_imu``; with roll
+zero, a vehicle-forward velocity ``s`` appears in the IMU as
+``s (cos y cos p, -sin y, cos y sin p)``.
+
+Roll is not observable this way: the constraints say that lateral *and* vertical velocity are
+zero, and a roll only mixes those two zeros. The mean IMU roll while driving is reported (on
+average roads are level, to a degree or two of crown and banking), but not applied.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from ..log import Log
+from ..nav.attitude import rotation_from_euler
+
+DEG = np.pi / 180.0
+#: samples used: faster than this (m/s) at the constraint point (weighted by speed squared,
+#: as the angle of a velocity error shrinks with the speed) ...
+MIN_SPEED_M_S = 0.5
+#: ... turning slower than this (rad/s, all axes) ...
+MAX_RATE_RAD_S = 3.0 * DEG
+#: ... in blocks of this length (s), whose means are taken as independent
+BLOCK_S = 5.0
+#: fewer straight-driving seconds than this say nothing about the mounting
+MIN_DURATION_S = 20.0
+#: a 1-sigma below this is "observable", below the second "weakly observable", rad
+OBSERVABLE_SIGMA = 1.0 * DEG
+WEAK_SIGMA = 3.0 * DEG
+#: an estimated angle larger than this gets a warning (rad): the installation is crooked
+LARGE_ANGLE = 2.5 * DEG
+
+
+def verdict(sigma: float) -> str:
+    if sigma <= OBSERVABLE_SIGMA:
+        return "observable"
+    if sigma <= WEAK_SIGMA:
+        return "weakly observable"
+    return "not observable"
+
+
+def _block_mean_sigma(t: np.ndarray, x: np.ndarray, w: np.ndarray | None = None):
+    """Weighted mean of ``x`` and its 1-sigma from the scatter of ``BLOCK_S`` block means (the
+    samples of one straight stretch are correlated, the blocks of different stretches less
+    so), and the number of blocks."""
+    w = np.ones(len(x)) if w is None else np.asarray(w, float)
+    blocks = np.floor((t - t[0]) / BLOCK_S).astype(np.int64)
+    _, inv = np.unique(blocks, return_inverse=True)
+    weight = np.bincount(inv, weights=w)
+    means = np.bincount(inv, weights=w * x) / weight
+    n = len(means)
+    mean = float(np.sum(weight * means) / np.sum(weight))
+    if n < 2:
+        return mean, np.inf, n
+    n_eff = np.sum(weight) ** 2 / np.sum(weight**2)
+    spread = np.sum(weight * (means - mean) ** 2) / np.sum(weight) * n_eff / (n_eff - 1.0)
+    return mean, float(np.sqrt(spread / n_eff)), n
+
+
+def estimate_mounting(solution, constraint_lever_m=(0.0, 0.0, 0.0),
+                      min_speed_m_s: float = MIN_SPEED_M_S) -> dict:
+    """Mounting (roll, pitch, yaw) of the IMU on the vehicle from a navigation solution of a
+    run without vehicle constraints (:class:`insproc.solution.NavSolution`, the smoothed one
+    when there is one), as a report dict with values and 1-sigmas in degrees.
+
+    Each straight, fast sample gives yaw and pitch from the direction of the constraint
+    point's body velocity ``C^T v + w x l``; the estimate is the mean, its sigma the scatter
+    of block means combined with the solution's own median attitude sigma (an attitude error
+    that persists over the run moves every sample alike)."""
+    t = np.asarray(solution.time_s, float)
+    rot = rotation_from_euler(np.asarray(solution.euler, float))
+    v_body = rot.inv().apply(np.asarray(solution.vel_ned, float))
+    # body rate from consecutive attitudes (Earth rate, < 0.005 deg/s, is left in)
+    w = np.zeros_like(v_body)
+    if len(t) > 1:
+        step = np.diff(t)
+        w[1:] = (rot[:-1].inv() * rot[1:]).as_rotvec() / np.maximum(step, 1e-9)[:, None]
+        w[0] = w[1]
+    v_point = v_body + np.cross(w, np.asarray(constraint_lever_m, float))
+    speed = np.linalg.norm(v_point, axis=1)
+    use = (speed > min_speed_m_s) & np.all(np.abs(w) < MAX_RATE_RAD_S, axis=1) \
+        & np.all(np.isfinite(v_point), axis=1)
+    out: dict = {"samples": int(use.sum()),
+                 "duration_s": float(use.sum() * np.median(np.diff(t))) if len(t) > 1 else 0.0,
+                 "convention": "roll, pitch, yaw (deg, ZYX) of the IMU frame in the vehicle "
+                               "FRD frame, as --imu-rotation"}
+    if out["duration_s"] < MIN_DURATION_S:
+        out["note"] = (f"only {out['duration_s']:.0f} s of straight driving faster than "
+                       f"{min_speed_m_s:g} m/s (need {MIN_DURATION_S:.0f} s)")
+        return out
+    u = v_point[use] / speed[use, None]
+    yaw = np.arcsin(np.clip(-u[:, 1], -1.0, 1.0))
+    pitch = np.arctan2(u[:, 2], u[:, 0])
+    att_sigma = np.median(np.asarray(solution.euler_sigma, float)[use], axis=0)
+    rows = {}
+    for name, x, s_att in (("pitch", pitch, att_sigma[1]), ("yaw", yaw, att_sigma[2])):
+        # a few samples where the vehicle slid or the solution was off do not decide it
+        med = np.median(x)
+        mad = 1.4826 * np.median(np.abs(x - med))
+        keep = np.abs(x - med) <= max(5.0 * mad, 0.2 * DEG)
+        mean, sigma_scatter, blocks = _block_mean_sigma(t[use][keep], x[keep],
+                                                        speed[use][keep] ** 2)
+        sigma = float(np.hypot(sigma_scatter, s_att))
+        rows[name] = {"value_deg": float(np.degrees(mean)), "sigma_deg": float(np.degrees(sigma)),
+                      "blocks": blocks, "verdict": verdict(sigma)}
+    roll, roll_sigma, blocks = _block_mean_sigma(t[use], np.asarray(solution.euler, float)[use, 0])
+    rows["roll"] = {"value_deg": float(np.degrees(roll)),
+                    "sigma_deg": float(np.degrees(np.hypot(roll_sigma, 1.0 * DEG))),
+                    "blocks": blocks, "verdict": "not observable",
+                    "note": "the constraints do not show it; mean IMU roll while driving "
+                            "(roads are level only on average), not applied"}
+    out["axes"] = rows
+    return out
+
+
+def applicable_mounting(report: dict) -> np.ndarray | None:
+    """(roll, pitch, yaw) rad to apply from an :func:`estimate_mounting` report: pitch and yaw
+    when both are at least weakly observable, roll zero; None when not."""
+    axes = report.get("axes")
+    if not axes or any(axes[a]["verdict"] == "not observable" for a in ("pitch", "yaw")):
+        return None
+    return np.radians([0.0, axes["pitch"]["value_deg"], axes["yaw"]["value_deg"]])
+
+
+def apply_mounting(log: Log, config, rpy: np.ndarray):
+    """The log with every IMU stream (and the magnetometer) turned into the vehicle frame by
+    the mounting ``rpy`` (rad, see the module docstring), and the configuration with its body
+    frame lever arms (GNSS antenna, constraint point) turned alike, so that they keep meaning
+    the same physical points. Neither argument is modified."""
+    c = rotation_from_euler(np.asarray(rpy, float)).as_matrix()
+
+    def turn(imu):
+        return None if imu is None else dataclasses.replace(imu, gyro=imu.gyro @ c.T,
+                                                            accel=imu.accel @ c.T)
+    mag = log.mag
+    if mag is not None:
+        mag = dataclasses.replace(mag, field_t=mag.field_t @ c.T)
+    deg = tuple(round(float(x), 3) for x in np.degrees(rpy))
+    new_log = dataclasses.replace(
+        log, imu=turn(log.imu), other_imus=[turn(i) for i in log.other_imus], mag=mag,
+        assumptions=list(log.assumptions) + [
+            f"IMU samples turned into the vehicle frame by the mounting roll/pitch/yaw = {deg} "
+            "deg (--mounting); the solution's attitude is the vehicle's"])
+    gnss = dataclasses.replace(config.gnss, lever_arm_m=c @ np.asarray(config.gnss.lever_arm_m))
+    aiding = dataclasses.replace(config.aiding,
+                                 nhc_lever_arm_m=c @ np.asarray(config.aiding.nhc_lever_arm_m))
+    return new_log, dataclasses.replace(config, gnss=gnss, aiding=aiding)
+
+
+def mounting_rotation(rpy) -> Rotation:
+    """The rotation ``v_vehicle = R v_imu`` of a mounting (roll, pitch, yaw rad)."""
+    return rotation_from_euler(np.asarray(rpy, float))
+
+
+def format_mounting(report: dict) -> list[str]:
+    """Summary lines for a mounting report (see :func:`estimate_mounting`)."""
+    if not report:
+        return []
+    source = report.get("source")
+    applied = report.get("applied_deg")
+    if source == "given":
+        return [f"        mounting: roll/pitch/yaw {applied[0]:+.2f}/{applied[1]:+.2f}/"
+                f"{applied[2]:+.2f} deg (given), applied to NHC/odometry"]
+    lines = []
+    for name in ("roll", "pitch", "yaw"):
+        row = report.get("axes", {}).get(name)
+        if row:
+            lines.append(f"{'mounting ' + name:>16}: {row['value_deg']:+.2f} +/- "
+                         f"{row['sigma_deg']:.2f} deg: {row['verdict']}"
+                         + (" (not applied)" if name == "roll" else ""))
+    if applied is not None:
+        lines.append(f"                  mounting applied: roll/pitch/yaw {applied[0]:+.2f}/"
+                     f"{applied[1]:+.2f}/{applied[2]:+.2f} deg (from a first pass without "
+                     "the vehicle constraints; --mounting R,P,Y or off overrides)")
+    elif "note" in report:
+        lines.append(f"        mounting: not estimated ({report['note']})")
+    return lines
