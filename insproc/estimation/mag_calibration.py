@@ -190,8 +190,7 @@ def calibrate_log(log: Log, warnings: list[str]):
     report = calibrate(log.mag.field_t, float(np.linalg.norm(field_ned)))
     report["model"] = model
     if not report["accepted"]:
-        warnings.append(f"magnetometer calibration from the log refused: {report['note']}; "
-                        "magnetic heading aiding off")
+        warnings.append(f"magnetometer calibration from the log refused: {report['note']}")
         return report, None
     b, s = report["offsets_uT"], report["offsets_sigma_uT"]
     warnings.append(
