@@ -263,6 +263,12 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
     warnings = list(log.warnings)
     config = latency_from_log(log, lever_arm_from_log(log, config, warnings), warnings)
     log, config, mounting_report = vehicle_mounting(log, config, options, warnings)
+    if (options.alignment is not None and mounting_report
+            and mounting_report.get("applied_deg") is not None):
+        from .estimation.mounting import turn_alignment
+
+        options = dataclasses.replace(options, alignment=turn_alignment(
+            options.alignment, np.radians(mounting_report["applied_deg"])))
     log, mag_report = magnetometer_calibration(log, config, warnings)
     imu = log.imu
     t_imu, dt, dtheta, dvel = imu_increments(imu)

@@ -16,6 +16,7 @@ from insproc.estimation import mag_calibration as mc
 from insproc.estimation.align import magnetic_model
 from insproc.log import MagData
 from insproc.nav import earth
+from insproc.nav import attitude
 from insproc.nav.attitude import rotation_from_euler, wrap_angle
 from insproc.pipeline import SolveOptions, solve
 
@@ -98,6 +99,27 @@ def test_a_constraint_gnss_contradicts_is_backed_off_and_said(car_log):
         cc.contradiction = saved
     assert blind.stats["outage_drift"][0]["forward"]["horizontal_max_m"] \
         > 1.5 * with_backoff["drift"]
+
+
+def test_an_alignment_file_is_turned_into_the_vehicle_frame():
+    """``solve --align FILE`` with a file written on the IMU frame: once the mounting is
+    applied the start attitude must be the vehicle's, and the biases in vehicle axes."""
+    from insproc.estimation.align import Alignment
+    from insproc.estimation.mounting import turn_alignment
+
+    vehicle = np.array([2.0, -1.0, 130.0]) * DEG
+    c = rotation_from_euler(MOUNT)  # v_vehicle = C v_imu
+    imu_att = rotation_from_euler(vehicle) * c
+    bias = np.array([0.01, -0.02, 0.03])
+    al = Alignment(time_s=0.0, euler=np.asarray(attitude.euler_from_rotation(imu_att)),
+                   euler_sigma=np.full(3, 0.01), heading_source="given",
+                   stationary_periods=[], window=None, gyro_bias=c.inv().apply(bias),
+                   accel_bias=np.zeros(3), gyro_bias_sigma=np.zeros(3),
+                   accel_bias_sigma=np.zeros(3), gyro_arw_rad_sqrt_s=None,
+                   accel_vrw_m_s_sqrt_s=None, stationary=True, vel_ned=np.zeros(3))
+    turned = turn_alignment(al, MOUNT)
+    assert np.allclose(turned.euler, vehicle, atol=1e-9)
+    assert np.allclose(turned.gyro_bias, bias, atol=1e-12)
 
 
 def test_mounting_option_parsing():

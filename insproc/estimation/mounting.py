@@ -20,7 +20,6 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from ..log import Log
 from ..nav.attitude import rotation_from_euler
@@ -37,7 +36,7 @@ BLOCK_S = 5.0
 MIN_DURATION_S = 20.0
 #: a 1-sigma below this is "observable", below the second "weakly observable", rad
 OBSERVABLE_SIGMA = 1.0 * DEG
-WEAK_SIGMA = 3.0 * DEG
+WEAK_SIGMA = 5.0 * DEG
 #: an estimated angle larger than this gets a warning (rad): the installation is crooked
 LARGE_ANGLE = 2.5 * DEG
 
@@ -158,9 +157,17 @@ def apply_mounting(log: Log, config, rpy: np.ndarray):
     return new_log, dataclasses.replace(config, gnss=gnss, aiding=aiding)
 
 
-def mounting_rotation(rpy) -> Rotation:
-    """The rotation ``v_vehicle = R v_imu`` of a mounting (roll, pitch, yaw rad)."""
-    return rotation_from_euler(np.asarray(rpy, float))
+def turn_alignment(alignment, rpy):
+    """An alignment found on the IMU frame (``insproc align -o`` before the mounting) in the
+    vehicle frame of mounting ``rpy`` (rad): attitude ``C_nv = C_ni C^T``, body-frame biases
+    ``C b``. Sigmas are kept (the mounting is a few degrees)."""
+    from ..nav.attitude import euler_from_rotation
+
+    c = rotation_from_euler(np.asarray(rpy, float))
+    att = rotation_from_euler(np.asarray(alignment.euler, float)) * c.inv()
+    return dataclasses.replace(alignment, euler=np.asarray(euler_from_rotation(att)),
+                               gyro_bias=c.apply(alignment.gyro_bias),
+                               accel_bias=c.apply(alignment.accel_bias))
 
 
 def format_mounting(report: dict) -> list[str]:
