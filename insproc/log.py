@@ -203,6 +203,11 @@ class Log:
     #: GNSS antenna position from the IMU as the autopilot was configured (body FRD, m), or
     #: None when the log does not say
     antenna_lever_arm_m: np.ndarray | None = None
+    #: Unix time (UTC, s since 1970-01-01) = log time + ``utc_offset_s``, or None when the log
+    #: cannot tie its clock to UTC; ``utc_offset_source`` says where it came from (see
+    #: :func:`insproc.readers.gps_time.set_utc_offset`)
+    utc_offset_s: float | None = None
+    utc_offset_source: str = ""
     metadata: dict = field(default_factory=dict)
     assumptions: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)

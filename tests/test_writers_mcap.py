@@ -286,11 +286,14 @@ def test_ros2_mcap_decodes(tmp_path, run):
     assert summary.statistics.message_count == len(msgs)
     assert summary.chunk_indexes
     assert {s.name: s.encoding for s in summary.schemas.values()} == {
-        "sensor_msgs/msg/NavSatFix": "ros2msg", "nav_msgs/msg/Odometry": "ros2msg"}
+        "sensor_msgs/msg/NavSatFix": "ros2msg", "nav_msgs/msg/Odometry": "ros2msg",
+        "tf2_msgs/msg/TFMessage": "ros2msg", "geometry_msgs/msg/Vector3Stamped": "ros2msg"}
     assert {c.message_encoding for c in summary.channels.values()} == {"cdr"}
     topics = _by_topic(msgs)
-    assert set(topics) == {f"/insproc/{lab}/{k}" for lab in ("smoothed", "forward")
-                           for k in ("fix", "odom")} | {"/reference/fix", "/reference/odom"}
+    assert set(topics) == ({f"/insproc/{lab}/{k}" for lab in ("smoothed", "forward")
+                            for k in ("fix", "odom")} | {"/reference/fix", "/reference/odom", "/tf"}
+                           | {f"/insproc/{k}/{n}" for k in ("innovations", "nis")
+                              for n in result.innovations})
     sol = result.smoothed
     df = pd.read_csv(out / "solution.csv")
     fixes = [decode_navsatfix(m.data) for _, _, m in topics["/insproc/smoothed/fix"]]
@@ -305,7 +308,8 @@ def test_ros2_mcap_decodes(tmp_path, run):
     assert {f["ctype"] for f in fixes} == {3}
     odo = [decode_odometry(m.data) for _, _, m in topics["/insproc/smoothed/odom"]]
     assert len(odo) == len(df)
-    assert odo[0]["frame"] == "map" and odo[0]["child"] == "base_link"
+    # REP 105: odometry in odom (map -> odom is the identity), the vehicle is base_link
+    assert odo[0]["frame"] == "odom" and odo[0]["child"] == "base_link"
     ned = lla_to_ned(sol.lla, sol.lla[0])
     np.testing.assert_allclose([o["pos"] for o in odo],
                                np.column_stack([ned[:, 1], ned[:, 0], -ned[:, 2]]), atol=1e-6)

@@ -43,6 +43,9 @@ def read_log(path: str | Path, options: ReadOptions | None = None) -> Log:
     fmt = detect.detect_format(path)
     reader = detect.reader_for(fmt)
     log = reader(path, options)
+    from .gps_time import derive_utc_offset
+
+    derive_utc_offset(log)
     if options.imu_rotation_deg is not None:
         apply_imu_rotation(log, options.imu_rotation_deg)
     from ..sanity import apply_imu_units, check_log

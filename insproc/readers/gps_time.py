@@ -50,3 +50,41 @@ def log_clock_offset(log_time_s: np.ndarray, gps_s: np.ndarray) -> float | None:
     d = np.asarray(gps_s) - np.asarray(log_time_s)
     d = d[np.isfinite(d)]
     return float(np.median(d)) if len(d) else None
+
+
+def gps_to_unix_seconds(gps_s: float) -> float:
+    """UNIX (UTC) time stamp in seconds of ``gps_s`` seconds since the GPS epoch."""
+    return gps_to_utc(gps_s).timestamp()
+
+
+#: log time stamps above this are taken as Unix time already (2001-09-09; no boot clock of a
+#: vehicle runs for 31 years)
+UNIX_TIME_MIN_S = 1e9
+
+
+def set_utc_offset(log, offset_s: float, source: str) -> None:
+    """Record that Unix time (UTC) = log time + ``offset_s`` (``source`` says how it is known)
+    in ``log.utc_offset_s`` / ``utc_offset_source``, with ``metadata['start_utc']`` (the first
+    time stamp in UTC, ISO 8601; the magnetic model's date) when it is not set yet."""
+    log.utc_offset_s = float(offset_s)
+    log.utc_offset_source = source
+    t0 = log.time_span()[0]
+    if "start_utc" not in log.metadata and np.isfinite(t0):
+        log.metadata["start_utc"] = datetime.fromtimestamp(
+            t0 + offset_s, tz=timezone.utc).isoformat()
+
+
+def derive_utc_offset(log) -> None:
+    """Fill ``log.utc_offset_s`` after a reader, when it did not: from the GPS time offset a
+    reader found (``metadata['gps_time_offset_s']``, with the GPS - UTC leap seconds at that
+    date), else, when the log's own time stamps are Unix time (ROS stamps, PX4 SITL), zero."""
+    if log.utc_offset_s is not None:
+        return
+    gps_offset = log.metadata.get("gps_time_offset_s")
+    t0 = log.time_span()[0]
+    if gps_offset is not None and np.isfinite(t0):
+        unix0 = gps_to_unix_seconds(gps_offset + t0)
+        set_utc_offset(log, unix0 - t0, "GPS time of the receiver's fixes (GPS week and time of "
+                       f"week, GPS - UTC = {leap_seconds(gps_to_utc(gps_offset + t0))} s)")
+    elif np.isfinite(t0) and t0 > UNIX_TIME_MIN_S:
+        set_utc_offset(log, 0.0, "the log's time stamps are Unix time")

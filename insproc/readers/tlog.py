@@ -28,7 +28,7 @@ from ..errors import LogFormatError
 from ..log import BaroData, GnssData, ImuData, Log, MagData, Trajectory
 from ..nav.attitude import wrap_angle
 from .clean import clean_time
-from .gps_time import log_clock_offset, unix_to_gps_seconds
+from .gps_time import log_clock_offset, set_utc_offset, unix_to_gps_seconds
 
 FORMAT_NAME = "MAVLink telemetry log"
 STANDARD_GRAVITY = 9.80665  # ArduPilot's GRAVITY_MSS, used to scale mg
@@ -348,6 +348,7 @@ def _utc_clock(tables: dict, clock, log: Log) -> None:
         log.metadata["gps_time_offset_s"] = unix_to_gps_seconds(offset + t0) - t0
         log.metadata["start_utc"] = datetime.fromtimestamp(offset + t0,
                                                            tz=timezone.utc).isoformat()
+        set_utc_offset(log, offset, f"{kind}.{field} (UNIX time)")
         log.assumptions.append(f"gps_time_offset_s from {kind}.{field} (UNIX time): GPS time "
                                "(s since 1980-01-06) = log time + offset")
         return

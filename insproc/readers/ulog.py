@@ -34,6 +34,7 @@ from ..log import BaroData, GnssData, ImuData, Log, MagData, Trajectory
 from ..nav.attitude import euler_from_rotation, rotation_from_quat
 from ..nav.earth import ned_to_lla
 from .clean import clean_time
+from .gps_time import UNIX_TIME_MIN_S, log_clock_offset, set_utc_offset
 from .installation import apply_installation_parameters
 
 GAUSS_TO_TESLA = 1e-4
@@ -220,6 +221,18 @@ def _read_imu(topics: dict, options, log: Log) -> None:
 PX4_FIX_TO_OURS = np.array([0, 0, 2, 3, 4, 5, 6, 6, 1])
 
 
+def _utc_clock(d: dict, t: np.ndarray, name: str, log: Log) -> None:
+    """Log clock to UTC from the receiver's ``time_utc_usec`` (0 until it knows the time)."""
+    if "time_utc_usec" not in d:
+        return
+    unix_s = d["time_utc_usec"].astype(np.float64) * 1e-6
+    ok = unix_s > UNIX_TIME_MIN_S
+    offset = log_clock_offset(t[ok], unix_s[ok])
+    if offset is not None:
+        set_utc_offset(log, offset, f"{name}.time_utc_usec (the receiver's UTC; the offset "
+                       "includes its reporting latency)")
+
+
 def _read_gnss(topics: dict, options, log: Log) -> GnssData | None:
     names = [options.gnss_topic] if options.gnss_topic else GNSS_TOPICS
     name = next((n for n in names if (n, 0) in topics), None)
@@ -245,6 +258,7 @@ def _read_gnss(topics: dict, options, log: Log) -> GnssData | None:
     lla = np.column_stack([np.radians(lat), np.radians(lon), alt])
     lla[no_position] = np.nan
     fix_type = PX4_FIX_TO_OURS[np.minimum(d["fix_type"].astype(int), 8)]
+    _utc_clock(d, t, name, log)
     vel = np.column_stack([d["vel_n_m_s"], d["vel_e_m_s"], d["vel_d_m_s"]]).astype(float)
     if "vel_ned_valid" in d:
         vel[~d["vel_ned_valid"].astype(bool)] = np.nan

@@ -5,7 +5,9 @@ roll_deg, pitch_deg, yaw_deg``), their 1-sigma (``sigma_n_m ... sigma_yaw_deg``)
 biases and their sigmas, then any extra states with their sigmas, named with their SI unit
 (``baro_bias_m``, ``gnss_delay_s``, ``gnss_lever_x_m``, ``odometry_scale``, ``accel_scale_x``
 ...). ``alt_m`` is the height the log's GNSS gives
-(ellipsoidal unless the reader said otherwise); yaw is in [0, 360).
+(ellipsoidal unless the reader said otherwise); yaw is in [0, 360). ``time_s`` is the log's
+own clock; when the log ties it to UTC (see :mod:`insproc.writers.timebase`) the last two
+columns are ``gps_time_s`` (seconds since 1980-01-06, GPS time) and ``utc`` (ISO 8601).
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import pandas as pd
 
 from ..solution import NavSolution
 from .csv_log import write_table
+from .timebase import TimeBase
 
 STATE_COLS = ["time_s", "lat_deg", "lon_deg", "alt_m", "vn_m_s", "ve_m_s", "vd_m_s",
               "roll_deg", "pitch_deg", "yaw_deg"]
@@ -59,18 +62,36 @@ def solution_table(sol: NavSolution) -> pd.DataFrame:
 
 #: printed precision: nanoseconds and 1e-10 deg (10 um) for time and position, ten significant
 #: digits for everything else (as "%.10g" would, in the compiled formatter's notation)
-_COLUMN_FORMATS = {"time_s": "%.9f", "lat_deg": "%.10f", "lon_deg": "%.10f"}
+_COLUMN_FORMATS = {"time_s": "%.9f", "lat_deg": "%.10f", "lon_deg": "%.10f",
+                   "gps_time_s": "%.6f"}
 
 
-def write_solution_csv(sol: NavSolution, path: str | Path) -> None:
-    """Write ``sol`` to ``path`` (the caller makes the write atomic).
+def write_solution_csv(sol: NavSolution, path: str | Path, timebase: TimeBase | None = None) -> None:
+    """Write ``sol`` to ``path`` (the caller makes the write atomic); with a ``timebase`` that
+    knows UTC, ``gps_time_s`` and ``utc`` columns follow the others (:func:`time_columns`).
 
     Formatting runs in the compiled row formatter of :mod:`.csv_log`: pandas' float formatting
     took several seconds for an hour at 10 Hz.
     """
     table = solution_table(sol)
-    formats = [_COLUMN_FORMATS.get(c, "%.9e") for c in table.columns]
-    write_table(Path(path), list(table.columns), table.to_numpy(dtype=float), formats)
+    write_timed_table(Path(path), table, timebase)
+
+
+def time_columns(time_s: np.ndarray, timebase: TimeBase | None) -> tuple[dict, dict]:
+    """The UTC columns of a table at log times ``time_s``: ``({"gps_time_s": (N,)},
+    {"utc": (N,) ISO strings})``, both empty when the log's clock is not tied to UTC."""
+    if timebase is None or not timebase.has_utc:
+        return {}, {}
+    return {"gps_time_s": timebase.gps_time_s(time_s)}, {"utc": timebase.utc_iso(time_s)}
+
+
+def write_timed_table(path: Path, table: pd.DataFrame, timebase: TimeBase | None) -> None:
+    """``table`` (numeric, with ``time_s``) and its UTC columns as a CSV file."""
+    numeric, text = time_columns(table["time_s"].to_numpy(float), timebase)
+    names = [*table.columns, *numeric]
+    data = np.column_stack([table.to_numpy(dtype=float), *numeric.values()])
+    formats = [_COLUMN_FORMATS.get(c, "%.9e") for c in names]
+    write_table(path, names, data, formats, text=text)
 
 
 def read_solution_csv(path: str | Path, label: str = "smoothed") -> NavSolution:

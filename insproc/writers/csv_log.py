@@ -39,14 +39,43 @@ _ROWS_PER_CHUNK = 100_000
 
 
 def write_table(path: Path, columns: list[str], data: np.ndarray, formats: list[str],
-                preamble: str = "") -> None:
+                preamble: str = "", text: dict[str, np.ndarray] | None = None) -> None:
     """Write ``data`` (N, len(columns)) as a CSV file with a header row (after ``preamble``,
-    e.g. a ``# comment`` line)."""
+    e.g. a ``# comment`` line); ``text``: further columns, each (N,) strings of one width
+    (ISO times, say), appended after the numeric ones."""
     data = np.asarray(data, dtype=float)
+    text = text or {}
     with open(path, "wb") as fh:
-        fh.write((preamble + ",".join(columns) + "\n").encode())
+        fh.write((preamble + ",".join([*columns, *text]) + "\n").encode())
         for k in range(0, len(data), _ROWS_PER_CHUNK):
-            fh.write(format_rows(data[k:k + _ROWS_PER_CHUNK], formats).tobytes())
+            rows = format_rows(data[k:k + _ROWS_PER_CHUNK], formats)
+            for values in text.values():
+                rows = _append_text_column(rows, values[k:k + _ROWS_PER_CHUNK])
+            fh.write(rows.tobytes())
+
+
+def _append_text_column(rows: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """``rows`` (uint8 text, lines ending in a newline) with ``,value`` before each newline;
+    the values are strings of one width, placed with numpy indexing (no per-row Python)."""
+    values = np.asarray(values)
+    width = max(int(np.char.str_len(values).max()), 1) if len(values) else 1
+    cells = np.full((len(values), width + 1), ord(" "), dtype=np.uint8)
+    cells[:, 0] = ord(",")
+    raw = np.frombuffer(values.astype(f"S{width}").tobytes(), dtype=np.uint8)
+    body = raw.reshape(len(values), width)
+    cells[:, 1:] = np.where(body == 0, ord(" "), body)  # shorter strings: padded
+    newlines = np.flatnonzero(rows == ord("\n"))
+    if len(newlines) != len(values):
+        raise ValueError(f"{len(values)} text values for {len(newlines)} rows")
+    step = width + 1
+    row_of = np.searchsorted(newlines, np.arange(len(rows)), side="left")
+    out = np.empty(len(rows) + len(values) * step, dtype=np.uint8)
+    is_newline = np.zeros(len(rows), dtype=bool)
+    is_newline[newlines] = True
+    out[np.arange(len(rows)) + step * (row_of + is_newline)] = rows
+    slots = (newlines + step * np.arange(len(values)))[:, None] + np.arange(step)
+    out[slots] = cells
+    return out
 
 
 # ----------------------------------------------------------------------------------------------

@@ -36,8 +36,10 @@ def quat_xyzw_flu_enu(euler: np.ndarray) -> np.ndarray:
     return body_flu_to_enu(euler).as_quat()
 
 
-def stamp(time_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Integer seconds, nanoseconds and total nanoseconds of times in seconds (clamped at 0,
-    because MCAP log times are unsigned)."""
-    ns = np.round(np.maximum(np.asarray(time_s, dtype=float), 0.0) * 1e9).astype(np.int64)
+def stamp(time_s: np.ndarray, offset_ns: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Integer seconds, nanoseconds and total nanoseconds of times in seconds plus
+    ``offset_ns`` (the log clock's offset to Unix time, :mod:`.timebase`), clamped at 0,
+    because MCAP log times are unsigned."""
+    ns = np.round(np.asarray(time_s, dtype=float) * 1e9).astype(np.int64) + int(offset_ns)
+    ns = np.maximum(ns, 0)
     return ns // 1_000_000_000, ns % 1_000_000_000, ns

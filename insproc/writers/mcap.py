@@ -11,14 +11,25 @@ Foxglove flavor (opens with no setup):
   sigmas and biases, for the Plot panel;
 * ``/insproc/innovations/<name>`` insproc.Innovation: innovation, its sigma, NIS and 95% band;
 * ``/reference/fix``, ``/reference/pose``, ``/reference/tf``, ``/reference/state``: the onboard
-  estimator, when the log had one.
+  estimator, when the log had one; ``/truth/...`` the same for the log's truth (simulator);
+* ``/gnss/fix`` foxglove.LocationFix: the receiver's own 3D fixes, as logged (diagonal
+  covariance from the receiver's accuracy when it gives one).
 
-ROS 2 flavor (for ``ros2 bag play``): ``/insproc/<label>/fix`` sensor_msgs/msg/NavSatFix and
-``/insproc/<label>/odom`` nav_msgs/msg/Odometry (pose in ``map`` ENU, twist in the body FLU
-frame ``base_link``), the same for ``/reference/...``; CDR little-endian, ros2msg schemas.
-Innovations have no standard ROS message and are left out of that flavor.
+ROS 2 flavor (for ``ros2 bag play``, frames as REP 105 has them): ``/tf``
+tf2_msgs/msg/TFMessage with ``map -> odom`` (identity: the solution is already globally
+referenced) and ``odom -> base_link`` (the best solution, smoothed when there is one),
+``odom -> base_link_forward`` (the forward filter), ``odom -> base_link_onboard`` (the onboard
+estimator) and ``odom -> base_link_truth``; ``/insproc/<label>/fix`` sensor_msgs/msg/NavSatFix
+and ``/insproc/<label>/odom`` nav_msgs/msg/Odometry (pose in ``odom``, which is the local ENU
+frame from the map origin, twist in the body FLU frame), the same for ``/reference/...`` and
+``/truth/...``; ``/gnss/fix`` NavSatFix of the raw fixes (frame ``gnss``); per measurement
+``/insproc/innovations/<name>`` geometry_msgs/msg/Vector3Stamped (the innovation's components
+in x, y, z, NaN where it has fewer; frame_id names them and the unit) and
+``/insproc/nis/<name>`` Vector3Stamped (x: NIS, y and z: its 95 % chi-square band). CDR
+little-endian, ros2msg schemas.
 
-``<label>`` is ``smoothed`` and ``forward``.
+``<label>`` is ``smoothed`` and ``forward``. Time stamps and MCAP log times are Unix time when
+the log ties its clock to UTC (:mod:`insproc.writers.timebase`), else the log's own clock.
 """
 
 from __future__ import annotations
@@ -32,15 +43,20 @@ import numpy as np
 from scipy.stats import chi2
 
 from .. import __version__
-from ..log import Trajectory
+from ..log import GnssData, Trajectory
 from ..nav.attitude import rotation_from_euler
 from ..nav.earth import lla_to_ned
 from ..solution import InnovationRecord, NavSolution, RunResult
 from .frames import FRD_TO_FLU, cov_ned_to_enu, local_enu, quat_xyzw_flu_enu, stamp
 from .mcap_container import ChannelMessages, write_mcap
 from .textfmt import BOOLEAN, INTEGER, Column, columns, render_json
+from .timebase import TimeBase
 
 MAP_FRAME = "map"
+ODOM_FRAME = "odom"
+#: ROS 2 child frames (REP 105 names the vehicle's frame base_link)
+ROS_BODY_FRAMES = {"best": "base_link", "forward": "base_link_forward",
+                   "reference": "base_link_onboard", "truth": "base_link_truth"}
 
 # --- JSON schemas -------------------------------------------------------------------------
 
@@ -146,8 +162,9 @@ def _compression() -> str:
 class _Messages:
     """Collects the channels (all their messages at once) in the order they are written."""
 
-    def __init__(self):
+    def __init__(self, offset_ns: int = 0):
         self.pending: list[tuple] = []
+        self.offset_ns = offset_ns  #: log clock to Unix time (0: log times as they are)
 
     def add(self, topic: str, schema: tuple[str, str, bytes], encoding: str, log_ns: np.ndarray,
             payloads) -> None:
@@ -173,29 +190,43 @@ class _Messages:
 
 
 def write_solution_mcap(result: RunResult, path: str | Path, flavor: str = "foxglove",
-                        reference: Trajectory | None = None) -> dict[str, int]:
+                        reference: Trajectory | None = None, gnss: GnssData | None = None,
+                        truth: Trajectory | None = None,
+                        timebase: TimeBase | None = None) -> dict[str, int]:
     """Write ``solution.mcap``; return the number of messages per topic.
 
     ``flavor``: ``"foxglove"`` (JSON) or ``"ros2"`` (CDR). ``reference``: the onboard
-    estimator's trajectory (``Log.reference``), written under ``/reference``.
+    estimator's trajectory (``Log.reference``), written under ``/reference``; ``truth`` (the
+    log's truth) under ``/truth``; ``gnss``: the raw fixes, on ``/gnss/fix``. ``timebase``:
+    how the log's clock maps to UTC (message stamps and log times in Unix time when it knows).
     """
     if flavor not in ("foxglove", "ros2"):
         raise ValueError(f"mcap flavor must be 'foxglove' or 'ros2', not {flavor!r}")
+    timebase = timebase or TimeBase()
     origin = _origin(result)
-    msgs = _Messages()
+    msgs = _Messages(timebase.offset_ns)
     sols = [s for s in (result.smoothed, result.forward) if s is not None]
+    others = [(p, t) for p, t in (("reference", reference), ("truth", truth))
+              if t is not None and len(t)]
     if flavor == "foxglove":
         for sol in sols:
             _json_solution(msgs, sol, origin)
         for rec in result.innovations.values():
             _json_innovations(msgs, rec)
-        if reference is not None:
-            _json_reference(msgs, reference, origin)
+        for prefix, traj in others:
+            _json_reference(msgs, traj, origin, prefix)
+        if gnss is not None:
+            _json_gnss(msgs, gnss)
     else:
+        _ros2_tf(msgs, sols, others, origin)
         for sol in sols:
-            _ros2_solution(msgs, sol, origin)
-        if reference is not None:
-            _ros2_reference(msgs, reference, origin)
+            _ros2_solution(msgs, sol, origin, best=sol is sols[0])
+        for prefix, traj in others:
+            _ros2_reference(msgs, traj, origin, prefix)
+        if gnss is not None:
+            _ros2_gnss(msgs, gnss)
+        for rec in result.innovations.values():
+            _ros2_innovations(msgs, rec)
     write_mcap(path, msgs.channels(), profile="ros2" if flavor == "ros2" else "",
                library=f"insproc {__version__}", compression=_compression(),
                metadata={"insproc": {
@@ -203,7 +234,11 @@ def write_solution_mcap(result: RunResult, path: str | Path, flavor: str = "foxg
                    "map_frame": f"{MAP_FRAME} (local ENU)",
                    "map_origin_lat_deg": repr(math.degrees(origin[0])),
                    "map_origin_lon_deg": repr(math.degrees(origin[1])),
-                   "map_origin_alt_m": repr(float(origin[2]))}})
+                   "map_origin_alt_m": repr(float(origin[2])),
+                   "log_time": timebase.as_dict()["mcap_log_time"],
+                   "log_clock": timebase.log_clock,
+                   "utc_offset_s": repr(timebase.utc_offset_s),
+                   "utc_offset_source": timebase.source}})
     return msgs.counts
 
 
@@ -221,9 +256,10 @@ def _json_schema(schema: dict) -> tuple[str, str, bytes]:
     return schema["title"], "jsonschema", json.dumps(schema).encode()
 
 
-def _stamps(time_s) -> tuple[dict, np.ndarray]:
-    """The ``timestamp`` prototype of messages at ``time_s``, and their log times in ns."""
-    sec, nsec, ns = stamp(time_s)
+def _stamps(time_s, offset_ns: int = 0) -> tuple[dict, np.ndarray]:
+    """The ``timestamp`` prototype of messages at ``time_s`` (log clock, s; ``offset_ns`` to
+    Unix time), and their log times in ns."""
+    sec, nsec, ns = stamp(time_s, offset_ns)
     return {"sec": Column(sec, INTEGER), "nsec": Column(nsec, INTEGER)}, ns
 
 
@@ -235,15 +271,14 @@ def _keyed(values: np.ndarray, keys) -> dict:
 NED_KEYS = ["north", "east", "down"]
 
 
-def _json_fix(msgs, topic, time_s, lla, cov_ned, frame_id):
+def _json_fix(msgs, topic, time_s, lla, cov_ned, frame_id, ctype=3):
     ok = np.all(np.isfinite(lla), axis=1)
-    ts, ns = _stamps(time_s[ok])
+    ts, ns = _stamps(time_s[ok], msgs.offset_ns)
     if cov_ned is None:
         cov, ctype = np.zeros((int(ok.sum()), 9)), 0
     else:
         cov = cov_ned_to_enu(cov_ned[ok]).reshape(-1, 9)
         cov[~np.all(np.isfinite(cov), axis=1)] = 0.0
-        ctype = 3
     proto = {"timestamp": ts, "frame_id": frame_id, "latitude": Column(np.degrees(lla[ok, 0])),
              "longitude": Column(np.degrees(lla[ok, 1])), "altitude": Column(lla[ok, 2]),
              "position_covariance": columns(cov), "position_covariance_type": ctype}
@@ -252,7 +287,7 @@ def _json_fix(msgs, topic, time_s, lla, cov_ned, frame_id):
 
 def _json_pose(msgs, prefix, child_frame, time_s, lla, euler, origin):
     ok = np.all(np.isfinite(lla), axis=1) & np.all(np.isfinite(euler), axis=1)
-    ts, ns = _stamps(time_s[ok])
+    ts, ns = _stamps(time_s[ok], msgs.offset_ns)
     pos = _keyed(local_enu(lla[ok], origin), "xyz")
     quat = _keyed(quat_xyzw_flu_enu(euler[ok]), "xyzw")
     pose = {"timestamp": ts, "frame_id": MAP_FRAME,
@@ -264,10 +299,11 @@ def _json_pose(msgs, prefix, child_frame, time_s, lla, euler, origin):
 
 
 def nav_state_prototype(source: str, time_s, lla=None, vel_ned=None, euler=None, origin=None,
-                        sol: NavSolution | None = None) -> tuple[dict, np.ndarray]:
+                        sol: NavSolution | None = None,
+                        offset_ns: int = 0) -> tuple[dict, np.ndarray]:
     """insproc.NavState messages as a textfmt prototype, and their log times in ns (any part
     may be None)."""
-    ts, ns = _stamps(time_s)
+    ts, ns = _stamps(time_s, offset_ns)
     proto: dict = {"timestamp": ts, "source": source}
     if lla is not None:
         proto["latitude_deg"] = Column(np.degrees(lla[:, 0]))
@@ -302,12 +338,12 @@ def _json_solution(msgs, sol: NavSolution, origin):
     _json_pose(msgs, f"/insproc/{sol.label}", f"{sol.label}_body", sol.time_s, sol.lla,
                sol.euler, origin)
     proto, ns = nav_state_prototype(f"insproc {sol.label}", sol.time_s, sol.lla, sol.vel_ned,
-                                    sol.euler, origin, sol)
+                                    sol.euler, origin, sol, msgs.offset_ns)
     _json_state(msgs, f"/insproc/{sol.label}/state", proto, ns)
 
 
 def _json_innovations(msgs, rec: InnovationRecord):
-    ts, ns = _stamps(rec.time_s)
+    ts, ns = _stamps(rec.time_s, msgs.offset_ns)
     sigma = np.sqrt(np.maximum(np.einsum("nii->ni", rec.innovation_cov), 0.0))
     with np.errstate(divide="ignore", invalid="ignore"):
         normalized = rec.innovation / sigma
@@ -321,15 +357,35 @@ def _json_innovations(msgs, rec: InnovationRecord):
              proto)
 
 
-def _json_reference(msgs, ref: Trajectory, origin):
+def _json_reference(msgs, ref: Trajectory, origin, prefix: str = "reference"):
+    """The onboard estimator (``prefix="reference"``) or the log's truth (``"truth"``)."""
     if ref.lla is not None:
-        _json_fix(msgs, "/reference/fix", ref.time_s, ref.lla, None, "reference_body")
+        _json_fix(msgs, f"/{prefix}/fix", ref.time_s, ref.lla, None, f"{prefix}_body")
         if ref.euler is not None:
-            _json_pose(msgs, "/reference", "reference_body", ref.time_s, ref.lla, ref.euler,
+            _json_pose(msgs, f"/{prefix}", f"{prefix}_body", ref.time_s, ref.lla, ref.euler,
                        origin)
-    proto, ns = nav_state_prototype(f"onboard {ref.name}", ref.time_s, ref.lla, ref.vel_ned,
-                                    ref.euler, origin)
-    _json_state(msgs, "/reference/state", proto, ns)
+    source = f"onboard {ref.name}" if prefix == "reference" else ref.name
+    proto, ns = nav_state_prototype(source, ref.time_s, ref.lla, ref.vel_ned,
+                                    ref.euler, origin, offset_ns=msgs.offset_ns)
+    _json_state(msgs, f"/{prefix}/state", proto, ns)
+
+
+def _raw_fixes(gnss: GnssData):
+    """Times, positions and diagonal NED covariance (or None) of the receiver's 3D fixes."""
+    ok = gnss.usable()
+    cov = None
+    if gnss.pos_sigma_ned is not None and np.all(np.isfinite(gnss.pos_sigma_ned[ok])):
+        cov = np.einsum("ni,ij->nij", gnss.pos_sigma_ned[ok] ** 2, np.eye(3))
+    return gnss.time_s[ok], gnss.lla[ok], cov
+
+
+#: foxglove.LocationFix / NavSatFix covariance type of a diagonal covariance
+COVARIANCE_DIAGONAL_KNOWN = 2
+
+
+def _json_gnss(msgs, gnss: GnssData):
+    t, lla, cov = _raw_fixes(gnss)
+    _json_fix(msgs, "/gnss/fix", t, lla, cov, "gnss", COVARIANCE_DIAGONAL_KNOWN)
 
 
 # --- ROS 2 CDR ----------------------------------------------------------------------------
@@ -422,8 +478,10 @@ def _header(layout: CdrLayout, frame_id: str) -> None:
     layout.string("frame_id", frame_id)
 
 
-def navsatfix_cdr(time_s, lla, cov_ned, frame_id: str) -> tuple[tuple, np.ndarray]:
-    """sensor_msgs/msg/NavSatFix CDR payloads (bytes, offsets) and log times (ns)."""
+def navsatfix_cdr(time_s, lla, cov_ned, frame_id: str, offset_ns: int = 0, status=0,
+                  cov_type: int = 3) -> tuple[tuple, np.ndarray]:
+    """sensor_msgs/msg/NavSatFix CDR payloads (bytes, offsets) and log times (ns); ``status``
+    (scalar or per fix): NavSatStatus STATUS_FIX (0), SBAS (1) or GBAS (2)."""
     lay = CdrLayout()
     _header(lay, frame_id)
     lay.field("status.status", "<i1")
@@ -433,22 +491,23 @@ def navsatfix_cdr(time_s, lla, cov_ned, frame_id: str) -> tuple[tuple, np.ndarra
     lay.field("position_covariance", "<f8", 9)
     lay.field("position_covariance_type", "<u1")
     arr = lay.array(len(time_s))
-    sec, nsec, ns = stamp(time_s)
+    sec, nsec, ns = stamp(time_s, offset_ns)
     arr["stamp.sec"], arr["stamp.nanosec"] = sec, nsec
-    arr["status.status"], arr["status.service"] = 0, 1  # STATUS_FIX, SERVICE_GPS
+    arr["status.status"], arr["status.service"] = status, 1  # STATUS_FIX..., SERVICE_GPS
     arr["latitude"], arr["longitude"] = np.degrees(lla[:, 0]), np.degrees(lla[:, 1])
     arr["altitude"] = lla[:, 2]
     if cov_ned is not None:
         arr["position_covariance"] = cov_ned_to_enu(cov_ned).reshape(-1, 9)
-        arr["position_covariance_type"] = 3
+        arr["position_covariance_type"] = cov_type
     return CdrLayout.payloads(arr), ns
 
 
 def odometry_cdr(time_s, lla, vel_ned, euler, origin, pos_cov_ned=None, vel_sigma_ned=None,
-                 euler_sigma=None, child_frame_id="base_link") -> tuple[tuple, np.ndarray]:
+                 euler_sigma=None, child_frame_id="base_link",
+                 offset_ns: int = 0) -> tuple[tuple, np.ndarray]:
     """nav_msgs/msg/Odometry CDR payloads (bytes, offsets) and log times (ns).
 
-    Pose: position ENU from ``origin`` in ``map``, orientation of body FLU in ENU; covariance
+    Pose: position ENU from ``origin`` in ``odom`` (``map -> odom`` is the identity), orientation of body FLU in ENU; covariance
     rows x, y, z, rot x, rot y, rot z with the ENU position covariance and, as an
     approximation, the roll, pitch, yaw variances on the rotation diagonal. Twist: velocity in
     the body FLU frame (ROS convention) with its covariance rotated there; angular rate is not
@@ -456,7 +515,7 @@ def odometry_cdr(time_s, lla, vel_ned, euler, origin, pos_cov_ned=None, vel_sigm
     """
     n = len(time_s)
     lay = CdrLayout()
-    _header(lay, MAP_FRAME)
+    _header(lay, ODOM_FRAME)
     lay.string("child_frame_id", child_frame_id)
     lay.field("pose.position", "<f8", 3)
     lay.field("pose.orientation", "<f8", 4)
@@ -465,7 +524,7 @@ def odometry_cdr(time_s, lla, vel_ned, euler, origin, pos_cov_ned=None, vel_sigm
     lay.field("twist.angular", "<f8", 3)
     lay.field("twist.covariance", "<f8", 36)
     arr = lay.array(n)
-    sec, nsec, ns = stamp(time_s)
+    sec, nsec, ns = stamp(time_s, offset_ns)
     arr["stamp.sec"], arr["stamp.nanosec"] = sec, nsec
     arr["pose.position"] = local_enu(lla, origin)
     arr["pose.orientation"] = quat_xyzw_flu_enu(euler)
@@ -503,25 +562,146 @@ def _finite_rows(*arrays):
     return ok
 
 
-def _ros2_solution(msgs, sol: NavSolution, origin):
+def _ros2_solution(msgs, sol: NavSolution, origin, best: bool):
     ok = _finite_rows(sol.lla, sol.euler)
     t, lla, cov = sol.time_s[ok], sol.lla[ok], sol.pos_cov_ned[ok]
+    frame = ROS_BODY_FRAMES["best" if best else sol.label]
     _ros2_add(msgs, f"/insproc/{sol.label}/fix", "sensor_msgs/msg/NavSatFix", NAVSATFIX_MSG,
-              navsatfix_cdr(t, lla, cov, "base_link"))
+              navsatfix_cdr(t, lla, cov, frame, msgs.offset_ns))
     _ros2_add(msgs, f"/insproc/{sol.label}/odom", "nav_msgs/msg/Odometry", ODOMETRY_MSG,
               odometry_cdr(t, lla, sol.vel_ned[ok], sol.euler[ok], origin, cov,
-                           sol.vel_sigma_ned[ok], sol.euler_sigma[ok]))
+                           sol.vel_sigma_ned[ok], sol.euler_sigma[ok], frame, msgs.offset_ns))
 
 
-def _ros2_reference(msgs, ref: Trajectory, origin):
+def _ros2_reference(msgs, ref: Trajectory, origin, prefix: str = "reference"):
     if ref.lla is None:
         return
+    frame = ROS_BODY_FRAMES[prefix]
     ok = _finite_rows(ref.lla)
-    _ros2_add(msgs, "/reference/fix", "sensor_msgs/msg/NavSatFix", NAVSATFIX_MSG,
-              navsatfix_cdr(ref.time_s[ok], ref.lla[ok], None, "reference_link"))
+    _ros2_add(msgs, f"/{prefix}/fix", "sensor_msgs/msg/NavSatFix", NAVSATFIX_MSG,
+              navsatfix_cdr(ref.time_s[ok], ref.lla[ok], None, frame, msgs.offset_ns))
     if ref.euler is not None:
         ok = _finite_rows(ref.lla, ref.euler, ref.vel_ned)
         vel = ref.vel_ned[ok] if ref.vel_ned is not None else None
-        _ros2_add(msgs, "/reference/odom", "nav_msgs/msg/Odometry", ODOMETRY_MSG,
+        _ros2_add(msgs, f"/{prefix}/odom", "nav_msgs/msg/Odometry", ODOMETRY_MSG,
                   odometry_cdr(ref.time_s[ok], ref.lla[ok], vel, ref.euler[ok], origin,
-                               child_frame_id="reference_link"))
+                               child_frame_id=frame, offset_ns=msgs.offset_ns))
+
+
+def _ros2_gnss(msgs, gnss: GnssData):
+    t, lla, cov = _raw_fixes(gnss)
+    status = 0
+    if gnss.fix_type is not None:
+        # ours: 3 3D, 4 DGPS, 5/6 RTK -> NavSatStatus FIX, SBAS (differential), GBAS (RTK)
+        status = np.clip(gnss.fix_type[gnss.usable()].astype(int) - 3, 0, 2)
+    _ros2_add(msgs, "/gnss/fix", "sensor_msgs/msg/NavSatFix", NAVSATFIX_MSG,
+              navsatfix_cdr(t, lla, cov, "gnss", msgs.offset_ns, status,
+                            COVARIANCE_DIAGONAL_KNOWN))
+
+
+TFMESSAGE_MSG = (
+    "geometry_msgs/TransformStamped[] transforms\n"
+    + _SEP + "MSG: geometry_msgs/TransformStamped\nstd_msgs/Header header\n"
+    "string child_frame_id\nTransform transform\n"
+    + _SEP + "MSG: std_msgs/Header\n" + _HEADER_MSG
+    + _SEP + "MSG: builtin_interfaces/Time\n" + _TIME_MSG
+    + _SEP + "MSG: geometry_msgs/Transform\nVector3 translation\nQuaternion rotation\n"
+    + _SEP + "MSG: geometry_msgs/Vector3\nfloat64 x\nfloat64 y\nfloat64 z\n"
+    + _SEP + "MSG: geometry_msgs/Quaternion\nfloat64 x 0\nfloat64 y 0\nfloat64 z 0\nfloat64 w 1\n")
+VECTOR3_STAMPED_MSG = (
+    "std_msgs/Header header\nVector3 vector\n"
+    + _SEP + "MSG: std_msgs/Header\n" + _HEADER_MSG
+    + _SEP + "MSG: builtin_interfaces/Time\n" + _TIME_MSG
+    + _SEP + "MSG: geometry_msgs/Vector3\nfloat64 x\nfloat64 y\nfloat64 z\n")
+
+
+def tf_message_cdr(time_s, frames: list[tuple[str, str]], translations, rotations,
+                   offset_ns: int = 0) -> tuple[tuple, np.ndarray]:
+    """tf2_msgs/msg/TFMessage CDR payloads and log times: at each time, one
+    TransformStamped per (parent, child) of ``frames``; ``translations[k]`` (N, 3) m and
+    ``rotations[k]`` (N, 4) x, y, z, w of the child in the parent frame."""
+    lay = CdrLayout()
+    lay.field("transforms.length", "<u4")
+    lay.constants["transforms.length"] = len(frames)
+    for k, (parent, child) in enumerate(frames):
+        lay.field(f"{k}.sec", "<i4")
+        lay.field(f"{k}.nanosec", "<u4")
+        lay.string(f"{k}.frame_id", parent)
+        lay.string(f"{k}.child_frame_id", child)
+        lay.field(f"{k}.translation", "<f8", 3)
+        lay.field(f"{k}.rotation", "<f8", 4)
+    arr = lay.array(len(time_s))
+    sec, nsec, ns = stamp(time_s, offset_ns)
+    for k in range(len(frames)):
+        arr[f"{k}.sec"], arr[f"{k}.nanosec"] = sec, nsec
+        arr[f"{k}.translation"] = translations[k]
+        arr[f"{k}.rotation"] = rotations[k]
+    return CdrLayout.payloads(arr), ns
+
+
+def vector3_stamped_cdr(time_s, vectors, frame_id: str,
+                        offset_ns: int = 0) -> tuple[tuple, np.ndarray]:
+    """geometry_msgs/msg/Vector3Stamped CDR payloads and log times; ``vectors`` (N, 3)."""
+    lay = CdrLayout()
+    _header(lay, frame_id)
+    lay.field("vector", "<f8", 3)
+    arr = lay.array(len(time_s))
+    sec, nsec, ns = stamp(time_s, offset_ns)
+    arr["stamp.sec"], arr["stamp.nanosec"] = sec, nsec
+    arr["vector"] = vectors
+    return CdrLayout.payloads(arr), ns
+
+
+def _concat_payloads(parts):
+    """One channel's payloads and log times from several (payloads, ns) parts."""
+    datas, offsets, times, base = [], [], [], 0
+    for (data, off), ns in parts:
+        datas.append(data)
+        offsets.append(off[:-1] + base)
+        times.append(ns)
+        base += len(data)
+    offsets.append(np.array([base], dtype=np.int64))
+    return (np.concatenate(datas), np.concatenate(offsets)), np.concatenate(times)
+
+
+def _ros2_tf(msgs, sols, others, origin):
+    """``/tf``: at each solution epoch ``map -> odom`` (identity) and ``odom -> base_link``
+    (plus ``odom -> base_link_forward`` when the best solution is the smoothed one); at each
+    epoch of the onboard estimator / truth their ``odom -> base_link_onboard`` / ``_truth``."""
+    parts = []
+    best = sols[0]
+    ok = _finite_rows(*[a for s in sols for a in (s.lla, s.euler)])
+    n = int(ok.sum())
+    frames = [(MAP_FRAME, ODOM_FRAME)]
+    trans, rots = [np.zeros((n, 3))], [np.tile([0.0, 0.0, 0.0, 1.0], (n, 1))]
+    for sol in sols:
+        frames.append((ODOM_FRAME, ROS_BODY_FRAMES["best" if sol is best else sol.label]))
+        trans.append(local_enu(sol.lla[ok], origin))
+        rots.append(quat_xyzw_flu_enu(sol.euler[ok]))
+    parts.append(tf_message_cdr(best.time_s[ok], frames, trans, rots, msgs.offset_ns))
+    for prefix, traj in others:
+        if traj.lla is None or traj.euler is None:
+            continue
+        ok = _finite_rows(traj.lla, traj.euler)
+        parts.append(tf_message_cdr(traj.time_s[ok], [(ODOM_FRAME, ROS_BODY_FRAMES[prefix])],
+                                    [local_enu(traj.lla[ok], origin)],
+                                    [quat_xyzw_flu_enu(traj.euler[ok])], msgs.offset_ns))
+    payloads, ns = _concat_payloads(parts)
+    _ros2_add(msgs, "/tf", "tf2_msgs/msg/TFMessage", TFMESSAGE_MSG, (payloads, ns))
+
+
+def _ros2_innovations(msgs, rec: InnovationRecord):
+    """Innovation (components in x, y, z; NaN beyond its dimension) and NIS with its band."""
+    if rec.dim > 3:
+        return
+    vec = np.full((len(rec), 3), np.nan)
+    vec[:, :rec.dim] = np.asarray(rec.innovation, float).reshape(len(rec), rec.dim)
+    label = f"{rec.name}: {' '.join(rec.components)} [{rec.unit}]"
+    _ros2_add(msgs, f"/insproc/innovations/{rec.name}", "geometry_msgs/msg/Vector3Stamped",
+              VECTOR3_STAMPED_MSG, vector3_stamped_cdr(rec.time_s, vec, label, msgs.offset_ns))
+    lo, hi = chi2.ppf([0.025, 0.975], rec.dim)
+    nis = np.column_stack([rec.nis, np.full(len(rec), lo), np.full(len(rec), hi)])
+    _ros2_add(msgs, f"/insproc/nis/{rec.name}", "geometry_msgs/msg/Vector3Stamped",
+              VECTOR3_STAMPED_MSG,
+              vector3_stamped_cdr(rec.time_s, nis, f"{rec.name}: nis lower_95 upper_95",
+                                  msgs.offset_ns))

@@ -9,9 +9,10 @@ Files (all written atomically, see :mod:`insproc.writers.atomic`):
   and a JSON string ``meta`` listing names, components and units; read with numpy alone;
 * ``reference.csv`` / ``truth.csv``: the log's onboard estimator / simulator truth, when present
   (``time_s, lat_deg, lon_deg, alt_m, vn_m_s, ve_m_s, vd_m_s, roll_deg, pitch_deg, yaw_deg``;
-  empty columns where the source lacks them);
+  empty columns where the source lacks them; then ``gps_time_s, utc`` when the log knows UTC);
 * ``summary.json``: input and its SHA-256, version, configuration, alignment, updates
-  used/rejected per measurement, final sigmas, statistics (wall time ...), warnings;
+  used/rejected per measurement, final sigmas, statistics (wall time ...), warnings, the
+  clocks (``time``: the log's clock, its offset to UTC and where that came from);
 * ``solution.mcap``: see :mod:`insproc.writers.mcap`.
 """
 
@@ -32,9 +33,9 @@ from ..jsonable import to_json
 from ..log import Log, Trajectory
 from ..solution import InnovationRecord, NavSolution, RunResult
 from .atomic import output_dir
-from .csv import read_solution_csv, write_solution_csv
-from .csv_log import write_table
+from .csv import read_solution_csv, write_solution_csv, write_timed_table
 from .mcap import write_solution_mcap
+from .timebase import TimeBase
 
 SUMMARY = "summary.json"
 TRAJECTORY_COLS = ["time_s", "lat_deg", "lon_deg", "alt_m", "vn_m_s", "ve_m_s", "vd_m_s",
@@ -55,21 +56,28 @@ def write_run(result: RunResult, log: Log | None, outdir: str | Path, force: boo
     truth = log.truth if log is not None else None
     outdir = Path(outdir)
     names = []
+    timebase = TimeBase.from_log(log)
     with output_dir(outdir, force) as tmp:
-        write_solution_csv(result.best, tmp / "solution.csv")
+        write_solution_csv(result.best, tmp / "solution.csv", timebase)
         names.append("solution.csv")
         if result.smoothed is not None:
-            write_solution_csv(result.forward, tmp / "solution_forward.csv")
+            write_solution_csv(result.forward, tmp / "solution_forward.csv", timebase)
             names.append("solution_forward.csv")
         write_innovations(result.innovations, tmp / "innovations.npz")
         names.append("innovations.npz")
-        for name, traj in (("reference.csv", reference), ("truth.csv", truth)):
+        trajectories = {}
+        for name, traj in (("reference", reference), ("truth", truth)):
             if traj is not None and len(traj):
-                write_trajectory_csv(traj, tmp / name)
-                names.append(name)
-        counts = write_solution_mcap(result, tmp / "solution.mcap", mcap_flavor, reference)
+                write_trajectory_csv(traj, tmp / f"{name}.csv", timebase)
+                names.append(f"{name}.csv")
+                trajectories[name] = traj.name
+        counts = write_solution_mcap(result, tmp / "solution.mcap", mcap_flavor, reference,
+                                     gnss=log.gnss if log is not None else None, truth=truth,
+                                     timebase=timebase)
         names.append("solution.mcap")
         summary = run_summary(result, log, config_dict, input_path, mcap_flavor, counts)
+        summary["time"] = timebase.as_dict(summary["solution"]["start_s"])
+        summary["trajectories"] = trajectories
         summary["files"] = names + [SUMMARY]
         (tmp / SUMMARY).write_text(json.dumps(to_json(summary), indent=2, allow_nan=False) + "\n")
         names.append(SUMMARY)
@@ -177,7 +185,10 @@ def read_innovations(path: str | Path) -> dict[str, InnovationRecord]:
 
 # --- trajectories ---------------------------------------------------------------------------
 
-def write_trajectory_csv(traj: Trajectory, path: Path) -> None:
+def write_trajectory_csv(traj: Trajectory, path: Path, timebase: TimeBase | None = None) -> None:
+    """``reference.csv`` / ``truth.csv``: a plain header row (``pd.read_csv`` loads it as it
+    is; the trajectory's name is in summary.json ``trajectories``), UTC columns as in
+    solution.csv when the log knows UTC."""
     n = len(traj)
     nan3 = np.full((n, 3), np.nan)
     lla = traj.lla if traj.lla is not None else nan3
@@ -186,14 +197,15 @@ def write_trajectory_csv(traj: Trajectory, path: Path) -> None:
     eul[:, 2] %= 360.0
     data = np.column_stack([traj.time_s, np.degrees(lla[:, 0]), np.degrees(lla[:, 1]), lla[:, 2],
                             vel, eul])
-    formats = ["%.9f", "%.10f", "%.10f"] + ["%.9e"] * (len(TRAJECTORY_COLS) - 3)
-    write_table(path, TRAJECTORY_COLS, data, formats, preamble=f"# {traj.name}\n")
+    write_timed_table(path, pd.DataFrame(data, columns=TRAJECTORY_COLS), timebase)
 
 
-def read_trajectory_csv(path: str | Path) -> Trajectory:
+def read_trajectory_csv(path: str | Path, name: str | None = None) -> Trajectory:
+    """A trajectory CSV back (older runs' files with a ``# name`` first line too)."""
     with open(path) as f:
         first = f.readline()
-    name = first[2:].strip() if first.startswith("# ") else "reference"
+    if name is None:
+        name = first[2:].strip() if first.startswith("# ") else Path(path).stem
     df = pd.read_csv(path, comment="#")
 
     def part(cols, radian_cols):
@@ -250,4 +262,10 @@ def load_reference(outdir: str | Path, which: str = "reference") -> Trajectory |
     """The onboard estimator (``which="reference"``) or simulator truth (``"truth"``) saved by
     :func:`write_run`, or None."""
     path = Path(outdir) / f"{which}.csv"
-    return read_trajectory_csv(path) if path.is_file() else None
+    if not path.is_file():
+        return None
+    try:
+        name = (load_summary(outdir).get("trajectories") or {}).get(which)
+    except InsprocError:
+        name = None
+    return read_trajectory_csv(path, name)
