@@ -5,12 +5,30 @@ from __future__ import annotations
 import sys
 
 import click
-import numpy as np
 
 from . import __version__
-from .config import VEHICLE_PROFILES
 from .errors import InsprocError
-from .outage_drift import expand_outages
+
+# numpy, scipy, numba and the estimator are imported inside the commands: `insproc --help`
+# and option errors answer at once instead of after seconds of imports.
+
+
+class _VehicleChoice(click.Choice):
+    """The vehicle profiles of :mod:`insproc.config`, looked up only when an option is parsed
+    or its help shown (the config module pulls in numpy)."""
+
+    def __init__(self):
+        super().__init__(())
+
+    @property
+    def choices(self):
+        from .config import VEHICLE_PROFILES
+
+        return tuple(VEHICLE_PROFILES)
+
+    @choices.setter
+    def choices(self, value):
+        pass
 
 
 class _Group(click.Group):
@@ -99,25 +117,47 @@ def _outages(values):
     return out
 
 
+#: what each stage of `solve` is, for the line printed when it starts
+_STAGES = {"latency": "latency pre-pass: forward filter to measure the GNSS delay",
+           "forward": "forward filter (the smoother follows)"}
+
+
 class _Progress:
-    """A progress bar per stage on stderr, shown only on a terminal."""
+    """A line on stderr when a stage (a filter pass) starts, and a progress bar per stage on
+    a terminal; nothing when disabled (``--quiet``)."""
 
     def __init__(self, enabled: bool):
+        self.quiet = not enabled
         self.enabled = enabled and sys.stderr.isatty()
         self._bar = None
         self._stage = None
         self._done = 0
+        self._last = 0.0
+
+    def say(self, text: str) -> None:
+        if not self.quiet:
+            self.close()
+            click.echo(text, err=True)
 
     def __call__(self, stage: str, fraction: float):
-        if not self.enabled:
+        if self.quiet:
             return
-        if stage != self._stage:
-            self.close()
-            self._bar = click.progressbar(length=1000, label=f"{stage:>9}", file=sys.stderr)
-            self._bar.__enter__()
+        if stage != self._stage or fraction < self._last - 0.5:  # a new pass
+            again = stage == self._stage
+            what = _STAGES.get(stage, stage)
+            if stage.startswith("IMU "):  # a trial pass of the IMU choice (no smoother)
+                imu, _, inner = stage.partition(": ")
+                what = f"trying {imu}: " + ("latency pre-pass" if inner == "latency"
+                                            else "forward pass")
+            self.say(what + (" again (raised process noise where "
+                                                      "GNSS was re-acquired)" if again else ""))
+            if self.enabled:
+                self._bar = click.progressbar(length=1000, label=f"{stage:>9}", file=sys.stderr)
+                self._bar.__enter__()
             self._stage, self._done = stage, 0
+        self._last = fraction
         step = int(fraction * 1000) - self._done
-        if step > 0:
+        if step > 0 and self._bar is not None:
             self._bar.update(step)
             self._done += step
 
@@ -165,22 +205,31 @@ class _Progress:
                    "when given) and report the drift inside; repeatable")
 @click.option("--mcap-flavor", type=click.Choice(["foxglove", "ros2"]), default="foxglove",
               help="solution.mcap message types: Foxglove JSON schemas or ROS 2 messages")
+@click.option("--export", "export", default=None, metavar="FORMATS",
+              help="also write the track / tables as kml,gpx,geojson,parquet "
+                   "(comma-separated)")
 @click.option("-q", "--quiet", is_flag=True, help="no progress bars or summary")
 @click.option("--vehicle", default=None,
-              type=click.Choice(list(VEHICLE_PROFILES)),
+              type=_VehicleChoice(),
               help="vehicle profile choosing the aiding defaults (non-holonomic constraints "
                    "for car/rover); default: the config file's, else generic")
 @reader_options
 def solve(log_path, outdir, force, no_smooth, rate, preset, config_path, lever_arm,
           nhc_lever_arm, gnss_latency, heading_source, initial_yaw, initial_yaw_sigma,
-          align_path, window, gnss_outage, mcap_flavor, quiet, vehicle, **read_kw):
+          align_path, window, gnss_outage, mcap_flavor, export, quiet, vehicle, **read_kw):
     """Align, run the forward EKF and the RTS smoother on LOG; write solution files."""
     import json
     import math
     import time
     from pathlib import Path
 
+    import numpy as np
+
+    from .api import imu_named
     from .config import load_config
+    from .pipeline import require_streams
+    from .startup import announce_compilation
+    from .writers.export import parse_formats
     from .pipeline import SolveOptions
     from .pipeline import solve as run_solve
     from .readers import read_log
@@ -188,6 +237,7 @@ def solve(log_path, outdir, force, no_smooth, rate, preset, config_path, lever_a
     from .writers.run import write_run
 
     wall0 = time.perf_counter()
+    export = parse_formats(export)
     config = load_config(config_path, preset, vehicle)
     if rate is not None:
         config.filter.output_rate_hz = rate
@@ -215,20 +265,29 @@ def solve(log_path, outdir, force, no_smooth, rate, preset, config_path, lever_a
                                "or 'auto'") from None
     outdir = Path(outdir) if outdir else Path(Path(log_path).stem + "-insproc")
     prepare_output_dir(outdir, force)  # refuse before a long run, not after it
-    alignment = None
+    alignment = align_imu = None
     if align_path is not None:
         from .estimation.align import Alignment
 
         try:
             with open(align_path) as fh:
-                alignment = Alignment.from_json_dict(json.load(fh))
+                align_dict = json.load(fh)
+            alignment = Alignment.from_json_dict(align_dict)
         except (OSError, ValueError, KeyError, TypeError) as exc:
             raise InsprocError(f"{align_path}: not a readable alignment file ({exc}); "
                                "write one with `insproc align LOG -o FILE`") from None
+        align_imu = align_dict.get("imu")
     outages = _outages(gnss_outage)  # bad numbers are refused before the log is read
     align_window = _parse_window(window) if window else None
     progress = _Progress(not quiet)
+    say = progress.say
     log = read_log(log_path, read_options(**read_kw))
+    require_streams(log)  # a log solve cannot use is one line, before anything else is said
+    announce_compilation(say)
+    if align_imu is not None and read_kw.get("imu") is None:
+        log = imu_named(log, align_imu)  # the IMU the alignment was computed on
+        say(f"using IMU {align_imu}, the one {align_path} was aligned on")
+    _say_plan(say, log, read_kw.get("imu") is None and alignment is None, config)
     options = SolveOptions(
         heading_source=heading_source,
         initial_yaw=None if initial_yaw is None else math.radians(initial_yaw),
@@ -241,9 +300,24 @@ def solve(log_path, outdir, force, no_smooth, rate, preset, config_path, lever_a
         progress.close()
     result.stats["total_wall_s"] = time.perf_counter() - wall0
     files = write_run(result, log, outdir, force=force, mcap_flavor=mcap_flavor,
-                      config_dict=config.as_dict(), input_path=log_path)
+                      config_dict=config.as_dict(), input_path=log_path, export=export)
     if not quiet:
         click.echo(format_solve_summary(result, outdir, files, time.perf_counter() - wall0))
+
+
+def _say_plan(say, log, choosing: bool, config) -> None:
+    """The first lines of `solve`: what was read and what the passes will be."""
+    imus = [i for i in [log.imu, *log.other_imus] if i is not None]
+    if log.imu is not None:
+        say(f"read {len(log.imu)} IMU samples at {log.imu.rate_hz:.0f} Hz"
+            + (f", {len(log.gnss)} GNSS fixes" if log.gnss is not None else ""))
+    same_rate = [i for i in imus if log.imu and abs(i.rate_hz - log.imu.rate_hz)
+                 < 0.1 * log.imu.rate_hz]
+    if choosing and len(same_rate) > 1:
+        say(f"{len(same_rate)} IMUs ({', '.join(i.name for i in same_rate)}): a forward pass "
+            "with each, keeping the one that fits the GNSS best (--imu N chooses yourself)")
+    if config.gnss.estimate_latency:
+        say("GNSS latency: auto (a pre-pass measures it, then the filter refines it)")
 
 
 def format_solve_summary(result, outdir, files, wall_s) -> str:
@@ -310,8 +384,15 @@ def info(log_path, as_json, **options):
     from .inspect import format_summary, summarize
     from .readers import read_log
 
-    summary = summarize(read_log(log_path, read_options(**options)))
+    log = read_log(log_path, read_options(**options))
+    summary = summarize(log)
     click.echo(json.dumps(summary, indent=2) if as_json else format_summary(summary))
+    same_rate = [i for i in log.other_imus if log.imu is not None
+                 and abs(i.rate_hz - log.imu.rate_hz) < 0.1 * log.imu.rate_hz]
+    if not as_json and same_rate and options.get("imu") is None:
+        click.echo(f"IMU choice: align and solve try each of the {len(same_rate) + 1} IMUs at "
+                   f"{log.imu.rate_hz:.0f} Hz (a forward pass each) and keep the one that fits "
+                   "the GNSS best; --imu N chooses one yourself")
 
 
 # ---- insproc simulate -------------------------------------------------------------------------
@@ -342,6 +423,7 @@ def simulate(outdir, scenario, duration, imu_rate, gnss_rate, preset, seed, outa
 
     from . import sim
     from .config import preset_imu
+    from .outage_drift import expand_outages
     from .writers.csv_log import folder_readme, write_csv_log
 
     wall = time.perf_counter()
@@ -375,30 +457,31 @@ def simulate(outdir, scenario, duration, imu_rate, gnss_rate, preset, seed, outa
 @click.option("--json", "as_json", is_flag=True, help="print the diagnosis as JSON")
 @click.option("--html", "html_path", type=click.Path(dir_okay=False), default=None,
               metavar="FILE", help="also write an HTML report with plots to FILE")
-def diagnose_cmd(run, as_json, html_path):
+@click.option("--strict", is_flag=True,
+              help="exit with status 1 when any check fails (to gate a CI job on it)")
+def diagnose_cmd(run, as_json, html_path, strict):
     """Can this trajectory be trusted? RUN is the output folder of 'insproc solve'."""
     import json as _json
 
-    from .diagnostics import diagnose, format_diagnosis
+    from .api import diagnose_run
+    from .diagnostics import format_diagnosis
     from .jsonable import to_json
-    from .writers.run import is_run_dir, load_reference, load_run
 
-    if not is_run_dir(run):
-        raise InsprocError(
-            f"{run}: not an output folder of 'insproc solve' (no summary.json); run "
-            f"'insproc solve' on the log first and give its output folder")
-    result = load_run(run)
-    reference, truth = load_reference(run, "reference"), load_reference(run, "truth")
-    d = diagnose(result, reference, truth)
+    d, result, reference, truth = diagnose_run(run)
     if html_path:
         from .writers.report import write_report
-        write_report(result, d, html_path, reference, truth, title=f"insproc diagnosis: {run}")
+        write_report(result, d, html_path, reference, truth,
+                     title=f"insproc diagnosis: {d.get('log') or run}")
     if as_json:
         click.echo(_json.dumps(to_json(d), indent=1, allow_nan=False))
     else:
         click.echo(format_diagnosis(d))
         if html_path:
             click.echo(f"report: {html_path}")
+    if strict and d["verdict"] == "fail":
+        click.echo(f"insproc: diagnose --strict: {d['counts']['fail']} check(s) failed",
+                   err=True)
+        sys.exit(1)
 
 
 
@@ -433,22 +516,25 @@ def align_command(log_path, as_json, output, preset, config_path, heading_source
                   initial_yaw_sigma, window, **read_kw):
     """Find the stationary periods, level, find the heading and the initial sensor errors."""
     import json
-    import math
     import os
     import tempfile
 
+    from .api import align, alignment_json
     from .config import load_config
-    from .estimation.align import align, format_alignment
+    from .estimation.align import format_alignment
     from .readers import read_log
+
+    from .startup import announce_compilation
 
     win = _parse_window(window) if window else None
     cfg = load_config(config_path, preset)
     log = read_log(log_path, read_options(**read_kw))
-    al = align(log, cfg.imu, heading_source=heading_source,
-               initial_yaw=None if initial_yaw is None else math.radians(initial_yaw),
-               initial_yaw_sigma=None if initial_yaw_sigma is None
-               else math.radians(initial_yaw_sigma), window=win)
-    text = json.dumps(al.to_json_dict(), indent=2)
+    announce_compilation(lambda text: click.echo(text, err=True))
+    # the IMU `solve` would choose (several IMUs, none named): align and solve agree
+    al = align(log, config=cfg, heading_source=heading_source, initial_yaw_deg=initial_yaw,
+               initial_yaw_sigma_deg=initial_yaw_sigma, window=win,
+               choose=read_kw.get("imu") is None)
+    text = json.dumps(alignment_json(al), indent=2)
     if output:
         folder = os.path.dirname(os.path.abspath(output))
         fd, tmp = tempfile.mkstemp(prefix=".align-", suffix=".json", dir=folder)
@@ -456,6 +542,22 @@ def align_command(log_path, as_json, output, preset, config_path, heading_source
             fh.write(text + "\n")
         os.replace(tmp, output)
     click.echo(text if as_json else format_alignment(al))
+    if not as_json and getattr(al, "imu", None) and len([log.imu, *log.other_imus]) > 1:
+        click.echo(f"IMU: {al.imu}" + (" (of several, the one that fits the GNSS best, as solve "
+                                       "chooses; --imu N pins one)" if al.imu_choice else ""))
+
+
+@cli.command("export")
+@click.argument("run", type=click.Path(exists=True, file_okay=False))
+@click.option("--format", "formats", required=True, metavar="FORMATS",
+              help="kml, gpx, geojson, parquet (comma-separated)")
+def export_command(run, formats):
+    """Write the track of a solve output folder RUN as KML, GPX, GeoJSON or Parquet (into RUN)."""
+    from .writers.export import export_run, parse_formats
+
+    formats = parse_formats(formats)
+    files = export_run(run, formats)
+    click.echo(f"wrote {', '.join(p.name for p in files)} to {run}/")
 
 
 def main():

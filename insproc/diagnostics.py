@@ -695,12 +695,56 @@ def _drift_check(section: str, drift: list[dict]) -> dict:
 
 # ---- all together ---------------------------------------------------------------------------
 
+#: unit of each check's value, by check name (reference RMS checks name theirs in the threshold)
+CHECK_UNITS = {
+    "position": "s to settle", "velocity": "s to settle", "attitude": "s to settle",
+    "heading": "x initial sigma", "accel bias": "x initial sigma", "gyro bias": "x initial sigma",
+    "gated outliers": "fraction rejected", "data": "updates", "NIS mean": "x dim",
+    "NIS 95% band": "fraction outside", "NIS over time": "fraction of windows",
+    "whiteness": "p-value", "bias": "sigma", "overlap": "s", "GNSS updates": "updates",
+    "outages": "outages", "simulated outage drift": "x sigma",
+    "horizontal position": "m RMS", "vertical position": "m RMS",
+    "horizontal velocity": "m/s RMS", "roll/pitch": "deg RMS", "yaw": "deg RMS",
+    "position error vs sigma": "fraction beyond 3 sigma",
+    "velocity error vs sigma": "fraction beyond 3 sigma",
+    "attitude error vs sigma": "fraction beyond 3 sigma",
+}
+
+
+def check_unit(check: dict) -> str:
+    """Unit of a check's value (forward vs smoothed: in sigmas of the smoother correction;
+    estimated GNSS states: final over prior sigma)."""
+    if check["section"] == "forward vs smoothed":
+        return "sigma"
+    if check["section"] == "observability" and check["name"] not in CHECK_UNITS:
+        return "x prior sigma"
+    return CHECK_UNITS.get(check["name"], "")
+
+
+def accuracy_headline(d: dict) -> dict | None:
+    """RMS position difference (m) against the truth when the log has one, else against the
+    onboard estimator: the first thing a reader of the report wants to know."""
+    for key, what in (("truth", "truth"), ("reference", "the onboard estimator")):
+        r = d.get(key)
+        if r and r.get("epochs") and "horizontal_m" in r:
+            down = (r.get("position_m") or {}).get("down") or {}
+            return {"against": key, "name": r["name"], "overlap_s": r["overlap_s"],
+                    "horizontal_rms_m": r["horizontal_m"]["rms"],
+                    "vertical_rms_m": down.get("rms"),
+                    "text": f"accuracy vs {what} ({r['name']}, {r['overlap_s']} s): "
+                            f"horizontal RMS {r['horizontal_m']['rms']} m, vertical RMS "
+                            f"{down.get('rms')} m"}
+    return None
+
+
 def diagnose(result: RunResult, reference: Trajectory | None = None,
-             truth: Trajectory | None = None) -> dict:
+             truth: Trajectory | None = None, log_name: str | None = None) -> dict:
     """Every check on one run, JSON-ready. ``reference``: the onboard estimator; ``truth``:
-    simulator truth. The top-level ``checks`` list holds every verdict, ``verdict`` the worst."""
+    simulator truth; ``log_name``: the input log, for the title. The top-level ``checks`` list
+    holds every verdict, failures first, ``verdict`` the worst; ``headline`` the accuracy."""
     best = result.best
     d: dict = {
+        "log": log_name,
         "solution": {"smoothed": result.smoothed is not None, "epochs": len(best),
                      "start_s": _f(best.time_s[0], 3) if len(best) else None,
                      "end_s": _f(best.time_s[-1], 3) if len(best) else None},
@@ -718,7 +762,11 @@ def diagnose(result: RunResult, reference: Trajectory | None = None,
     for key in ("forward_vs_smoothed", "gnss_outages", "reference", "truth"):
         if d[key] is not None:
             checks += d[key]["checks"]
+    for c in checks:
+        c.setdefault("unit", check_unit(c))
+    checks.sort(key=lambda c: -_RANK[c["verdict"]])  # stable: failures, warnings, passes
     d["checks"] = checks
+    d["headline"] = accuracy_headline(d)
     d["verdict"] = worst(c["verdict"] for c in checks)
     d["counts"] = {v: sum(c["verdict"] == v for c in checks) for v in (PASS, WARN, FAIL)}
     return d
@@ -728,22 +776,22 @@ def format_diagnosis(d: dict) -> str:
     """A readable terminal report of :func:`diagnose`'s output."""
     lines = []
     s = d["solution"]
-    lines.append(f"insproc diagnose: {s['epochs']} epochs, {s['start_s']} - {s['end_s']} s, "
+    lines.append(f"insproc diagnose{': ' + d['log'] if d.get('log') else ''}: {s['epochs']} "
+                 f"epochs, {s['start_s']} - {s['end_s']} s, "
                  f"{'smoothed' if s['smoothed'] else 'forward only'}")
+    if d.get("headline"):
+        lines.append(d["headline"]["text"])
     c = d["counts"]
     lines.append(f"overall: {d['verdict'].upper()}  ({c['pass']} pass, {c['warn']} warn, "
                  f"{c['fail']} fail)")
     lines.append("")
-    w_name = max(len(x["name"]) for x in d["checks"]) if d["checks"] else 10
-    section = None
-    for x in d["checks"]:
-        if x["section"] != section:
-            section = x["section"]
-            lines.append(f"[{section}]")
-        val = "" if x["value"] is None else f"{x['value']}"
-        lines.append(f"  {x['verdict'].upper():4}  {x['name']:<{w_name}}  {val:>10}  "
+    w_name = max(len(f"[{x['section']}] {x['name']}") for x in d["checks"]) if d["checks"] else 10
+    for x in d["checks"]:  # failures first
+        val = "" if x["value"] is None else f"{x['value']} {x.get('unit', '')}".rstrip()
+        name = f"[{x['section']}] {x['name']}"
+        lines.append(f"  {x['verdict'].upper():4}  {name:<{w_name}}  {val:>14}  "
                      f"{x['detail']}")
-        lines.append(f"        {'':<{w_name}}  {'':>10}  threshold: {x['threshold']}")
+        lines.append(f"        {'':<{w_name}}  {'':>14}  threshold: {x['threshold']}")
     conv = d["convergence"]["groups"]
     lines.append("")
     lines.append("convergence (forward filter): group, initial -> final sigma, settle time")

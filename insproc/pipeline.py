@@ -360,8 +360,10 @@ def choose_imu(log: Log, config: Config, options: SolveOptions):
     for cand in candidates:
         trial = dataclasses.replace(log, imu=cand,
                                     other_imus=[i for i in candidates if i is not cand])
+        opts = quick_opts if options.progress is None else dataclasses.replace(
+            quick_opts, progress=lambda s, f, n=cand.name: options.progress(f"IMU {n}: {s}", f))
         try:
-            result = solve(trial, quick, quick_opts)
+            result = solve(trial, quick, opts)
         except InsprocError:
             scores[cand.name] = float("inf")
             continue

@@ -50,24 +50,26 @@ def write_table(path: Path, columns: list[str], data: np.ndarray, formats: list[
         for k in range(0, len(data), _ROWS_PER_CHUNK):
             rows = format_rows(data[k:k + _ROWS_PER_CHUNK], formats)
             for values in text.values():
-                rows = _append_text_column(rows, values[k:k + _ROWS_PER_CHUNK])
+                rows = append_text_column(rows, values[k:k + _ROWS_PER_CHUNK])
             fh.write(rows.tobytes())
 
 
-def _append_text_column(rows: np.ndarray, values: np.ndarray) -> np.ndarray:
-    """``rows`` (uint8 text, lines ending in a newline) with ``,value`` before each newline;
-    the values are strings of one width, placed with numpy indexing (no per-row Python)."""
+def append_text_column(rows: np.ndarray, values: np.ndarray, sep: str = ",") -> np.ndarray:
+    """``rows`` (uint8 text, lines ending in a newline) with ``sep`` and a value before each
+    newline; the values (ASCII) are padded with spaces to one width and placed with numpy
+    indexing (no per-row Python)."""
     values = np.asarray(values)
     width = max(int(np.char.str_len(values).max()), 1) if len(values) else 1
-    cells = np.full((len(values), width + 1), ord(" "), dtype=np.uint8)
-    cells[:, 0] = ord(",")
+    lead = len(sep)
+    cells = np.full((len(values), width + lead), ord(" "), dtype=np.uint8)
+    cells[:, :lead] = np.frombuffer(sep.encode(), dtype=np.uint8)
     raw = np.frombuffer(values.astype(f"S{width}").tobytes(), dtype=np.uint8)
     body = raw.reshape(len(values), width)
-    cells[:, 1:] = np.where(body == 0, ord(" "), body)  # shorter strings: padded
+    cells[:, lead:] = np.where(body == 0, ord(" "), body)  # shorter strings: padded
     newlines = np.flatnonzero(rows == ord("\n"))
     if len(newlines) != len(values):
         raise ValueError(f"{len(values)} text values for {len(newlines)} rows")
-    step = width + 1
+    step = width + lead
     row_of = np.searchsorted(newlines, np.arange(len(rows)), side="left")
     out = np.empty(len(rows) + len(values) * step, dtype=np.uint8)
     is_newline = np.zeros(len(rows), dtype=bool)

@@ -266,7 +266,8 @@ def _verdict_table(diagnosis: dict) -> str:
         rows.append(
             f"<tr><td>{html.escape(c['section'])}</td><td>{html.escape(c['name'])}</td>"
             f"<td style=\"background:{color}\"><b>{c['verdict'].upper()}</b></td>"
-            f"<td>{html.escape(str(c['value']))}</td><td>{html.escape(c['detail'])}</td>"
+            f"<td>{html.escape(str(c['value']))} {html.escape(c.get('unit', ''))}</td>"
+            f"<td>{html.escape(c['detail'])}</td>"
             f"<td class=\"thr\">{html.escape(c['threshold'])}</td></tr>")
     return ("<table><tr><th>section</th><th>check</th><th>verdict</th><th>value</th>"
             "<th>detail</th><th>threshold</th></tr>" + "".join(rows) + "</table>")
@@ -335,6 +336,8 @@ def render_report(result: RunResult, diagnosis: dict, reference: Trajectory | No
         f"<h1>{html.escape(title)}</h1>",
         f"<p>insproc {__version__}; {s['epochs']} epochs from {s['start_s']} to {s['end_s']} s; "
         f"{'forward filter and RTS smoother' if s['smoothed'] else 'forward filter only'}.</p>",
+        *([f"<p class=\"headline\"><b>{html.escape(diagnosis['headline']['text'])}</b></p>"]
+          if diagnosis.get("headline") else []),
         f"<div class=\"overall\" style=\"background:{VERDICT_COLORS[diagnosis['verdict']]}\">"
         f"overall: <b>{diagnosis['verdict'].upper()}</b> ({c['pass']} pass, {c['warn']} warn, "
         f"{c['fail']} fail)</div>",

@@ -44,11 +44,13 @@ TRAJECTORY_COLS = ["time_s", "lat_deg", "lon_deg", "alt_m", "vn_m_s", "ve_m_s", 
 
 def write_run(result: RunResult, log: Log | None, outdir: str | Path, force: bool = False,
               mcap_flavor: str = "foxglove", config_dict: dict | None = None,
-              input_path: str | Path | None = None) -> list[Path]:
+              input_path: str | Path | None = None, export=()) -> list[Path]:
     """Write every output of one ``solve`` run into ``outdir``; return the final file paths.
 
-    ``log`` supplies the onboard reference / truth trajectories and the log's warnings;
-    ``input_path`` (default ``log.source``) is hashed into the summary.
+    ``log`` supplies the onboard reference / truth trajectories, the raw GNSS fixes, the
+    clock's UTC offset and the log's warnings; ``input_path`` (default ``log.source``) is
+    hashed into the summary; ``export``: track / table formats to add
+    (:mod:`insproc.writers.export`).
     """
     if input_path is None and log is not None:
         input_path = log.source
@@ -75,8 +77,13 @@ def write_run(result: RunResult, log: Log | None, outdir: str | Path, force: boo
                                      gnss=log.gnss if log is not None else None, truth=truth,
                                      timebase=timebase)
         names.append("solution.mcap")
-        summary = run_summary(result, log, config_dict, input_path, mcap_flavor, counts)
-        summary["time"] = timebase.as_dict(summary["solution"]["start_s"])
+        if export:
+            from .export import write_exports
+
+            sols = [s for s in (result.smoothed, result.forward) if s is not None]
+            label = Path(input_path).name if input_path is not None else outdir.name
+            names += [p.name for p in write_exports(sols, timebase, tmp, export, label)]
+        summary = run_summary_dict(result, log, config_dict, input_path, mcap_flavor, counts)
         summary["trajectories"] = trajectories
         summary["files"] = names + [SUMMARY]
         (tmp / SUMMARY).write_text(json.dumps(to_json(summary), indent=2, allow_nan=False) + "\n")
@@ -119,6 +126,14 @@ def final_sigmas(sol: NavSolution) -> dict:
         "accel_bias_m_s2": sol.accel_bias_sigma[-1].tolist(),
         "gyro_bias_deg_h": (sol.gyro_bias_sigma[-1] * deg_h).tolist(),
     }
+
+
+def run_summary_dict(result: RunResult, log: Log | None, config_dict, input_path, mcap_flavor,
+                     mcap_counts) -> dict:
+    """The content of summary.json as a dict (with the clocks: ``time``)."""
+    summary = run_summary(result, log, config_dict, input_path, mcap_flavor, mcap_counts)
+    summary["time"] = TimeBase.from_log(log).as_dict(summary["solution"]["start_s"])
+    return summary
 
 
 def run_summary(result: RunResult, log: Log | None, config_dict, input_path, mcap_flavor,

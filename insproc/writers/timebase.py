@@ -74,10 +74,11 @@ class TimeBase:
         leap = self.gps_minus_utc_s(float(t[0]))
         return t + (self.utc_offset_s - GPS_EPOCH.timestamp() + leap)
 
-    def utc_iso(self, time_s) -> np.ndarray:
-        """ISO 8601 UTC strings (microseconds, ``Z``) of log times ``time_s``, vectorized."""
+    def utc_iso(self, time_s, unit: str = "us") -> np.ndarray:
+        """ISO 8601 UTC strings (to the ``unit``: "us" or "ms"; ``Z``) of log times ``time_s``,
+        vectorized."""
         ns = self.unix_ns(time_s)
-        text = np.datetime_as_string(ns.astype("datetime64[ns]"), unit="us")
+        text = np.datetime_as_string(ns.astype("datetime64[ns]"), unit=unit)
         return np.char.add(text, "Z")
 
     def start_utc(self, time_s: float) -> str | None:
