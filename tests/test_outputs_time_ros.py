@@ -236,3 +236,33 @@ def test_readers_tie_the_log_clock_to_utc(name, date, source):
 def test_log_without_utc_keeps_its_clock():
     log = read_log(DATA / "px4-ecl-iris-gps.csv")
     assert log.utc_offset_s is None
+
+
+@pytest.mark.parametrize("flavor", ["ros2", "foxglove"])
+def test_real_ulog_solve_plays_at_its_real_date(tmp_path, flavor):
+    from click.testing import CliRunner
+
+    from insproc.cli import cli
+
+    out = tmp_path / "o"
+    res = CliRunner().invoke(cli, ["solve", str(DATA / "vtol-cubeorange-short.ulg"), "-o",
+                                   str(out), "--mcap-flavor", flavor, "-q"])
+    assert res.exit_code == 0, res.output
+    if flavor == "ros2":
+        topics = _ros(out / "solution.mcap")
+        stamps = [m.transforms[0].header.stamp.sec for m in topics["/tf"]]
+        children = {tr.child_frame_id for m in topics["/tf"] for tr in m.transforms}
+        # (this log's onboard estimator logged no position: no base_link_onboard)
+        assert children == {"odom", "base_link", "base_link_forward"}
+        assert len(topics["/gnss/fix"]) > 10
+    else:
+        msgs = _messages(out / "solution.mcap")
+        for schema, _, message in msgs:
+            if schema.name in VALIDATORS:
+                VALIDATORS[schema.name].validate(json.loads(message.data))
+        stamps = [json.loads(m.data)["timestamp"]["sec"] for _, c, m in msgs
+                  if c.topic == "/gnss/fix"]
+        assert len(stamps) > 10
+    day = dt.datetime.fromtimestamp(min(stamps), dt.timezone.utc).date()
+    assert day == dt.date(2021, 4, 21)
+    assert pd.read_csv(out / "solution.csv")["utc"].str.startswith("2021-04-21T06:3").all()
