@@ -507,8 +507,9 @@ def odometry_cdr(time_s, lla, vel_ned, euler, origin, pos_cov_ned=None, vel_sigm
                  offset_ns: int = 0) -> tuple[tuple, np.ndarray]:
     """nav_msgs/msg/Odometry CDR payloads (bytes, offsets) and log times (ns).
 
-    Pose: position ENU from ``origin`` in ``odom`` (``map -> odom`` is the identity), orientation of body FLU in ENU; covariance
-    rows x, y, z, rot x, rot y, rot z with the ENU position covariance and, as an
+    Pose: position ENU from ``origin`` in ``odom`` (``map -> odom`` is the identity),
+    orientation of body FLU in ENU; covariance rows x, y, z, rot x, rot y, rot z with the ENU
+    position covariance and, as an
     approximation, the roll, pitch, yaw variances on the rotation diagonal. Twist: velocity in
     the body FLU frame (ROS convention) with its covariance rotated there; angular rate is not
     estimated: zero with variance ``UNKNOWN_VARIANCE``.
