@@ -387,6 +387,11 @@ def info(log_path, as_json, **options):
     log = read_log(log_path, read_options(**options))
     summary = summarize(log)
     click.echo(json.dumps(summary, indent=2) if as_json else format_summary(summary))
+    if not as_json:
+        start = log.metadata.get("start_utc") if log.utc_offset_s is not None else None
+        click.echo(f"clock: {log.metadata.get('time_base', 'the log clock, seconds')}; "
+                   + (f"UTC start {start} (from {log.utc_offset_source})" if start else
+                      "no UTC in this log (outputs keep the log clock only)"))
     same_rate = [i for i in log.other_imus if log.imu is not None
                  and abs(i.rate_hz - log.imu.rate_hz) < 0.1 * log.imu.rate_hz]
     if not as_json and same_rate and options.get("imu") is None:

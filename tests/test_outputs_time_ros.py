@@ -266,3 +266,16 @@ def test_real_ulog_solve_plays_at_its_real_date(tmp_path, flavor):
     day = dt.datetime.fromtimestamp(min(stamps), dt.timezone.utc).date()
     assert day == dt.date(2021, 4, 21)
     assert pd.read_csv(out / "solution.csv")["utc"].str.startswith("2021-04-21T06:3").all()
+
+
+def test_info_shows_the_clock_and_utc():
+    from click.testing import CliRunner
+
+    from insproc.cli import cli
+
+    res = CliRunner().invoke(cli, ["info", str(DATA / "husky-ros2-imu-navsatfix.zstd.mcap")])
+    assert res.exit_code == 0
+    line = next(ln for ln in res.output.splitlines() if ln.startswith("clock: "))
+    assert "Unix time" in line and "UTC start 2015-05-21T19:11" in line
+    res = CliRunner().invoke(cli, ["info", str(DATA / "px4-ecl-iris-gps.csv")])
+    assert "no UTC in this log" in res.output

@@ -88,3 +88,4 @@ def derive_utc_offset(log) -> None:
                        f"week, GPS - UTC = {leap_seconds(gps_to_utc(gps_offset + t0))} s)")
     elif np.isfinite(t0) and t0 > UNIX_TIME_MIN_S:
         set_utc_offset(log, 0.0, "the log's time stamps are Unix time")
+        log.metadata.setdefault("time_base", "Unix time (UTC), seconds: the log's own stamps")
