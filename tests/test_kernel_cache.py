@@ -14,7 +14,6 @@ import textwrap
 import time
 from pathlib import Path
 
-import insproc
 from insproc import kernel_cache
 
 REPO = Path(__file__).resolve().parents[1]

@@ -15,8 +15,7 @@ from insproc.errors import InsprocError
 from insproc.estimation import mag_calibration as mc
 from insproc.estimation.align import magnetic_model
 from insproc.log import MagData
-from insproc.nav import earth
-from insproc.nav import attitude
+from insproc.nav import attitude, earth
 from insproc.nav.attitude import rotation_from_euler, wrap_angle
 from insproc.pipeline import SolveOptions, solve
 
