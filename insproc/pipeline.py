@@ -23,6 +23,7 @@ from .estimation.output import solution_from_states
 from .estimation.smoother import smooth
 from .log import GnssData, ImuData, Log
 from .nav.attitude import quat_from_euler
+from .nav.earth import OMEGA_IE
 from .nav.strapdown import imu_increments
 from .outage_drift import expand_outages, outage_drift
 from .solution import RunResult
@@ -382,8 +383,11 @@ def choose_imu(log: Log, config: Config, options: SolveOptions):
 
 
 def _filter_and_smooth(t_imu, dt, dtheta, dvel, init, measurements, layout, config,
-                       output_times, smooth_too, progress):
+                       output_times, smooth_too, progress, earth_rate=OMEGA_IE):
     """Forward filter and (optionally) smoother: (forward, smoothed or None, innovations, stats).
+
+    ``earth_rate`` (rad/s): Earth's rotation rate of the run; ``-OMEGA_IE`` for increments
+    that run backwards in time (see :func:`insproc.estimation.ekf.run_forward`).
 
     When the forward filter had to re-acquire after an outage and the smoother will run, the
     forward pass is repeated with the process noise over each such outage raised to the drift
@@ -398,7 +402,7 @@ def _filter_and_smooth(t_imu, dt, dtheta, dvel, init, measurements, layout, conf
                            gap=(config.filter.gap_factor * float(np.median(dt)),
                                 config.filter.gap_accel_sigma_m_s2,
                                 config.filter.gap_rate_sigma_rad_s),
-                           progress=progress, noise_boosts=boosts)
+                           progress=progress, noise_boosts=boosts, earth_rate=earth_rate)
 
     run = forward_pass()
     first = run.stats["reacquisitions"]

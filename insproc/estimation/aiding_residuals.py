@@ -19,7 +19,6 @@ import numpy as np
 from numba import njit
 
 from ..nav.attitude import quat_to_dcm, skew
-from ..nav.earth import OMEGA_IE
 
 #: measurement codes of :func:`insproc.estimation.measurements.residual_kernel`
 BARO, ZUPT, ZARU, NHC, ODOMETRY, MAG_HEADING = 2, 3, 4, 5, 6, 7
@@ -74,14 +73,14 @@ def zero_velocity(sig, nav, n_states):
 
 
 @njit(cache=True)
-def zero_angular_rate(val, sig, nav, corr, aux, n_states):
-    """ZARU: at rest the gyro senses only Earth rate. ``val`` is the mean *raw* gyro rate
+def zero_angular_rate(val, sig, nav, corr, aux, n_states, earth_rate):
+    """ZARU: at rest the gyro senses only Earth rate (``earth_rate``, rad/s, of the run). ``val`` is the mean *raw* gyro rate
     (rad/s, body) over a short window; corrected with the current estimates it must equal
     ``C^T w_ie``. Corrected rate = (raw - b) / (1 + s), so d(rate)/d(db) = -1 / (1 + s) and
     d(rate)/d(ds) = -rate / (1 + s) per axis (the latter when scale factors are estimated)."""
     c = quat_to_dcm(nav[6:10])
     sl, cl = np.sin(nav[0]), np.cos(nav[0])
-    w_ie = np.array([OMEGA_IE * cl, 0.0, -OMEGA_IE * sl])
+    w_ie = np.array([earth_rate * cl, 0.0, -earth_rate * sl])
     y = np.empty(3)
     H = np.zeros((3, n_states))
     with_scale = n_states - aux.shape[0] > 15
@@ -96,12 +95,13 @@ def zero_angular_rate(val, sig, nav, corr, aux, n_states):
 
 
 @njit(cache=True)
-def _vehicle_velocity(nav, params, omega_b, corr, n_imu):
+def _vehicle_velocity(nav, params, omega_b, corr, n_imu, earth_rate):
     """Velocity (m/s, vehicle frame) of the constraint point at ``params[3:6]`` (body FRD, m,
     from the IMU) and its Jacobian ``(3, n_imu)`` over the IMU error states.
 
     The point moves relative to the Earth at ``C^T v + w_eb x l`` (body axes) with
-    ``w_eb = w_ib - C^T w_ie``; ``omega_b`` is the corrected gyro rate ``w_ib`` of the epoch.
+    ``w_eb = w_ib - C^T w_ie``; ``omega_b`` is the corrected gyro rate ``w_ib`` of the epoch
+    and ``earth_rate`` (rad/s) the Earth's rotation rate of the run.
     The transport rate (``v / R`` times the lever arm, below 1e-5 m/s) is left out. The
     corrected rate is ``(raw - b) / (1 + s)``, so its error is ``-db / (1 + s) - w ds / (1 + s)``
     per axis and ``d(w x l) = -[l x] d(w)`` gives the gyro bias and scale-factor columns.
@@ -110,7 +110,7 @@ def _vehicle_velocity(nav, params, omega_b, corr, n_imu):
     m = mount_matrix(params[0], params[1])
     lever = params[3:6]
     sl, cl = np.sin(nav[0]), np.cos(nav[0])
-    w_ie = np.array([OMEGA_IE * cl, 0.0, -OMEGA_IE * sl])
+    w_ie = np.array([earth_rate * cl, 0.0, -earth_rate * sl])
     w_eb = omega_b - c.T @ w_ie
     v_vehicle = m @ (c.T @ nav[3:6] + np.cross(w_eb, lever))
     J = np.zeros((3, n_imu))
@@ -127,11 +127,11 @@ def _vehicle_velocity(nav, params, omega_b, corr, n_imu):
 
 
 @njit(cache=True)
-def non_holonomic(sig, params, nav, omega_b, corr, aux, n_states):
+def non_holonomic(sig, params, nav, omega_b, corr, aux, n_states, earth_rate):
     """NHC: a ground vehicle's lateral and vertical velocity (vehicle frame) at its constraint
     point (lever arm ``params[3:6]``, body FRD m) are zero."""
     n_imu = n_states - aux.shape[0]
-    v_vehicle, J = _vehicle_velocity(nav, params, omega_b, corr, n_imu)
+    v_vehicle, J = _vehicle_velocity(nav, params, omega_b, corr, n_imu, earth_rate)
     y = v_vehicle[1:3].copy()
     H = np.zeros((2, n_states))
     H[:, 0:n_imu] = J[1:3]
@@ -139,14 +139,14 @@ def non_holonomic(sig, params, nav, omega_b, corr, aux, n_states):
 
 
 @njit(cache=True)
-def odometer_speed(val, sig, params, nav, omega_b, corr, aux, n_states):
+def odometer_speed(val, sig, params, nav, omega_b, corr, aux, n_states, earth_rate):
     """Odometer forward speed ``val[0]`` = (1 + k) * true forward speed of the constraint point
     (lever arm ``params[3:6]``) + noise, with the scale error ``k`` the aux state at
     ``params[2]``."""
     k_idx = int(params[2])
     n_imu = n_states - aux.shape[0]
     scale = 1.0 + aux_value(aux, k_idx, n_states)
-    v_vehicle, J = _vehicle_velocity(nav, params, omega_b, corr, n_imu)
+    v_vehicle, J = _vehicle_velocity(nav, params, omega_b, corr, n_imu, earth_rate)
     y = np.empty(1)
     y[0] = scale * v_vehicle[0] - val[0]
     H = np.zeros((1, n_states))

@@ -24,7 +24,7 @@ from numba import njit
 from scipy.stats import chi2
 
 from ..errors import FilterDivergedError
-from ..nav.earth import gravity
+from ..nav.earth import OMEGA_IE, gravity
 from ..nav.strapdown import NAV_SIZE, make_nav_state
 from ..solution import InnovationRecord
 from .error_model import FORCE_SMOOTHING_S, IMU_CORR_SIZE, StateLayout, apply_correction, propagate
@@ -176,7 +176,7 @@ def _forward_epochs(k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes
                     max_step, gap, n_imu, scale, last_ok, run_gap, st_phi, st_p_prior, st_p_post,
                     st_dx,
                     st_nav, st_corr, st_aux, f_smooth,
-                    q_scale, rec_nu, rec_s, rec_nis, rec_ok, rec_reset):
+                    q_scale, rec_nu, rec_s, rec_nis, rec_ok, rec_reset, earth_rate):
     """Epochs ``k0 .. k1-1`` of the forward filter; state arrays are updated in place.
 
     Returns -1 on success, or the epoch at which the covariance stopped being positive definite
@@ -191,6 +191,7 @@ def _forward_epochs(k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes
     rejecting forever. ``last_ok[code]`` holds the time of the last accepted update of each
     type and ``run_gap[code]`` how long before the current run of rejections began (both
     updated here). ``q_scale[k]`` multiplies the INS process noise up to epoch ``k``.
+    ``earth_rate``: Earth's rotation rate of the run, rad/s (see :func:`run_forward`).
     """
     n = P.shape[0]
     phi = np.eye(n)
@@ -202,7 +203,7 @@ def _forward_epochs(k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes
         i_e = epochs[k]
         if k > 0:
             propagate(nav, corr, dtheta, dvel, dt, epochs[k - 1] + 1, i_e + 1, P, phi, noise,
-                      max_step, n_imu, scale, gap, f_smooth, q_scale[k])
+                      max_step, n_imu, scale, gap, f_smooth, earth_rate, q_scale[k])
             for j in range(3):
                 motion[j] = (dtheta[i_e, j] / dt[i_e] - corr[3 + j]) / (1.0 + corr[9 + j])
             # the NED acceleration: the low-passed specific force of the corrected trajectory
@@ -221,7 +222,7 @@ def _forward_epochs(k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes
             c = codes[p]
             d = m_dim[p]
             y, H, R = residual_kernel(c, m_val[r], m_sig[r], m_t[r] - t_imu[i_e], params[c],
-                                      nav, motion, corr, aux, n)
+                                      nav, motion, corr, aux, n, earth_rate)
             nis, ok, z, S = kalman_update(P, dx, y, H, R, gates[c])
             if not np.isfinite(nis):
                 return k
@@ -336,7 +337,7 @@ def run_forward(t_imu, dt, dtheta, dvel, init: InitialState, measurements: list[
                 reacquire_s: float = 5.0, reacquire_vouched_s: float = 30.0,
                 gap=(np.inf, 0.0, 0.0),
                 progress=None, in_memory: bool | None = None,
-                noise_boosts=()) -> ForwardRun:
+                noise_boosts=(), earth_rate: float = OMEGA_IE) -> ForwardRun:
     """Run the forward filter from ``init`` to the end of the IMU data.
 
     ``t_imu``, ``dt``, ``dtheta``, ``dvel``: IMU increments (each ending at ``t_imu``), body FRD.
@@ -348,6 +349,11 @@ def run_forward(t_imu, dt, dtheta, dvel, init: InitialState, measurements: list[
     ``noise_boosts``: ``(t0, t1, factor)`` intervals over which the process noise is
     multiplied by ``factor`` (see :func:`reacquisition_boosts`).
     ``progress``: optional callable taking the fraction done, called now and then.
+    ``earth_rate``: Earth's rotation rate (rad/s) for the mechanization, the error dynamics and
+    every measurement that sees it (GNSS velocity, ZARU, NHC, odometer). A time-reversed pass
+    (increments in reverse order, gyro increments and velocity negated, accelerometer
+    increments as they are) is a forward pass in a world spinning the other way:
+    ``earth_rate=-OMEGA_IE``.
     """
     wall0 = time.perf_counter()
     i_start = int(np.searchsorted(t_imu, init.time_s))
@@ -420,7 +426,8 @@ def run_forward(t_imu, dt, dtheta, dvel, init: InitialState, measurements: list[
             max_step, gap, layout.n_imu, layout.scale_factors, last_ok, run_gap,
             np.asarray(store.phi), np.asarray(store.p_prior), np.asarray(store.p_post),
             np.asarray(store.dx), np.asarray(store.nav), np.asarray(store.corr),
-            np.asarray(store.aux), f_smooth, q_scale, rec_nu, rec_s, rec_nis, rec_ok, rec_reset)
+            np.asarray(store.aux), f_smooth, q_scale, rec_nu, rec_s, rec_nis, rec_ok, rec_reset,
+            float(earth_rate))
         if bad >= 0:
             raise FilterDivergedError(
                 f"covariance stopped being positive definite at t={t_imu[epochs[bad]]:.3f} s "

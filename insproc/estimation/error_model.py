@@ -40,7 +40,7 @@ from numba import njit
 
 from ..config import ImuModel
 from ..nav.attitude import quat_product, quat_to_dcm, rotvec_quat
-from ..nav.earth import E2, OMEGA_IE, A, gravity
+from ..nav.earth import E2, A, gravity
 from ..nav.strapdown import strapdown_step
 
 #: time constant of the low-pass on the specific force used in the dynamics matrix, s
@@ -125,11 +125,11 @@ def _corrected(dtheta, dvel, dt, corr, out_dth, out_dv):
 
 
 @njit(cache=True)
-def fill_dynamics(F, nav, f_n, w_b, noise, n_imu, scale):
+def fill_dynamics(F, nav, f_n, w_b, noise, n_imu, scale, earth_rate):
     """Write the continuous error-dynamics matrix for the state at ``nav`` into ``F``.
 
     ``f_n``: specific force (m/s^2, NED), smoothed (see :func:`propagate`); ``w_b``: mean
-    corrected rate (rad/s, body).
+    corrected rate (rad/s, body); ``earth_rate``: Earth's rotation rate (rad/s) of the run.
     """
     F[:, :] = 0.0
     lat, h = nav[0], nav[2]
@@ -143,14 +143,14 @@ def fill_dynamics(F, nav, f_n, w_b, noise, n_imu, scale):
     c = quat_to_dcm(nav[6:10])
     f_b = c.T @ f_n
 
-    w_ie = np.array([OMEGA_IE * cl, 0.0, -OMEGA_IE * sl])
+    w_ie = np.array([earth_rate * cl, 0.0, -earth_rate * sl])
     w_en = np.array([ve / r_n, -vn / r_m, -ve * tl / r_n])
     w_in = w_ie + w_en
     # Sensitivities of Earth rate and transport rate to position (dr) and velocity (dv) errors;
     # dlat = dr_N / r_m, dh = -dr_D.
     a_ie_r = np.zeros((3, 3))
-    a_ie_r[0, 0] = -OMEGA_IE * sl / r_m
-    a_ie_r[2, 0] = -OMEGA_IE * cl / r_m
+    a_ie_r[0, 0] = -earth_rate * sl / r_m
+    a_ie_r[2, 0] = -earth_rate * cl / r_m
     a_en_r = np.zeros((3, 3))
     a_en_r[0, 2] = ve / r_n**2
     a_en_r[1, 2] = -vn / r_m**2
@@ -216,7 +216,7 @@ def _noise_diag(n, noise, n_imu):
 
 @njit(cache=True)
 def propagate(nav, corr, dtheta, dvel, dt, i0, i1, P, phi_out, noise, max_step, n_imu, scale,
-              gap, f_smooth, q_scale=1.0):
+              gap, f_smooth, earth_rate, q_scale=1.0):
     """Mechanize IMU samples ``i0 .. i1-1`` and propagate the error covariance over them.
 
     ``nav`` (nominal navigation state) and ``P`` are updated in place; ``phi_out`` receives the
@@ -228,6 +228,9 @@ def propagate(nav, corr, dtheta, dvel, dt, i0, i1, P, phi_out, noise, max_step, 
     is a gap in the data, bridged by one increment that cannot know the motion inside it; the
     velocity and attitude covariance grow by ``(accel_sigma dt)^2`` and ``(rate_sigma dt)^2``
     across it, so the filter does not trust a guess.
+
+    ``earth_rate``: Earth's rotation rate, rad/s, used by the mechanization and by F alike
+    (negative for a time-reversed pass, see :func:`insproc.nav.strapdown.integrate`).
 
     ``q_scale`` multiplies the velocity and attitude process noise over the interval (see
     insproc.estimation.ekf.run_forward's ``noise_boosts``).
@@ -262,7 +265,7 @@ def propagate(nav, corr, dtheta, dvel, dt, i0, i1, P, phi_out, noise, max_step, 
     sum_t = 0.0
     for k in range(i0, i1):
         _corrected(dtheta[k], dvel[k], dt[k], corr, dth_c, dv_c)
-        strapdown_step(nav, dth_c, dv_c, prev_dth, prev_dv, dt[k], True)
+        strapdown_step(nav, dth_c, dv_c, prev_dth, prev_dv, dt[k], True, earth_rate)
         prev_dth[:] = dth_c
         prev_dv[:] = dv_c
         sum_dth += dth_c
@@ -286,7 +289,7 @@ def propagate(nav, corr, dtheta, dvel, dt, i0, i1, P, phi_out, noise, max_step, 
             f_used[0] = f_smooth[0] * shrink
             f_used[1] = f_smooth[1] * shrink
             f_used[2] = f_smooth[2]
-            fill_dynamics(F, nav, f_used, sum_dth / sum_t, noise, n_imu, scale)
+            fill_dynamics(F, nav, f_used, sum_dth / sum_t, noise, n_imu, scale, earth_rate)
             ft = F * sum_t
             phi = eye + ft + 0.5 * (ft @ ft)
             # trapezoidal discretisation of the white process noise

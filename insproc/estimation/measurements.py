@@ -56,11 +56,13 @@ class Measurement:
         return len(self.time_s)
 
     def residual(self, j: int, nav: np.ndarray, motion: np.ndarray, t_epoch: float,
-                 n_states: int, corr: np.ndarray | None = None, aux: np.ndarray | None = None):
+                 n_states: int, corr: np.ndarray | None = None, aux: np.ndarray | None = None,
+                 earth_rate: float = OMEGA_IE):
         """(y, H, R) for sample ``j`` given the nominal state at ``t_epoch``; ``motion`` is
         the corrected body rate (rad/s, body FRD) of the last IMU interval and, optionally, the
-        NED acceleration (m/s^2) at the epoch (3 or 6 numbers), ``corr`` the IMU corrections and ``aux`` the
-        auxiliary state values (zeros when not given)."""
+        NED acceleration (m/s^2) at the epoch (3 or 6 numbers), ``corr`` the IMU corrections
+        and ``aux`` the auxiliary state values (zeros when not given); ``earth_rate`` the
+        Earth's rotation rate of the run (rad/s)."""
         m6 = np.zeros(6)
         m6[:len(motion)] = motion
         val = np.zeros(3)
@@ -70,7 +72,7 @@ class Measurement:
         corr = np.zeros(IMU_CORR_SIZE) if corr is None else np.asarray(corr, dtype=float)
         aux = np.zeros(0) if aux is None else np.asarray(aux, dtype=float)
         return residual_kernel(self.code, val, sig, self.time_s[j] - t_epoch, self.params,
-                               nav, m6, corr, aux, n_states)
+                               nav, m6, corr, aux, n_states, float(earth_rate))
 
 
 @njit(cache=True)
@@ -125,10 +127,11 @@ def _gnss_position(lla_meas, sigma, dt_meas, params, nav, aux, n_states):
 
 
 @njit(cache=True)
-def _gnss_velocity(vel_meas, sigma, dt_meas, params, nav, motion, corr, aux, n_states):
+def _gnss_velocity(vel_meas, sigma, dt_meas, params, nav, motion, corr, aux, n_states,
+                   earth_rate):
     """Antenna velocity ``v + C (w_b x l) - w_in x (C l)``, extrapolated to the fix time with
     the epoch's NED acceleration ``motion[3:6]``: ``d y / d tau = -a``; ``d y / d l =
-    C [w_b x] - [w_in x] C``."""
+    C [w_b x] - [w_in x] C``; ``w_in`` with the run's Earth rate ``earth_rate`` (rad/s)."""
     lever, delay, i_lever, i_delay = _antenna_states(params, aux, n_states)
     omega_b = motion[0:3]
     c = quat_to_dcm(nav[6:10])
@@ -138,7 +141,8 @@ def _gnss_velocity(vel_meas, sigma, dt_meas, params, nav, motion, corr, aux, n_s
     w = 1.0 - E2 * sl * sl
     r_n = A / np.sqrt(w) + h
     r_m = A * (1.0 - E2) / (w * np.sqrt(w)) + h
-    w_in = np.array([OMEGA_IE * cl + ve / r_n, -vn / r_m, -OMEGA_IE * sl - ve * sl / cl / r_n])
+    w_in = np.array([earth_rate * cl + ve / r_n, -vn / r_m,
+                     -earth_rate * sl - ve * sl / cl / r_n])
     rot = c @ np.cross(omega_b, lever)
     dt_fix = dt_meas - delay
     y = nav[3:6] + rot - np.cross(w_in, l_n) + motion[3:6] * dt_fix - vel_meas
@@ -217,13 +221,15 @@ class GnssVelocity(_AntennaMeasurement):
 
 
 @njit(cache=True)
-def residual_kernel(code, val, sig, dt_meas, params, nav, motion, corr, aux, n_states):
+def residual_kernel(code, val, sig, dt_meas, params, nav, motion, corr, aux, n_states,
+                    earth_rate):
     """Dispatch to the residual function of measurement type ``code``.
 
     ``val``/``sig`` are padded to 3 entries; ``dt_meas`` is measurement time minus epoch time;
     ``motion`` is the corrected body rate (rad/s, body FRD) and the NED acceleration (m/s^2,
     over the last 0.1 s) at the epoch;
-    ``corr`` are the current IMU corrections and ``aux`` the auxiliary state values.
+    ``corr`` are the current IMU corrections and ``aux`` the auxiliary state values;
+    ``earth_rate`` is the Earth's rotation rate of the run (rad/s).
     Returns (y, H, R) with y = predicted - measured.
     """
     if code == 0:
@@ -233,11 +239,13 @@ def residual_kernel(code, val, sig, dt_meas, params, nav, motion, corr, aux, n_s
     if code == ar.ZUPT:
         return ar.zero_velocity(sig, nav, n_states)
     if code == ar.ZARU:
-        return ar.zero_angular_rate(val, sig, nav, corr, aux, n_states)
+        return ar.zero_angular_rate(val, sig, nav, corr, aux, n_states, earth_rate)
     if code == ar.NHC:
-        return ar.non_holonomic(sig, params, nav, motion[0:3], corr, aux, n_states)
+        return ar.non_holonomic(sig, params, nav, motion[0:3], corr, aux, n_states, earth_rate)
     if code == ar.ODOMETRY:
-        return ar.odometer_speed(val, sig, params, nav, motion[0:3], corr, aux, n_states)
+        return ar.odometer_speed(val, sig, params, nav, motion[0:3], corr, aux, n_states,
+                                 earth_rate)
     if code == ar.MAG_HEADING:
         return ar.mag_heading(val, sig, params, nav, n_states)
-    return _gnss_velocity(val, sig, dt_meas, params, nav, motion, corr, aux, n_states)
+    return _gnss_velocity(val, sig, dt_meas, params, nav, motion, corr, aux, n_states,
+                          earth_rate)

@@ -41,9 +41,13 @@ def gravity(lat, h):
 
 
 @njit(cache=True)
-def earth_rate_ned(lat):
-    """Earth rotation rate in the NED frame, rad/s, shape (3,)."""
-    return np.array([OMEGA_IE * np.cos(lat), 0.0, -OMEGA_IE * np.sin(lat)])
+def earth_rate_ned(lat, earth_rate=OMEGA_IE):
+    """Earth rotation rate in the NED frame, rad/s, shape (3,).
+
+    ``earth_rate`` (rad/s) is the rotation rate of the Earth about its axis: the filter takes
+    it as a run parameter, so that a time-reversed pass can run in a world spinning the other
+    way (``-OMEGA_IE``)."""
+    return np.array([earth_rate * np.cos(lat), 0.0, -earth_rate * np.sin(lat)])
 
 
 @njit(cache=True)

@@ -59,12 +59,14 @@ def imu_increments(imu):
 
 
 @njit(cache=True)
-def strapdown_step(nav, dtheta, dvel, dtheta_prev, dvel_prev, dt, two_sample):
+def strapdown_step(nav, dtheta, dvel, dtheta_prev, dvel_prev, dt, two_sample, earth_rate):
     """Advance ``nav`` in place over one IMU interval of ``dt`` seconds.
 
     ``dtheta``/``dvel``: corrected increments of this interval (rad, m/s, body);
     ``*_prev``: those of the previous interval (zeros at the start). ``two_sample=False`` drops
     the coning and sculling terms (single-sample algorithm, for comparison only).
+    ``earth_rate``: Earth's rotation rate, rad/s (:data:`.earth.OMEGA_IE`; its negative for a
+    time-reversed pass: see :func:`integrate`).
     Written with scalars only: no array is allocated per sample.
     """
     lat, h = nav[0], nav[2]
@@ -78,7 +80,7 @@ def strapdown_step(nav, dtheta, dvel, dtheta_prev, dvel_prev, dt, two_sample):
     r_n = A / np.sqrt(w)
     r_m = r_n * (1.0 - E2) / w
     # Earth rate and transport rate in NED
-    wie0, wie2 = OMEGA_IE * cl, -OMEGA_IE * sl
+    wie0, wie2 = earth_rate * cl, -earth_rate * sl
     wen0, wen1, wen2 = ve / (r_n + h), -vn / (r_m + h), -ve * sl / cl / (r_n + h)
     z0, z1, z2 = (wie0 + wen0) * dt, wen1 * dt, (wie2 + wen2) * dt
 
@@ -135,11 +137,17 @@ def strapdown_step(nav, dtheta, dvel, dtheta_prev, dvel_prev, dt, two_sample):
 
 
 @njit(cache=True)
-def integrate(nav0, dtheta, dvel, dt, two_sample=True):
+def integrate(nav0, dtheta, dvel, dt, two_sample=True, earth_rate=OMEGA_IE):
     """Pure inertial navigation from ``nav0`` through all increments; returns (N+1, NAV_SIZE).
 
     Row 0 is ``nav0``; row k is the state at the end of increment k-1. No sensor errors are
     removed; this is for tests and for dead reckoning.
+
+    Time reversal: the mechanization equations keep their form when time runs backwards if
+    the velocity, the gyro increments and the Earth rate change sign while the accelerometer
+    increments and the attitude stay as they are. So integrating the reversed increments
+    ``(-dtheta[::-1], dvel[::-1], dt[::-1])`` from the final state with its velocity negated and
+    ``earth_rate=-OMEGA_IE`` runs the trajectory back to its start.
     """
     n = dtheta.shape[0]
     out = np.empty((n + 1, nav0.shape[0]))
@@ -148,9 +156,9 @@ def integrate(nav0, dtheta, dvel, dt, two_sample=True):
     zero = np.zeros(3)
     for k in range(n):
         if k == 0:
-            strapdown_step(nav, dtheta[k], dvel[k], zero, zero, dt[k], two_sample)
+            strapdown_step(nav, dtheta[k], dvel[k], zero, zero, dt[k], two_sample, earth_rate)
         else:
             strapdown_step(nav, dtheta[k], dvel[k], dtheta[k - 1], dvel[k - 1], dt[k],
-                           two_sample)
+                           two_sample, earth_rate)
         out[k + 1] = nav
     return out
