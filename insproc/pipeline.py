@@ -14,7 +14,7 @@ import numpy as np
 
 from .config import Config
 from .errors import InsprocError, LogFormatError
-from .estimation import error_model
+from .estimation import backward, error_model
 from .estimation.ekf import MAX_NOISE_BOOST, InitialState, reacquisition_boosts, run_forward
 from .estimation.gnss_quality import assess as assess_gnss_quality
 from .estimation.latency import estimate_gnss_latency
@@ -44,6 +44,9 @@ class SolveOptions:
     #: with several IMUs of the same rate, try each (forward only) and keep the one whose GNSS
     #: updates the gate rejects least; off when the user named the IMU
     choose_imu: bool = True
+    #: when the alignment epoch is late in the log, navigate backwards from it to the start
+    #: of the IMU+GNSS span and run the filter over the whole log (insproc.estimation.backward)
+    whole_log: bool = True
     progress: object | None = None  #: callable(stage: str, fraction: float)
 
 
@@ -284,19 +287,39 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
     rate = config.filter.output_rate_hz
     if not rate > 0:
         raise InsprocError(f"output rate must be positive, got {rate}")
-    output_times = np.arange(init.time_s, t_imu[-1] + 1e-9, 1.0 / rate)
 
-    def run_filter(latency_s: float, smooth_too: bool, stage_name: str, start=init):
+    def measurements_at(latency_s: float):
         g = dataclasses.replace(config.gnss, latency_s=latency_s)
-        measurements = (gnss_measurements(gnss, dataclasses.replace(config, gnss=g),
-                                          options.gnss_outages, lever_index, delay_index,
-                                          error_index)
-                        + aiding.measurements)
-        progress = None
-        if options.progress is not None:
-            progress = lambda frac: options.progress(stage_name, frac)  # noqa: E731
-        return _filter_and_smooth(t_imu, dt, dtheta, dvel, start, measurements, layout, config,
-                                  output_times, smooth_too, progress)
+        return (gnss_measurements(gnss, dataclasses.replace(config, gnss=g),
+                                  options.gnss_outages, lever_index, delay_index, error_index)
+                + aiding.measurements)
+
+    def stage(name: str):
+        if options.progress is None:
+            return None
+        return lambda frac: options.progress(name, frac)  # noqa: E731
+
+    # whole-log coverage: from a late alignment epoch, backwards to the start of the span
+    span = backward.imu_gnss_span(t_imu, gnss.time_s[assess_gnss_quality(gnss, config.gnss)
+                                                     .usable])
+    joined = backward.WholeLogStart(init, [], backward.forward_only_report(init.time_s))
+    if options.whole_log:
+        def run_reversed(t, d, dth, dv, start, meas, out_t, earth_rate):
+            return _filter_and_smooth(t, d, dth, dv, start, meas, layout, config, out_t, False,
+                                      stage("backward"), earth_rate=earth_rate)[0]
+
+        joined = backward.whole_log_start(
+            t_imu, dt, dtheta, dvel, init, float(alignment.euler_sigma[2]),
+            measurements_at(config.gnss.latency_s), layout, span, run_reversed)
+        if "not_covered" in joined.report:
+            warnings.append(f"no solution over {joined.report['not_covered']}")
+    start = joined.start
+    output_times = np.arange(start.time_s, t_imu[-1] + 1e-9, 1.0 / rate)
+
+    def run_filter(latency_s: float, smooth_too: bool, stage_name: str, start=start):
+        return _filter_and_smooth(t_imu, dt, dtheta, dvel, start,
+                                  measurements_at(latency_s) + joined.extra_measurements,
+                                  layout, config, output_times, smooth_too, stage(stage_name))
 
     latency = config.gnss.latency_s
     latency_report = None
@@ -308,15 +331,22 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
             latency = latency_report["latency_s"]
             if delay_index >= 0:
                 # the delay state refines the coarse value, starting from its uncertainty
+                sigma2 = max(LATENCY_STATE_SIGMA_FACTOR * latency_report["sigma_s"],
+                             LATENCY_STATE_MIN_SIGMA_S) ** 2
                 init = dataclasses.replace(init, P0=init.P0.copy())
-                init.P0[delay_index, delay_index] = max(
-                    LATENCY_STATE_SIGMA_FACTOR * latency_report["sigma_s"],
-                    LATENCY_STATE_MIN_SIGMA_S) ** 2
+                init.P0[delay_index, delay_index] = sigma2
+                start = dataclasses.replace(start, P0=start.P0.copy(), aux=start.aux.copy())
+                start.P0[delay_index, delay_index] = sigma2
+                start.aux[delay_index - layout.n_imu] = 0.0  # an offset from the new latency
         else:
             warnings.append(f"GNSS latency not observable in this log "
                             f"({latency_report['note']}); kept {latency:.3f} s")
     forward, smoothed, innovations, stats = run_filter(latency, config.filter.smooth, "forward",
-                                                       init)
+                                                       start)
+    if joined.backward is not None:
+        backward.alignment_check(joined.report, alignment.euler, alignment.euler_sigma,
+                                 forward, innovations, warnings)
+    stats["coverage"] = backward.coverage_report(span, forward.time_s, joined.report)
     gnss_report = gnss_state_report(forward, layout, init, config, latency)
     if gnss_report:
         stats["gnss_states"] = gnss_report
@@ -334,7 +364,7 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
         stats["imu_choice"] = imu_choice
     stats["aiding"] = aiding.summary
     stats["imu_rate_hz"] = imu.rate_hz
-    stats["duration_s"] = float(t_imu[-1] - init.time_s)
+    stats["duration_s"] = float(t_imu[-1] - start.time_s)
     stats["wall_s"] = time.perf_counter() - wall0
     align_dict = alignment.to_json_dict() if hasattr(alignment, "to_json_dict") else {}
     return RunResult(forward=forward, smoothed=smoothed, innovations=innovations,
@@ -356,7 +386,9 @@ def choose_imu(log: Log, config: Config, options: SolveOptions):
         return log, None
     quick = dataclasses.replace(config, filter=dataclasses.replace(config.filter, smooth=False))
     # chosen on all the GNSS: outages withheld on purpose test the chosen IMU, not the choice
-    quick_opts = dataclasses.replace(options, choose_imu=False, progress=None, gnss_outages=[])
+    # and on the part after the alignment epoch only (no backward pass), to keep it quick
+    quick_opts = dataclasses.replace(options, choose_imu=False, progress=None, gnss_outages=[],
+                                     whole_log=False)
     scores = {}
     for cand in candidates:
         trial = dataclasses.replace(log, imu=cand,

@@ -1,0 +1,331 @@
+"""Time-reversed processing: navigate from the alignment epoch back to the start of the log, and
+join that to the forward solution so that ``solve`` covers the whole IMU+GNSS span.
+
+Time reversal. With ``tau = T - t`` the strapdown equations keep their form when the same
+forward kernels are fed
+
+* the IMU increments in reverse order, gyro increments negated, accelerometer increments as
+  they are; an increment covers the interval ending at its stamp, so in reversed time it ends
+  at the other end of that interval (``T - (t - dt)``);
+* the velocity negated (``dr/dtau = -dr/dt``), the attitude unchanged;
+* the gyro biases negated (the gyro reads ``-w``), accelerometer biases and scale factors
+  unchanged;
+* Earth's rotation rate negated: Coriolis and Earth-rate terms are odd in the rates, so the
+  reversed world is a valid world with the Earth spinning the other way; normal gravity (its
+  centrifugal part is even in the rate) is unchanged.
+
+The measurements transform with the state (:data:`VALUE_SIGN`): GNSS position, baro, ZUPT, NHC
+and magnetometer heading unchanged; GNSS velocity and odometer speed negated; the ZARU value
+(the mean *raw* gyro rate) negated. A measurement's time is its fix time (the latency already
+removed), mapped by ``T - t``; an estimated extra GNSS delay changes sign (a fix late in
+forward time is early in reversed time). First-order Gauss-Markov states are time-symmetric.
+
+Joining (:func:`whole_log_start`): the backward pass is a forward filter on the reversed data,
+from the alignment state to the first epoch with IMU and GNSS. Its state there starts the
+ordinary forward filter and RTS smoother over the whole log, so the result is one trajectory
+from one pass over the data. The start covariance is the backward pass's, inflated by
+:data:`START_INFLATION` in sigma: the start then carries 1/9 of the information the backward
+pass drew from the data the forward pass uses again, so counting it twice makes the sigmas
+at most about 5 % optimistic. The alignment's heading, the one piece of information the data
+may not hold, is applied again at the alignment epoch as a measurement
+(:class:`AlignmentHeading`); its innovation is the check that the whole-log run agrees with
+the alignment.
+
+Nothing here calls the filter kernels directly: the caller passes the pipeline's run function.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+
+import numpy as np
+
+from ..errors import InsprocError
+from ..nav.attitude import quat_from_euler, quat_to_dcm
+from ..nav.earth import OMEGA_IE
+from ..solution import NavSolution
+from .aiding import MagHeading
+from .ekf import InitialState
+from .error_model import BG, IMU_CORR_SIZE, VEL, StateLayout
+from .measurements import Measurement
+
+#: sign of each measurement's values under time reversal, by measurement name; a measurement
+#: not listed has no known reversal and stops the backward pass (no silent wrong physics)
+VALUE_SIGN = {"gnss_pos": 1.0, "gnss_vel": -1.0, "baro": 1.0, "zupt": 1.0, "zaru": -1.0,
+              "nhc": 1.0, "odometry": -1.0, "mag_heading": 1.0, "alignment_heading": 1.0}
+#: auxiliary states that change sign under time reversal (an extra delay of the fixes)
+ODD_AUX_STATES = ("gnss_delay",)
+#: the backward pass runs when the alignment epoch is this much later than the start of the
+#: IMU+GNSS span, s
+MIN_BACKWARD_S = 2.0
+#: the backward pass's start covariance is inflated by this factor in sigma (see module doc)
+START_INFLATION = 3.0
+#: the alignment heading is re-applied at the alignment epoch only when it is this good, rad
+MAX_REAPPLIED_YAW_SIGMA = np.radians(20.0)
+#: output rate of the backward pass (only its last state and a coarse track are kept), Hz
+BACKWARD_OUTPUT_RATE_HZ = 1.0
+#: disagreements with the alignment beyond this many sigma are reported
+CHECK_SIGMAS = 3.0
+
+
+# --- the reversal transforms -------------------------------------------------------------------
+
+def reverse_imu(t_imu, dt, dtheta, dvel, origin: float):
+    """IMU increments of the time-reversed run ``tau = origin - t``: ``(tau, dt, dtheta,
+    dvel)`` in increasing ``tau``. Increment ``k`` covers ``(t_k - dt_k, t_k]``; reversed it
+    covers ``[origin - t_k, origin - t_k + dt_k)`` and is stamped at its end."""
+    t_imu = np.asarray(t_imu, float)
+    dt = np.asarray(dt, float)
+    return ((origin - (t_imu - dt))[::-1].copy(), dt[::-1].copy(),
+            -np.asarray(dtheta, float)[::-1], np.asarray(dvel, float)[::-1].copy())
+
+
+def reverse_measurement(m: Measurement, origin: float) -> Measurement:
+    """A copy of ``m`` for the reversed run: times ``origin - t`` in increasing order, values
+    with the sign :data:`VALUE_SIGN` gives, sigmas unchanged."""
+    if m.name not in VALUE_SIGN:
+        raise InsprocError(f"measurement '{m.name}' has no time-reversal rule; the log before "
+                           "the alignment epoch cannot be processed backwards")
+    out = copy.copy(m)
+    out.time_s = (origin - m.time_s)[::-1].copy()
+    out.values = VALUE_SIGN[m.name] * m.values[::-1]
+    out.sigma = m.sigma[::-1].copy()
+    return out
+
+
+def state_signs(layout: StateLayout) -> np.ndarray:
+    """Sign of each error state under time reversal (velocity, gyro bias and odd aux states
+    change sign)."""
+    s = np.ones(layout.size)
+    s[VEL] = -1.0
+    s[BG] = -1.0
+    for name in ODD_AUX_STATES:
+        try:
+            s[layout.aux_index(name)] = -1.0
+        except KeyError:
+            pass
+    return s
+
+
+def reverse_initial_state(init: InitialState, layout: StateLayout, origin: float) -> InitialState:
+    """``init`` as the start of the reversed run (its own inverse with the same ``origin``)."""
+    s = state_signs(layout)
+    corr = np.asarray(init.imu_corr, float).copy()
+    corr[3:6] *= -1.0
+    aux = np.asarray(init.aux, float) * s[layout.n_imu:]
+    return InitialState(time_s=origin - init.time_s, lla=np.asarray(init.lla, float).copy(),
+                        vel_ned=-np.asarray(init.vel_ned, float), quat=np.asarray(init.quat,
+                                                                                float).copy(),
+                        P0=init.P0 * np.outer(s, s), imu_corr=corr, aux=aux)
+
+
+def forward_time_solution(sol: NavSolution, layout: StateLayout, origin: float) -> NavSolution:
+    """The reversed run's solution in forward time: rows in increasing ``t = origin - tau``,
+    velocity, gyro biases and odd aux states negated, sigmas unchanged."""
+    r = slice(None, None, -1)
+    extra = {k: (-v[r] if k in ODD_AUX_STATES else v[r].copy()) for k, v in sol.extra.items()}
+    return dataclasses.replace(
+        sol, label=sol.label, time_s=(origin - sol.time_s)[r], lla=sol.lla[r].copy(),
+        vel_ned=-sol.vel_ned[r], euler=sol.euler[r].copy(), pos_sigma_ned=sol.pos_sigma_ned[r],
+        vel_sigma_ned=sol.vel_sigma_ned[r], euler_sigma=sol.euler_sigma[r],
+        accel_bias=sol.accel_bias[r].copy(), gyro_bias=-sol.gyro_bias[r],
+        accel_bias_sigma=sol.accel_bias_sigma[r], gyro_bias_sigma=sol.gyro_bias_sigma[r],
+        pos_cov_ned=sol.pos_cov_ned[r], extra=extra,
+        extra_sigma={k: v[r] for k, v in sol.extra_sigma.items()},
+        extra_units=dict(sol.extra_units))
+
+
+# --- spans -------------------------------------------------------------------------------------
+
+def imu_gnss_span(t_imu: np.ndarray, gnss_times: np.ndarray) -> tuple[float, float]:
+    """(first, last) time at which both the IMU and (usable) GNSS exist, s."""
+    if not len(gnss_times):
+        return float(t_imu[0]), float(t_imu[0])
+    return (max(float(t_imu[0]), float(np.min(gnss_times))),
+            min(float(t_imu[-1]), float(np.max(gnss_times))))
+
+
+def coverage_report(span, sol_times, join: dict) -> dict:
+    """``stats.coverage``: the IMU+GNSS span, the solution's span, the covered fraction, and
+    ``join`` (the report of :func:`whole_log_start`: alignment epoch, method, backward span)."""
+    s0, s1 = span
+    a, b = (float(sol_times[0]), float(sol_times[-1])) if len(sol_times) else (s1, s1)
+    covered = max(0.0, min(b, s1) - max(a, s0))
+    frac = covered / (s1 - s0) if s1 > s0 else 1.0
+    return {"imu_gnss_span_s": [s0, s1], "solution_span_s": [a, b],
+            "fraction_covered": float(min(1.0, frac)), **join}
+
+
+def format_coverage(cov: dict) -> list[str]:
+    """One or two lines for the solve summary."""
+    if not cov:
+        return []
+    s0, s1 = cov["imu_gnss_span_s"]
+    a, b = cov["solution_span_s"]
+    lines = [f"coverage: solution {a:.1f}-{b:.1f} s, {100 * cov['fraction_covered']:.1f} % of "
+             f"the IMU+GNSS span {s0:.1f}-{s1:.1f} s"]
+    back = cov.get("backward")
+    if back:
+        lines.append(f"          aligned at t={cov['alignment_time_s']:.1f} s; backward pass "
+                     f"{back['span_s'][1]:.1f} -> {back['span_s'][0]:.1f} s started the "
+                     "forward filter + smoother over the whole log")
+    elif cov.get("not_covered"):
+        lines.append(f"          not covered: {cov['not_covered']}")
+    return lines
+
+
+# --- the join ----------------------------------------------------------------------------------
+
+class AlignmentHeading(MagHeading):
+    """The alignment's heading as a measurement at the alignment epoch: the body vector that
+    pointed north in the alignment's attitude must point north (azimuth 0) in the estimate.
+    Its innovation says whether the whole-log run agrees with the alignment."""
+
+    name = "alignment_heading"
+
+    def __init__(self, time_s: float, quat, yaw_sigma: float):
+        north_b = quat_to_dcm(np.asarray(quat, float))[0, :]
+        super().__init__(np.array([float(time_s)]), north_b[None, :], np.array([yaw_sigma]),
+                         0.0)
+
+
+@dataclasses.dataclass
+class WholeLogStart:
+    """Where the whole-log forward filter starts, and what to add to its measurements."""
+
+    start: InitialState
+    extra_measurements: list
+    report: dict
+    backward: NavSolution | None = None  #: the backward pass in forward time (coarse)
+
+
+def _start_from_backward(sol: NavSolution, layout: StateLayout, prior: InitialState,
+                         t_imu: np.ndarray) -> InitialState:
+    """Initial state at the backward solution's first row (forward time), with its sigmas
+    inflated by START_INFLATION; sensor and aux state sigmas never above the prior's."""
+    k = 0
+    t0 = float(t_imu[int(np.argmin(np.abs(t_imu - sol.time_s[k])))])
+    n = layout.size
+    sig = np.zeros(n)
+    sig[0:3] = sol.pos_sigma_ned[k]
+    sig[3:6] = sol.vel_sigma_ned[k]
+    level = max(sol.euler_sigma[k, 0], sol.euler_sigma[k, 1])
+    sig[6:9] = [level, level, sol.euler_sigma[k, 2]]
+    sig[9:12] = sol.accel_bias_sigma[k]
+    sig[12:15] = sol.gyro_bias_sigma[k]
+    corr = np.zeros(IMU_CORR_SIZE)
+    corr[0:3] = sol.accel_bias[k]
+    corr[3:6] = sol.gyro_bias[k]
+    if layout.scale_factors:
+        corr[6:9], corr[9:12] = sol.extra["accel_scale"][k], sol.extra["gyro_scale"][k]
+        sig[15:18], sig[18:21] = sol.extra_sigma["accel_scale"][k], sol.extra_sigma["gyro_scale"][k]
+    aux = np.zeros(len(layout.aux))
+    for i, a in enumerate(layout.aux):
+        aux[i] = sol.extra[a.name][k, 0]
+        sig[layout.n_imu + i] = sol.extra_sigma[a.name][k, 0]
+    sig *= START_INFLATION
+    prior_sig = np.sqrt(np.diagonal(prior.P0))
+    sig[9:] = np.minimum(sig[9:], prior_sig[9:])
+    return InitialState(time_s=t0, lla=sol.lla[k].copy(), vel_ned=sol.vel_ned[k].copy(),
+                        quat=quat_from_euler(sol.euler[k]), P0=np.diag(sig ** 2), imu_corr=corr,
+                        aux=aux)
+
+
+def forward_only_report(t_align: float) -> dict:
+    """The join report of a run that starts at the alignment epoch."""
+    return {"alignment_time_s": float(t_align),
+            "method": "forward filter and smoother from the alignment epoch"}
+
+
+def whole_log_start(t_imu, dt, dtheta, dvel, init: InitialState, yaw_sigma: float,
+                    measurements: list, layout: StateLayout, span: tuple[float, float],
+                    run_filter, earth_rate: float = OMEGA_IE) -> WholeLogStart:
+    """Where the whole-log forward filter starts.
+
+    ``init``: the alignment state (at ``init.time_s``) with its 1-sigma yaw ``yaw_sigma``
+    (rad); ``span``: the IMU+GNSS span (:func:`imu_gnss_span`); ``measurements``: those of the
+    forward run; ``run_filter(t, dt, dtheta, dvel, init, measurements, output_times,
+    earth_rate)`` runs the forward filter (no smoother) and returns its NavSolution.
+
+    When the alignment epoch is within :data:`MIN_BACKWARD_S` of the span's start, the start
+    is ``init``. Otherwise the backward pass runs from ``init`` to the span's start (see the
+    module docstring); if it cannot (a measurement without a reversal rule, a diverging
+    filter), the start stays ``init`` and the report says which stretch is not covered and why.
+    """
+    t_a, t_first = float(init.time_s), float(span[0])
+    report = forward_only_report(t_a)
+    if not t_a > t_first + MIN_BACKWARD_S:
+        return WholeLogStart(init, [], report)
+    origin = t_a + t_first  # maps [t_first, t_a] onto itself
+    keep = ((t_imu - dt) >= t_first - 1e-9) & ((t_imu - dt) <= t_a + 1.0)
+    rev = reverse_imu(t_imu[keep], dt[keep], dtheta[keep], dvel[keep], origin)
+    try:
+        rev_meas = []
+        for m in measurements:
+            inside = (m.time_s >= t_first - 1.0) & (m.time_s <= t_a + 1.0)
+            if inside.any():
+                part = copy.copy(m)
+                part.time_s, part.values, part.sigma = (m.time_s[inside], m.values[inside],
+                                                        m.sigma[inside])
+                rev_meas.append(reverse_measurement(part, origin))
+        tau0, tau1 = origin - t_a, origin - t_first
+        out_t = np.unique(np.concatenate([
+            np.arange(tau0, tau1, 1.0 / BACKWARD_OUTPUT_RATE_HZ), [tau1]]))
+        sol = run_filter(*rev, reverse_initial_state(init, layout, origin), rev_meas, out_t,
+                         -earth_rate)
+    except InsprocError as exc:
+        why = str(exc)
+        report["not_covered"] = f"{t_first:.1f}-{t_a:.1f} s: the backward pass failed ({why})"
+        return WholeLogStart(init, [], report)
+    back = forward_time_solution(sol, layout, origin)
+    start = _start_from_backward(back, layout, init, t_imu)
+    extra = []
+    if yaw_sigma <= MAX_REAPPLIED_YAW_SIGMA:
+        extra.append(AlignmentHeading(t_a, init.quat, yaw_sigma))
+    report.update(
+        method="backward pass from the alignment epoch to the start, then the forward filter "
+               "and smoother over the whole log from the backward pass's state there "
+               f"(covariance inflated x{START_INFLATION:g} in sigma"
+               + ("; the alignment heading re-applied at its epoch)" if extra else ")"),
+        backward={"span_s": [float(back.time_s[0]), t_a],
+                  "start_sigma": {
+                      "position_ned_m": back.pos_sigma_ned[0].tolist(),
+                      "velocity_ned_m_s": back.vel_sigma_ned[0].tolist(),
+                      "attitude_deg": np.degrees(back.euler_sigma[0]).tolist()},
+                  "inflation": START_INFLATION})
+    return WholeLogStart(start, extra, report, back)
+
+
+def alignment_check(report: dict, alignment_euler, alignment_sigma, forward: NavSolution,
+                    innovations: dict, warnings: list[str]) -> dict:
+    """Compare the whole-log forward run with the alignment at its epoch: roll and pitch of the
+    forward filter there against the alignment's (combined sigma), and the innovation of the
+    re-applied alignment heading. Adds ``report['alignment_check']`` and a warning beyond
+    :data:`CHECK_SIGMAS`."""
+    t_a = report["alignment_time_s"]
+    k = int(np.argmin(np.abs(forward.time_s - t_a)))
+    d = forward.euler[k] - np.asarray(alignment_euler, float)
+    d = (d + np.pi) % (2 * np.pi) - np.pi
+    s = np.hypot(forward.euler_sigma[k], np.asarray(alignment_sigma, float))
+    check = {"time_s": float(forward.time_s[k]),
+             "roll_pitch_difference_deg": np.degrees(d[:2]).tolist(),
+             "roll_pitch_sigma_deg": np.degrees(s[:2]).tolist()}
+    bad = [n for n, x, sx in zip(("roll", "pitch"), d[:2], s[:2]) if abs(x) > CHECK_SIGMAS * sx]
+    rec = innovations.get(AlignmentHeading.name)
+    if rec is not None and len(rec):
+        nu, var = float(rec.innovation[0, 0]), float(rec.innovation_cov[0, 0, 0])
+        check.update(heading_difference_deg=float(np.degrees(nu)),
+                     heading_sigma_deg=float(np.degrees(np.sqrt(var))),
+                     heading_accepted=bool(rec.accepted[0]))
+        if abs(nu) > CHECK_SIGMAS * np.sqrt(var) or not rec.accepted[0]:
+            bad.append("heading")
+    check["agrees"] = not bad
+    report["alignment_check"] = check
+    if bad:
+        warnings.append(
+            f"the whole-log run disagrees with the alignment at t={t_a:.1f} s in "
+            f"{', '.join(bad)} (beyond {CHECK_SIGMAS:g} sigma; stats.coverage.alignment_check): "
+            "the backward pass or the alignment is off; --window START,END chooses another "
+            "alignment")
+    return check

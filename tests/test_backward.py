@@ -1,0 +1,179 @@
+"""Whole-log coverage: the time-reversal transforms, reversed strapdown mechanization, and a
+simulated drive aligned on its final rest (backward pass to the start, then one forward filter
++ smoother over the whole log) against the truth and against a run aligned at the start."""
+
+import numpy as np
+import pytest
+
+from insproc.errors import InsprocError
+from insproc.estimation import backward
+from insproc.estimation import error_model as em
+from insproc.estimation.aiding import OdometerSpeed, ZeroAngularRate
+from insproc.estimation.ekf import InitialState
+from insproc.estimation.measurements import GnssPosition, GnssVelocity, Measurement
+from insproc.nav import earth, strapdown
+from insproc.nav.strapdown import imu_increments
+from insproc.pipeline import SolveOptions, solve
+from insproc import sim
+
+from . import backward_scenario as sc
+
+
+# --- transforms --------------------------------------------------------------------------------
+
+def test_reversal_transforms_flip_the_odd_quantities_and_undo_themselves():
+    rng = np.random.default_rng(1)
+    t = np.cumsum(rng.uniform(0.009, 0.011, 50)) + 10.0
+    dt = np.diff(np.concatenate([[t[0] - 0.01], t]))
+    dth, dv = rng.normal(size=(50, 3)), rng.normal(size=(50, 3))
+    origin = 25.0
+    tr, dtr, dthr, dvr = backward.reverse_imu(t, dt, dth, dv, origin)
+    assert np.all(np.diff(tr) > 0)
+    # the increment ending at t[k] covers (t[k] - dt[k], t[k]]: reversed it ends at
+    # origin - (t[k] - dt[k])
+    assert tr[-1] == pytest.approx(origin - (t[0] - dt[0]))
+    np.testing.assert_allclose(dthr[-1], -dth[0])
+    np.testing.assert_allclose(dvr[-1], dv[0])
+    t2, dt2, dth2, dv2 = backward.reverse_imu(tr, dtr, dthr, dvr, origin)
+    for a, b in ((t2, t), (dt2, dt), (dth2, dth), (dv2, dv)):
+        np.testing.assert_allclose(a, b, atol=1e-12)
+
+    times = np.array([11.0, 12.0, 13.0])
+    vel = rng.normal(size=(3, 3))
+    lla = np.array([[0.8, 0.1, 100.0]] * 3)
+    cases = [(GnssPosition(times, lla, np.ones((3, 3)), np.zeros(3)), 1.0),
+             (GnssVelocity(times, vel, np.ones((3, 3)), np.zeros(3)), -1.0),
+             (ZeroAngularRate(times, vel, np.ones((3, 3))), -1.0),
+             (OdometerSpeed(times, vel[:, 0], np.ones(3), 15), -1.0)]
+    for m, sign in cases:
+        r = backward.reverse_measurement(m, origin)
+        np.testing.assert_allclose(r.time_s, origin - times[::-1])
+        np.testing.assert_allclose(r.values, sign * m.values[::-1])
+        back = backward.reverse_measurement(r, origin)
+        np.testing.assert_allclose(back.time_s, m.time_s)
+        np.testing.assert_allclose(back.values, m.values)
+    odd = Measurement(times, vel, np.ones((3, 3)))
+    odd.name = "something_new"
+    with pytest.raises(InsprocError, match="no time-reversal rule"):
+        backward.reverse_measurement(odd, origin)
+
+    layout = em.StateLayout(aux=[em.AuxState("gnss_delay", 0.1, np.inf, 0.0, "s"),
+                                 em.AuxState("baro_bias", 1.0, 100.0, 0.01, "m")])
+    P0 = np.cov(rng.normal(size=(layout.size, 200)))
+    init = InitialState(12.0, lla[0], vel[0], np.array([1.0, 0, 0, 0]), P0,
+                        imu_corr=np.arange(12.0), aux=np.array([0.05, 3.0]))
+    r = backward.reverse_initial_state(init, layout, origin)
+    np.testing.assert_allclose(r.vel_ned, -vel[0])
+    np.testing.assert_allclose(r.imu_corr[3:6], -init.imu_corr[3:6])
+    np.testing.assert_allclose(r.imu_corr[0:3], init.imu_corr[0:3])
+    np.testing.assert_allclose(r.aux, [-0.05, 3.0])
+    # velocity and gyro bias decorrelate with sign: cov(v, b_a) flips, cov(v, b_g) does not
+    assert r.P0[3, 9] == pytest.approx(-P0[3, 9])
+    assert r.P0[3, 12] == pytest.approx(P0[3, 12])
+    rr = backward.reverse_initial_state(r, layout, origin)
+    np.testing.assert_allclose(rr.P0, P0)
+    assert rr.time_s == pytest.approx(init.time_s)
+
+
+def test_reversed_strapdown_returns_to_the_start_only_with_the_earth_spinning_backwards():
+    traj = sim.racetrack(60.0, wait_s=2.0, speed=12.0)
+    log = sim.simulate(traj, None, imu_rate_hz=200.0, gnss_rate_hz=None)
+    t, dt, dth, dv = imu_increments(log.imu)
+    tr = log.truth
+    nav0 = strapdown.make_nav_state(tr.lla[0], tr.vel_ned[0], sc.quat_of(tr.euler[0]))
+    # start at the first sample: its increment ends there, so integrate from the next one
+    fwd = strapdown.integrate(nav0, dth[1:], dv[1:], dt[1:])
+    end = fwd[-1].copy()
+    drift = np.linalg.norm(earth.lla_difference_ned(end[None, :3], tr.lla[-1:]))
+    assert drift < 1.0  # a perfect IMU: the forward mechanization itself is good
+    rev = backward.reverse_imu(t[1:], dt[1:], dth[1:], dv[1:], 100.0)
+    start_rev = end.copy()
+    start_rev[3:6] *= -1.0
+    results = {}
+    for name, rate in (("reversed earth", -earth.OMEGA_IE), ("same earth", earth.OMEGA_IE)):
+        back = strapdown.integrate(start_rev, rev[2], rev[3], rev[1], True, rate)[-1]
+        pos = float(np.linalg.norm(earth.lla_difference_ned(back[None, :3], nav0[None, :3])))
+        vel = float(np.linalg.norm(-back[3:6] - nav0[3:6]))
+        dq = back[6:10] * np.array([1, -1, -1, -1])  # conj, then product's vector part
+        q0 = nav0[6:10]
+        att = 2.0 * np.linalg.norm(q0[0] * dq[1:] + dq[0] * q0[1:] + np.cross(dq[1:], q0[1:]))
+        results[name] = (pos, vel, att)
+    pos, vel, att = results["reversed earth"]
+    assert pos < 0.01 and vel < 1e-3 and att < 1e-6, results
+    # the same Earth rate does not undo the motion: the test can tell
+    assert results["same earth"][0] > 20 * max(pos, 1e-4), results
+
+
+# --- the whole log of a drive aligned on its final rest ----------------------------------------
+
+@pytest.fixture(scope="module")
+def runs():
+    log = sc.drive()
+    cfg = sc.config()
+    t_end = float(log.imu.time_s[-1])
+    end_win = (t_end - sc.END_REST_S + 2.0, t_end - 1.0)
+    yaw_sigma = np.radians(1.0)
+    at_end = solve(log, cfg, SolveOptions(align_window=end_win,
+                                          initial_yaw=sc.yaw_at(log, end_win[0]),
+                                          initial_yaw_sigma=yaw_sigma))
+    # the reference: forward from the true state at the first GNSS fix
+    t0 = float(log.gnss.time_s[0])
+    at_start = solve(log, cfg, SolveOptions(alignment=sc.true_alignment(log, t0)))
+    end_only = solve(log, cfg, SolveOptions(align_window=end_win,
+                                            initial_yaw=sc.yaw_at(log, end_win[0]),
+                                            initial_yaw_sigma=yaw_sigma, whole_log=False))
+    return log, at_end, at_start, end_only
+
+
+def test_end_aligned_drive_covers_the_whole_span(runs):
+    log, at_end, _, end_only = runs
+    cov = at_end.stats["coverage"]
+    assert cov["fraction_covered"] >= 0.99
+    assert "backward" in cov and cov["alignment_time_s"] > 100.0
+    assert cov["backward"]["span_s"][0] == pytest.approx(cov["imu_gnss_span_s"][0], abs=0.1)
+    assert cov["alignment_check"]["agrees"], cov["alignment_check"]
+    for sol in (at_end.forward, at_end.smoothed):
+        assert sol.time_s[0] < cov["imu_gnss_span_s"][0] + 0.2
+        assert sol.time_s[-1] > cov["imu_gnss_span_s"][1] - 0.2
+    # without the backward pass only the final rest is covered
+    assert end_only.stats["coverage"]["fraction_covered"] < 0.3
+
+
+def test_backward_processed_first_half_matches_the_truth_and_a_start_aligned_run(runs):
+    log, at_end, at_start, _ = runs
+    mid = 0.5 * (log.imu.time_s[0] + log.imu.time_s[-1])
+    out = {}
+    for name, res in (("end", at_end), ("start", at_start)):
+        sol = res.smoothed
+        first = sol.time_s < mid
+        e_pos, e_vel, e_att = sc.errors(log, sol, first)
+        out[name] = (sc.rms(e_pos), sc.rms(e_vel), np.degrees(sc.rms(e_att[:, :2])),
+                     np.degrees(sc.rms(e_att[:, 2:])))
+    end, start = out["end"], out["start"]
+    # absolute (position m, velocity m/s, level and yaw deg): what 1 m GNSS and an
+    # industrial IMU give
+    assert end[0] < 0.5 and end[1] < 0.05 and end[2] < 0.1 and end[3] < 0.5, out
+    # against the run started from the true state (factor 1.5, with floors for the small
+    # numbers)
+    for e, s, floor in zip(end, start, (0.3, 0.02, 0.03, 0.1)):
+        assert e < 1.5 * max(s, floor), out
+
+
+def _inside_two_sigma(log, sol):
+    e_pos, e_vel, e_att = sc.errors(log, sol)
+    return np.concatenate([np.mean(np.abs(e_pos) < 2 * sol.pos_sigma_ned, axis=0),
+                           np.mean(np.abs(e_vel) < 2 * sol.vel_sigma_ned, axis=0),
+                           np.mean(np.abs(e_att) < 2 * sol.euler_sigma, axis=0)])
+
+
+def test_whole_log_sigmas_are_honest(runs):
+    """Share of epochs within 2 sigma, per component (position NED, velocity NED, roll, pitch,
+    yaw): pooled in the band 85-99.5 %, none below 80 %, and each within 10 points of the
+    run started from the true state (whose own position east/down and yaw sit at 100 %: the
+    filter's sigmas there are conservative on this drive, with or without the backward pass)."""
+    log, at_end, at_start, _ = runs
+    joined = _inside_two_sigma(log, at_end.smoothed)
+    reference = _inside_two_sigma(log, at_start.smoothed)
+    assert 0.85 <= joined.mean() <= 0.995, joined
+    assert np.all(joined >= 0.8), joined
+    assert np.all(np.abs(joined - reference) <= 0.1), (joined, reference)
