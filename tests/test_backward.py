@@ -2,7 +2,10 @@
 simulated drive aligned on its final rest (backward pass to the start, then one forward filter
 + smoother over the whole log) against the truth and against a run aligned at the start."""
 
+import json
+
 import numpy as np
+import pandas as pd
 import pytest
 
 from insproc.errors import InsprocError
@@ -177,3 +180,50 @@ def test_whole_log_sigmas_are_honest(runs):
     assert 0.85 <= joined.mean() <= 0.995, joined
     assert np.all(joined >= 0.8), joined
     assert np.all(np.abs(joined - reference) <= 0.1), (joined, reference)
+
+
+def test_a_backward_pass_that_cannot_run_leaves_the_rest_and_says_why(runs, monkeypatch):
+    log, at_end, _, _ = runs
+    monkeypatch.delitem(backward.VALUE_SIGN, "gnss_vel")
+    t_end = float(log.imu.time_s[-1])
+    res = solve(log, sc.config(), SolveOptions(
+        align_window=(t_end - sc.END_REST_S + 2.0, t_end - 1.0),
+        initial_yaw=sc.yaw_at(log, t_end - 5.0), initial_yaw_sigma=np.radians(1.0)))
+    cov = res.stats["coverage"]
+    assert cov["fraction_covered"] < 0.3 and "backward" not in cov
+    assert "gnss_vel" in cov["not_covered"]
+    assert any(w.startswith("no solution over") and "gnss_vel" in w for w in res.warnings)
+    assert res.forward.time_s[0] == pytest.approx(at_end.stats["coverage"]["alignment_time_s"],
+                                                  abs=0.1)
+
+
+def test_cli_outputs_cover_the_whole_span_and_say_how(runs, tmp_path):
+    from click.testing import CliRunner
+    from mcap.reader import make_reader
+
+    from insproc.cli import cli
+    from insproc.writers.csv_log import write_csv_log
+
+    log = runs[0]
+    write_csv_log(log, tmp_path / "log")
+    t_end = float(log.imu.time_s[-1])
+    out = tmp_path / "out"
+    yaw = np.degrees(sc.yaw_at(log, t_end - 5.0))
+    result = CliRunner().invoke(cli, [
+        "solve", str(tmp_path / "log"), "-o", str(out), "--preset", "industrial",
+        "--window", f"{t_end - sc.END_REST_S + 2.0},{t_end - 1.0}", "--initial-yaw", f"{yaw}",
+        "--initial-yaw-sigma", "1"], catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    assert "coverage: solution 0.0-" in result.output and "backward pass" in result.output
+    summary = json.loads((out / "summary.json").read_text())
+    cov = summary["stats"]["coverage"]
+    assert cov["fraction_covered"] > 0.99 and cov["backward"]["span_s"][0] < 0.5
+    span0 = cov["imu_gnss_span_s"][0]
+    for name in ("solution.csv", "solution_forward.csv"):
+        t = pd.read_csv(out / name)["time_s"]
+        assert t.iloc[0] < span0 + 0.2 and t.iloc[-1] > t_end - 0.2
+    with open(out / "solution.mcap", "rb") as fh:
+        stats = make_reader(fh).get_summary().statistics
+    # whatever its time base, the MCAP spans the IMU+GNSS span
+    span = cov["imu_gnss_span_s"][1] - span0
+    assert (stats.message_end_time - stats.message_start_time) * 1e-9 > 0.99 * span
