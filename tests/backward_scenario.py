@@ -33,6 +33,19 @@ def drive(seed: int = 3, laps: int = 2):
                                            vel_sigma_m_s=(0.1, 0.1, 0.1)))
 
 
+def moving(seed: int = 3, laps: int = 3):
+    """A log that never rests: accelerating from the first sample, then ``laps`` laps; the
+    default alignment finds the heading from the motion some seconds in."""
+    b = sim.CourseBuilder(course0=np.radians(30.0))
+    b.accelerate(10.0, 5.0)
+    for _ in range(laps):
+        for _ in range(4):
+            b.straight(8.0).turn(np.pi / 2, 0.25, 2.0)
+    return sim.simulate(b.build(name="moving"), IMU, imu_rate_hz=100.0, gnss_rate_hz=5.0,
+                        seed=seed, gnss=sim.GnssModel(pos_sigma_m=(1.0, 1.0, 2.0),
+                                                      vel_sigma_m_s=(0.1, 0.1, 0.1)))
+
+
 def true_alignment(log, t: float, level_sigma=np.radians(0.1), yaw_sigma=np.radians(1.0)):
     """An alignment object (what :func:`insproc.pipeline.initial_state` reads) holding the true
     attitude and velocity at ``t``, with the given 1-sigma; biases zero with the preset's

@@ -227,3 +227,27 @@ def test_cli_outputs_cover_the_whole_span_and_say_how(runs, tmp_path):
     # whatever its time base, the MCAP spans the IMU+GNSS span
     span = cov["imu_gnss_span_s"][1] - span0
     assert (stats.message_end_time - stats.message_start_time) * 1e-9 > 0.99 * span
+
+
+def test_a_log_moving_from_its_first_sample_is_covered_from_its_first_fix():
+    """No rest anywhere: the heading comes from the motion some seconds in; the backward pass
+    covers the seconds before, as accurately as a run started from the true state."""
+    log = sc.moving()
+    cfg = sc.config()
+    before = solve(log, cfg, SolveOptions(whole_log=False))
+    after = solve(log, cfg)
+    reference = solve(log, cfg, SolveOptions(
+        alignment=sc.true_alignment(log, float(log.gnss.time_s[0]))))
+    t_a = after.stats["coverage"]["alignment_time_s"]
+    assert after.alignment["heading_source"] == "motion" and t_a > 5.0
+    assert before.stats["coverage"]["fraction_covered"] < 0.97
+    assert after.stats["coverage"]["fraction_covered"] >= 0.99
+    assert after.stats["coverage"]["alignment_check"]["agrees"]
+    out = {}
+    for name, res in (("after", after), ("reference", reference)):
+        sol = res.smoothed
+        e_pos, e_vel, e_att = sc.errors(log, sol, sol.time_s < t_a)
+        out[name] = (sc.rms(e_pos), sc.rms(e_vel), np.degrees(sc.rms(e_att[:, :2])),
+                     np.degrees(sc.rms(e_att[:, 2:])))
+    for e, s, floor in zip(out["after"], out["reference"], (0.3, 0.02, 0.03, 0.1)):
+        assert e < 1.5 * max(s, floor), out
