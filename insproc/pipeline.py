@@ -345,7 +345,7 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
                                                        start)
     if joined.backward is not None:
         backward.alignment_check(joined.report, alignment.euler, alignment.euler_sigma,
-                                 forward, innovations, warnings)
+                                 forward, innovations, stats["updates"], warnings)
     stats["coverage"] = backward.coverage_report(span, forward.time_s, joined.report)
     gnss_report = gnss_state_report(forward, layout, init, config, latency)
     if gnss_report:

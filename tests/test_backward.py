@@ -135,6 +135,11 @@ def test_end_aligned_drive_covers_the_whole_span(runs):
     assert "backward" in cov and cov["alignment_time_s"] > 100.0
     assert cov["backward"]["span_s"][0] == pytest.approx(cov["imu_gnss_span_s"][0], abs=0.1)
     assert cov["alignment_check"]["agrees"], cov["alignment_check"]
+    # the alignment heading was applied again at its epoch; its one update is in the check,
+    # not among the measurement records diagnose tests
+    assert cov["alignment_check"]["heading_accepted"]
+    assert backward.AlignmentHeading.name not in at_end.innovations
+    assert backward.AlignmentHeading.name not in at_end.stats["updates"]
     for sol in (at_end.forward, at_end.smoothed):
         assert sol.time_s[0] < cov["imu_gnss_span_s"][0] + 0.2
         assert sol.time_s[-1] > cov["imu_gnss_span_s"][1] - 0.2

@@ -298,11 +298,13 @@ def whole_log_start(t_imu, dt, dtheta, dvel, init: InitialState, yaw_sigma: floa
 
 
 def alignment_check(report: dict, alignment_euler, alignment_sigma, forward: NavSolution,
-                    innovations: dict, warnings: list[str]) -> dict:
+                    innovations: dict, updates: dict, warnings: list[str]) -> dict:
     """Compare the whole-log forward run with the alignment at its epoch: roll and pitch of the
     forward filter there against the alignment's (combined sigma), and the innovation of the
     re-applied alignment heading. Adds ``report['alignment_check']`` and a warning beyond
-    :data:`CHECK_SIGMAS`."""
+    :data:`CHECK_SIGMAS`. The heading's one update moves from ``innovations`` and ``updates``
+    (the run's records) into the report: a single sample says nothing to the consistency
+    checks of ``diagnose``, which would only flag it as too few data."""
     t_a = report["alignment_time_s"]
     k = int(np.argmin(np.abs(forward.time_s - t_a)))
     d = forward.euler[k] - np.asarray(alignment_euler, float)
@@ -312,7 +314,8 @@ def alignment_check(report: dict, alignment_euler, alignment_sigma, forward: Nav
              "roll_pitch_difference_deg": np.degrees(d[:2]).tolist(),
              "roll_pitch_sigma_deg": np.degrees(s[:2]).tolist()}
     bad = [n for n, x, sx in zip(("roll", "pitch"), d[:2], s[:2]) if abs(x) > CHECK_SIGMAS * sx]
-    rec = innovations.get(AlignmentHeading.name)
+    rec = innovations.pop(AlignmentHeading.name, None)
+    updates.pop(AlignmentHeading.name, None)
     if rec is not None and len(rec):
         nu, var = float(rec.innovation[0, 0]), float(rec.innovation_cov[0, 0, 0])
         check.update(heading_difference_deg=float(np.degrees(nu)),
