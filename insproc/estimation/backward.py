@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import time
 
 import numpy as np
 
@@ -272,8 +273,10 @@ def whole_log_start(t_imu, dt, dtheta, dvel, init: InitialState, yaw_sigma: floa
         tau0, tau1 = origin - t_a, origin - t_first
         out_t = np.unique(np.concatenate([
             np.arange(tau0, tau1, 1.0 / BACKWARD_OUTPUT_RATE_HZ), [tau1]]))
+        wall0 = time.perf_counter()
         sol = run_filter(*rev, reverse_initial_state(init, layout, origin), rev_meas, out_t,
                          -earth_rate)
+        wall = time.perf_counter() - wall0
     except InsprocError as exc:
         why = str(exc)
         report["not_covered"] = f"{t_first:.1f}-{t_a:.1f} s: the backward pass failed ({why})"
@@ -293,7 +296,7 @@ def whole_log_start(t_imu, dt, dtheta, dvel, init: InitialState, yaw_sigma: floa
                       "position_ned_m": back.pos_sigma_ned[0].tolist(),
                       "velocity_ned_m_s": back.vel_sigma_ned[0].tolist(),
                       "attitude_deg": np.degrees(back.euler_sigma[0]).tolist()},
-                  "inflation": START_INFLATION})
+                  "inflation": START_INFLATION, "wall_s": wall})
     return WholeLogStart(start, extra, report, back)
 
 
