@@ -256,6 +256,9 @@ def format_solve_summary(result, outdir, files, wall_s) -> str:
     st = result.stats
     lines = [f"processed {st['duration_s']:.1f} s of IMU data at {st['imu_rate_hz']:.0f} Hz "
              f"({st['imu_samples_processed']} samples, {st['epochs']} filter epochs)"]
+    from .estimation.backward import format_coverage
+
+    lines += format_coverage(st.get("coverage") or {})
     al = result.alignment
     if al:
         win = al.get("window_s")
@@ -264,9 +267,6 @@ def format_solve_summary(result, outdir, files, wall_s) -> str:
         lines.append(f"alignment {when}: heading from "
                      f"{al.get('heading_source', '?')}, yaw {al.get('yaw_deg', float('nan')):.1f}"
                      f" +/- {al.get('sigma_yaw_deg', float('nan')):.1f} deg")
-    from .estimation.backward import format_coverage
-
-    lines += format_coverage(st.get("coverage") or {})
     for name, u in st["updates"].items():
         lines.append(f"{name:>10}: {u['used']} used, {u['rejected']} rejected by the gate")
     if st.get("gnss_quality"):

@@ -287,39 +287,27 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
     rate = config.filter.output_rate_hz
     if not rate > 0:
         raise InsprocError(f"output rate must be positive, got {rate}")
+    # whole-log coverage: the filter starts at the start of the IMU+GNSS span, from a backward
+    # pass when the alignment epoch is later; ``aligned`` keeps the alignment's state
+    aligned = init
+    joined = whole_log_start(t_imu, dt, dtheta, dvel, aligned, alignment, gnss, config,
+                             options, layout, gnss_measurements(
+                                 gnss, config, options.gnss_outages, lever_index, delay_index,
+                                 error_index) + aiding.measurements, warnings)
+    init = joined.start
+    output_times = np.arange(init.time_s, t_imu[-1] + 1e-9, 1.0 / rate)
 
-    def measurements_at(latency_s: float):
+    def run_filter(latency_s: float, smooth_too: bool, stage_name: str, start=init):
         g = dataclasses.replace(config.gnss, latency_s=latency_s)
-        return (gnss_measurements(gnss, dataclasses.replace(config, gnss=g),
-                                  options.gnss_outages, lever_index, delay_index, error_index)
-                + aiding.measurements)
-
-    def stage(name: str):
-        if options.progress is None:
-            return None
-        return lambda frac: options.progress(name, frac)  # noqa: E731
-
-    # whole-log coverage: from a late alignment epoch, backwards to the start of the span
-    span = backward.imu_gnss_span(t_imu, gnss.time_s[assess_gnss_quality(gnss, config.gnss)
-                                                     .usable])
-    joined = backward.WholeLogStart(init, [], backward.forward_only_report(init.time_s))
-    if options.whole_log:
-        def run_reversed(t, d, dth, dv, start, meas, out_t, earth_rate):
-            return _filter_and_smooth(t, d, dth, dv, start, meas, layout, config, out_t, False,
-                                      stage("backward"), earth_rate=earth_rate)[0]
-
-        joined = backward.whole_log_start(
-            t_imu, dt, dtheta, dvel, init, float(alignment.euler_sigma[2]),
-            measurements_at(config.gnss.latency_s), layout, span, run_reversed)
-        if "not_covered" in joined.report:
-            warnings.append(f"no solution over {joined.report['not_covered']}")
-    start = joined.start
-    output_times = np.arange(start.time_s, t_imu[-1] + 1e-9, 1.0 / rate)
-
-    def run_filter(latency_s: float, smooth_too: bool, stage_name: str, start=start):
-        return _filter_and_smooth(t_imu, dt, dtheta, dvel, start,
-                                  measurements_at(latency_s) + joined.extra_measurements,
-                                  layout, config, output_times, smooth_too, stage(stage_name))
+        measurements = (gnss_measurements(gnss, dataclasses.replace(config, gnss=g),
+                                          options.gnss_outages, lever_index, delay_index,
+                                          error_index)
+                        + aiding.measurements + joined.extra_measurements)
+        progress = None
+        if options.progress is not None:
+            progress = lambda frac: options.progress(stage_name, frac)  # noqa: E731
+        return _filter_and_smooth(t_imu, dt, dtheta, dvel, start, measurements, layout, config,
+                                  output_times, smooth_too, progress)
 
     latency = config.gnss.latency_s
     latency_report = None
@@ -331,22 +319,21 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
             latency = latency_report["latency_s"]
             if delay_index >= 0:
                 # the delay state refines the coarse value, starting from its uncertainty
-                sigma2 = max(LATENCY_STATE_SIGMA_FACTOR * latency_report["sigma_s"],
-                             LATENCY_STATE_MIN_SIGMA_S) ** 2
                 init = dataclasses.replace(init, P0=init.P0.copy())
-                init.P0[delay_index, delay_index] = sigma2
-                start = dataclasses.replace(start, P0=start.P0.copy(), aux=start.aux.copy())
-                start.P0[delay_index, delay_index] = sigma2
-                start.aux[delay_index - layout.n_imu] = 0.0  # an offset from the new latency
+                init.P0[delay_index, delay_index] = max(
+                    LATENCY_STATE_SIGMA_FACTOR * latency_report["sigma_s"],
+                    LATENCY_STATE_MIN_SIGMA_S) ** 2
+                init.aux = init.aux.copy()
+                init.aux[delay_index - layout.n_imu] = 0.0  # an offset from the new latency
         else:
             warnings.append(f"GNSS latency not observable in this log "
                             f"({latency_report['note']}); kept {latency:.3f} s")
     forward, smoothed, innovations, stats = run_filter(latency, config.filter.smooth, "forward",
-                                                       start)
+                                                       init)
     if joined.backward is not None:
         backward.alignment_check(joined.report, alignment.euler, alignment.euler_sigma,
                                  forward, innovations, stats["updates"], warnings)
-    stats["coverage"] = backward.coverage_report(span, forward.time_s, joined.report)
+    stats["coverage"] = backward.coverage_report(joined.span, forward.time_s, joined.report)
     gnss_report = gnss_state_report(forward, layout, init, config, latency)
     if gnss_report:
         stats["gnss_states"] = gnss_report
@@ -364,11 +351,39 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
         stats["imu_choice"] = imu_choice
     stats["aiding"] = aiding.summary
     stats["imu_rate_hz"] = imu.rate_hz
-    stats["duration_s"] = float(t_imu[-1] - start.time_s)
+    stats["duration_s"] = float(t_imu[-1] - init.time_s)
     stats["wall_s"] = time.perf_counter() - wall0
     align_dict = alignment.to_json_dict() if hasattr(alignment, "to_json_dict") else {}
     return RunResult(forward=forward, smoothed=smoothed, innovations=innovations,
                      stats=stats, alignment=align_dict, warnings=warnings)
+
+
+def whole_log_start(t_imu, dt, dtheta, dvel, aligned: InitialState, alignment, gnss: GnssData,
+                    config: Config, options: SolveOptions, layout, measurements,
+                    warnings: list[str]) -> backward.WholeLogStart:
+    """Where the filter starts so that the solution covers the IMU+GNSS span: the alignment
+    state ``aligned``, or, when its epoch is later than the span's start, the state a backward
+    pass from it reaches there (:func:`insproc.estimation.backward.whole_log_start`, run on
+    ``measurements``). A backward pass that cannot run is said in ``warnings``."""
+    span = backward.imu_gnss_span(
+        t_imu, gnss.time_s[assess_gnss_quality(gnss, config.gnss).usable])
+    if not options.whole_log:
+        return backward.WholeLogStart(aligned, [], backward.forward_only_report(aligned.time_s),
+                                      span=span)
+
+    def run_reversed(t, d, dth, dv, start, meas, out_t, earth_rate):
+        progress = None
+        if options.progress is not None:
+            progress = lambda frac: options.progress("backward", frac)  # noqa: E731
+        return _filter_and_smooth(t, d, dth, dv, start, meas, layout, config, out_t, False,
+                                  progress, earth_rate=earth_rate)[0]
+
+    joined = backward.whole_log_start(t_imu, dt, dtheta, dvel, aligned,
+                                      float(alignment.euler_sigma[2]), measurements, layout,
+                                      span, run_reversed)
+    if "not_covered" in joined.report:
+        warnings.append(f"no solution over {joined.report['not_covered']}")
+    return joined
 
 
 def choose_imu(log: Log, config: Config, options: SolveOptions):

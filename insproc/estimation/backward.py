@@ -199,12 +199,16 @@ class WholeLogStart:
     extra_measurements: list
     report: dict
     backward: NavSolution | None = None  #: the backward pass in forward time (coarse)
+    span: tuple[float, float] | None = None  #: the IMU+GNSS span, s
 
 
 def _start_from_backward(sol: NavSolution, layout: StateLayout, prior: InitialState,
                          t_imu: np.ndarray) -> InitialState:
     """Initial state at the backward solution's first row (forward time), with its sigmas
-    inflated by START_INFLATION; sensor and aux state sigmas never above the prior's."""
+    inflated by START_INFLATION, IMU sensor error sigmas never above the prior's; aux states
+    (constants such as a lever arm, or slow biases) start at the backward estimate with the
+    prior's sigma, so that the whole-log run estimates them afresh and reports their
+    observability against the prior."""
     k = 0
     t0 = float(t_imu[int(np.argmin(np.abs(t_imu - sol.time_s[k])))])
     n = layout.size
@@ -227,7 +231,8 @@ def _start_from_backward(sol: NavSolution, layout: StateLayout, prior: InitialSt
         sig[layout.n_imu + i] = sol.extra_sigma[a.name][k, 0]
     sig *= START_INFLATION
     prior_sig = np.sqrt(np.diagonal(prior.P0))
-    sig[9:] = np.minimum(sig[9:], prior_sig[9:])
+    sig[9:layout.n_imu] = np.minimum(sig[9:layout.n_imu], prior_sig[9:layout.n_imu])
+    sig[layout.n_imu:] = prior_sig[layout.n_imu:]
     return InitialState(time_s=t0, lla=sol.lla[k].copy(), vel_ned=sol.vel_ned[k].copy(),
                         quat=quat_from_euler(sol.euler[k]), P0=np.diag(sig ** 2), imu_corr=corr,
                         aux=aux)
@@ -257,7 +262,7 @@ def whole_log_start(t_imu, dt, dtheta, dvel, init: InitialState, yaw_sigma: floa
     t_a, t_first = float(init.time_s), float(span[0])
     report = forward_only_report(t_a)
     if not t_a > t_first + MIN_BACKWARD_S:
-        return WholeLogStart(init, [], report)
+        return WholeLogStart(init, [], report, span=span)
     origin = t_a + t_first  # maps [t_first, t_a] onto itself
     keep = ((t_imu - dt) >= t_first - 1e-9) & ((t_imu - dt) <= t_a + 1.0)
     rev = reverse_imu(t_imu[keep], dt[keep], dtheta[keep], dvel[keep], origin)
@@ -280,7 +285,7 @@ def whole_log_start(t_imu, dt, dtheta, dvel, init: InitialState, yaw_sigma: floa
     except InsprocError as exc:
         why = str(exc)
         report["not_covered"] = f"{t_first:.1f}-{t_a:.1f} s: the backward pass failed ({why})"
-        return WholeLogStart(init, [], report)
+        return WholeLogStart(init, [], report, span=span)
     back = forward_time_solution(sol, layout, origin)
     start = _start_from_backward(back, layout, init, t_imu)
     extra = []
@@ -297,7 +302,7 @@ def whole_log_start(t_imu, dt, dtheta, dvel, init: InitialState, yaw_sigma: floa
                       "velocity_ned_m_s": back.vel_sigma_ned[0].tolist(),
                       "attitude_deg": np.degrees(back.euler_sigma[0]).tolist()},
                   "inflation": START_INFLATION, "wall_s": wall})
-    return WholeLogStart(start, extra, report, back)
+    return WholeLogStart(start, extra, report, back, span=span)
 
 
 def alignment_check(report: dict, alignment_euler, alignment_sigma, forward: NavSolution,
