@@ -41,12 +41,12 @@ class SolveOptions:
     #: GNSS withheld over (start_s, duration_s) windows, or (start_s, duration_s, every_s)
     #: repeating to the end of the log
     gnss_outages: list[tuple] = field(default_factory=list)
-    #: with several IMUs of the same rate, try each (forward only) and keep the one whose GNSS
-    #: updates the gate rejects least; off when the user named the IMU
-    choose_imu: bool = True
     #: when the alignment epoch is late in the log, navigate backwards from it to the start
     #: of the IMU+GNSS span and run the filter over the whole log (insproc.estimation.backward)
     whole_log: bool = True
+    #: with several IMUs of the same rate, try each (forward only) and keep the one whose GNSS
+    #: updates the gate rejects least; off when the user named the IMU
+    choose_imu: bool = True
     progress: object | None = None  #: callable(stage: str, fraction: float)
 
 
@@ -251,6 +251,34 @@ def initial_state(alignment, gnss: GnssData, config: Config,
                         imu_corr=corr, aux=np.zeros(len(layout.aux)))
 
 
+def whole_log_start(t_imu, dt, dtheta, dvel, aligned: InitialState, alignment, gnss: GnssData,
+                    config: Config, options: SolveOptions, layout, measurements,
+                    warnings: list[str]) -> backward.WholeLogStart:
+    """Where the filter starts so that the solution covers the IMU+GNSS span: the alignment
+    state ``aligned``, or, when its epoch is later than the span's start, the state a backward
+    pass from it reaches there (:func:`insproc.estimation.backward.whole_log_start`, run on
+    ``measurements``). A backward pass that cannot run is said in ``warnings``."""
+    span = backward.imu_gnss_span(
+        t_imu, gnss.time_s[assess_gnss_quality(gnss, config.gnss).usable])
+    if not options.whole_log:
+        return backward.WholeLogStart(aligned, [], backward.forward_only_report(aligned.time_s),
+                                      span=span)
+
+    def run_reversed(t, d, dth, dv, start, meas, out_t, earth_rate):
+        progress = None
+        if options.progress is not None:
+            progress = lambda frac: options.progress("backward", frac)  # noqa: E731
+        return _filter_and_smooth(t, d, dth, dv, start, meas, layout, config, out_t, False,
+                                  progress, earth_rate=earth_rate)[0]
+
+    joined = backward.whole_log_start(t_imu, dt, dtheta, dvel, aligned,
+                                      float(alignment.euler_sigma[2]), measurements, layout,
+                                      span, run_reversed)
+    if "not_covered" in joined.report:
+        warnings.append(f"no solution over {joined.report['not_covered']}")
+    return joined
+
+
 def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunResult:
     """Align, run the forward filter and (unless configured off) the smoother on ``log``."""
     from .estimation.align import align
@@ -330,10 +358,6 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
                             f"({latency_report['note']}); kept {latency:.3f} s")
     forward, smoothed, innovations, stats = run_filter(latency, config.filter.smooth, "forward",
                                                        init)
-    if joined.backward is not None:
-        backward.alignment_check(joined.report, alignment.euler, alignment.euler_sigma,
-                                 forward, innovations, stats["updates"], warnings)
-    stats["coverage"] = backward.coverage_report(joined.span, forward.time_s, joined.report)
     gnss_report = gnss_state_report(forward, layout, init, config, latency)
     if gnss_report:
         stats["gnss_states"] = gnss_report
@@ -349,6 +373,11 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
     stats["gnss_quality"] = assess_gnss_quality(gnss, config.gnss).report
     if imu_choice is not None:
         stats["imu_choice"] = imu_choice
+    # the final run's (after every re-run): coverage, and the check at the alignment epoch
+    if joined.backward is not None:
+        backward.alignment_check(joined.report, alignment.euler, alignment.euler_sigma,
+                                 forward, innovations, stats["updates"], warnings)
+    stats["coverage"] = backward.coverage_report(joined.span, forward.time_s, joined.report)
     stats["aiding"] = aiding.summary
     stats["imu_rate_hz"] = imu.rate_hz
     stats["duration_s"] = float(t_imu[-1] - init.time_s)
@@ -356,34 +385,6 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
     align_dict = alignment.to_json_dict() if hasattr(alignment, "to_json_dict") else {}
     return RunResult(forward=forward, smoothed=smoothed, innovations=innovations,
                      stats=stats, alignment=align_dict, warnings=warnings)
-
-
-def whole_log_start(t_imu, dt, dtheta, dvel, aligned: InitialState, alignment, gnss: GnssData,
-                    config: Config, options: SolveOptions, layout, measurements,
-                    warnings: list[str]) -> backward.WholeLogStart:
-    """Where the filter starts so that the solution covers the IMU+GNSS span: the alignment
-    state ``aligned``, or, when its epoch is later than the span's start, the state a backward
-    pass from it reaches there (:func:`insproc.estimation.backward.whole_log_start`, run on
-    ``measurements``). A backward pass that cannot run is said in ``warnings``."""
-    span = backward.imu_gnss_span(
-        t_imu, gnss.time_s[assess_gnss_quality(gnss, config.gnss).usable])
-    if not options.whole_log:
-        return backward.WholeLogStart(aligned, [], backward.forward_only_report(aligned.time_s),
-                                      span=span)
-
-    def run_reversed(t, d, dth, dv, start, meas, out_t, earth_rate):
-        progress = None
-        if options.progress is not None:
-            progress = lambda frac: options.progress("backward", frac)  # noqa: E731
-        return _filter_and_smooth(t, d, dth, dv, start, meas, layout, config, out_t, False,
-                                  progress, earth_rate=earth_rate)[0]
-
-    joined = backward.whole_log_start(t_imu, dt, dtheta, dvel, aligned,
-                                      float(alignment.euler_sigma[2]), measurements, layout,
-                                      span, run_reversed)
-    if "not_covered" in joined.report:
-        warnings.append(f"no solution over {joined.report['not_covered']}")
-    return joined
 
 
 def choose_imu(log: Log, config: Config, options: SolveOptions):
@@ -401,15 +402,14 @@ def choose_imu(log: Log, config: Config, options: SolveOptions):
         return log, None
     quick = dataclasses.replace(config, filter=dataclasses.replace(config.filter, smooth=False))
     # chosen on all the GNSS: outages withheld on purpose test the chosen IMU, not the choice
-    # and on the part after the alignment epoch only (no backward pass), to keep it quick
-    quick_opts = dataclasses.replace(options, choose_imu=False, progress=None, gnss_outages=[],
-                                     whole_log=False)
+    quick_opts = dataclasses.replace(options, choose_imu=False, progress=None, gnss_outages=[])
     scores = {}
     for cand in candidates:
         trial = dataclasses.replace(log, imu=cand,
                                     other_imus=[i for i in candidates if i is not cand])
         try:
-            result = solve(trial, quick, quick_opts)
+            # scored after the alignment epoch only (no backward pass), to keep it quick
+            result = solve(trial, quick, dataclasses.replace(quick_opts, whole_log=False))
         except InsprocError:
             scores[cand.name] = float("inf")
             continue
