@@ -14,7 +14,7 @@ import numpy as np
 
 from .config import Config
 from .errors import InsprocError, LogFormatError
-from .estimation import backward, error_model
+from .estimation import error_model
 from .estimation.ekf import MAX_NOISE_BOOST, InitialState, reacquisition_boosts, run_forward
 from .estimation.gnss_quality import assess as assess_gnss_quality
 from .estimation.latency import estimate_gnss_latency
@@ -258,6 +258,8 @@ def whole_log_start(t_imu, dt, dtheta, dvel, aligned: InitialState, alignment, g
     state ``aligned``, or, when its epoch is later than the span's start, the state a backward
     pass from it reaches there (:func:`insproc.estimation.backward.whole_log_start`, run on
     ``measurements``). A backward pass that cannot run is said in ``warnings``."""
+    from .estimation import backward
+
     span = backward.imu_gnss_span(
         t_imu, gnss.time_s[assess_gnss_quality(gnss, config.gnss).usable])
     if not options.whole_log:
@@ -281,6 +283,7 @@ def whole_log_start(t_imu, dt, dtheta, dvel, aligned: InitialState, alignment, g
 
 def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunResult:
     """Align, run the forward filter and (unless configured off) the smoother on ``log``."""
+    from .estimation import backward
     from .estimation.align import align
 
     options = options or SolveOptions()
@@ -395,6 +398,8 @@ def choose_imu(log: Log, config: Config, options: SolveOptions):
     when there is no velocity) that the chi-square gate rejected. Returns ``(log, None)`` when
     there is nothing to choose.
     """
+    # scored after the alignment epoch only (no backward pass), to keep it quick
+    options = dataclasses.replace(options, whole_log=False)
     rate = log.imu.rate_hz
     candidates = [i for i in [log.imu, *log.other_imus]
                   if abs(i.rate_hz - rate) < 0.1 * rate and len(i) > 0.9 * len(log.imu)]
@@ -408,8 +413,7 @@ def choose_imu(log: Log, config: Config, options: SolveOptions):
         trial = dataclasses.replace(log, imu=cand,
                                     other_imus=[i for i in candidates if i is not cand])
         try:
-            # scored after the alignment epoch only (no backward pass), to keep it quick
-            result = solve(trial, quick, dataclasses.replace(quick_opts, whole_log=False))
+            result = solve(trial, quick, quick_opts)
         except InsprocError:
             scores[cand.name] = float("inf")
             continue
