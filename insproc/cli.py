@@ -344,6 +344,9 @@ def format_solve_summary(result, outdir, files, wall_s) -> str:
     st = result.stats
     lines = [f"processed {st['duration_s']:.1f} s of IMU data at {st['imu_rate_hz']:.0f} Hz "
              f"({st['imu_samples_processed']} samples, {st['epochs']} filter epochs)"]
+    from .estimation.backward import format_coverage
+
+    lines += format_coverage(st.get("coverage") or {})
     al = result.alignment
     if al:
         win = al.get("window_s")

@@ -23,6 +23,7 @@ from .estimation.output import solution_from_states
 from .estimation.smoother import smooth
 from .log import GnssData, ImuData, Log
 from .nav.attitude import quat_from_euler
+from .nav.earth import OMEGA_IE
 from .nav.strapdown import imu_increments
 from .outage_drift import expand_outages, outage_drift
 from .solution import RunResult
@@ -40,6 +41,9 @@ class SolveOptions:
     #: GNSS withheld over (start_s, duration_s) windows, or (start_s, duration_s, every_s)
     #: repeating to the end of the log
     gnss_outages: list[tuple] = field(default_factory=list)
+    #: when the alignment epoch is late in the log, navigate backwards from it to the start
+    #: of the IMU+GNSS span and run the filter over the whole log (insproc.estimation.backward)
+    whole_log: bool = True
     #: with several IMUs of the same rate, try each (forward only) and keep the one whose GNSS
     #: updates the gate rejects least; off when the user named the IMU
     choose_imu: bool = True
@@ -247,8 +251,39 @@ def initial_state(alignment, gnss: GnssData, config: Config,
                         imu_corr=corr, aux=np.zeros(len(layout.aux)))
 
 
+def whole_log_start(t_imu, dt, dtheta, dvel, aligned: InitialState, alignment, gnss: GnssData,
+                    config: Config, options: SolveOptions, layout, measurements,
+                    warnings: list[str]) -> backward.WholeLogStart:
+    """Where the filter starts so that the solution covers the IMU+GNSS span: the alignment
+    state ``aligned``, or, when its epoch is later than the span's start, the state a backward
+    pass from it reaches there (:func:`insproc.estimation.backward.whole_log_start`, run on
+    ``measurements``). A backward pass that cannot run is said in ``warnings``."""
+    from .estimation import backward
+
+    span = backward.imu_gnss_span(
+        t_imu, gnss.time_s[assess_gnss_quality(gnss, config.gnss).usable])
+    if not options.whole_log:
+        return backward.WholeLogStart(aligned, [], backward.forward_only_report(aligned.time_s),
+                                      span=span)
+
+    def run_reversed(t, d, dth, dv, start, meas, out_t, earth_rate):
+        progress = None
+        if options.progress is not None:
+            progress = lambda frac: options.progress("backward", frac)  # noqa: E731
+        return _filter_and_smooth(t, d, dth, dv, start, meas, layout, config, out_t, False,
+                                  progress, earth_rate=earth_rate)[0]
+
+    joined = backward.whole_log_start(t_imu, dt, dtheta, dvel, aligned,
+                                      float(alignment.euler_sigma[2]), measurements, layout,
+                                      span, run_reversed)
+    if "not_covered" in joined.report:
+        warnings.append(f"no solution over {joined.report['not_covered']}")
+    return joined
+
+
 def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunResult:
     """Align, run the forward filter and (unless configured off) the smoother on ``log``."""
+    from .estimation import backward
     from .estimation.align import align
 
     options = options or SolveOptions()
@@ -292,6 +327,14 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
     rate = config.filter.output_rate_hz
     if not rate > 0:
         raise InsprocError(f"output rate must be positive, got {rate}")
+    # whole-log coverage: the filter starts at the start of the IMU+GNSS span, from a backward
+    # pass when the alignment epoch is later; ``aligned`` keeps the alignment's state
+    aligned = init
+    joined = whole_log_start(t_imu, dt, dtheta, dvel, aligned, alignment, gnss, config,
+                             options, layout, gnss_measurements(
+                                 gnss, config, options.gnss_outages, lever_index, delay_index,
+                                 error_index) + aiding.measurements, warnings)
+    init = joined.start
     output_times = np.arange(init.time_s, t_imu[-1] + 1e-9, 1.0 / rate)
 
     def run_filter(latency_s: float, smooth_too: bool, stage_name: str, start=init):
@@ -299,7 +342,7 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
         measurements = (gnss_measurements(gnss, dataclasses.replace(config, gnss=g),
                                           options.gnss_outages, lever_index, delay_index,
                                           error_index)
-                        + aiding.measurements)
+                        + aiding.measurements + joined.extra_measurements)
         progress = None
         if options.progress is not None:
             progress = lambda frac: options.progress(stage_name, frac)  # noqa: E731
@@ -320,6 +363,8 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
                 init.P0[delay_index, delay_index] = max(
                     LATENCY_STATE_SIGMA_FACTOR * latency_report["sigma_s"],
                     LATENCY_STATE_MIN_SIGMA_S) ** 2
+                init.aux = init.aux.copy()
+                init.aux[delay_index - layout.n_imu] = 0.0  # an offset from the new latency
         else:
             warnings.append(f"GNSS latency not observable in this log "
                             f"({latency_report['note']}); kept {latency:.3f} s")
@@ -370,6 +415,11 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
     stats["gnss_quality"] = assess_gnss_quality(gnss, config.gnss).report
     if imu_choice is not None:
         stats["imu_choice"] = imu_choice
+    # the final run's (after every re-run): coverage, and the check at the alignment epoch
+    if joined.backward is not None:
+        backward.alignment_check(joined.report, alignment.euler, alignment.euler_sigma,
+                                 forward, innovations, stats["updates"], warnings)
+    stats["coverage"] = backward.coverage_report(joined.span, forward.time_s, joined.report)
     stats["aiding"] = aiding.summary
     stats["imu_rate_hz"] = imu.rate_hz
     stats["duration_s"] = float(t_imu[-1] - init.time_s)
@@ -455,6 +505,8 @@ def choose_imu(log: Log, config: Config, options: SolveOptions):
     when there is no velocity) that the chi-square gate rejected. Returns ``(log, None)`` when
     there is nothing to choose.
     """
+    # scored after the alignment epoch only (no backward pass), to keep it quick
+    options = dataclasses.replace(options, whole_log=False)
     rate = log.imu.rate_hz
     candidates = [i for i in [log.imu, *log.other_imus]
                   if abs(i.rate_hz - rate) < 0.1 * rate and len(i) > 0.9 * len(log.imu)]
@@ -491,8 +543,11 @@ def choose_imu(log: Log, config: Config, options: SolveOptions):
 
 
 def _filter_and_smooth(t_imu, dt, dtheta, dvel, init, measurements, layout, config,
-                       output_times, smooth_too, progress):
+                       output_times, smooth_too, progress, earth_rate=OMEGA_IE):
     """Forward filter and (optionally) smoother: (forward, smoothed or None, innovations, stats).
+
+    ``earth_rate`` (rad/s): Earth's rotation rate of the run; ``-OMEGA_IE`` for increments
+    that run backwards in time (see :func:`insproc.estimation.ekf.run_forward`).
 
     When the forward filter had to re-acquire after an outage and the smoother will run, the
     forward pass is repeated with the process noise over each such outage raised to the drift
@@ -507,7 +562,7 @@ def _filter_and_smooth(t_imu, dt, dtheta, dvel, init, measurements, layout, conf
                            gap=(config.filter.gap_factor * float(np.median(dt)),
                                 config.filter.gap_accel_sigma_m_s2,
                                 config.filter.gap_rate_sigma_rad_s),
-                           progress=progress, noise_boosts=boosts)
+                           progress=progress, noise_boosts=boosts, earth_rate=earth_rate)
 
     run = forward_pass()
     first = run.stats["reacquisitions"]
