@@ -403,6 +403,48 @@ def diagnose_cmd(run, as_json, html_path):
 
 
 
+@cli.command("batch")
+@click.argument("inputs", nargs=-1, required=True, metavar="LOG_OR_FOLDER_OR_GLOB...")
+@click.option("-o", "--output", "runs_dir", required=True, metavar="RUNS",
+              help="folder of the run folders, fleet.parquet, fleet.csv and index.html")
+@click.option("--jobs", type=int, default=None, metavar="N",
+              help="logs solved at once on this machine (default: one per core)")
+@click.option("--scheduler", default=None, metavar="ADDRESS",
+              help="send the logs to this Dask distributed scheduler (tcp://host:8786) "
+                   "instead; its workers need insproc and the files on a shared filesystem")
+@click.option("--timeout", type=float, default=None, metavar="S",
+              help="kill and record a log not finished after S seconds")
+@click.option("--memory-limit", default=None, metavar="SIZE",
+              help="kill and record a log whose solver uses more memory than SIZE (e.g. 2GB)")
+@click.option("--retries", type=int, default=1, show_default=True,
+              help="attempts again at a log whose solver process died")
+@click.option("--force", is_flag=True, help="solve again logs whose runs are up to date")
+@click.option("-q", "--quiet", is_flag=True, help="no progress lines")
+def batch_cmd(inputs, runs_dir, jobs, scheduler, timeout, memory_limit, retries, force, quiet,
+              **solve_params):
+    """Solve and diagnose every log found into RUNS/, one run folder each, plus a fleet table.
+
+    Takes every option of `solve`. A rerun skips the logs whose runs are up to date (same
+    input SHA-256, insproc version and options). Exit status 1 when a log failed.
+    """
+    from .batch import OK, run_batch
+
+    rows = run_batch(inputs, runs_dir, solve_params, jobs=jobs, scheduler=scheduler,
+                     timeout_s=timeout, memory_limit=memory_limit, retries=retries, force=force,
+                     quiet=quiet)
+    failed = sum(r["status"] != OK for r in rows)
+    if not quiet:
+        click.echo(f"{len(rows) - failed} solved ({sum(bool(r['resumed']) for r in rows)} up to "
+                   f"date), {failed} failed; wrote fleet.parquet, fleet.csv, index.html to "
+                   f"{runs_dir}/")
+    sys.exit(1 if failed else 0)
+
+
+# batch takes every option of solve (those added to solve later too), except its own
+batch_cmd.params += [p for p in solve.params
+                     if p.name not in ("log_path", "outdir", "force", "quiet")]  # see batch.py
+
+
 def _parse_window(text):
     try:
         start, end = (float(x) for x in text.split(","))
