@@ -71,12 +71,15 @@ def fleet(workdir: Path, n_logs: int, minutes: float, workers: list[int]) -> Non
         wall = time.perf_counter() - t0
         ok = [r for r in rows if r["status"] == "ok"]
         per_log = sum(r["wall_s"] for r in ok) / max(len(ok), 1)
+        cpu = sum(r["cpu_s"] or 0.0 for r in ok) / max(len(ok), 1)
         rss = max((r["peak_rss_mb"] or 0 for r in rows), default=0)
         self_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        disk = sum(f.stat().st_size for r in ok for f in (workdir / f"runs-{n}" / r["run"])
+                   .iterdir()) / max(len(ok), 1) / 2**20
         print(f"  {n} worker(s): {len(ok)}/{len(rows)} solved in {wall:.1f} s = "
               f"{60 * len(rows) / wall:.2f} logs/min; per log {per_log:.1f} s wall "
-              f"(solve+diagnose, child process), peak RSS per log {rss:.0f} MB, "
-              f"batch process {self_rss:.0f} MB", flush=True)
+              f"(solve+diagnose, child process), {cpu:.1f} CPU s per log, peak RSS per log "
+              f"{rss:.0f} MB, batch process {self_rss:.0f} MB, run folder {disk:.1f} MB", flush=True)
 
 
 class StageMeter:

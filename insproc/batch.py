@@ -89,7 +89,7 @@ FLEET_COLUMNS = {
     "onboard_vertical_rms_m": "float64", "onboard_speed_rms_m_s": "float64",
     "onboard_yaw_rms_deg": "float64",
     "warnings": "Int64", "solve_wall_s": "float64", "wall_s": "float64",
-    "peak_rss_mb": "float64", "attempts": "Int64", "resumed": "boolean",
+    "cpu_s": "float64", "peak_rss_mb": "float64", "attempts": "Int64", "resumed": "boolean",
     "input_sha256": "string", "insproc_version": "string",
 }
 
@@ -269,11 +269,11 @@ def process_log(job: LogJob) -> dict:
         attempts = 0
         while True:
             attempts += 1
-            status, error, facts, rss = _run_child(job, stage, attempts)
+            status, error, facts, rss, cpu = _run_child(job, stage, attempts)
             if status != CRASHED or attempts > st.retries or _STOP.is_set():
                 break
             shutil.rmtree(stage / "run", ignore_errors=True)
-        row = _row(job, status, error, wall0, facts, attempts, rss, sha)
+        row = _row(job, status, error, wall0, facts, attempts, rss, sha, cpu)
         if row["format"] is None:
             row["format"] = _format_of(job.source)
         if status == OK:
@@ -324,11 +324,13 @@ def _up_to_date(record_path: Path, run_dir: Path, sha: str, options_key: str) ->
 
 
 def _row(job: LogJob, status: str, error: str | None, wall0: float, facts: dict | None = None,
-         attempts: int = 0, peak_rss: int | None = None, sha: str | None = None) -> dict:
+         attempts: int = 0, peak_rss: int | None = None, sha: str | None = None,
+         cpu_s: float | None = None) -> dict:
     row = dict.fromkeys(FLEET_COLUMNS)
     row.update(facts or {})
     row.update(run=job.name, source=job.source, status=status, error=error,
                wall_s=round(time.perf_counter() - wall0, 3), attempts=attempts,
+               cpu_s=None if cpu_s is None else round(cpu_s, 3),
                peak_rss_mb=None if peak_rss is None else round(peak_rss / 2**20, 1),
                resumed=False, input_sha256=sha, insproc_version=__version__)
     return row
@@ -369,7 +371,7 @@ def _rss_bytes(pid: int) -> int | None:
 
 
 def _run_child(job: LogJob, stage: Path, attempt: int):
-    """Run one attempt; return (status, error, facts, peak RSS in bytes)."""
+    """Run one attempt; return (status, error, facts, peak RSS in bytes, CPU seconds)."""
     st = job.settings
     job_file = stage / "job.json"
     result_file = stage / "result.json"
@@ -404,16 +406,17 @@ def _run_child(job: LogJob, stage: Path, attempt: int):
         time.sleep(POLL_S)
     proc.returncode = os.waitstatus_to_exitcode(status)
     peak = max(peak, usage.ru_maxrss * 1024)  # ru_maxrss is in KiB on Linux
+    cpu = usage.ru_utime + usage.ru_stime
     src = job.source
     if killed == TIMEOUT:
         return (TIMEOUT, f"{src}: not finished after --timeout {st.timeout_s:g} s, killed; give "
-                         "a longer --timeout for long logs", None, peak)
+                         "a longer --timeout for long logs", None, peak, cpu)
     if killed == OUT_OF_MEMORY:
         return (OUT_OF_MEMORY, f"{src}: used more than --memory-limit "
                 f"{st.memory_limit_bytes / 2**20:.0f} MB, killed; give a larger limit or fewer "
-                "--jobs", None, peak)
+                "--jobs", None, peak, cpu)
     if killed is not None:
-        return CRASHED, f"{src}: interrupted", None, peak
+        return CRASHED, f"{src}: interrupted", None, peak, cpu
     try:
         result = json.loads(result_file.read_text())
     except (OSError, ValueError):
@@ -424,8 +427,8 @@ def _run_child(job: LogJob, stage: Path, attempt: int):
                 if code == -signal.SIGKILL else "")
         last = _last_line(log_path)
         return (CRASHED, f"{src}: the solver process {how} without a result{hint}"
-                + (f"; its last words: {last}" if last else ""), None, peak)
-    return result["status"], result.get("error"), result.get("facts"), peak
+                + (f"; its last words: {last}" if last else ""), None, peak, cpu)
+    return result["status"], result.get("error"), result.get("facts"), peak, cpu
 
 
 def _last_line(path: Path) -> str:
@@ -799,15 +802,16 @@ def index_html(rows: list[dict], runs: Path) -> str:
                         if ok and report.is_file() else name)
                 cells.append(f'<td title="{html.escape(r["source"] or "")}">{link}</td>')
             elif header == "verdict":
-                v = r.get("verdict") if ok else r["status"]
-                cells.append(f'<td data-sort="{severity}" class="v-{html.escape((v or "").split()[0])}">'
-                             f'{_cell(v)}</td>')
+                v = (r.get("verdict") if ok else r["status"]) or ""
+                css = html.escape(v.split()[0] if v else "none")
+                cells.append(f'<td data-sort="{severity}" class="v-{css}">{_cell(v)}</td>')
             elif key is not None:
                 num = r.get(key)
                 sort = "" if fmt is None or num is None else f' data-sort="{num}"'
                 cells.append(f"<td{sort}>{_cell(num, fmt or '{}')}</td>")
             elif header.startswith("failing"):
-                cells.append(f"<td class=detail>{_cell(r.get('failing_checks') if ok else r.get('error'))}</td>")
+                text = r.get("failing_checks") if ok else r.get("error")
+                cells.append(f"<td class=detail>{_cell(text)}</td>")
             elif header.startswith("GNSS"):
                 cells.append(f"<td>{_cell(r.get('gnss_used'))}/{_cell(r.get('gnss_rejected'))}</td>"
                              if ok else "<td></td>")

@@ -22,7 +22,10 @@ from insproc.writers.csv_log import write_csv_log
 DATA = Path(__file__).parent / "data"
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "logs"
 GOOD = ["vtol-cubeorange-short.ulg"]
-BAD = {"plane-4.2-no-imu.bin": "no IMU samples", "plane-3.8-truncated.bin": "plane-3.8-truncated",
+#: logs that must fail, and words of their one-line errors (the truncated plane log, 0.97 s,
+#: has neither a rest period nor GNSS motion to align on)
+BAD = {"plane-4.2-no-imu.bin": "no IMU samples", "auav-x21-no-gps.ulg": "no usable GNSS",
+       "plane-3.8-truncated.bin": "plane-3.8-truncated.bin: no stationary period",
        "garbage.bin": "not a log format"}
 
 
@@ -54,7 +57,7 @@ def dask_batch(fleet_dir, tmp_path_factory):
     distributed = pytest.importorskip("distributed")
     runs = tmp_path_factory.mktemp("runs") / "RUNS"
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
-                                  dashboard_address=None) as cluster:
+                                  dashboard_address=":0") as cluster:
         t0 = time.perf_counter()
         rows = batch.run_batch([str(fleet_dir)], runs, {}, scheduler=cluster.scheduler_address,
                                quiet=True)
@@ -66,12 +69,13 @@ def test_dask_cluster_solves_good_logs_and_records_bad_ones(dask_batch):
     runs, rows, _ = dask_batch
     by_run = {r["run"]: r for r in rows}
     assert set(by_run) == {"vtol-cubeorange-short", "sim-drive", "plane-4.2-no-imu",
-                           "plane-3.8-truncated", "garbage"}
+                           "auav-x21-no-gps", "plane-3.8-truncated", "garbage"}
     for name in ("vtol-cubeorange-short", "sim-drive"):
         r = by_run[name]
         assert r["status"] == "ok", r["error"]
         assert r["verdict"] in ("pass", "warn", "fail")
         assert r["checks_pass"] + r["checks_warn"] + r["checks_fail"] > 5
+        assert r["cpu_s"] > 0.5 and r["peak_rss_mb"] > 50  # measured on the child process
         for f in ("summary.json", "solution.csv", "diagnosis.json", "report.html"):
             assert (runs / name / f).is_file(), f
         summary = json.loads((runs / name / "summary.json").read_text())
@@ -95,14 +99,14 @@ def test_dask_cluster_solves_good_logs_and_records_bad_ones(dask_batch):
 def test_fleet_table_loads_in_pandas(dask_batch):
     runs, rows, _ = dask_batch
     for df in (pd.read_parquet(runs / "fleet.parquet"), pd.read_csv(runs / "fleet.csv")):
-        assert len(df) == len(rows) == 5
+        assert len(df) == len(rows) == 6
         assert list(df.columns) == list(batch.FLEET_COLUMNS)
         assert (df["status"] == "ok").sum() == 2
         assert df.loc[df["status"] == "error", "error"].str.len().min() > 20
         ok = df[df["status"] == "ok"]
         assert ok["final_sigma_n_m"].notna().all() and ok["duration_s"].gt(5).all()
         # failures first, then the diagnose verdicts fail, warn, pass
-        assert list(df["status"][:3]) == ["error"] * 3
+        assert list(df["status"][:4]) == ["error"] * 4
     df = pd.read_parquet(runs / "fleet.parquet")
     assert str(df["gnss_used"].dtype) == "Int64" and df["duration_s"].dtype == float
 
@@ -130,6 +134,12 @@ def test_resume_skips_finished_logs(dask_batch, fleet_dir):
     # other options: that run is not up to date any more (the garbage file fails fast)
     rows = batch.run_batch([str(fleet_dir / "garbage.bin")], runs, {"rate": 5.0}, quiet=True)
     assert not rows[0]["resumed"] and rows[0]["status"] == "error"
+    # a failed attempt with other options leaves the earlier run of that log as it was
+    vtol = runs / "vtol-cubeorange-short" / "summary.json"
+    before = vtol.read_bytes()
+    rows = batch.run_batch([str(fleet_dir / "vtol-cubeorange-short.ulg")], runs, {"rate": 5.0},
+                           memory_limit="40MB", quiet=True)
+    assert rows[0]["status"] == "out of memory" and vtol.read_bytes() == before
 
 
 def test_crashed_child_is_retried_or_recorded(fleet_dir, tmp_path, monkeypatch):
