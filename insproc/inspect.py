@@ -228,7 +228,7 @@ def _fix_timeline(t: np.ndarray, fix: np.ndarray) -> list[dict]:
 
 def _stationary_periods(log: Log) -> list[dict]:
     """Stationary periods found by the alignment's detector (one detector for the whole tool)."""
-    from .estimation.align import detect_stationary
+    from .estimation.stationary import detect_stationary
 
     if log.imu is None or len(log.imu) < 2:
         return []

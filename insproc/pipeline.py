@@ -196,7 +196,7 @@ def aiding_setup(log: Log, config: Config, layout: error_model.StateLayout,
     :func:`insproc.estimation.aiding.aiding_measurements`); the stationary periods come from
     the alignment module's IMU (and GNSS speed) detector."""
     from .estimation.aiding import aiding_measurements
-    from .estimation.align import detect_stationary
+    from .estimation.stationary import detect_stationary
 
     a = config.aiding
     periods = []

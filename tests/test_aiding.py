@@ -357,7 +357,7 @@ def test_magnetometer_heading_holds_a_standing_vehicles_heading():
 
     from insproc import sim
     from insproc.config import IMU_PRESETS
-    from insproc.estimation.align import magnetic_model
+    from insproc.estimation.heading import magnetic_model
     from insproc.nav.attitude import wrap_angle
     from insproc.pipeline import SolveOptions, solve
 
@@ -449,7 +449,7 @@ def test_magnetometer_inclination_check_drops_a_dip_disturbance():
     import datetime as dt
 
     from insproc.estimation.aiding import mag_heading_measurements
-    from insproc.estimation.align import magnetic_model
+    from insproc.estimation.heading import magnetic_model
 
     field, _, _, _ = magnetic_model(np.array([np.radians(47.4), np.radians(8.5), 500.0]),
                                     dt.datetime(2026, 6, 1, tzinfo=dt.timezone.utc))

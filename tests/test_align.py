@@ -9,15 +9,10 @@ from click.testing import CliRunner
 
 from insproc.config import G0, IMU_PRESETS
 from insproc.errors import InsprocError
-from insproc.estimation.align import (
-    Alignment,
-    align,
-    allan_deviation,
-    detect_stationary,
-    fit_allan,
-    format_alignment,
-    magnetic_model,
-)
+from insproc.estimation.align import Alignment, align, format_alignment
+from insproc.estimation.heading import magnetic_model
+from insproc.estimation.imu_noise import allan_deviation, fit_allan
+from insproc.estimation.stationary import detect_stationary
 from insproc.log import GnssData, ImuData, Log, MagData, Trajectory
 from insproc.nav import earth
 from insproc.nav.attitude import rotation_from_euler, wrap_angle

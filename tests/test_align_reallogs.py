@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from insproc.config import IMU_PRESETS
-from insproc.estimation.align import align, detect_stationary
+from insproc.estimation.align import align
+from insproc.estimation.stationary import detect_stationary
 from insproc.log import GnssData, ImuData, Log, MagData, Trajectory
 from insproc.nav.attitude import euler_from_quat, wrap_angle
 

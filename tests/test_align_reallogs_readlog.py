@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from insproc.config import IMU_PRESETS
-from insproc.estimation.align import align, detect_stationary
+from insproc.estimation.align import align
+from insproc.estimation.stationary import detect_stationary
 from insproc.nav.attitude import wrap_angle
 from insproc.readers import read_log
 

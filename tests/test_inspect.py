@@ -96,7 +96,7 @@ def test_estimator_truth_and_text(clean_folder):
 
 
 def test_stationary_periods_come_from_the_align_module(clean_folder):
-    from insproc.estimation.align import detect_stationary
+    from insproc.estimation.stationary import detect_stationary
 
     log = read_log(clean_folder)
     summary = summarize(log)

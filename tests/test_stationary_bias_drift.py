@@ -5,7 +5,7 @@ fifth of the time out as "moving"."""
 
 from insproc import sim
 from insproc.config import IMU_PRESETS
-from insproc.estimation.align import detect_stationary
+from insproc.estimation.stationary import detect_stationary
 
 
 def test_ten_minutes_at_rest_with_drifting_biases_is_one_rest_period():

@@ -249,7 +249,7 @@ def mag_heading_measurements(log: Log, cfg: AidingConfig, warnings: list[str]):
     ``cfg.mag_inclination_tolerance_rad`` from the model's. When most checked samples fail the
     dip test the calibration is off, and the aiding is switched off with a warning."""
     from ..nav.earth import gravity
-    from .align import log_date, magnetic_model
+    from .heading import log_date, magnetic_model
 
     mag = log.mag
     if not mag.calibrated:

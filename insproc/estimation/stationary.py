@@ -1,0 +1,193 @@
+"""Stationary detection: the periods at rest in a log, from IMU statistics and GNSS speed.
+
+Frames and units follow :mod:`insproc`: body FRD, navigation NED, radians, SI, seconds.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.stats import chi2
+
+from ..log import GnssData, ImuData
+from ..nav import earth
+
+DEG = math.pi / 180.0
+#: per-axis noise std of an IMU at rest, rad/s and m/s^2: (floor, cap) for stationary detection
+GYRO_REST_STD = (1e-5, 0.05)
+ACCEL_REST_STD = (1e-4, 0.5)
+#: GNSS speed below which the vehicle may be at rest, m/s
+STATIONARY_MAX_SPEED = 0.3
+#: how far (rad/s per axis) the at-rest gyro reading may wander over a log: several sigma of a
+#: consumer MEMS bias drift
+GYRO_BIAS_WANDER = 0.5 * DEG
+#: ... and the specific-force magnitude at rest by at most this fraction of itself
+ACCEL_BIAS_WANDER = 0.05
+
+
+@dataclass
+class StationaryPeriod:
+    """A period at rest: start and end time (s) and a confidence in 0..1."""
+
+    start_s: float
+    end_s: float
+    confidence: float
+
+    @property
+    def duration_s(self) -> float:
+        return self.end_s - self.start_s
+
+
+def window_stats(x: np.ndarray, win: int, hop: int) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and variance (per axis) of the windows of ``win`` consecutive rows of ``x`` that
+    start every ``hop`` rows.
+
+    Cumulative sums of the data minus a median (which keeps the sums well conditioned).
+    """
+    x = x - np.median(x[::hop], axis=0)
+    starts = np.arange(0, len(x) - win + 1, hop)
+    c1 = np.concatenate([np.zeros((1, x.shape[1])), np.cumsum(x, axis=0)])
+    c2 = np.concatenate([np.zeros((1, x.shape[1])), np.cumsum(x * x, axis=0)])
+    s1 = c1[starts + win] - c1[starts]
+    s2 = c2[starts + win] - c2[starts]
+    mean = s1 / win
+    var = np.maximum(s2 / win - mean * mean, 0.0) * win / max(win - 1, 1)
+    return mean, var
+
+
+def runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """Half-open index ranges [a, b) of the runs of True in ``mask``."""
+    d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
+    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)))
+
+
+def gnss_velocity(gnss: GnssData) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Times, NED velocities (m/s) and their 1-sigma of the usable GNSS epochs.
+
+    When the receiver gives no velocity it is differenced from the positions (central
+    differences), with a sigma from the position noise.
+    """
+    ok = gnss.usable()
+    if ok.sum() < 2:
+        return None
+    t = gnss.time_s[ok]
+    if gnss.vel_ned is not None and np.isfinite(gnss.vel_ned[ok]).all():
+        vel = gnss.vel_ned[ok]
+        if gnss.vel_sigma_ned is not None and np.isfinite(gnss.vel_sigma_ned[ok]).all():
+            sig = np.maximum(gnss.vel_sigma_ned[ok], 0.05)
+        else:
+            sig = np.tile([0.15, 0.15, 0.25], (len(t), 1))
+        return t, vel, sig
+    ned = earth.lla_to_ned(gnss.lla[ok], gnss.lla[ok][0])
+    vel = np.gradient(ned, t, axis=0)
+    dt = np.gradient(t)
+    pos_sig = (gnss.pos_sigma_ned[ok] if gnss.pos_sigma_ned is not None
+               and np.isfinite(gnss.pos_sigma_ned[ok]).all() else np.full((len(t), 3), 1.5))
+    return t, vel, np.maximum(pos_sig / dt[:, None], 0.1)
+
+
+def quantization_variance(x: np.ndarray) -> float:
+    """Variance of one quantization step (q^2/12, largest axis) of integer-count data; tiny
+    for unquantized floats. Noise-free simulator logs move only by whole counts."""
+    d = np.abs(np.diff(x[: min(len(x), 200_000)], axis=0))
+    q = [float(col[col > 0].min()) if (col > 0).any() else 0.0 for col in d.T]
+    return max(q) ** 2 / 12.0
+
+
+def centred_sum(x: np.ndarray, half: int) -> np.ndarray:
+    """Sum of the rows of ``x`` (N, k) within ``half`` rows either side of each row."""
+    c = np.vstack([np.zeros((1, x.shape[1])), np.cumsum(x, axis=0)])
+    idx = np.arange(len(x))
+    return c[np.minimum(idx + half + 1, len(x))] - c[np.maximum(idx - half, 0)]
+
+
+def detect_stationary(imu: ImuData, gnss: GnssData | None = None,
+                      min_duration_s: float = 2.0) -> list[StationaryPeriod]:
+    """Periods at rest, from sliding-window IMU statistics and, when present, GNSS speed.
+
+    Each centred window of about 0.5 s (at least 5 samples) is tested for: gyro variance and
+    specific-force variance (chi-square test against the noise level), the gyro mean staying at
+    its at-rest value (bias plus Earth rate), and the specific-force magnitude staying at its
+    at-rest value. The noise level is estimated from the quietest 5 % of windows, corrected for
+    the bias of a low percentile of a chi-square statistic, so the thresholds follow the IMU at
+    hand. GNSS speed above 0.3 m/s (or 3 sigma) marks motion. Runs of at-rest samples at least
+    ``min_duration_s`` long are returned with a confidence in 0..1 (how far below the
+    thresholds the statistics stayed; lower without GNSS to confirm).
+    """
+    n = len(imu)
+    if n < 10:
+        return []
+    gyro, accel = imu.rates()
+    rate = imu.rate_hz
+    win = int(max(5, round(0.5 * rate)))
+    if n < 2 * win:
+        return []
+    hop = max(1, win // 4)
+    g_mean, g_var = window_stats(gyro, win, hop)
+    a_mean, a_var = window_stats(accel, win, hop)
+    a_offset = np.median(accel[::hop], axis=0)
+    a_mean += a_offset
+    g_var_t = g_var.sum(axis=1)
+    a_var_t = a_var.sum(axis=1)
+    dof = 3 * (win - 1)
+    # The quietest windows are assumed to be at rest; the 5th percentile of a chi-square
+    # statistic sits below its mean by the factor chi2.ppf(0.05)/dof, which is undone here.
+    # The noise level is kept between a floor (noise-free simulators, quantized data) and a cap
+    # no IMU at rest exceeds, so that a log moving throughout is not taken as at rest.
+    low = chi2.ppf(0.05, dof) / dof
+    high = 2.0 * chi2.ppf(1.0 - 1e-4, dof) / dof  # factor 2: noise varies with temperature, load
+    g_floor = max(GYRO_REST_STD[0] ** 2, quantization_variance(gyro))
+    a_floor = max(ACCEL_REST_STD[0] ** 2, quantization_variance(accel))
+    g_ref = float(np.clip(np.percentile(g_var_t, 5) / low, 3 * g_floor, 3 * GYRO_REST_STD[1] ** 2))
+    a_ref = float(np.clip(np.percentile(a_var_t, 5) / low, 3 * a_floor,
+                          3 * ACCEL_REST_STD[1] ** 2))
+    g_thr, a_thr = g_ref * high, a_ref * high
+    quiet = (g_var_t <= g_thr) & (a_var_t <= a_thr)
+    if not quiet.any():
+        return []
+    # The at-rest gyro reading is bias plus Earth rate, and a MEMS bias wanders by a fair part
+    # of a deg/s over minutes: compare each window with the quiet windows around it (+-10 s),
+    # not with one value for the whole log.
+    span = max(1, int(round(10.0 * rate / hop)))
+    qf = quiet.astype(float)
+    count = centred_sum(qf[:, None], span)[:, 0]
+    local = centred_sum(g_mean * qf[:, None], span)
+    g_global = np.median(g_mean[quiet], axis=0)
+    g_local = np.where(count[:, None] > 0, local / np.maximum(count, 1.0)[:, None], g_global)
+    # a bias wanders, but not by more than this: a steady turn is not a bias
+    g_rest = g_global + np.clip(g_local - g_global, -GYRO_BIAS_WANDER, GYRO_BIAS_WANDER)
+    a_norm = np.linalg.norm(a_mean, axis=1)
+    a_global = np.median(a_norm[quiet])
+    # so does an accelerometer bias (tens of mg for a consumer part): the at-rest specific-force
+    # magnitude is also taken locally, within the same limit of wander
+    a_local = centred_sum((a_norm * qf)[:, None], span)[:, 0]
+    a_local = np.where(count > 0, a_local / np.maximum(count, 1.0), a_global)
+    a_rest = a_global + np.clip(a_local - a_global, -ACCEL_BIAS_WANDER * a_global,
+                                ACCEL_BIAS_WANDER * a_global)
+    dg = np.linalg.norm(g_mean - g_rest, axis=1)
+    da = np.abs(a_norm - a_rest)
+    dg_thr = max(6.0 * math.sqrt(g_ref / win), 0.2 * DEG)
+    da_thr = np.maximum(6.0 * math.sqrt(a_ref / win), 0.02 * a_rest)
+    ratio = np.maximum.reduce([g_var_t / g_thr, a_var_t / a_thr, dg / dg_thr, da / da_thr])
+    centre_t = imu.time_s[np.arange(len(ratio)) * hop + win // 2]
+    have_gnss = False
+    if gnss is not None:
+        gv = gnss_velocity(gnss)
+        if gv is not None:
+            t_g, v_g, s_g = gv
+            speed = np.linalg.norm(v_g, axis=1)
+            thr = np.maximum(STATIONARY_MAX_SPEED, 3.0 * np.linalg.norm(s_g, axis=1))
+            inside = (centre_t >= t_g[0]) & (centre_t <= t_g[-1])
+            ratio = np.where(inside, np.maximum(ratio, np.interp(centre_t, t_g, speed / thr)), ratio)
+            have_gnss = bool(inside.any())
+    still = ratio <= 1.0
+    periods = []
+    for a, b in runs(still):
+        t0, t1 = float(centre_t[a]), float(centre_t[b - 1])
+        if t1 - t0 < min_duration_s:
+            continue
+        conf = float(np.clip(1.0 - np.mean(ratio[a:b]) ** 2, 0.0, 1.0))
+        periods.append(StationaryPeriod(t0, t1, conf if have_gnss else 0.8 * conf))
+    return periods
