@@ -52,8 +52,10 @@ def _gsf_kernel(t_imu, gyro, accel, dt, acc_nav, t_gnss, vel_gnss, var_gnss, f0_
     """Run a bank of ``n_hyp`` yaw hypotheses over the IMU samples from ``t_gnss[0]``.
 
     Each hypothesis integrates its own attitude quaternion from the gyros and carries a small
-    error-state EKF over (vN, vE, tilt error N, tilt error E, yaw error), predicted with the
-    specific force rotated by its attitude and updated with GNSS horizontal velocity; the
+    error-state EKF over (vN, vE, tilt error N, tilt error E, yaw error), on the main filter's
+    convention (estimate minus truth, :mod:`.error_model`) with a Joseph-form update,
+    predicted with the specific force rotated by its attitude and updated with GNSS horizontal
+    velocity; the
     hypotheses are weighted by the likelihood of their innovations. Modelling the tilt errors
     matters: under a constant acceleration a yaw error and a tilt error look alike, and only
     the filter's covariance keeps track of which combination the data has pinned down. No
@@ -111,8 +113,10 @@ def _gsf_kernel(t_imu, gyro, accel, dt, acc_nav, t_gnss, vel_gnss, var_gnss, f0_
             big_t = t_imu[i] - t_last
             t_last = t_imu[i]
             for k in range(n_hyp):
-                # transition over the interval: velocity error += phi x sum(dv) (exact, since
-                # the velocity errors do not feed back into the attitude errors)
+                # Transition over the interval. Error state dx = (dvN, dvE, psiN, psiE, psiD),
+                # estimate minus truth with C_est = (I + [psi x]) C_true as in error_model:
+                # d(dv)/dt = -[f_n x] psi, so dv += psi x sum(dv) (exact over the interval,
+                # since the velocity errors do not feed back into the attitude errors).
                 F = np.eye(5)
                 d = dv_sum[k]
                 F[0, 3] = d[2]
@@ -126,30 +130,24 @@ def _gsf_kernel(t_imu, gyro, accel, dt, acc_nav, t_gnss, vel_gnss, var_gnss, f0_
                 Pk[3, 3] += q_tilt * q_tilt * big_t
                 Pk[4, 4] += q_yaw * q_yaw * big_t
                 dv_sum[k, :] = 0.0
-                nu0 = vel_gnss[j, 0] - x[k, 0]
-                nu1 = vel_gnss[j, 1] - x[k, 1]
-                s00 = Pk[0, 0] + var_gnss[j, 0]
-                s11 = Pk[1, 1] + var_gnss[j, 1]
-                s01 = Pk[0, 1]
-                det = s00 * s11 - s01 * s01
-                i00, i11, i01 = s11 / det, s00 / det, -s01 / det
-                K = np.empty((5, 2))
-                for r in range(5):
-                    K[r, 0] = Pk[r, 0] * i00 + Pk[r, 1] * i01
-                    K[r, 1] = Pk[r, 0] * i01 + Pk[r, 1] * i11
-                dxs = K[:, 0] * nu0 + K[:, 1] * nu1
-                x[k, 0] += dxs[0]
-                x[k, 1] += dxs[1]
-                KH = np.zeros((5, 5))
-                for r in range(5):
-                    KH[r, 0] = K[r, 0]
-                    KH[r, 1] = K[r, 1]
-                Pn = (np.eye(5) - KH) @ Pk
+                # measurement: y = predicted - measured = H dx + noise, H = [I2 0]
+                y = np.array([x[k, 0] - vel_gnss[j, 0], x[k, 1] - vel_gnss[j, 1]])
+                R = np.array([[var_gnss[j, 0], 0.0], [0.0, var_gnss[j, 1]]])
+                S = Pk[:2, :2] + R
+                det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
+                s_inv = np.array([[S[1, 1], -S[0, 1]], [-S[1, 0], S[0, 0]]]) / det
+                K = np.ascontiguousarray(Pk[:, :2]) @ s_inv
+                dx = K @ y
+                ikh = np.eye(5)
+                ikh[:, :2] -= K
+                Pn = ikh @ Pk @ ikh.T + K @ R @ K.T  # Joseph form
                 P[k] = 0.5 * (Pn + Pn.T)
-                # apply the attitude error as a rotation in the navigation frame and reset it
-                qc = quat_from_rotvec(dxs[2:5])
+                # feedback: the estimate minus its error; C_true = exp(-[psi x]) C_est
+                x[k, 0] -= dx[0]
+                x[k, 1] -= dx[1]
+                qc = quat_from_rotvec(-dx[2:5])
                 quats[k] = quat_normalize(quat_multiply(qc, quats[k]))
-                md = nu0 * (i00 * nu0 + i01 * nu1) + nu1 * (i01 * nu0 + i11 * nu1)
+                md = y @ s_inv @ y
                 logw[k] += -0.5 * md - 0.5 * math.log(det)
             lmax = logw.max()
             tot = 0.0
