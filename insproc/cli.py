@@ -318,9 +318,14 @@ def info(log_path, as_json, **options):
 
 @cli.command()
 @click.argument("outdir", type=click.Path(file_okay=False))
-@click.option("--scenario", type=click.Choice(["stationary", "racetrack", "coning", "sideways"]),
-              default="racetrack", show_default=True, help="trajectory to simulate")
-@click.option("--duration", type=float, default=300.0, show_default=True, help="seconds")
+@click.option("--scenario", type=click.Choice([
+    "stationary", "racetrack", "coning", "sideways", "moving-start", "end-rest", "idle-vibration",
+    "slow-rover", "pedestrian", "copter-hover"]), default="racetrack", show_default=True,
+    help="trajectory to simulate; the last six are start-up cases (moving from the first "
+         "sample, 3 s rest then 60 s at the end, engine-idle vibration, 0.3 m/s rover, walker, "
+         "copter with propeller vibration and no magnetometer)")
+@click.option("--duration", type=float, default=None,
+              help="seconds [default: 300, or the start-up case's own length]")
 @click.option("--imu-rate", type=float, default=200.0, show_default=True, help="IMU rate, Hz")
 @click.option("--gnss-rate", type=float, default=10.0, show_default=True,
               help="GNSS rate, Hz (0: no GNSS)")
@@ -345,6 +350,8 @@ def simulate(outdir, scenario, duration, imu_rate, gnss_rate, preset, seed, outa
     from .writers.csv_log import folder_readme, write_csv_log
 
     wall = time.perf_counter()
+    if duration is None:
+        duration = sim.STARTUP_SCENARIOS.get(scenario, 300.0)
     if duration <= 0 or imu_rate <= 0 or gnss_rate < 0:
         raise InsprocError("--duration and --imu-rate must be positive, --gnss-rate >= 0")
     imu_model = None if preset == "perfect" else preset_imu(preset)
@@ -354,7 +361,7 @@ def simulate(outdir, scenario, duration, imu_rate, gnss_rate, preset, seed, outa
     trajectory = sim.SCENARIOS[scenario](duration)
     log = sim.simulate(trajectory, imu_model, imu_rate_hz=imu_rate,
                        gnss_rate_hz=gnss_rate or None, seed=seed, increments=not rates,
-                       gnss=gnss)
+                       gnss=gnss, **sim.SCENARIO_OPTIONS.get(scenario, {}))
     t_sim = time.perf_counter() - wall
     command = (f"insproc simulate {outdir} --scenario {scenario} --duration {duration:g} "
                f"--imu-rate {imu_rate:g} --gnss-rate {gnss_rate:g} --preset {preset} "

@@ -390,12 +390,12 @@ class CourseBuilder:
 
     def __init__(self, lla0=DEFAULT_LLA, course0: float = 0.0, t_start: float = 0.0,
                  yaw_offset: float = 0.0, roll: float = 0.0, pitch: float = 0.0,
-                 coordinated_roll: bool = False):
+                 coordinated_roll: bool = False, speed: float = 0.0):
         self.lla0 = np.asarray(lla0, dtype=float)
         self.course0 = course0
         self.t_start = self.t = float(t_start)
         self.coordinated_roll = coordinated_roll
-        self._initial = {"speed": 0.0, "course_rate": 0.0, "climb": 0.0,
+        self._initial = {"speed": float(speed), "course_rate": 0.0, "climb": 0.0,
                          "yaw_offset": yaw_offset, "pitch": pitch, "roll": roll}
         self._trans: dict[str, list] = {k: [] for k in self._initial}
         self._level = dict(self._initial)
@@ -442,6 +442,18 @@ class CourseBuilder:
         self.t += blend_s + hold
         self._change("course_rate", 0.0, blend_s)
         self.t += blend_s
+        return self
+
+    def new_direction(self, angle: float, duration_s: float) -> "CourseBuilder":
+        """At standstill, point the course ``angle`` (rad) elsewhere over ``duration_s`` while
+        the yaw offset turns back by as much, so the nose ends where it was (a multicopter that
+        next translates in another direction without yawing; the yaw wobbles in between)."""
+        rate = angle / (0.5 * duration_s)
+        self._change("course_rate", rate, 0.5 * duration_s)
+        self._change("yaw_offset", self._level["yaw_offset"] - angle, duration_s)
+        self.t += 0.5 * duration_s
+        self._change("course_rate", 0.0, 0.5 * duration_s)
+        self.t += 0.5 * duration_s
         return self
 
     def build(self, t_end: float | None = None, name: str = "course") -> CourseTrajectory:
@@ -527,8 +539,202 @@ def offset_point(trajectory: TrajectoryModel, offset_b) -> OffsetTrajectory:
                             offset_b=tuple(float(x) for x in offset_b))
 
 
+@dataclass
+class GaitTrajectory(TrajectoryModel):
+    """A walker: the path of ``base`` (a :class:`CourseTrajectory` whose nose follows its
+    course) with the periodic motion of a gait at ``step_hz`` steps per second added: a
+    vertical bounce of ``bounce_m`` (m, amplitude), a surge of the forward speed by
+    ``surge_m_s`` and a sideways sway of ``sway_m_s`` at half the step rate, and a roll and
+    pitch rocking of ``rock`` (rad). Everything is analytic, derivatives included.
+    """
+
+    base: CourseTrajectory | None = None
+    step_hz: float = 1.8
+    bounce_m: float = 0.03
+    surge_m_s: float = 0.15
+    sway_m_s: float = 0.08
+    rock: float = 1.5 * DEG
+
+    def breakpoints(self) -> np.ndarray:
+        return self.base.breakpoints()
+
+    def motion(self, t):
+        t = np.asarray(t, dtype=float)
+        euler, euler_rate, vel, acc = self.base.motion(t)
+        euler, euler_rate, vel, acc = euler.copy(), euler_rate.copy(), vel.copy(), acc.copy()
+        w = 2.0 * np.pi * self.step_hz
+        ws = 0.5 * w
+        st, ct, ss, cs = np.sin(w * t), np.cos(w * t), np.sin(ws * t), np.cos(ws * t)
+        # forward and lateral velocity offsets in the course frame, and their rates
+        fwd, dfwd = self.surge_m_s * st, self.surge_m_s * w * ct
+        lat, dlat = self.sway_m_s * ss, self.sway_m_s * ws * cs
+        course, dcourse = euler[:, 2], euler_rate[:, 2]
+        cc, sc = np.cos(course), np.sin(course)
+        vel[:, 0] += fwd * cc - lat * sc
+        vel[:, 1] += fwd * sc + lat * cc
+        acc[:, 0] += dfwd * cc - dlat * sc - dcourse * (fwd * sc + lat * cc)
+        acc[:, 1] += dfwd * sc + dlat * cc + dcourse * (fwd * cc - lat * sc)
+        # bounce: height b sin(w t), so down velocity -b w cos(w t)
+        vel[:, 2] += -self.bounce_m * w * ct
+        acc[:, 2] += self.bounce_m * w * w * st
+        euler[:, 0] += self.rock * ss
+        euler_rate[:, 0] += self.rock * ws * cs
+        euler[:, 1] += self.rock * st
+        euler_rate[:, 1] += self.rock * w * ct
+        return euler, euler_rate, vel, acc
+
+
+@dataclass
+class Vibration:
+    """Engine or propeller vibration felt by the IMU: a sum of sine tones per axis with
+    frequencies drawn in ``band_hz`` and random phases, peak amplitude per axis about
+    ``gyro_amp_rad_s`` (roll, pitch, yaw rate) and ``accel_amp_m_s2`` (x, y, z). The angular
+    amplitude of such a vibration is ~0.01 deg and its displacement micrometres, so the truth
+    trajectory does not carry it; the IMU outputs do (exact integrals of the tones over each
+    sample interval). Real vibration is not isotropic: the default shakes roll and pitch far
+    more than yaw, as on a car."""
+
+    gyro_amp_rad_s: tuple = (3.0 * DEG, 2.0 * DEG, 0.5 * DEG)
+    accel_amp_m_s2: tuple = (0.3, 0.3, 0.5)
+    band_hz: tuple = (20.0, 40.0)
+    tones: int = 3
+
+
+def vibration_outputs(t_edges: np.ndarray, vib: Vibration, rng: np.random.Generator,
+                      increments: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Gyro and accelerometer outputs of ``vib`` for the intervals between ``t_edges``:
+    increments (rad, m/s) or, with ``increments=False``, rates at the interval ends."""
+    out = []
+    for amp in (vib.gyro_amp_rad_s, vib.accel_amp_m_s2):
+        x = np.zeros((len(t_edges) - 1, 3))
+        for axis in range(3):
+            for _ in range(vib.tones):
+                w = 2.0 * np.pi * rng.uniform(*vib.band_hz)
+                a = amp[axis] / vib.tones * 1.5
+                ph = rng.uniform(0.0, 2.0 * np.pi)
+                if increments:
+                    x[:, axis] += a / w * (np.cos(w * t_edges[:-1] + ph)
+                                           - np.cos(w * t_edges[1:] + ph))
+                else:
+                    x[:, axis] += a * np.sin(w * t_edges[1:] + ph)
+        out.append(x)
+    return out[0], out[1]
+
+
+# Start-up cases (issue 10): logs that do not begin with a long rest. Each builder fills any
+# duration with its pattern; 60-300 s keeps them quick to simulate and to solve.
+
+def _drive_pattern(b: CourseBuilder, until: float, speed: float, turn_rate: float,
+                   straight_s: float, accel_s: float = 4.0) -> CourseBuilder:
+    """Straights and right/left 90-degree turns with speed changes until ``until`` s."""
+    k = 0
+    while b.t < until - 1e-9:
+        b.straight(min(straight_s, max(until - b.t, 0.0)))
+        if b.t >= until:
+            break
+        b.turn((1.0 if k % 3 != 2 else -1.0) * np.pi / 2, turn_rate,
+               min(2.0, 0.25 * np.pi / turn_rate))
+        b.accelerate(speed * (0.6 if k % 2 else 1.0), accel_s)
+        k += 1
+    return b
+
+
+def moving_start(duration_s: float = 120.0, lat: float = DEFAULT_LLA[0],
+                 lon: float = DEFAULT_LLA[1], h: float = DEFAULT_LLA[2],
+                 yaw0: float = 40.0 * DEG, speed: float = 12.0) -> CourseTrajectory:
+    """Already flying at ``speed`` m/s along ``yaw0`` at the first sample (banked turns,
+    speed changes), never at rest: logging started in flight."""
+    b = CourseBuilder(_lla(lat, lon, h), course0=yaw0, coordinated_roll=True, speed=speed)
+    return _drive_pattern(b, duration_s, speed, 0.25, 15.0).build(duration_s,
+                                                                  name="moving-start")
+
+
+def end_rest(duration_s: float = 160.0, lat: float = DEFAULT_LLA[0],
+             lon: float = DEFAULT_LLA[1], h: float = DEFAULT_LLA[2], yaw0: float = -70.0 * DEG,
+             start_rest_s: float = 3.0, end_rest_s: float = 60.0,
+             speed: float = 6.0) -> CourseTrajectory:
+    """A copter that rests ``start_rest_s`` (3 s) at the start, flies (climb, translations,
+    banked turns) and lands to rest ``end_rest_s`` (60 s) at the end of ``duration_s``."""
+    b = CourseBuilder(_lla(lat, lon, h), course0=yaw0, coordinated_roll=True)
+    b.wait(start_rest_s).climb(2.0, 3.0).climb(0.0, 3.0).accelerate(speed, 4.0)
+    fly_until = duration_s - end_rest_s - 25.0  # a loop of the pattern overruns by <= 13 s
+    _drive_pattern(b, fly_until, speed, 0.3, 10.0)
+    b.accelerate(0.0, 4.0).climb(-2.0, 3.0).climb(0.0, 3.0)
+    return b.build(duration_s, name="end-rest")
+
+
+def idle_vibration(duration_s: float = 150.0, lat: float = DEFAULT_LLA[0],
+                   lon: float = DEFAULT_LLA[1], h: float = DEFAULT_LLA[2],
+                   yaw0: float = 120.0 * DEG, idle_s: float = 35.0,
+                   speed: float = 12.0) -> CourseTrajectory:
+    """A car that idles ``idle_s`` at rest, then drives; simulate it with the engine's
+    :class:`Vibration` (see ``SCENARIO_OPTIONS``)."""
+    b = CourseBuilder(_lla(lat, lon, h), course0=yaw0)
+    b.wait(idle_s).accelerate(speed, 6.0)
+    return _drive_pattern(b, duration_s, speed, 0.2, 20.0, 5.0).build(duration_s,
+                                                                       name="idle-vibration")
+
+
+def slow_rover(duration_s: float = 240.0, lat: float = DEFAULT_LLA[0],
+               lon: float = DEFAULT_LLA[1], h: float = DEFAULT_LLA[2],
+               yaw0: float = 200.0 * DEG, speed: float = 0.3) -> CourseTrajectory:
+    """A wheeled rover moving at ``speed`` (0.3 m/s) from the first sample, never at rest:
+    long straights and slow 90-degree turns; the nose follows the track."""
+    b = CourseBuilder(_lla(lat, lon, h), course0=yaw0, speed=speed)
+    k = 0
+    while b.t < duration_s:
+        b.straight(50.0).turn((1.0 if k % 2 == 0 else -1.0) * np.pi / 2, 0.05, 4.0)
+        k += 1
+    return b.build(duration_s, name="slow-rover")
+
+
+def pedestrian(duration_s: float = 150.0, lat: float = DEFAULT_LLA[0],
+               lon: float = DEFAULT_LLA[1], h: float = DEFAULT_LLA[2],
+               yaw0: float = 15.0 * DEG, speed: float = 1.3) -> GaitTrajectory:
+    """A walker at ``speed`` from the first sample, turning at street corners, with the
+    bounce, surge, sway and rocking of a gait (see :class:`GaitTrajectory`)."""
+    b = CourseBuilder(_lla(lat, lon, h), course0=yaw0, speed=speed)
+    k = 0
+    while b.t < duration_s:
+        b.straight(25.0).turn((1.0 if k % 3 != 1 else -1.0) * np.pi / 2, 0.6, 1.0)
+        k += 1
+    base = b.build(duration_s, name="walk")
+    return GaitTrajectory(lla0=base.lla0, t_start=base.t_start, t_end=base.t_end,
+                          name="pedestrian", base=base)
+
+
+def copter_hover(duration_s: float = 150.0, lat: float = DEFAULT_LLA[0],
+                 lon: float = DEFAULT_LLA[1], h: float = DEFAULT_LLA[2],
+                 yaw0: float = 75.0 * DEG, speed: float = 5.0) -> CourseTrajectory:
+    """A multicopter (no magnetometer) hovering with spinning propellers from the first sample
+    (simulate it with ``SCENARIO_OPTIONS``' vibration), then translating in several directions
+    without turning its nose, hovering between legs, and yawing once while hovering."""
+    b = CourseBuilder(_lla(lat, lon, h), course0=yaw0)
+    b.wait(15.0)
+    turns = [np.pi / 2, np.pi / 2, -3.0 * np.pi / 4, np.pi]
+    k = 0
+    while b.t < duration_s:
+        b.accelerate(speed, 4.0).straight(8.0).accelerate(0.0, 4.0).wait(5.0)
+        b.new_direction(turns[k % len(turns)], 6.0)
+        if k % 3 == 1:
+            b.set_attitude("yaw_offset", b._level["yaw_offset"] + np.pi / 3, 6.0)
+        b.wait(3.0)
+        k += 1
+    return b.build(duration_s, name="copter-hover")
+
+
 SCENARIOS = {"stationary": stationary, "racetrack": racetrack, "coning": coning,
-             "sideways": sideways}
+             "sideways": sideways, "moving-start": moving_start, "end-rest": end_rest,
+             "idle-vibration": idle_vibration, "slow-rover": slow_rover,
+             "pedestrian": pedestrian, "copter-hover": copter_hover}
+#: the start-up cases, with the duration each is built for, s
+STARTUP_SCENARIOS = {"moving-start": 120.0, "end-rest": 160.0, "idle-vibration": 150.0,
+                     "slow-rover": 240.0, "pedestrian": 150.0, "copter-hover": 150.0}
+#: extra :func:`simulate` arguments of a scenario (sensors that belong to the vehicle)
+SCENARIO_OPTIONS = {"idle-vibration": {"vibration": Vibration()},
+                    "copter-hover": {"vibration": Vibration(
+                        gyro_amp_rad_s=(1.0 * DEG, 1.0 * DEG, 0.5 * DEG),
+                        accel_amp_m_s2=(0.5, 0.5, 0.8), band_hz=(30.0, 45.0))}}
 
 
 # ----------------------------------------------------------------------------------------------
@@ -930,7 +1136,8 @@ def simulate(trajectory: TrajectoryModel, imu_model: ImuModel | None = None,
              gyro_bias0=None, accel_bias0=None, gyro_quantum: float | None = None,
              accel_quantum: float | None = None, baro_rate_hz: float | None = None,
              baro_sigma_m: float = 0.5, baro_bias_m: float = 0.0, baro_scale: float = 0.0,
-             mag_rate_hz: float | None = None, n_nodes: int = 4) -> Log:
+             mag_rate_hz: float | None = None, n_nodes: int = 4,
+             vibration: Vibration | None = None) -> Log:
     """Simulate a complete log of ``trajectory``.
 
     IMU samples at ``t_start + k / imu_rate_hz`` (k = 1, 2, ...), each the increment over the
@@ -938,6 +1145,7 @@ def simulate(trajectory: TrajectoryModel, imu_model: ImuModel | None = None,
     errors of ``imu_model`` (``None``: a perfect IMU). GNSS fixes at ``gnss_rate_hz`` with the
     errors of ``gnss`` (``None`` rate: no GNSS). Optional baro (``baro_scale``: its altitude
     changes are ``1 + baro_scale`` times the true ones) and magnetometer streams.
+    ``vibration`` adds a :class:`Vibration` to the IMU outputs (not to the truth).
 
     ``Log.truth`` holds the true trajectory at the IMU times; ``Log.metadata`` holds
     ``true_gyro_bias`` (rad/s) and ``true_accel_bias`` (m/s^2) as (N, 3) arrays aligned with
@@ -945,7 +1153,7 @@ def simulate(trajectory: TrajectoryModel, imu_model: ImuModel | None = None,
     rows, and ``simulation`` (a description of the run).
     """
     rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
-    imu_rng, gnss_rng, baro_rng, mag_rng = rng.spawn(4)
+    imu_rng, gnss_rng, baro_rng, mag_rng, vib_rng = rng.spawn(5)
     kin = Kinematics(trajectory)
     dt = 1.0 / imu_rate_hz
     n = int(math.floor((trajectory.t_end - trajectory.t_start) * imu_rate_hz + 1e-9))
@@ -954,6 +1162,10 @@ def simulate(trajectory: TrajectoryModel, imu_model: ImuModel | None = None,
         gyro, accel = kin.imu_increments(np.concatenate([[trajectory.t_start], t_imu]), n_nodes)
     else:
         gyro, accel = kin.imu_rates(t_imu)
+    if vibration is not None:
+        edges = np.concatenate([[trajectory.t_start], t_imu])
+        vg, va = vibration_outputs(edges, vibration, vib_rng, increments)
+        gyro, accel = gyro + vg, accel + va
     meta: dict = {}
     if imu_model is not None:
         gyro, accel, err = apply_imu_errors(
@@ -985,6 +1197,7 @@ def simulate(trajectory: TrajectoryModel, imu_model: ImuModel | None = None,
         "bias_drift": bias_drift, "scale_factors": scale_factors,
         "misalignment_sigma": misalignment_sigma, "gnss_rate_hz": gnss_rate_hz,
         "gnss_model": dataclasses.asdict(gnss) if gnss_rate_hz else None,
+        "vibration": None if vibration is None else dataclasses.asdict(vibration),
     }
     log.metadata.update(meta)
     log.assumptions.append("simulated log: exact truth, conventions body FRD / NED / WGS84")

@@ -25,6 +25,8 @@ STATIONARY_MAX_SPEED = 0.3
 GYRO_BIAS_WANDER = 0.5 * DEG
 #: ... and the specific-force magnitude at rest by at most this fraction of itself
 ACCEL_BIAS_WANDER = 0.05
+#: vibration widens the at-rest variance thresholds by at most this factor
+VIBRATION_MAX_WIDEN = 3.0
 
 
 @dataclass
@@ -103,6 +105,19 @@ def centred_sum(x: np.ndarray, half: int) -> np.ndarray:
     return c[np.minimum(idx + half + 1, len(x))] - c[np.maximum(idx - half, 0)]
 
 
+def _gnss_speed_ratio(gnss: GnssData | None, t: np.ndarray) -> np.ndarray | None:
+    """GNSS speed over its at-rest threshold (0.3 m/s or 3 sigma) at times ``t``; NaN outside
+    the GNSS span, None without GNSS velocity."""
+    gv = gnss_velocity(gnss) if gnss is not None else None
+    if gv is None:
+        return None
+    t_g, v_g, s_g = gv
+    speed = np.linalg.norm(v_g, axis=1)
+    thr = np.maximum(STATIONARY_MAX_SPEED, 3.0 * np.linalg.norm(s_g, axis=1))
+    inside = (t >= t_g[0]) & (t <= t_g[-1])
+    return np.where(inside, np.interp(t, t_g, speed / thr), np.nan)
+
+
 def detect_stationary(imu: ImuData, gnss: GnssData | None = None,
                       min_duration_s: float = 2.0) -> list[StationaryPeriod]:
     """Periods at rest, from sliding-window IMU statistics and, when present, GNSS speed.
@@ -112,7 +127,10 @@ def detect_stationary(imu: ImuData, gnss: GnssData | None = None,
     its at-rest value (bias plus Earth rate), and the specific-force magnitude staying at its
     at-rest value. The noise level is estimated from the quietest 5 % of windows, corrected for
     the bias of a low percentile of a chi-square statistic, so the thresholds follow the IMU at
-    hand. GNSS speed above 0.3 m/s (or 3 sigma) marks motion. Runs of at-rest samples at least
+    hand. On a vibrating vehicle (idling engine, spinning propellers) the thresholds widen by
+    the spread of the window variance where GNSS says the vehicle stands (or among the quiet
+    windows without GNSS), up to ``VIBRATION_MAX_WIDEN``: the log's own vibration level, not a
+    quiet-IMU one. GNSS speed above 0.3 m/s (or 3 sigma) marks motion. Runs of at-rest samples at least
     ``min_duration_s`` long are returned with a confidence in 0..1 (how far below the
     thresholds the statistics stayed; lower without GNSS to confirm).
     """
@@ -147,6 +165,30 @@ def detect_stationary(imu: ImuData, gnss: GnssData | None = None,
     quiet = (g_var_t <= g_thr) & (a_var_t <= a_thr)
     if not quiet.any():
         return []
+    centre_t = imu.time_s[np.arange(len(g_var_t)) * hop + win // 2]
+    gnss_ratio = _gnss_speed_ratio(gnss, centre_t)
+    have_gnss = gnss_ratio is not None and bool(np.isfinite(gnss_ratio).any())
+    # Engine or propeller vibration is narrow-band and its power beats, so the variance of a
+    # short window fluctuates far more than white noise lets a chi-square expect. The
+    # thresholds are widened by the spread the log itself shows at rest: where GNSS says the
+    # vehicle stands (any IMU level below the cap), else among the quiet windows.
+    if have_gnss:
+        ref_set = (gnss_ratio < 0.5) & (g_var_t <= 3 * GYRO_REST_STD[1] ** 2) & (
+            a_var_t <= 3 * ACCEL_REST_STD[1] ** 2)
+    else:
+        ref_set = quiet
+    if ref_set.sum() >= 20:
+        expected = chi2.ppf(0.95, dof) / chi2.ppf(0.5, dof)
+        for var_t, name in ((g_var_t, "g"), (a_var_t, "a")):
+            spread = np.percentile(var_t[ref_set], 95) / max(np.median(var_t[ref_set]), 1e-30)
+            widen = float(np.clip(spread / expected, 1.0, VIBRATION_MAX_WIDEN))
+            if name == "g":
+                g_thr = max(g_thr, min(np.median(var_t[ref_set]) * high * widen,
+                                       3 * GYRO_REST_STD[1] ** 2 * high))
+            else:
+                a_thr = max(a_thr, min(np.median(var_t[ref_set]) * high * widen,
+                                       3 * ACCEL_REST_STD[1] ** 2 * high))
+        quiet = (g_var_t <= g_thr) & (a_var_t <= a_thr)
     # The at-rest gyro reading is bias plus Earth rate, and a MEMS bias wanders by a fair part
     # of a deg/s over minutes: compare each window with the quiet windows around it (+-10 s),
     # not with one value for the whole log.
@@ -171,17 +213,8 @@ def detect_stationary(imu: ImuData, gnss: GnssData | None = None,
     dg_thr = max(6.0 * math.sqrt(g_ref / win), 0.2 * DEG)
     da_thr = np.maximum(6.0 * math.sqrt(a_ref / win), 0.02 * a_rest)
     ratio = np.maximum.reduce([g_var_t / g_thr, a_var_t / a_thr, dg / dg_thr, da / da_thr])
-    centre_t = imu.time_s[np.arange(len(ratio)) * hop + win // 2]
-    have_gnss = False
-    if gnss is not None:
-        gv = gnss_velocity(gnss)
-        if gv is not None:
-            t_g, v_g, s_g = gv
-            speed = np.linalg.norm(v_g, axis=1)
-            thr = np.maximum(STATIONARY_MAX_SPEED, 3.0 * np.linalg.norm(s_g, axis=1))
-            inside = (centre_t >= t_g[0]) & (centre_t <= t_g[-1])
-            ratio = np.where(inside, np.maximum(ratio, np.interp(centre_t, t_g, speed / thr)), ratio)
-            have_gnss = bool(inside.any())
+    if gnss_ratio is not None:
+        ratio = np.where(np.isfinite(gnss_ratio), np.maximum(ratio, gnss_ratio), ratio)
     still = ratio <= 1.0
     periods = []
     for a, b in runs(still):
