@@ -498,8 +498,13 @@ def test_husky_ground_robot_aligns_from_its_track():
 
     path = Path(__file__).parent / "data" / "husky-ros2-imu-navsatfix.zstd.mcap"
     log = read_log(path, ReadOptions(imu_rotation_deg=(90.0, 0.0, 0.0)))
-    with pytest.raises(InsprocError):  # no magnetometer, gentle motion: the bank can't converge
-        align(log, IMU_PRESETS["consumer"])
+    # no magnetometer, gentle motion: the bank cannot converge, but the nose follows the track
+    # through the turns, so without a vehicle profile the course is taken with a wide crab sigma
+    # and a warning (issue 10: no refusal when the log can show the heading)
+    al = align(log, IMU_PRESETS["consumer"])
+    assert al.heading_source == "course" and np.radians(8.0) < al.euler_sigma[2] < np.radians(15)
+    assert any("--vehicle car|rover" in w for w in al.warnings)
+    assert sum(c["chosen"] for c in al.candidates) == 1 and len(al.candidates) > 1
     al = align(log, IMU_PRESETS["consumer"], ground_vehicle=True)
     assert al.heading_source == "course"
     assert al.euler_sigma[2] < np.radians(10.0)

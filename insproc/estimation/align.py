@@ -32,6 +32,7 @@ from ..log import GnssData, ImuData, Log
 from ..nav import earth
 from ..nav.attitude import rotation_from_euler, wrap_angle
 from .heading import (
+    MotionResult,
     Unavailable,
     course_alignment,
     heading_gnss_dual,
@@ -41,7 +42,12 @@ from .heading import (
     magnetic_model,
 )
 from .imu_noise import allan_deviation, compare_noise, fit_allan, noise_figures
-from .levelling import accel_bias_along_gravity, level_from_specific_force, level_matrix
+from .levelling import (
+    accel_bias_along_gravity,
+    level_from_specific_force,
+    level_matrix,
+    quasi_static_level,
+)
 from .stationary import StationaryPeriod, detect_stationary, gnss_velocity
 from .yaw_bank import motion_alignment
 
@@ -87,6 +93,10 @@ class Alignment:
     heading_note: str = ""  #: how the heading was obtained, one line
     warnings: list[str] = field(default_factory=list)
     reference_difference: dict = field(default_factory=dict)
+    #: time span (s) of the data the heading came from
+    heading_span: tuple[float, float] | None = None
+    #: every candidate considered (see :func:`align`), plain-JSON dicts, one marked chosen
+    candidates: list[dict] = field(default_factory=list)
 
     def to_json_dict(self) -> dict:
         """Plain-JSON view; units in the key names, angles in degrees."""
@@ -123,6 +133,9 @@ class Alignment:
             "gravity_residual_m_s2": opt(self.gravity_residual_m_s2),
             "warnings": list(self.warnings),
             "reference_difference": dict(self.reference_difference),
+            "heading_span_s": None if self.heading_span is None
+            else [float(x) for x in self.heading_span],
+            "candidates": [dict(c) for c in self.candidates],
         }
 
     @classmethod
@@ -174,6 +187,9 @@ class Alignment:
             lla=lla,
             warnings=list(d.get("warnings", [])),
             reference_difference=dict(d.get("reference_difference", {})),
+            heading_span=None if d.get("heading_span_s") is None
+            else (float(d["heading_span_s"][0]), float(d["heading_span_s"][1])),
+            candidates=[dict(c) for c in d.get("candidates") or []],
         )
 
 
@@ -255,15 +271,35 @@ def _check_first_motion(imu: ImuData, gnss: GnssData | None, t0: float, yaw: flo
             "wrong (try another --heading-source or --initial-yaw)")
 
 
+#: candidates within this factor (or this margin) of the best heading sigma count as equally
+#: good; of those the one the filter starts earliest from wins (more of the log forward)
+CHOICE_SIGMA_FACTOR = 1.25
+CHOICE_SIGMA_MARGIN = 0.5 * DEG
+#: rest periods tried as candidates at most: the longest ones, and always the first and last
+MAX_REST_CANDIDATES = 6
+#: a motion heading at least this good can overrule a course heading that contradicts it
+CONTRADICTION_MAX_SIGMA = 10.0 * DEG
+
+
 def align(log: Log, imu_model: ImuModel, heading_source: str = "auto",
           initial_yaw: float | None = None, initial_yaw_sigma: float | None = None,
           window: tuple | None = None, ground_vehicle: bool = False) -> Alignment:
     """Align on ``log``; see the module docstring. Angles in radians; ``window`` in seconds.
 
-    ``initial_yaw`` (rad, with ``initial_yaw_sigma``) overrides every heading source.
-    ``ground_vehicle``: the vehicle rolls on wheels, nose along its track, so the course over
-    ground is a last heading source in ``auto`` (after the in-motion bank).
-    Raises InsprocError when no alignment is possible, naming the option that helps.
+    Every candidate is considered: each rest period (levelled there, with the heading from a
+    dual antenna, the magnetometer, gyrocompassing, or the motion or track that follows it) and
+    the stretches without a rest (the bank of yaw hypotheses from the first sample, the course
+    over ground, the magnetometer or dual antenna on a quasi-static stretch). The one with the
+    smallest heading sigma wins, not the first in the log; near-ties go to a long rest, then to
+    the one the filter starts from earliest. All candidates are listed in ``Alignment.candidates``. When none
+    gives a good heading the best wide one is returned with its honest sigma; only a log that
+    could never show the heading is refused.
+
+    ``window`` (s) forces the rest period; ``initial_yaw`` (rad, with ``initial_yaw_sigma``)
+    overrides every heading source. ``ground_vehicle``: the vehicle rolls on wheels, nose along
+    its track, so the course over ground is trusted without turns and with a narrow crab sigma
+    (``heading_source="course"`` says the same).
+    Raises InsprocError when no alignment is possible, naming what would make one possible.
     """
     if heading_source not in HEADING_SOURCES:
         raise InsprocError(f"unknown heading source '{heading_source}'; choose one of "
@@ -273,47 +309,143 @@ def align(log: Log, imu_model: ImuModel, heading_source: str = "auto",
         raise InsprocError(f"{log.source}: no IMU samples to align on; the log needs an IMU "
                            "stream (check --imu, or enable IMU logging on the vehicle)")
     warnings: list[str] = []
-    gyro, accel = imu.rates()
     periods = detect_stationary(imu, log.gnss)
-    dt_nom = 1.0 / imu.rate_hz
+    reasons: dict[str, str] = {}
+    # asking for the course says the nose follows the track, as a wheeled vehicle's does
+    ground_vehicle = ground_vehicle or heading_source == "course"
     if window is not None:
         w0, w1 = float(window[0]), float(window[1])
         if not (w1 > w0):
             raise InsprocError(f"--window {w0},{w1}: the end must be after the start")
-        sel = (imu.time_s >= w0) & (imu.time_s <= w1)
-        if sel.sum() < 10:
+        n_in = int(((imu.time_s >= w0) & (imu.time_s <= w1)).sum())
+        if n_in < 10:
             raise InsprocError(
-                f"--window {w0:g},{w1:g}: only {sel.sum()} IMU samples in it (IMU covers "
+                f"--window {w0:g},{w1:g}: only {n_in} IMU samples in it (IMU covers "
                 f"{imu.time_s[0]:.1f}..{imu.time_s[-1]:.1f} s); choose a window inside the log")
-        win = (w0, w1)
         if not any(p.start_s <= 0.5 * (w0 + w1) <= p.end_s for p in periods):
             warnings.append(f"the forced window {w0:g}..{w1:g} s is not detected as stationary")
-    elif periods:
-        # the first period long enough for a good levelling and bias, else the longest
-        long_enough = [p for p in periods if p.duration_s >= ALIGN_MIN_WINDOW_S]
-        best = long_enough[0] if long_enough else max(periods, key=lambda p: p.duration_s)
-        win = (best.start_s, best.end_s)
+        cands = _rest_alignments(log, imu_model, (w0, w1), periods, heading_source,
+                                 initial_yaw, initial_yaw_sigma, ground_vehicle, warnings,
+                                 reasons)
+    elif initial_yaw is not None:
+        if periods:
+            # the user gives the heading: level on the first period long enough for a good
+            # levelling and bias, else the longest
+            long_enough = [p for p in periods if p.duration_s >= ALIGN_MIN_WINDOW_S]
+            best = long_enough[0] if long_enough else max(periods, key=lambda p: p.duration_s)
+            cands = _rest_alignments(log, imu_model, (best.start_s, best.end_s), periods,
+                                     heading_source, initial_yaw, initial_yaw_sigma,
+                                     ground_vehicle, warnings, reasons)
+        else:
+            cands = [_user_heading_without_rest(log, imu_model, initial_yaw, initial_yaw_sigma,
+                                                periods, warnings)]
     else:
-        win = None
+        cands = []
+        for p in _rest_choice(periods):
+            cands += _rest_alignments(log, imu_model, (p.start_s, p.end_s), periods,
+                                      heading_source, None, None, ground_vehicle, warnings,
+                                      reasons)
+        cands += _moving_alignments(log, imu_model, periods, heading_source, ground_vehicle,
+                                    warnings, reasons)
+        cands = _drop_contradicted(imu, cands, ground_vehicle)
+    if not cands:
+        raise _no_heading(log, periods, reasons, heading_source, ground_vehicle)
+    chosen = _choose(cands)
+    others = [c.heading_source for c in cands if c is not chosen]
+    if len(cands) > 1:
+        chosen.heading_note += (f" (best of {len(cands)} candidates; also considered: "
+                                + ", ".join(sorted(set(others))) + ")")
+    chosen.candidates = [_candidate_summary(c, c is chosen) for c in
+                         sorted(cands, key=_filter_start)]
+    return chosen
 
-    sel = None if win is None else (imu.time_s >= win[0]) & (imu.time_s <= win[1])
-    t_ref = win[1] if win is not None else float(imu.time_s[0])
-    lla = _position_near(log.gnss, t_ref)
+
+def _filter_start(al: Alignment) -> float:
+    """Where the filter starts from this alignment (see pipeline.initial_state)."""
+    if al.stationary and al.window is not None:
+        return float(al.window[0])
+    return float(al.time_s)
+
+
+def _choose(cands: list[Alignment]) -> Alignment:
+    """Smallest heading sigma. Among near-ties, one levelled on a rest of at least
+    ``ALIGN_MIN_WINDOW_S`` (a sound levelling, gyro bias and noise figures; a couple of seconds
+    between handling and take-off may not be a rest at all), then the earliest filter start."""
+    best = min(float(c.euler_sigma[2]) for c in cands)
+    tol = max(best * CHOICE_SIGMA_FACTOR, best + CHOICE_SIGMA_MARGIN)
+    pool = [c for c in cands if float(c.euler_sigma[2]) <= tol]
+
+    def short_rest(c):
+        return c.window is None or c.window[1] - c.window[0] < ALIGN_MIN_WINDOW_S
+
+    return min(pool, key=lambda c: (short_rest(c), _filter_start(c), float(c.euler_sigma[2])))
+
+
+def _candidate_summary(al: Alignment, chosen: bool) -> dict:
+    span = al.heading_span or ((al.window[0], al.window[1]) if al.window else
+                               (al.time_s, al.time_s))
+    return {"start_s": float(span[0]), "end_s": float(span[1]), "time_s": float(al.time_s),
+            "filter_start_s": _filter_start(al), "heading_source": al.heading_source,
+            "yaw_deg": float(np.degrees(al.euler[2])),
+            "sigma_yaw_deg": float(np.degrees(al.euler_sigma[2])),
+            "stationary": bool(al.stationary),
+            "window_s": None if al.window is None else [float(w) for w in al.window],
+            "chosen": bool(chosen), "note": al.heading_note}
+
+
+def _rest_choice(periods: list[StationaryPeriod]) -> list[StationaryPeriod]:
+    """The rest periods tried as candidates, in time order."""
+    if len(periods) <= MAX_REST_CANDIDATES:
+        return list(periods)
+    keep = {0, len(periods) - 1}
+    for i in sorted(range(len(periods)), key=lambda i: -periods[i].duration_s):
+        if len(keep) >= MAX_REST_CANDIDATES:
+            break
+        keep.add(i)
+    return [periods[i] for i in sorted(keep)]
+
+
+def _no_heading(log, periods, reasons, heading_source, ground_vehicle) -> InsprocError:
+    why = "; ".join(f"{k}: {v}" for k, v in reasons.items())
+    rest = "" if periods else "no stationary period; "
+    if heading_source != "auto":
+        return InsprocError(
+            f"{log.source}: no heading from '{heading_source}': {rest}{why}; choose another "
+            "--heading-source, pass --window START,END over a period at rest, or --initial-yaw "
+            "DEG")
+    return InsprocError(
+        f"{log.source}: no heading: {rest}{why}. Nothing in this log can show the heading; it "
+        "would take GNSS velocity (or a GNSS track) while the vehicle moves, a magnetometer, a "
+        "dual-antenna GNSS heading, or a gyro good enough to gyrocompass; pass --initial-yaw "
+        "DEG (and --initial-yaw-sigma DEG)"
+        + ("" if ground_vehicle else ", or --vehicle car|rover for a wheeled vehicle (its "
+           "heading follows its GNSS track)"))
+
+
+def _latitude(lla) -> tuple[float, float]:
+    return (float(lla[0]), float(lla[2])) if lla is not None else (45.0 * DEG, 0.0)
+
+
+def _rest_alignments(log, imu_model, win, periods, heading_source, initial_yaw,
+                     initial_yaw_sigma, ground_vehicle, warnings_in, reasons) -> list[Alignment]:
+    """The alignments levelled on the rest period ``win``: one per heading source that works
+    there (or the user's heading). Unavailable sources go into ``reasons``."""
+    imu = log.imu
+    gyro, accel = imu.rates()
+    dt_nom = 1.0 / imu.rate_hz
+    warnings = list(warnings_in)
+    sel = (imu.time_s >= win[0]) & (imu.time_s <= win[1])
+    lla = _position_near(log.gnss, win[1])
     if lla is None:
         warnings.append("no GNSS position: gravity and Earth rate evaluated at 45 deg latitude, "
                         "sea level")
-    lat = float(lla[0]) if lla is not None else 45.0 * DEG
-    height = float(lla[2]) if lla is not None else 0.0
+    lat, height = _latitude(lla)
     g_normal = float(earth.gravity(lat, height))
     w_ie_n = np.asarray(earth.earth_rate_ned(lat))
 
     # units and mounting, from the whole log (a window may be missing because of them)
-    f_med = np.median(accel[sel] if win is not None else accel, axis=0)
+    f_med = np.median(accel[sel], axis=0)
     _check_units(gyro, np.linalg.norm(f_med), *level_from_specific_force(f_med), warnings)
-
-    if win is None:
-        return _align_without_window(log, imu, imu_model, heading_source, initial_yaw,
-                                     initial_yaw_sigma, periods, lla, lat, warnings)
 
     f_w, w_w = accel[sel], gyro[sel]
     duration = float(imu.time_s[sel][-1] - imu.time_s[sel][0]) + dt_nom
@@ -339,156 +471,245 @@ def align(log: Log, imu_model: ImuModel, heading_source: str = "auto",
                 f"{g_normal:.4f} m/s^2 (residual {gravity_residual:+.4f}, tolerance "
                 f"{grav_tol:.4f}): accelerometer bias or scale error beyond the preset, or the "
                 "vehicle was not at rest")
-
-    # heading
-    when = log_date(log, warnings) if (log.mag is not None and heading_source in ("auto", "mag")
-                                        and initial_yaw is None) else None
-    motion = None
-    reasons: list[str] = []
-    yaw = yaw_sigma = None
-    note = ""
-    source = heading_source
-    if initial_yaw is not None:
-        yaw = float(wrap_angle(initial_yaw))
-        yaw_sigma = DEFAULT_USER_YAW_SIGMA if initial_yaw_sigma is None else float(initial_yaw_sigma)
-        source, note = "user", "given with --initial-yaw"
-    else:
-        order = ["gnss-dual", "mag", "gyrocompass", "motion"] + (
-            ["course"] if ground_vehicle else []) if heading_source == "auto" \
-            else [heading_source]
-        gyro_noise = max(gyro_arw, imu_model.gyro_arw)
-        # vertical Earth rate is known from roll/pitch alone; remove it for the motion bank
-        c_level = level_matrix(roll, pitch)
-        bias_no_heading = w_mean - c_level.T @ np.array([0.0, 0.0, w_ie_n[2]])
-        for src in order:
-            try:
-                if src == "gnss-dual":
-                    yaw, yaw_sigma, note, extra = heading_gnss_dual(log.gnss, win)
-                elif src == "mag":
-                    yaw, yaw_sigma, note, extra = heading_mag(log.mag, win, roll, pitch,
-                                                               tilt_sigma, lla, when)
-                elif src == "gyrocompass":
-                    yaw, yaw_sigma, note, extra = heading_gyrocompass(
-                        w_mean, roll, pitch, None if lla is None else lat, gyro_noise, duration,
-                        imu_model)
-                elif src == "course":
-                    motion = course_alignment(imu, log.gnss, log.odometry, win[1], roll, pitch,
-                                               tilt_sigma)
-                    yaw, yaw_sigma, note, extra = (motion.euler[2], motion.euler_sigma[2],
-                                                   motion.note, motion.warnings)
-                else:
-                    motion = motion_alignment(
-                        imu, log.gnss, win[1], bias_no_heading,
-                        math.hypot(gyro_noise / math.sqrt(duration), earth.OMEGA_IE * math.cos(lat)),
-                        lat, imu_model, gyro_arw)
-                    yaw, yaw_sigma, note, extra = (motion.euler[2], motion.euler_sigma[2],
-                                                   motion.note, motion.warnings)
-                source = src
-                warnings.extend(extra)
-                break
-            except Unavailable as exc:
-                reasons.append(f"{src}: {exc}")
-        if yaw is None:
-            raise InsprocError(f"{log.source}: no heading: " + "; ".join(reasons)
-                               + "; pass --initial-yaw DEG (and --initial-yaw-sigma DEG)"
-                               + ("" if ground_vehicle else
-                                  ", or --vehicle car|rover for a wheeled vehicle (its heading "
-                                  "follows its GNSS track)"))
-        if heading_source == "auto" and reasons:
-            note += " (not used: " + "; ".join(reasons) + ")"
-
-    # gyro bias: mean rate minus Earth rate in body; when the heading is only known later (in
-    # motion), the horizontal Earth rate direction is unknown at the window and goes to sigma
-    gyro_noise_mean = max(gyro_arw, 1e-12) / math.sqrt(duration)
-    if motion is None:
-        c_nb = rotation_from_euler([roll, pitch, yaw]).as_matrix()
-        gyro_bias = w_mean - c_nb.T @ w_ie_n
-        # heading error moves the horizontal Earth rate across the body axes
-        heading_part = np.abs(c_nb.T @ np.array([0.0, w_ie_n[0], 0.0])) * min(yaw_sigma, 1.0)
-        gyro_bias_sigma = np.sqrt(gyro_noise_mean ** 2 + heading_part ** 2)
-    else:
-        c_level = level_matrix(roll, pitch)
-        gyro_bias = w_mean - c_level.T @ np.array([0.0, 0.0, w_ie_n[2]])
-        cov_n = np.diag([0.5 * w_ie_n[0] ** 2, 0.5 * w_ie_n[0] ** 2, 0.0])
-        cov_b = c_level.T @ cov_n @ c_level
-        gyro_bias_sigma = np.sqrt(gyro_noise_mean ** 2 + np.diag(cov_b))
-    if np.any(np.abs(gyro_bias) > 3.0 * imu_model.gyro_bias_sigma):
-        warnings.append(
-            f"gyro bias {np.round(gyro_bias / DEG * 3600, 1).tolist()} deg/h exceeds 3x the "
-            f"configured sigma {imu_model.gyro_bias_sigma / DEG * 3600:.1f} deg/h; choose a "
-            "noisier --preset or set gyro_bias_sigma_deg_h in --config")
     # accelerometer bias: with one attitude only its component along gravity shows, as the
     # specific-force magnitude minus normal gravity (the gravity model is good to ~1e-4 m/s^2;
     # a scale-factor error of the vertical axis mixes in, hence that term of the sigma). The
     # horizontal components are indistinguishable from tilt and keep the configured sigma.
     accel_bias, accel_bias_sigma = accel_bias_along_gravity(
         f_mean, g_normal, f_noise_mean, imu_model, position_known=lla is not None)
+    gyro_noise_mean = max(gyro_arw, 1e-12) / math.sqrt(duration)
+    c_level = level_matrix(roll, pitch)
 
-    if motion is None:
-        euler = np.array([roll, pitch, yaw])
-        euler_sigma = np.array([tilt_sigma, tilt_sigma, yaw_sigma])
-        t_al, stationary, vel = float(imu.time_s[sel][-1]), True, np.zeros(3)
-        _check_first_motion(imu, log.gnss, t_al, yaw, gyro_bias, warnings)
-    else:
-        euler, euler_sigma = motion.euler, motion.euler_sigma
-        t_al, stationary, vel = motion.time_s, False, motion.vel_ned
-    return Alignment(
-        time_s=t_al, euler=euler, euler_sigma=euler_sigma, heading_source=source,
-        heading_note=note, stationary_periods=periods, window=win, gyro_bias=gyro_bias,
-        accel_bias=accel_bias, gyro_bias_sigma=gyro_bias_sigma, accel_bias_sigma=accel_bias_sigma,
-        gyro_arw_rad_sqrt_s=gyro_arw, accel_vrw_m_s_sqrt_s=accel_vrw,
-        gyro_bias_instability_rad_s=gyro_bi, accel_bias_instability_m_s2=accel_bi,
-        stationary=stationary, vel_ned=vel, lla=lla, gravity_residual_m_s2=gravity_residual,
-        warnings=warnings, reference_difference=_reference_difference(log, t_al, euler))
+    def finish(yaw, yaw_sigma, source, note, extra, motion) -> Alignment:
+        # gyro bias: mean rate minus Earth rate in body; when the heading is only known later
+        # (in motion), the horizontal Earth rate direction is unknown at the window and goes to
+        # sigma
+        warns = list(warnings) + list(extra)
+        if motion is None:
+            c_nb = rotation_from_euler([roll, pitch, yaw]).as_matrix()
+            gyro_bias = w_mean - c_nb.T @ w_ie_n
+            # heading error moves the horizontal Earth rate across the body axes
+            heading_part = np.abs(c_nb.T @ np.array([0.0, w_ie_n[0], 0.0])) * min(yaw_sigma, 1.0)
+            gyro_bias_sigma = np.sqrt(gyro_noise_mean ** 2 + heading_part ** 2)
+        else:
+            gyro_bias = w_mean - c_level.T @ np.array([0.0, 0.0, w_ie_n[2]])
+            cov_n = np.diag([0.5 * w_ie_n[0] ** 2, 0.5 * w_ie_n[0] ** 2, 0.0])
+            cov_b = c_level.T @ cov_n @ c_level
+            gyro_bias_sigma = np.sqrt(gyro_noise_mean ** 2 + np.diag(cov_b))
+        if np.any(np.abs(gyro_bias) > 3.0 * imu_model.gyro_bias_sigma):
+            warns.append(
+                f"gyro bias {np.round(gyro_bias / DEG * 3600, 1).tolist()} deg/h exceeds 3x the "
+                f"configured sigma {imu_model.gyro_bias_sigma / DEG * 3600:.1f} deg/h; choose a "
+                "noisier --preset or set gyro_bias_sigma_deg_h in --config")
+        if motion is None:
+            euler = np.array([roll, pitch, yaw])
+            euler_sigma = np.array([tilt_sigma, tilt_sigma, yaw_sigma])
+            t_al, stationary, vel = float(imu.time_s[sel][-1]), True, np.zeros(3)
+            _check_first_motion(imu, log.gnss, t_al, yaw, gyro_bias, warns)
+            span = win
+        else:
+            euler, euler_sigma = motion.euler, motion.euler_sigma
+            t_al, stationary, vel = motion.time_s, False, motion.vel_ned
+            span = (win[0], motion.span[1] if motion.span else motion.time_s)
+        return Alignment(
+            time_s=t_al, euler=euler, euler_sigma=euler_sigma, heading_source=source,
+            heading_note=note, stationary_periods=periods, window=win, gyro_bias=gyro_bias,
+            accel_bias=accel_bias, gyro_bias_sigma=gyro_bias_sigma,
+            accel_bias_sigma=accel_bias_sigma, gyro_arw_rad_sqrt_s=gyro_arw,
+            accel_vrw_m_s_sqrt_s=accel_vrw, gyro_bias_instability_rad_s=gyro_bi,
+            accel_bias_instability_m_s2=accel_bi, stationary=stationary, vel_ned=vel, lla=lla,
+            gravity_residual_m_s2=gravity_residual, warnings=warns,
+            reference_difference=_reference_difference(log, t_al, euler), heading_span=span)
 
-
-def _align_without_window(log, imu, imu_model, heading_source, initial_yaw, initial_yaw_sigma,
-                          periods, lla, lat, warnings) -> Alignment:
-    """No stationary period: in-motion alignment from GNSS, or levelling on the first second
-    with the user's heading."""
-    zeros = np.zeros(3)
     if initial_yaw is not None:
-        _, accel = imu.rates()
-        n1 = min(len(imu), max(10, int(round(imu.rate_hz))))
-        roll, pitch = level_from_specific_force(accel[:n1].mean(axis=0))
-        tilt = math.hypot(imu_model.accel_bias_sigma / G0, 5.0 * DEG)
-        warnings.append("no stationary period: roll/pitch from the first second assume it was "
-                        "unaccelerated (sigma 5 deg); pass --window START,END over a period at "
-                        "rest for a better levelling")
-        t_al = float(imu.time_s[n1 - 1])
-        gv = gnss_velocity(log.gnss) if log.gnss is not None else None
-        vel = zeros if gv is None else np.array([np.interp(t_al, gv[0], gv[1][:, k])
-                                                 for k in range(3)])
-        euler = np.array([roll, pitch, float(wrap_angle(initial_yaw))])
-        sig = np.array([tilt, tilt, DEFAULT_USER_YAW_SIGMA if initial_yaw_sigma is None
-                        else float(initial_yaw_sigma)])
-        source, note, stationary = "user", "given with --initial-yaw", False
-    else:
-        if heading_source not in ("auto", "motion"):
-            raise InsprocError(
-                f"{log.source}: heading source '{heading_source}' needs a stationary period and "
-                "none was found; pass --window START,END over a period at rest, or use "
-                "--heading-source motion or --initial-yaw DEG")
+        sig = DEFAULT_USER_YAW_SIGMA if initial_yaw_sigma is None else float(initial_yaw_sigma)
+        return [finish(float(wrap_angle(initial_yaw)), sig, "user", "given with --initial-yaw",
+                       [], None)]
+    order = (["gnss-dual", "mag", "gyrocompass", "motion", "course"]
+             if heading_source == "auto" else [heading_source])
+    when = log_date(log, warnings) if (log.mag is not None and "mag" in order) else None
+    gyro_noise = max(gyro_arw, imu_model.gyro_arw)
+    # vertical Earth rate is known from roll/pitch alone; remove it for the motion bank
+    bias_no_heading = w_mean - c_level.T @ np.array([0.0, 0.0, w_ie_n[2]])
+    bias_sigma = math.hypot(gyro_noise / math.sqrt(duration), earth.OMEGA_IE * math.cos(lat))
+    out, missing = [], []
+    for src in order:
         try:
-            m = motion_alignment(imu, log.gnss, float(imu.time_s[0]), zeros,
-                                  imu_model.gyro_bias_sigma, lat,
-                                  imu_model, None)
+            if src == "gnss-dual":
+                yaw, sig, note, extra = heading_gnss_dual(log.gnss, win)
+                out.append(finish(yaw, sig, src, note, extra, None))
+            elif src == "mag":
+                yaw, sig, note, extra = heading_mag(log.mag, win, roll, pitch, tilt_sigma, lla,
+                                                    when)
+                out.append(finish(yaw, sig, src, note, extra, None))
+            elif src == "gyrocompass":
+                yaw, sig, note, extra = heading_gyrocompass(
+                    w_mean, roll, pitch, None if lla is None else lat, gyro_noise, duration,
+                    imu_model)
+                out.append(finish(yaw, sig, src, note, extra, None))
+            elif src == "course":
+                m = course_alignment(imu, log.gnss, log.odometry, win[1],
+                                     lambda t: (roll, pitch, tilt_sigma), bias_no_heading,
+                                     bias_sigma, lat, ground_vehicle)
+                out.append(finish(m.euler[2], m.euler_sigma[2], src, m.note, m.warnings, m))
+            else:
+                m = motion_alignment(imu, log.gnss, win[1], bias_no_heading, bias_sigma, lat,
+                                     imu_model, gyro_arw, accept_wide=True)
+                out.append(finish(m.euler[2], m.euler_sigma[2], src, m.note, m.warnings, m))
         except Unavailable as exc:
-            raise InsprocError(
-                f"{log.source}: no stationary period and no usable GNSS motion ({exc}); pass "
-                "--window START,END over a period at rest, or --initial-yaw DEG") from None
-        warnings.extend(m.warnings)
-        t_al, euler, sig, vel, note = m.time_s, m.euler, m.euler_sigma, m.vel_ned, m.note
-        source, stationary = "motion", False
-        warnings.append("no stationary period: gyro bias unknown (zero, configured sigma), "
-                        "noise not measured")
+            missing.append(f"{src}: {exc}")
+            reasons[src] = str(exc)
+    if missing and heading_source == "auto":
+        for al in out:
+            al.heading_note += " (not used: " + "; ".join(missing) + ")"
+    return out
+
+
+def _moving_alignment(log, imu_model, m, source, periods, lla, warnings) -> Alignment:
+    """An alignment at a moving epoch without a rest: gyro bias unknown, noise not measured."""
+    zeros = np.zeros(3)
+    warns = list(warnings) + list(m.warnings) + [
+        "aligned without a stationary period: gyro bias unknown (zero, configured sigma), "
+        "noise not measured"]
     return Alignment(
-        time_s=t_al, euler=euler, euler_sigma=sig, heading_source=source, heading_note=note,
-        stationary_periods=periods, window=None, gyro_bias=zeros.copy(), accel_bias=zeros.copy(),
-        gyro_bias_sigma=np.full(3, imu_model.gyro_bias_sigma),
-        accel_bias_sigma=np.full(3, imu_model.accel_bias_sigma),
-        gyro_arw_rad_sqrt_s=None, accel_vrw_m_s_sqrt_s=None, stationary=stationary, vel_ned=vel,
-        lla=lla, warnings=warnings, reference_difference=_reference_difference(log, t_al, euler))
+        time_s=m.time_s, euler=m.euler, euler_sigma=m.euler_sigma, heading_source=source,
+        heading_note=m.note, stationary_periods=periods, window=None, gyro_bias=zeros.copy(),
+        accel_bias=zeros.copy(), gyro_bias_sigma=np.full(3, imu_model.gyro_bias_sigma),
+        accel_bias_sigma=np.full(3, imu_model.accel_bias_sigma), gyro_arw_rad_sqrt_s=None,
+        accel_vrw_m_s_sqrt_s=None, stationary=False, vel_ned=m.vel_ned, lla=lla,
+        warnings=warns, reference_difference=_reference_difference(log, m.time_s, m.euler),
+        heading_span=m.span)
+
+
+def _velocity_at(gv, t: float) -> np.ndarray:
+    if gv is None:
+        return np.zeros(3)
+    return np.array([np.interp(t, gv[0], gv[1][:, k]) for k in range(3)])
+
+
+def _moving_alignments(log, imu_model, periods, heading_source, ground_vehicle, warnings,
+                       reasons) -> list[Alignment]:
+    """Candidates that need no rest period: the yaw bank from the first sample, the course
+    over ground, and the magnetometer or dual antenna on a quasi-static stretch near the
+    start (levelled without a rest)."""
+    imu = log.imu
+    gyro, accel = imu.rates()
+    t0 = float(imu.time_s[0])
+    lla = _position_near(log.gnss, t0)
+    lat, height = _latitude(lla)
+    g = float(earth.gravity(lat, height))
+    gv = gnss_velocity(log.gnss) if log.gnss is not None else None
+    warnings = list(warnings)
+    if not periods:
+        f_med = np.median(accel, axis=0)
+        _check_units(gyro, np.linalg.norm(f_med), *level_from_specific_force(f_med), warnings)
+
+    def level(t):
+        r, p, s, _ = quasi_static_level(imu, gv, t, imu_model.accel_bias_sigma, g)
+        return r, p, s
+
+    zeros = np.zeros(3)
+    out = []
+    if heading_source in ("auto", "motion"):
+        try:
+            m = motion_alignment(imu, log.gnss, t0, zeros, imu_model.gyro_bias_sigma, lat,
+                                 imu_model, None, accept_wide=True)
+            out.append(_moving_alignment(log, imu_model, m, "motion", periods, lla, warnings))
+        except Unavailable as exc:
+            reasons["motion"] = str(exc)
+    if heading_source in ("auto", "course"):
+        try:
+            m = course_alignment(imu, log.gnss, log.odometry, t0, level, zeros,
+                                 imu_model.gyro_bias_sigma, lat, ground_vehicle)
+            out.append(_moving_alignment(log, imu_model, m, "course", periods, lla, warnings))
+        except Unavailable as exc:
+            reasons["course"] = str(exc)
+    t_gnss = float(gv[0][0]) if gv is not None else t0
+    roll, pitch, tilt, stretch = quasi_static_level(imu, gv, max(t0, t_gnss),
+                                                    imu_model.accel_bias_sigma, g)
+    static = []
+    if heading_source in ("auto", "mag") and log.mag is not None:
+        try:
+            static.append(("mag", heading_mag(log.mag, stretch, roll, pitch, tilt, lla,
+                                              log_date(log, warnings))))
+        except Unavailable as exc:
+            reasons.setdefault("mag", str(exc))
+    if heading_source in ("auto", "gnss-dual") and log.gnss is not None \
+            and log.gnss.heading_rad is not None:
+        try:
+            static.append(("gnss-dual", heading_gnss_dual(log.gnss, stretch)))
+        except Unavailable as exc:
+            reasons.setdefault("gnss-dual", str(exc))
+    for src, (yaw, sig, note, extra) in static:
+        t_al = stretch[1]
+        m = MotionResult(time_s=t_al, euler=np.array([roll, pitch, yaw]),
+                         euler_sigma=np.array([tilt, tilt, sig]), vel_ned=_velocity_at(gv, t_al),
+                         note=note + f", levelled on the quasi-static stretch "
+                         f"{stretch[0]:.1f}-{stretch[1]:.1f} s",
+                         warnings=list(extra), span=stretch)
+        out.append(_moving_alignment(log, imu_model, m, src, periods, lla, warnings))
+    return out
+
+
+def _drop_contradicted(imu: ImuData, cands: list[Alignment], ground_vehicle: bool):
+    """Drop course headings that a good motion heading contradicts: without a vehicle profile
+    the course assumes the nose follows the track, which a vehicle flying sideways breaks."""
+    if ground_vehicle:
+        return cands
+    good = [c for c in cands if c.heading_source == "motion"
+            and c.euler_sigma[2] < CONTRADICTION_MAX_SIGMA]
+    if not good:
+        return cands
+    gyro, _ = imu.rates()
+    turn = np.concatenate([[0.0], np.cumsum(0.5 * (gyro[1:, 2] + gyro[:-1, 2])
+                                            * np.diff(imu.time_s))])
+    keep = []
+    for c in cands:
+        if c.heading_source == "course":
+            bad = False
+            for m in good:
+                d_turn = float(np.interp(m.time_s, imu.time_s, turn)
+                               - np.interp(c.time_s, imu.time_s, turn))
+                diff = float(wrap_angle(c.euler[2] + d_turn - m.euler[2]))
+                drift = float(np.max(m.gyro_bias_sigma)) * abs(m.time_s - c.time_s)
+                if abs(diff) > 3.0 * math.hypot(c.euler_sigma[2], m.euler_sigma[2]) + drift:
+                    bad = True
+            if bad:
+                continue
+        keep.append(c)
+    return keep
+
+
+def _user_heading_without_rest(log, imu_model, initial_yaw, initial_yaw_sigma, periods,
+                               warnings) -> Alignment:
+    """The user's heading and no rest period: levelled on the quietest stretch near the
+    start (quasi-static)."""
+    imu = log.imu
+    gv = gnss_velocity(log.gnss) if log.gnss is not None else None
+    lla = _position_near(log.gnss, float(imu.time_s[0]))
+    lat, height = _latitude(lla)
+    _, accel = imu.rates()
+    f_med = np.median(accel, axis=0)
+    warnings = list(warnings)
+    _check_units(imu.rates()[0], np.linalg.norm(f_med), *level_from_specific_force(f_med),
+                 warnings)
+    roll, pitch, tilt, stretch = quasi_static_level(imu, gv, float(imu.time_s[0]),
+                                                    imu_model.accel_bias_sigma,
+                                                    float(earth.gravity(lat, height)))
+    warnings.append(f"no stationary period: roll/pitch from the quasi-static stretch "
+                    f"{stretch[0]:.1f}-{stretch[1]:.1f} s (sigma {math.degrees(tilt):.1f} deg); "
+                    "pass --window START,END over a period at rest for a better levelling")
+    sig = DEFAULT_USER_YAW_SIGMA if initial_yaw_sigma is None else float(initial_yaw_sigma)
+    m = MotionResult(time_s=stretch[1], euler=np.array([roll, pitch,
+                                                        float(wrap_angle(initial_yaw))]),
+                     euler_sigma=np.array([tilt, tilt, sig]),
+                     vel_ned=_velocity_at(gv, stretch[1]), note="given with --initial-yaw",
+                     warnings=[], span=stretch)
+    al = _moving_alignment(log, imu_model, m, "user", periods, lla, warnings)
+    al.warnings = [w for w in al.warnings if not w.startswith("aligned without a stationary")]
+    al.warnings.append("no stationary period: gyro bias unknown (zero, configured sigma), noise "
+                       "not measured")
+    return al
 
 
 # --------------------------------------------------------------------------------------------
@@ -521,6 +742,15 @@ def format_alignment(al: Alignment) -> str:
                      "(all of them in the JSON)")
     if al.window is not None:
         lines.append(f"window used: {al.window[0]:.2f} .. {al.window[1]:.2f} s")
+    if al.candidates:
+        lines.append("candidates considered (heading sigma decides; the filter starts at "
+                     "'start'):")
+        lines.append(f"  {'data span s':>21}  {'start s':>8}  {'source':<12}{'yaw deg':>8}"
+                     f"{'sigma deg':>10}")
+        for c in al.candidates:
+            lines.append(f"  {c['start_s']:9.2f} .. {c['end_s']:8.2f}  {c['filter_start_s']:8.2f}"
+                         f"  {c['heading_source']:<12}{c['yaw_deg']:8.1f}{c['sigma_yaw_deg']:10.2f}"
+                         + ("  <- chosen" if c["chosen"] else ""))
     lines.append("sensor errors:")
     lines.append("  gyro bias     " + ", ".join(f"{v:+.2f}" for v in al.gyro_bias / DEG * 3600)
                  + " deg/h  (sigma " + ", ".join(f"{v:.2f}" for v in al.gyro_bias_sigma / DEG * 3600)

@@ -163,85 +163,151 @@ def heading_gyrocompass(w_mean, roll, pitch, lat, gyro_noise, duration, imu_mode
 
 @dataclass
 class MotionResult:
+    """Attitude at a moving epoch ``time_s``, from a heading source that needs motion."""
+
     time_s: float
     euler: np.ndarray
     euler_sigma: np.ndarray
     vel_ned: np.ndarray
     note: str
     warnings: list[str]
+    span: tuple[float, float] | None = None  #: time span of the data used, s
 
 
-#: course-over-ground heading: track fitted over this long, at least this far, this straight
-COURSE_WINDOW_S = 10.0
-COURSE_MIN_DISTANCE_M = 8.0
-COURSE_MAX_TURN = 5.0 * DEG
-COURSE_MIN_SPEED = 0.5
+#: course-over-ground heading: window lengths tried (s), and the slowest mean speed (m/s)
+COURSE_WINDOWS_S = (10.0, 20.0, 40.0, 80.0, 120.0)
+COURSE_MIN_SPEED = 0.1
 #: how far a wheeled vehicle's track may point from its nose (slip, mounting), 1-sigma
 COURSE_CRAB_SIGMA = 3.0 * DEG
-COURSE_MAX_SIGMA = 10.0 * DEG
+#: ... and any other vehicle's whose nose followed its track through turns (a fixed wing
+#: crabs into the wind, a multicopter may not face where it flies)
+COURSE_CRAB_SIGMA_INFERRED = 10.0 * DEG
+#: turning within a window that shows the nose follows the track (no vehicle profile given)
+COURSE_EVIDENCE_TURN = 45.0 * DEG
+COURSE_MAX_SIGMA = 20.0 * DEG
+#: correlation time of GNSS velocity errors: one independent velocity per this long, s
+GNSS_VEL_CORRELATION_S = 1.0
+
+
+def _yaw_change(imu: ImuData, roll: float, pitch: float, gyro_bias: np.ndarray,
+                w_ie_down: float) -> np.ndarray:
+    """Heading change (rad) since the first sample, from the gyros: the ZYX yaw rate
+    ``(sin(roll) w_y + cos(roll) w_z) / cos(pitch)`` at a constant tilt, Earth rate removed."""
+    gyro, _ = imu.rates()
+    w = gyro - gyro_bias
+    rate = (math.sin(roll) * w[:, 1] + math.cos(roll) * w[:, 2]) / math.cos(pitch) + w_ie_down
+    return np.concatenate([[0.0], np.cumsum(0.5 * (rate[1:] + rate[:-1]) * np.diff(imu.time_s))])
 
 
 def course_alignment(imu: ImuData, gnss: GnssData | None, odometry, t_start: float,
-                      roll: float, pitch: float, tilt_sigma: float) -> MotionResult:
-    """Heading of a wheeled vehicle from its GNSS track: on a straight stretch the nose points
-    along the course over ground (forward, or backward when the odometer says it reverses).
+                     level, gyro_bias: np.ndarray, gyro_bias_sigma: float, lat: float,
+                     ground_vehicle: bool) -> MotionResult:
+    """Heading of a vehicle whose nose follows its GNSS track (forward, or backward when the
+    odometer says it reverses), from ``t_start`` on.
 
-    The track direction is a least-squares line through the fixes of a window of
-    ``COURSE_WINDOW_S``; the window must cover ``COURSE_MIN_DISTANCE_M`` and the gyro must show
-    less than ``COURSE_MAX_TURN`` of turning in it. Works without GNSS velocity and at walking
-    speed, where the Gaussian-sum bank sees too little acceleration.
+    Each GNSS velocity (differenced positions when the receiver gives none) is turned back by
+    the heading change the gyros measured since the middle of a window; on a vehicle that
+    drives along its nose they then all point along the heading at the middle, straights and
+    curves alike, so a slow vehicle can use a long window. The window (10 to 120 s) with the
+    smallest heading sigma wins: velocity noise over the distance (one independent velocity per
+    ``GNSS_VEL_CORRELATION_S``), the gyro bias over the window, and the crab of the track
+    against the nose. Without ``ground_vehicle`` the window must turn by
+    ``COURSE_EVIDENCE_TURN`` with the turned-back velocities still pointing one way (evidence
+    that the nose follows the track) and the crab sigma is wider.
+
+    ``level(t)`` gives (roll, pitch, tilt sigma) at time ``t``; ``gyro_bias`` (rad/s) and its
+    sigma are removed from / added for the gyro heading change.
     """
+    from .stationary import gnss_velocity
+
     if gnss is None:
         raise Unavailable("no GNSS for a course-over-ground heading")
-    ok = gnss.usable()
-    t = gnss.time_s[ok]
-    t = t[(t >= t_start) & (t <= imu.time_s[-1])]
-    if len(t) < 5:
-        raise Unavailable("too few GNSS fixes after the rest period")
-    sel = ok & (gnss.time_s >= t_start) & (gnss.time_s <= imu.time_s[-1])
-    ned = earth.lla_to_ned(gnss.lla[sel], gnss.lla[sel][0])[:, :2]
-    pos_sigma = (float(np.nanmedian(gnss.pos_sigma_ned[sel][:, :2]))
-                 if gnss.pos_sigma_ned is not None else 1.5)
-    gyro, _ = imu.rates()
-    # heading change integrated from the gyro (near-level ground vehicle: body z ~ down)
-    turn = np.concatenate([[0.0], np.cumsum(0.5 * (gyro[1:, 2] + gyro[:-1, 2])
-                                            * np.diff(imu.time_s))])
-    for i in range(len(t)):
-        j0 = int(np.searchsorted(t, t[i] - COURSE_WINDOW_S))
-        if t[i] - t[j0] < 0.8 * COURSE_WINDOW_S or i - j0 < 4:
-            continue
-        p = ned[j0:i + 1]
-        dist = float(np.hypot(*(p[-1] - p[0])))
-        if dist < COURSE_MIN_DISTANCE_M or dist / (t[i] - t[j0]) < COURSE_MIN_SPEED:
-            continue
-        d_turn = np.interp([t[j0], t[i]], imu.time_s, turn)
-        if abs(d_turn[1] - d_turn[0]) > COURSE_MAX_TURN:
-            continue
-        # principal direction of the fixes, signed by the direction of travel
-        centred = p - p.mean(axis=0)
-        _, _, vt = np.linalg.svd(centred, full_matrices=False)
-        axis = vt[0] if vt[0] @ (p[-1] - p[0]) > 0 else -vt[0]
-        course = math.atan2(axis[1], axis[0])
-        # direction of a line fitted to n points spread over a length L with noise s:
-        # sigma ~ s sqrt(12 / n) / L; fixes are time-correlated, so n counts seconds, not fixes
-        n_eff = max(2.0, t[i] - t[j0])
-        sig = math.hypot(pos_sigma * math.sqrt(12.0 / n_eff) / dist, COURSE_CRAB_SIGMA)
-        if sig > COURSE_MAX_SIGMA:
-            continue
-        reverse = False
-        note_dir = "forward (assumed: no odometry)"
-        if odometry is not None and len(odometry):
-            m = (odometry.time_s >= t[j0]) & (odometry.time_s <= t[i])
-            if m.any():
-                reverse = float(np.median(odometry.vel_body[m, 0])) < 0.0
-                note_dir = "backward (odometry)" if reverse else "forward (odometry)"
-        yaw = float(wrap_angle(course + (math.pi if reverse else 0.0)))
-        speed = dist / (t[i] - t[j0])
-        vel = np.array([axis[0] * speed, axis[1] * speed, 0.0])
-        note = (f"course over ground of a {dist:.0f} m straight stretch of GNSS track "
-                f"{t[j0]:.1f}-{t[i]:.1f} s, driving {note_dir}")
-        return MotionResult(time_s=float(t[i]), euler=np.array([roll, pitch, yaw]),
-                             euler_sigma=np.array([tilt_sigma, tilt_sigma, sig]),
-                             vel_ned=vel, note=note, warnings=[])
-    raise Unavailable(f"no straight GNSS track of {COURSE_MIN_DISTANCE_M:.0f} m within "
-                       f"{COURSE_WINDOW_S:.0f} s after t={t_start:.1f} s")
+    gv = gnss_velocity(gnss)
+    if gv is None:
+        raise Unavailable("no GNSS track for a course-over-ground heading")
+    t_g, v_g, s_g = gv
+    keep = (t_g >= t_start) & (t_g >= imu.time_s[0]) & (t_g <= imu.time_s[-1])
+    t_g, v_g, s_g = t_g[keep], v_g[keep, :2], s_g[keep, :2]
+    if len(t_g) < 5:
+        raise Unavailable(f"too few GNSS fixes after t={t_start:.1f} s for a course heading")
+    roll0, pitch0, _ = level(float(t_g[0]))
+    w_ie_down = -earth.OMEGA_IE * math.sin(lat)
+    turn = np.interp(t_g, imu.time_s, _yaw_change(imu, roll0, pitch0, gyro_bias, w_ie_down))
+    dt_g = np.gradient(t_g) if len(t_g) > 1 else np.ones(1)
+    differenced = gnss.vel_ned is None or not np.isfinite(gnss.vel_ned).all()
+    crab = COURSE_CRAB_SIGMA if ground_vehicle else COURSE_CRAB_SIGMA_INFERRED
+    best = None
+    why = "the vehicle did not move"
+    for length in COURSE_WINDOWS_S:
+        step = max(length / 4.0, 2.0)
+        for a in np.arange(t_g[0], t_g[-1] - 0.8 * length + 1e-9, step):
+            sel = (t_g >= a) & (t_g <= a + length)
+            if sel.sum() < 5:
+                continue
+            t, v, sg, dt = t_g[sel], v_g[sel], s_g[sel], dt_g[sel]
+            span = float(t[-1] - t[0])
+            mid = 0.5 * (t[0] + t[-1])
+            d_psi = turn[sel] - float(np.interp(mid, t_g, turn))
+            # velocities turned back to the middle of the window: u = R(-d_psi) v
+            c, s = np.cos(d_psi), np.sin(d_psi)
+            u = np.stack([c * v[:, 0] + s * v[:, 1], -s * v[:, 0] + c * v[:, 1]], axis=1)
+            disp = (u * dt[:, None]).sum(axis=0)
+            dist = float(np.hypot(*disp))
+            if dist < COURSE_MIN_SPEED * span:
+                continue
+            heading = math.atan2(disp[1], disp[0])
+            along = (u @ np.array([math.cos(heading), math.sin(heading)]))
+            if np.median(along) <= 0.0:
+                continue
+            # noise of the summed displacement: telescoping positions, or independent
+            # velocities once per correlation time
+            sig_v = float(np.sqrt(np.mean(sg ** 2)))
+            if differenced:
+                p_sig = (float(np.nanmedian(gnss.pos_sigma_ned[:, :2]))
+                         if gnss.pos_sigma_ned is not None else 1.5)
+                noise = math.sqrt(2.0) * p_sig / dist
+            else:
+                noise = sig_v * math.sqrt(span * GNSS_VEL_CORRELATION_S) / dist
+            gyro_part = gyro_bias_sigma * span / 4.0
+            turned = float(np.ptp(d_psi))
+            # do the turned-back velocities point one way? residual across the heading against
+            # what the velocity noise explains (a loose chi-square, vibration and slip allowed)
+            across = -u[:, 0] * math.sin(heading) + u[:, 1] * math.cos(heading)
+            lateral = float(np.mean(across ** 2)) / max(sig_v ** 2, 1e-6)
+            consistent = lateral < 4.0 + (crab * np.mean(np.hypot(u[:, 0], u[:, 1]))) ** 2 \
+                / max(sig_v ** 2, 1e-6)
+            if not ground_vehicle and (turned < COURSE_EVIDENCE_TURN or not consistent):
+                why = ("the GNSS track never showed the nose following it through a turn of "
+                       f"{math.degrees(COURSE_EVIDENCE_TURN):.0f} deg (pass --vehicle car|rover "
+                       "for a wheeled vehicle)")
+                continue
+            sig = math.sqrt(noise ** 2 + gyro_part ** 2 + crab ** 2)
+            if sig > COURSE_MAX_SIGMA:
+                why = f"the GNSS track gives a course sigma of {math.degrees(sig):.0f} deg at best"
+                continue
+            if best is None or sig < best[0] - 1e-9:
+                best = (sig, a, length, mid, heading, dist, t[0], t[-1])
+    if best is None:
+        raise Unavailable(f"no course over ground after t={t_start:.1f} s: {why}")
+    sig, _, _, mid, heading, dist, t0, t1 = best
+    reverse = False
+    note_dir = "forward (assumed: no odometry)"
+    if odometry is not None and len(odometry):
+        m = (odometry.time_s >= t0) & (odometry.time_s <= t1)
+        if m.any():
+            reverse = float(np.median(odometry.vel_body[m, 0])) < 0.0
+            note_dir = "backward (odometry)" if reverse else "forward (odometry)"
+    yaw = float(wrap_angle(heading + (math.pi if reverse else 0.0)))
+    roll, pitch, tilt = level(mid)
+    vel = np.array([np.interp(mid, t_g, v_g[:, 0]), np.interp(mid, t_g, v_g[:, 1]), 0.0])
+    if gnss.vel_ned is not None and np.isfinite(gnss.vel_ned).all():
+        vel[2] = float(np.interp(mid, gnss.time_s, gnss.vel_ned[:, 2]))
+    note = (f"course over ground: {dist:.0f} m of GNSS track {t0:.1f}-{t1:.1f} s turned back "
+            f"by the gyro heading change to t={mid:.1f} s, driving {note_dir}")
+    warns = [] if ground_vehicle else [
+        "heading from the GNSS track, taken because the nose followed it through the turns "
+        f"(crab sigma {math.degrees(crab):.0f} deg); pass --vehicle car|rover if it is a wheeled "
+        "vehicle"]
+    return MotionResult(time_s=float(mid), euler=np.array([roll, pitch, yaw]),
+                        euler_sigma=np.array([tilt, tilt, sig]), vel_ned=vel, note=note,
+                        warnings=warns, span=(float(t0), float(t1)))

@@ -41,3 +41,53 @@ def accel_bias_along_gravity(f_mean, g_normal, f_noise_mean, imu_model,
 def level_matrix(roll: float, pitch: float) -> np.ndarray:
     """Body-to-levelled-frame matrix (the attitude with yaw set to zero)."""
     return rotation_from_euler([roll, pitch, 0.0]).as_matrix()
+
+
+#: length of the stretches tried for levelling without a rest, s
+QUASI_STATIC_SPAN_S = 2.0
+#: ... searched this far either side of the wanted epoch, s
+QUASI_STATIC_SEARCH_S = 20.0
+
+
+def quasi_static_level(imu, gnss_vel, t: float, accel_bias_sigma: float, g: float):
+    """Roll, pitch and tilt sigma (rad) without a rest period, near time ``t`` (s).
+
+    Among the ``QUASI_STATIC_SPAN_S`` stretches within ``QUASI_STATIC_SEARCH_S`` of ``t``, the
+    one that turns least and, when ``gnss_vel`` (times, NED velocity, sigma; or None) is
+    given, accelerates least is levelled on its mean specific force with the GNSS vertical
+    acceleration removed. The horizontal acceleration (unknown in body axes without a heading)
+    and the turning within the stretch go into the sigma, with the horizontal accelerometer
+    bias; without GNSS an acceleration of 1 m/s^2 is assumed possible.
+    Returns ``(roll, pitch, tilt_sigma, (start_s, end_s))``.
+    """
+    gyro, accel = imu.rates()
+    ts = imu.time_s
+    rate = imu.rate_hz
+    n = max(5, int(round(QUASI_STATIC_SPAN_S * rate)))
+    if len(ts) < n:
+        n = len(ts)
+    lo = int(np.searchsorted(ts, t - QUASI_STATIC_SEARCH_S))
+    hi = int(np.searchsorted(ts, t + QUASI_STATIC_SEARCH_S))
+    lo, hi = max(0, min(lo, len(ts) - n)), max(min(hi, len(ts)), lo + n)
+    starts = np.arange(lo, hi - n + 1, max(1, n // 4))
+    c_g = np.vstack([np.zeros((1, 3)), np.cumsum(gyro * imu.sample_intervals()[:, None], axis=0)])
+    c_f = np.vstack([np.zeros((1, 3)), np.cumsum(accel, axis=0)])
+    turned = np.linalg.norm(c_g[starts + n] - c_g[starts], axis=1)
+    f_mean = (c_f[starts + n] - c_f[starts]) / n
+    if gnss_vel is not None:
+        tg, vg, _ = gnss_vel
+        v0 = np.stack([np.interp(ts[starts], tg, vg[:, k]) for k in range(3)], axis=1)
+        v1 = np.stack([np.interp(ts[starts + n - 1], tg, vg[:, k]) for k in range(3)], axis=1)
+        acc = (v1 - v0) / max(n / rate, 1e-3)
+        acc_h = np.hypot(acc[:, 0], acc[:, 1])
+    else:
+        acc = np.zeros((len(starts), 3))
+        acc_h = np.full(len(starts), 1.0)
+    cost = acc_h / g + turned
+    k = int(np.argmin(cost))
+    f = f_mean[k].copy()
+    # the vertical acceleration changes |f| only, not its direction: no tilt error from it
+    roll, pitch = level_from_specific_force(f)
+    sigma = math.sqrt((acc_h[k] / g) ** 2 + turned[k] ** 2 + (accel_bias_sigma / g) ** 2
+                      + (0.2 * math.pi / 180.0) ** 2)
+    return roll, pitch, sigma, (float(ts[starts[k]]), float(ts[starts[k] + n - 1]))

@@ -170,22 +170,29 @@ def _gsf_kernel(t_imu, gyro, accel, dt, acc_nav, t_gnss, vel_gnss, var_gnss, f0_
 
 
 def motion_alignment(imu: ImuData, gnss: GnssData | None, t_start: float,
-                      gyro_bias: np.ndarray, gyro_bias_sigma: float, lat: float,
-                      imu_model: ImuModel, gyro_noise: float | None) -> MotionResult:
+                     gyro_bias: np.ndarray, gyro_bias_sigma: float, lat: float,
+                     imu_model: ImuModel, gyro_noise: float | None,
+                     accept_wide: bool = False) -> MotionResult:
     """Attitude at a moving epoch from the Gaussian sum of yaw hypotheses (see _gsf_kernel).
 
     ``gyro_bias`` (rad/s) is removed from the gyros; ``gyro_bias_sigma`` (rad/s) is what is
-    left unknown of it (the preset sigma when no stationary window measured it).
+    left unknown of it (the preset sigma when no stationary window measured it). The bank
+    starts a few seconds before the GNSS speed first exceeds ``MOTION_MIN_SPEED``. When it
+    never holds a heading sigma below
+    ``MOTION_MAX_SIGMA`` it raises, unless ``accept_wide``: then its best epoch is returned with
+    its honest, wide sigma (a start for a filter that lets later motion decide).
     """
     gv = gnss_velocity(gnss) if gnss is not None else None
     if gv is None:
         raise Unavailable("no GNSS velocity for in-motion alignment")
     t_g, v_g, s_g = gv
     speed_h = np.hypot(v_g[:, 0], v_g[:, 1])
+    # slower than this, GNSS velocity noise swamps the accelerations the bank feeds on (a
+    # 0.3 m/s rover gave a confident wrong heading): the course over ground serves those
     moving = np.flatnonzero((t_g >= t_start) & (speed_h > MOTION_MIN_SPEED))
     if not len(moving):
         raise Unavailable(f"GNSS shows no motion above {MOTION_MIN_SPEED} m/s after "
-                           f"t={t_start:.1f} s")
+                          f"t={t_start:.1f} s")
     t_move = t_g[moving[0]]
     # start a few seconds before the motion (the hypotheses need no motion to start) or at t_start
     sel = (t_g >= max(t_start, t_move - 5.0, imu.time_s[0])) & (t_g <= t_move + MOTION_MAX_RUN_S)
@@ -243,14 +250,16 @@ def motion_alignment(imu: ImuData, gnss: GnssData | None, t_start: float,
     if choice is None:
         cand = np.where(dv_cum > 2.0, sig_yaw, np.inf)
         best = int(np.argmin(cand))
-        if not np.isfinite(cand[best]) or cand[best] > MOTION_MAX_SIGMA:
+        if not np.isfinite(cand[best]) or (cand[best] > MOTION_MAX_SIGMA and not accept_wide):
             best_sig = math.degrees(cand[best]) if np.isfinite(cand[best]) else float("inf")
             raise Unavailable(
                 f"in-motion alignment did not converge (best heading sigma {best_sig:.0f} deg): "
                 "the vehicle did not accelerate or turn enough")
         choice = best
         warns.append(f"in-motion heading sigma is {math.degrees(sig_yaw[best]):.1f} deg (target "
-                     f"{math.degrees(MOTION_TARGET_SIGMA):.0f} deg): the motion was gentle")
+                     f"{math.degrees(MOTION_TARGET_SIGMA):.0f} deg): the motion was gentle"
+                     + ("; the filter starts with this wide heading and lets the data decide"
+                        if sig_yaw[best] > MOTION_MAX_SIGMA else ""))
     wk = w[choice]
     r = float(np.nansum(wk * roll[choice]))
     p = float(np.nansum(wk * pitch[choice]))
@@ -264,4 +273,5 @@ def motion_alignment(imu: ImuData, gnss: GnssData | None, t_start: float,
         time_s=float(t_gs[choice]),
         euler=np.array([r, p, float(mean_yaw[choice])]),
         euler_sigma=np.array([tilt_sig, tilt_sig, float(sig_yaw[choice])]),
-        vel_ned=v_gs[choice].copy(), note=note, warnings=warns)
+        vel_ned=v_gs[choice].copy(), note=note, warnings=warns,
+        span=(float(t_gs[0]), float(t_gs[choice])))
