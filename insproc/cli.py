@@ -263,7 +263,9 @@ def format_solve_summary(result, outdir, files, wall_s) -> str:
                 else f"at t={al.get('time_s', float('nan')):.2f} s")
         lines.append(f"alignment {when}: heading from "
                      f"{al.get('heading_source', '?')}, yaw {al.get('yaw_deg', float('nan')):.1f}"
-                     f" +/- {al.get('sigma_yaw_deg', float('nan')):.1f} deg")
+                     f" +/- {al.get('sigma_yaw_deg', float('nan')):.1f} deg"
+                     + (f" (best of {len(al['candidates'])} candidates, listed in summary.json "
+                        "and by `insproc align`)" if len(al.get("candidates") or []) > 1 else ""))
     for name, u in st["updates"].items():
         lines.append(f"{name:>10}: {u['used']} used, {u['rejected']} rejected by the gate")
     if st.get("gnss_quality"):

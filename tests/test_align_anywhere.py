@@ -169,3 +169,52 @@ def test_align_cli_lists_every_candidate(tmp_path):
     assert res.output.count("<- chosen") == 1
     al = align(startup_log("end-rest"), MODEL)
     assert "candidates considered" in format_alignment(al)
+
+
+# --- the simulated start-up cases themselves ---------------------------------------------------
+
+@pytest.mark.parametrize("name", sorted(sim.STARTUP_SCENARIOS))
+def test_startup_trajectory_derivatives_are_consistent(name):
+    """Reported accelerations and attitude rates are the derivatives of velocity and attitude
+    (central differences away from the profiles' breakpoints)."""
+    traj = sim.SCENARIOS[name](sim.STARTUP_SCENARIOS[name])
+    rng = np.random.default_rng(0)
+    t = np.sort(rng.uniform(traj.t_start + 1.0, traj.t_end - 1.0, 200))
+    bp = traj.breakpoints()
+    if len(bp):
+        t = t[np.min(np.abs(t[:, None] - bp[None, :]), axis=1) > 1e-3]
+    h = 1e-5
+    att, att_rate, vel, acc = traj.motion(t)
+    vp, vm = traj.motion(t + h)[2], traj.motion(t - h)[2]
+    np.testing.assert_allclose((vp - vm) / (2 * h), acc, atol=1e-5)
+    ap, am = traj.motion(t + h)[0], traj.motion(t - h)[0]
+    np.testing.assert_allclose((ap - am) / (2 * h), att_rate, atol=1e-5)
+
+
+def test_end_rest_and_moving_start_timing():
+    er = sim.end_rest(160.0)
+    speed = np.linalg.norm(er.velocity(np.linspace(0.0, 160.0, 1601))[0], axis=1)
+    t = np.linspace(0.0, 160.0, 1601)
+    assert speed[t <= 3.0].max() == 0.0 and speed[t >= 100.0].max() == 0.0
+    assert speed.max() > 5.0
+    ms = sim.moving_start(120.0)
+    assert np.linalg.norm(ms.velocity(np.array([0.0]))[0]) > 10.0
+    rover = sim.slow_rover(240.0)
+    s = np.linalg.norm(rover.velocity(np.linspace(0.0, 240.0, 241))[0], axis=1)
+    np.testing.assert_allclose(s, 0.3, atol=1e-9)
+
+
+def test_vibration_increments_are_exact_integrals_of_its_rates():
+    vib = sim.Vibration()
+    edges = np.linspace(0.0, 2.0, 401)
+    inc_g, inc_a = sim.vibration_outputs(edges, vib, np.random.default_rng(3), increments=True)
+    fine = np.linspace(0.0, 2.0, 400 * 200 + 1)
+    rate_g, rate_a = sim.vibration_outputs(fine, vib, np.random.default_rng(3), increments=False)
+    # Riemann sum of the rates over each coarse interval (rates at the fine interval ends)
+    full_g = np.vstack([np.zeros((1, 3)), np.cumsum(rate_g, axis=0)]) * (fine[1] - fine[0])
+    coarse = full_g[::200]
+    np.testing.assert_allclose(np.diff(coarse, axis=0), inc_g, atol=2e-6)
+    amp = np.abs(rate_a).max(axis=0)
+    assert np.all(amp <= 1.5 * np.asarray(vib.accel_amp_m_s2) + 1e-12)
+    assert np.all(amp > 0.3 * np.asarray(vib.accel_amp_m_s2))
+    assert abs(inc_a.sum(axis=0)).max() < 0.05  # zero-mean: no velocity drift from it
