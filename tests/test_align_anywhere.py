@@ -218,3 +218,24 @@ def test_vibration_increments_are_exact_integrals_of_its_rates():
     assert np.all(amp <= 1.5 * np.asarray(vib.accel_amp_m_s2) + 1e-12)
     assert np.all(amp > 0.3 * np.asarray(vib.accel_amp_m_s2))
     assert abs(inc_a.sum(axis=0)).max() < 0.05  # zero-mean: no velocity drift from it
+
+
+def test_solve_starts_at_the_chosen_candidate_and_records_it():
+    """The end-rest log (which the old alignment refused) solves with no option; the filter
+    starts at the chosen candidate, whose heading stays within the solution's sigma later."""
+    from insproc.config import load_config
+    from insproc.pipeline import SolveOptions, solve
+
+    log = startup_log("end-rest")
+    result = solve(log, load_config(None, "consumer"), SolveOptions())
+    cands = result.alignment["candidates"]
+    (chosen,) = [c for c in cands if c["chosen"]]
+    t = result.forward.time_s
+    assert t[0] == pytest.approx(chosen["filter_start_s"], abs=0.11)  # next 10 Hz output
+    assert t[0] < 60.0 and t[-1] > log.imu.time_s[-1] - 0.1
+    sol = result.best
+    k = np.searchsorted(log.truth.time_s, sol.time_s)
+    k = np.minimum(k, len(log.truth.time_s) - 1)
+    yaw_err = wrap_angle(sol.euler[:, 2] - log.truth.euler[k, 2])
+    late = sol.time_s > 60.0
+    assert np.max(np.abs(yaw_err[late]) / np.maximum(sol.euler_sigma[late, 2], 1e-6)) < 4.0

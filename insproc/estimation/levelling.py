@@ -57,7 +57,7 @@ def quasi_static_level(imu, gnss_vel, t: float, accel_bias_sigma: float, g: floa
     given, accelerates least is levelled on its mean specific force with the GNSS vertical
     acceleration removed. The horizontal acceleration (unknown in body axes without a heading)
     and the turning within the stretch go into the sigma, with the horizontal accelerometer
-    bias; without GNSS an acceleration of 1 m/s^2 is assumed possible.
+    bias; without GNSS an acceleration of 1 m/s^2 is assumed possible. ``g``: local gravity.
     Returns ``(roll, pitch, tilt_sigma, (start_s, end_s))``.
     """
     gyro, accel = imu.rates()
@@ -81,13 +81,10 @@ def quasi_static_level(imu, gnss_vel, t: float, accel_bias_sigma: float, g: floa
         acc = (v1 - v0) / max(n / rate, 1e-3)
         acc_h = np.hypot(acc[:, 0], acc[:, 1])
     else:
-        acc = np.zeros((len(starts), 3))
         acc_h = np.full(len(starts), 1.0)
-    cost = acc_h / g + turned
-    k = int(np.argmin(cost))
-    f = f_mean[k].copy()
-    # the vertical acceleration changes |f| only, not its direction: no tilt error from it
-    roll, pitch = level_from_specific_force(f)
+    k = int(np.argmin(acc_h / g + turned))
+    # a vertical acceleration changes |f| only, not its direction: no tilt error from it
+    roll, pitch = level_from_specific_force(f_mean[k])
     sigma = math.sqrt((acc_h[k] / g) ** 2 + turned[k] ** 2 + (accel_bias_sigma / g) ** 2
                       + (0.2 * math.pi / 180.0) ** 2)
     return roll, pitch, sigma, (float(ts[starts[k]]), float(ts[starts[k] + n - 1]))
