@@ -279,6 +279,8 @@ CHOICE_SIGMA_MARGIN = 0.5 * DEG
 MAX_REST_CANDIDATES = 6
 #: a motion heading at least this good can overrule a course heading that contradicts it
 CONTRADICTION_MAX_SIGMA = 10.0 * DEG
+#: the motion bank after a rest starts this long before the rest's detected end, s
+MOTION_LEAD_S = 3.0
 
 
 def align(log: Log, imu_model: ImuModel, heading_source: str = "auto",
@@ -553,8 +555,11 @@ def _rest_alignments(log, imu_model, win, periods, heading_source, initial_yaw,
                                      bias_sigma, lat, ground_vehicle)
                 out.append(finish(m.euler[2], m.euler_sigma[2], src, m.note, m.warnings, m))
             else:
-                m = motion_alignment(imu, log.gnss, win[1], bias_no_heading, bias_sigma, lat,
-                                     imu_model, gyro_arw, accept_wide=True)
+                # the bank may start inside the rest (it needs no motion to start): a rest's
+                # detected end lags the first metres of motion
+                m = motion_alignment(imu, log.gnss, max(win[0], win[1] - MOTION_LEAD_S),
+                                     bias_no_heading, bias_sigma, lat, imu_model, gyro_arw,
+                                     accept_wide=True)
                 out.append(finish(m.euler[2], m.euler_sigma[2], src, m.note, m.warnings, m))
         except Unavailable as exc:
             missing.append(f"{src}: {exc}")

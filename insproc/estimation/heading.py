@@ -185,6 +185,8 @@ COURSE_CRAB_SIGMA_INFERRED = 10.0 * DEG
 #: turning within a window that shows the nose follows the track (no vehicle profile given)
 COURSE_EVIDENCE_TURN = 45.0 * DEG
 COURSE_MAX_SIGMA = 20.0 * DEG
+#: the track is searched this long after the start at most (a long log needs no more), s
+COURSE_MAX_SEARCH_S = 600.0
 #: correlation time of GNSS velocity errors: one independent velocity per this long, s
 GNSS_VEL_CORRELATION_S = 1.0
 
@@ -227,6 +229,7 @@ def course_alignment(imu: ImuData, gnss: GnssData | None, odometry, t_start: flo
         raise Unavailable("no GNSS track for a course-over-ground heading")
     t_g, v_g, s_g = gv
     keep = (t_g >= t_start) & (t_g >= imu.time_s[0]) & (t_g <= imu.time_s[-1])
+    keep &= t_g <= max(t_start, imu.time_s[0]) + COURSE_MAX_SEARCH_S
     t_g, v_g, s_g = t_g[keep], v_g[keep, :2], s_g[keep, :2]
     if len(t_g) < 5:
         raise Unavailable(f"too few GNSS fixes after t={t_start:.1f} s for a course heading")
@@ -241,8 +244,9 @@ def course_alignment(imu: ImuData, gnss: GnssData | None, odometry, t_start: flo
     for length in COURSE_WINDOWS_S:
         step = max(length / 4.0, 2.0)
         for a in np.arange(t_g[0], t_g[-1] - 0.8 * length + 1e-9, step):
-            sel = (t_g >= a) & (t_g <= a + length)
-            if sel.sum() < 5:
+            sel = slice(int(np.searchsorted(t_g, a)), int(np.searchsorted(t_g, a + length,
+                                                                          side="right")))
+            if sel.stop - sel.start < 5:
                 continue
             t, v, sg, dt = t_g[sel], v_g[sel], s_g[sel], dt_g[sel]
             span = float(t[-1] - t[0])
