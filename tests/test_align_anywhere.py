@@ -232,7 +232,7 @@ def test_solve_starts_at_the_chosen_candidate_and_records_it():
     (chosen,) = [c for c in cands if c["chosen"]]
     t = result.forward.time_s
     assert t[0] == pytest.approx(chosen["filter_start_s"], abs=0.11)  # next 10 Hz output
-    assert t[0] < 60.0 and t[-1] > log.imu.time_s[-1] - 0.1
+    assert t[0] < 60.0 and t[-1] > log.imu.time_s[-1] - 0.2  # to the last 10 Hz output
     sol = result.best
     k = np.searchsorted(log.truth.time_s, sol.time_s)
     k = np.minimum(k, len(log.truth.time_s) - 1)
