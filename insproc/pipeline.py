@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -27,6 +28,9 @@ from .nav.earth import OMEGA_IE
 from .nav.strapdown import imu_increments
 from .outage_drift import expand_outages, outage_drift
 from .solution import RunResult
+
+if TYPE_CHECKING:  # imported where used, to keep `import insproc.pipeline` light
+    from .estimation import backward
 
 
 @dataclass

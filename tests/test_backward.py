@@ -8,6 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from insproc import sim
 from insproc.errors import InsprocError
 from insproc.estimation import backward
 from insproc.estimation import error_model as em
@@ -17,10 +18,8 @@ from insproc.estimation.measurements import GnssPosition, GnssVelocity, Measurem
 from insproc.nav import earth, strapdown
 from insproc.nav.strapdown import imu_increments
 from insproc.pipeline import SolveOptions, solve
-from insproc import sim
 
 from . import backward_scenario as sc
-
 
 # --- transforms --------------------------------------------------------------------------------
 
