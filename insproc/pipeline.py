@@ -405,23 +405,24 @@ def _filter_and_smooth(t_imu, dt, dtheta, dvel, init, measurements, layout, conf
                            progress=progress, noise_boosts=boosts, earth_rate=earth_rate)
 
     run = forward_pass()
-    first = run.stats["reacquisitions"]
-    boosts: dict = {}
-    for _ in range(REACQUIRE_RERUNS if smooth_too and config.filter.reacquire_rerun else 0):
-        # the process noise drives only part of the covariance growth, so one boost may not be
-        # enough: repeat (a few times at most) while an outage still ends in a re-acquisition
-        new = reacquisition_boosts(run)
-        if not new:
-            break
-        for t0, t1, factor in new:
-            boosts[(t0, t1)] = min(boosts.get((t0, t1), 1.0) * factor, MAX_NOISE_BOOST)
-        run.store.close()
-        run = forward_pass([(a, b, f) for (a, b), f in boosts.items()])
-    if boosts:
-        run.stats["reacquisition_boosts"] = [
-            {"start_s": a, "end_s": b, "noise_factor": f} for (a, b), f in boosts.items()]
-        run.stats["reacquisitions_first_pass"] = first
     try:
+        first = run.stats["reacquisitions"]
+        boosts: dict = {}
+        for _ in range(REACQUIRE_RERUNS if smooth_too and config.filter.reacquire_rerun else 0):
+            # the process noise drives only part of the covariance growth, so one boost may not
+            # be enough: repeat (a few times at most) while an outage still ends in a
+            # re-acquisition
+            new = reacquisition_boosts(run)
+            if not new:
+                break
+            for t0, t1, factor in new:
+                boosts[(t0, t1)] = min(boosts.get((t0, t1), 1.0) * factor, MAX_NOISE_BOOST)
+            run.close()
+            run = forward_pass([(a, b, f) for (a, b), f in boosts.items()])
+        if boosts:
+            run.stats["reacquisition_boosts"] = [
+                {"start_s": a, "end_s": b, "noise_factor": f} for (a, b), f in boosts.items()]
+            run.stats["reacquisitions_first_pass"] = first
         sel = np.flatnonzero(run.is_output)
         st = run.store
         times = run.epoch_time_s[sel]
@@ -435,5 +436,6 @@ def _filter_and_smooth(t_imu, dt, dtheta, dvel, init, measurements, layout, conf
             smoothed = solution_from_states("smoothed", times, nav, corr, aux, P, layout)
             run.stats["smoother_wall_s"] = time.perf_counter() - t_s
     finally:
-        run.store.close()
+        # also on a failed re-run (its own store is closed by run_forward) and on Ctrl-C
+        run.close()
     return forward, smoothed, run.innovations, run.stats

@@ -15,8 +15,10 @@ memmaps on disk.
 from __future__ import annotations
 
 import os
+import shutil
 import tempfile
 import time
+import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -54,36 +56,61 @@ class InitialState:
 
 
 class EpochStore:
-    """Per-epoch arrays for the smoother; memmapped in a temporary folder when large."""
+    """Per-epoch arrays for the smoother; memmapped in a temporary folder when large.
+
+    A context manager: ``with EpochStore(...) as st:`` removes the folder however the block
+    ends. Whoever holds a store closes it (:meth:`close`, idempotent); a store that is dropped
+    unclosed, or still open when the interpreter exits (Ctrl-C), is removed by a finalizer, so
+    no run leaves its memmaps in the temp folder.
+    """
+
+    ARRAYS = ("p_prior", "p_post", "phi", "dx", "nav", "corr", "aux")
 
     def __init__(self, n_epochs: int, n_states: int, n_aux: int, in_memory: bool | None = None):
         per_epoch = 8 * (3 * n_states * n_states + n_states + NAV_SIZE + IMU_CORR_SIZE + n_aux)
         total = per_epoch * n_epochs
         self.on_disk = (total > MEMMAP_THRESHOLD_BYTES) if in_memory is None else not in_memory
+        self.nbytes = total
         self._tmpdir = tempfile.mkdtemp(prefix="insproc-") if self.on_disk else None
+        self._finalizer = (weakref.finalize(self, shutil.rmtree, self._tmpdir, True)
+                           if self.on_disk else None)
         shapes = {"p_prior": (n_epochs, n_states, n_states),
                   "p_post": (n_epochs, n_states, n_states),
                   "phi": (n_epochs, n_states, n_states), "dx": (n_epochs, n_states),
                   "nav": (n_epochs, NAV_SIZE), "corr": (n_epochs, IMU_CORR_SIZE),
                   "aux": (n_epochs, n_aux)}
-        for name, shape in shapes.items():
-            if self.on_disk:
-                arr = np.lib.format.open_memmap(os.path.join(self._tmpdir, name + ".npy"),
-                                                mode="w+", dtype=np.float64, shape=shape)
-            else:
-                arr = np.empty(shape)
-            setattr(self, name, arr)
-        self.nbytes = total
+        try:
+            for name in self.ARRAYS:
+                if self.on_disk:
+                    arr = np.lib.format.open_memmap(os.path.join(self._tmpdir, name + ".npy"),
+                                                    mode="w+", dtype=np.float64,
+                                                    shape=shapes[name])
+                else:
+                    arr = np.empty(shapes[name])
+                setattr(self, name, arr)
+        except BaseException:  # a full disk, Ctrl-C: no half-made folder stays behind
+            self.close()
+            raise
+
+    @property
+    def closed(self) -> bool:
+        return getattr(self, "p_post", None) is None
 
     def close(self) -> None:
-        """Release the arrays and remove the disk files."""
+        """Release the arrays and remove the disk files (safe to call more than once)."""
+        for name in self.ARRAYS:
+            setattr(self, name, None)
         if self._tmpdir is not None:
-            import shutil
-
-            for name in ("p_prior", "p_post", "phi", "dx", "nav", "corr", "aux"):
-                setattr(self, name, None)
-            shutil.rmtree(self._tmpdir, ignore_errors=True)
+            # memmaps must be unreferenced before the files go (Windows); rmtree is the
+            # finalizer's, so calling it here also disarms it
+            self._finalizer()
             self._tmpdir = None
+
+    def __enter__(self) -> EpochStore:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
 
 @dataclass
@@ -97,6 +124,16 @@ class ForwardRun:
     layout: StateLayout
     innovations: dict[str, InnovationRecord]
     stats: dict
+
+    def close(self) -> None:
+        """Release the epoch store (see :class:`EpochStore`)."""
+        self.store.close()
+
+    def __enter__(self) -> ForwardRun:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
 
 @njit(cache=True)
@@ -349,6 +386,9 @@ def run_forward(t_imu, dt, dtheta, dvel, init: InitialState, measurements: list[
     ``noise_boosts``: ``(t0, t1, factor)`` intervals over which the process noise is
     multiplied by ``factor`` (see :func:`reacquisition_boosts`).
     ``progress``: optional callable taking the fraction done, called now and then.
+    The returned run owns its epoch store: close it (``run.close()``, or ``with run_forward(...)
+    as run:``). When the run fails (divergence, an exception in ``progress``, Ctrl-C) the store
+    is closed before the exception leaves, so nothing stays in the temp folder.
     ``earth_rate``: Earth's rotation rate (rad/s) for the mechanization, the error dynamics and
     every measurement that sees it (GNSS velocity, ZARU, NHC, odometer). A time-reversed pass
     (increments in reverse order, gyro increments and velocity negated, accelerometer
@@ -362,109 +402,112 @@ def run_forward(t_imu, dt, dtheta, dvel, init: InitialState, measurements: list[
     epochs, is_output, meas_epoch = build_epochs(t_imu, i_start, measurements, output_times)
     n_ep, n = len(epochs), layout.size
     store = EpochStore(n_ep, n, len(layout.aux), in_memory)
-
-    # Flatten every measurement sample into one table; the schedule lists its rows per epoch.
-    sizes = [len(m) for m in measurements]
-    offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
-    total = int(offsets[-1])
-    m_t = np.concatenate([m.time_s for m in measurements]) if total else np.zeros(0)
-    m_val = np.zeros((total, 3))
-    m_sig = np.ones((total, 3))
-    codes_by_row = np.zeros(total, np.int64)
-    dim_by_row = np.zeros(total, np.int64)
-    n_codes = max([m.code for m in measurements], default=0) + 1
-    params = np.zeros((n_codes, N_PARAMS))
-    gates = np.zeros(n_codes)
-    reacquire = np.zeros(n_codes)
-    reacq_state = np.zeros(n_codes, np.int64)
-    vouch = np.full(n_codes, -1, np.int64)
-    vouch_wait = np.zeros(n_codes)
-    for m, o in zip(measurements, offsets):
-        m_val[o:o + len(m), :m.values.shape[1]] = m.values
-        m_sig[o:o + len(m), :m.dim] = m.sigma
-        codes_by_row[o:o + len(m)] = m.code
-        dim_by_row[o:o + len(m)] = m.dim
-        params[m.code] = m.params
-        gates[m.code] = chi2.ppf(gate_probability, m.dim)
-        reacquire[m.code] = reacquire_s if m.reacquire else 0.0
-        reacq_state[m.code] = m.reacquire_state
-        if m.reacquire and m.vouched_by is not None:
-            partner = [x.code for x in measurements if x.name == m.vouched_by]
-            if partner:
-                vouch[m.code] = partner[0]
-                vouch_wait[m.code] = reacquire_vouched_s
-    ep_by_row = np.concatenate(meas_epoch) if total else np.zeros(0, np.int64)
-    valid = np.flatnonzero(ep_by_row >= 0)
-    rows = valid[np.argsort(ep_by_row[valid], kind="stable")]
-    starts = np.searchsorted(ep_by_row[rows], np.arange(n_ep + 1)).astype(np.int64)
-    rec_nu = np.full((total, 3), np.nan)
-    rec_s = np.full((total, 3, 3), np.nan)
-    rec_nis = np.full(total, np.nan)
-    rec_ok = np.zeros(total, np.bool_)
-    rec_reset = np.zeros(total, np.bool_)
-    last_ok = np.full(n_codes, init.time_s)
-    run_gap = np.full(n_codes, np.nan)  # see _reacquire_wait
-    q_scale = np.ones(n_ep)
-    t_ep = t_imu[epochs]
-    for t0, t1, factor in noise_boosts:
-        q_scale[(t_ep > t0) & (t_ep <= t1)] *= factor
-    gap = np.asarray(gap, dtype=float)
-
-    nav = make_nav_state(init.lla, init.vel_ned, init.quat)
-    corr = init.imu_corr.astype(float).copy()
-    aux = init.aux.astype(float).copy()
-    P = init.P0.astype(float).copy()
-    f_smooth = np.full(3, np.nan)  # specific force for the dynamics matrix (see propagate)
-    chunk = max(1, n_ep // 50)
-    for k0 in range(0, n_ep, chunk):
-        k1 = min(n_ep, k0 + chunk)
-        bad = _forward_epochs(
-            k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes_by_row[rows], m_t,
-            m_val, m_sig, dim_by_row[rows], params, gates, reacquire, reacq_state, vouch,
-            vouch_wait, nav,
-            corr, aux, P, noise,
-            max_step, gap, layout.n_imu, layout.scale_factors, last_ok, run_gap,
-            np.asarray(store.phi), np.asarray(store.p_prior), np.asarray(store.p_post),
-            np.asarray(store.dx), np.asarray(store.nav), np.asarray(store.corr),
-            np.asarray(store.aux), f_smooth, q_scale, rec_nu, rec_s, rec_nis, rec_ok, rec_reset,
-            float(earth_rate))
-        if bad >= 0:
-            raise FilterDivergedError(
-                f"covariance stopped being positive definite at t={t_imu[epochs[bad]]:.3f} s "
-                "(filter diverged); check the IMU units/preset and the GNSS sigmas")
-        if progress is not None:
-            progress(k1 / n_ep)
     try:
-        np.linalg.cholesky(P)
-    except np.linalg.LinAlgError:
-        raise FilterDivergedError("final covariance is not positive definite; the filter "
-                                  "diverged (check IMU units, preset and GNSS sigmas)") from None
+        # Flatten every measurement sample into one table; the schedule lists its rows per epoch.
+        sizes = [len(m) for m in measurements]
+        offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+        total = int(offsets[-1])
+        m_t = np.concatenate([m.time_s for m in measurements]) if total else np.zeros(0)
+        m_val = np.zeros((total, 3))
+        m_sig = np.ones((total, 3))
+        codes_by_row = np.zeros(total, np.int64)
+        dim_by_row = np.zeros(total, np.int64)
+        n_codes = max([m.code for m in measurements], default=0) + 1
+        params = np.zeros((n_codes, N_PARAMS))
+        gates = np.zeros(n_codes)
+        reacquire = np.zeros(n_codes)
+        reacq_state = np.zeros(n_codes, np.int64)
+        vouch = np.full(n_codes, -1, np.int64)
+        vouch_wait = np.zeros(n_codes)
+        for m, o in zip(measurements, offsets):
+            m_val[o:o + len(m), :m.values.shape[1]] = m.values
+            m_sig[o:o + len(m), :m.dim] = m.sigma
+            codes_by_row[o:o + len(m)] = m.code
+            dim_by_row[o:o + len(m)] = m.dim
+            params[m.code] = m.params
+            gates[m.code] = chi2.ppf(gate_probability, m.dim)
+            reacquire[m.code] = reacquire_s if m.reacquire else 0.0
+            reacq_state[m.code] = m.reacquire_state
+            if m.reacquire and m.vouched_by is not None:
+                partner = [x.code for x in measurements if x.name == m.vouched_by]
+                if partner:
+                    vouch[m.code] = partner[0]
+                    vouch_wait[m.code] = reacquire_vouched_s
+        ep_by_row = np.concatenate(meas_epoch) if total else np.zeros(0, np.int64)
+        valid = np.flatnonzero(ep_by_row >= 0)
+        rows = valid[np.argsort(ep_by_row[valid], kind="stable")]
+        starts = np.searchsorted(ep_by_row[rows], np.arange(n_ep + 1)).astype(np.int64)
+        rec_nu = np.full((total, 3), np.nan)
+        rec_s = np.full((total, 3, 3), np.nan)
+        rec_nis = np.full(total, np.nan)
+        rec_ok = np.zeros(total, np.bool_)
+        rec_reset = np.zeros(total, np.bool_)
+        last_ok = np.full(n_codes, init.time_s)
+        run_gap = np.full(n_codes, np.nan)  # see _reacquire_wait
+        q_scale = np.ones(n_ep)
+        t_ep = t_imu[epochs]
+        for t0, t1, factor in noise_boosts:
+            q_scale[(t_ep > t0) & (t_ep <= t1)] *= factor
+        gap = np.asarray(gap, dtype=float)
 
-    innovations, updates, resets = {}, {}, []
-    for m, o in zip(measurements, offsets):
-        sl = slice(o, o + len(m))
-        attempted = ep_by_row[sl] >= 0
-        ok = rec_ok[sl]
-        for r in np.flatnonzero(rec_reset[sl]):
-            resets.append(_reset_event(m, r, ok, attempted, rec_nu[o + r, :m.dim],
-                                       ep_by_row[o + r], init.time_s))
-        innovations[m.name] = InnovationRecord(
-            name=m.name, components=list(m.components), unit=m.unit,
-            time_s=m.time_s[attempted], innovation=rec_nu[sl][attempted, :m.dim],
-            innovation_cov=rec_s[sl][attempted, :m.dim, :m.dim], nis=rec_nis[sl][attempted],
-            accepted=ok[attempted])
-        updates[m.name] = {"used": int(ok.sum()), "rejected": int((attempted & ~ok).sum()),
-                           "outside_imu_span": int((~attempted).sum()),
-                           "reacquired": int(rec_reset[sl].sum())}
-    stats = {
-        "reacquisitions": resets,
-        "epochs": int(n_ep),
-        "imu_samples_processed": int(epochs[-1] - i_start),
-        "start_time_s": float(t_imu[i_start]),
-        "end_time_s": float(t_imu[-1]),
-        "epoch_store_bytes": int(store.nbytes),
-        "epoch_store_on_disk": bool(store.on_disk),
-        "forward_wall_s": time.perf_counter() - wall0,
-        "updates": updates,
-    }
-    return ForwardRun(t_imu[epochs], epochs, is_output, store, layout, innovations, stats)
+        nav = make_nav_state(init.lla, init.vel_ned, init.quat)
+        corr = init.imu_corr.astype(float).copy()
+        aux = init.aux.astype(float).copy()
+        P = init.P0.astype(float).copy()
+        f_smooth = np.full(3, np.nan)  # specific force for the dynamics matrix (see propagate)
+        chunk = max(1, n_ep // 50)
+        for k0 in range(0, n_ep, chunk):
+            k1 = min(n_ep, k0 + chunk)
+            bad = _forward_epochs(
+                k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes_by_row[rows], m_t,
+                m_val, m_sig, dim_by_row[rows], params, gates, reacquire, reacq_state, vouch,
+                vouch_wait, nav,
+                corr, aux, P, noise,
+                max_step, gap, layout.n_imu, layout.scale_factors, last_ok, run_gap,
+                np.asarray(store.phi), np.asarray(store.p_prior), np.asarray(store.p_post),
+                np.asarray(store.dx), np.asarray(store.nav), np.asarray(store.corr),
+                np.asarray(store.aux), f_smooth, q_scale, rec_nu, rec_s, rec_nis, rec_ok, rec_reset,
+                float(earth_rate))
+            if bad >= 0:
+                raise FilterDivergedError(
+                    f"covariance stopped being positive definite at t={t_imu[epochs[bad]]:.3f} s "
+                    "(filter diverged); check the IMU units/preset and the GNSS sigmas")
+            if progress is not None:
+                progress(k1 / n_ep)
+        try:
+            np.linalg.cholesky(P)
+        except np.linalg.LinAlgError:
+            raise FilterDivergedError("final covariance is not positive definite; the filter "
+                                      "diverged (check IMU units, preset and GNSS sigmas)") from None
+
+        innovations, updates, resets = {}, {}, []
+        for m, o in zip(measurements, offsets):
+            sl = slice(o, o + len(m))
+            attempted = ep_by_row[sl] >= 0
+            ok = rec_ok[sl]
+            for r in np.flatnonzero(rec_reset[sl]):
+                resets.append(_reset_event(m, r, ok, attempted, rec_nu[o + r, :m.dim],
+                                           ep_by_row[o + r], init.time_s))
+            innovations[m.name] = InnovationRecord(
+                name=m.name, components=list(m.components), unit=m.unit,
+                time_s=m.time_s[attempted], innovation=rec_nu[sl][attempted, :m.dim],
+                innovation_cov=rec_s[sl][attempted, :m.dim, :m.dim], nis=rec_nis[sl][attempted],
+                accepted=ok[attempted])
+            updates[m.name] = {"used": int(ok.sum()), "rejected": int((attempted & ~ok).sum()),
+                               "outside_imu_span": int((~attempted).sum()),
+                               "reacquired": int(rec_reset[sl].sum())}
+        stats = {
+            "reacquisitions": resets,
+            "epochs": int(n_ep),
+            "imu_samples_processed": int(epochs[-1] - i_start),
+            "start_time_s": float(t_imu[i_start]),
+            "end_time_s": float(t_imu[-1]),
+            "epoch_store_bytes": int(store.nbytes),
+            "epoch_store_on_disk": bool(store.on_disk),
+            "forward_wall_s": time.perf_counter() - wall0,
+            "updates": updates,
+        }
+        return ForwardRun(t_imu[epochs], epochs, is_output, store, layout, innovations, stats)
+    except BaseException:  # divergence, Ctrl-C: the caller never gets the store to close
+        store.close()
+        raise
