@@ -23,6 +23,7 @@ from insproc.estimation.aiding import (
     reference_speeds,
     stationary_updates,
 )
+from insproc.estimation.aiding_residuals import S_BARO_BIAS
 from insproc.estimation.measurements import GnssPosition, GnssVelocity
 from insproc.log import BaroData, ImuData, Log
 from insproc.nav import attitude
@@ -134,7 +135,7 @@ def test_pressure_only_baro_is_converted_averaged_and_its_bias_initialised():
     assert len(baro) == pytest.approx(30.0 * 5.0, abs=1)  # 20 Hz averaged to 5 Hz
     # the bias starts near the simulated offset (GNSS heights carry 2 m noise)
     assert setup.aux_initial[0] == pytest.approx(sim.baro_offset_m, abs=2.0)
-    assert baro.params[0] == setup.layout.aux_index("baro_bias") == 15
+    assert baro.states[S_BARO_BIAS] == setup.layout.aux_index("baro_bias") == 15
 
 
 def test_bin_average():

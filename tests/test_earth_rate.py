@@ -98,7 +98,7 @@ def test_error_dynamics_use_the_runs_earth_rate():
     F = {}
     for rate in (earth.OMEGA_IE, 0.0, -earth.OMEGA_IE):
         F[rate] = np.zeros((layout.size, layout.size))
-        error_model.fill_dynamics(F[rate], nav, f_n, w_b, noise, layout.n_imu, False, rate)
+        error_model.fill_dynamics(F[rate], nav, f_n, w_b, noise, layout.kernel(), rate)
     # F is affine in the Earth rate, and the Earth-rate part is not zero
     part = F[earth.OMEGA_IE] - F[0.0]
     assert np.abs(part).max() > 1e-5

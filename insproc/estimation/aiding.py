@@ -97,8 +97,14 @@ class BaroAltitude(Measurement):
     @property
     def params(self):
         p = np.zeros(N_PARAMS)
-        p[0:3] = self.bias_index, self.scale_index, self.h_ref
+        p[ar.P_BARO_H_REF] = self.h_ref
         return p
+
+    @property
+    def states(self):
+        s = super().states
+        s[ar.S_BARO_BIAS], s[ar.S_BARO_SCALE] = self.bias_index, self.scale_index
+        return s
 
 
 class ZeroVelocity(Measurement):
@@ -135,8 +141,8 @@ class _VehicleFrame(Measurement):
     @property
     def params(self):
         p = np.zeros(N_PARAMS)
-        p[0:2] = self.mount
-        p[3:6] = self.lever_arm
+        p[ar.P_MOUNT_PITCH], p[ar.P_MOUNT_YAW] = self.mount
+        p[ar.P_VEHICLE_LEVER:ar.P_VEHICLE_LEVER + 3] = self.lever_arm
         return p
 
 
@@ -169,10 +175,10 @@ class OdometerSpeed(_VehicleFrame):
         self.scale_index = int(scale_index)
 
     @property
-    def params(self):
-        p = super().params
-        p[2] = self.scale_index
-        return p
+    def states(self):
+        s = super().states
+        s[ar.S_ODOMETER_SCALE] = self.scale_index
+        return s
 
 
 class MagHeading(Measurement):
@@ -195,7 +201,7 @@ class MagHeading(Measurement):
     @property
     def params(self):
         p = np.zeros(N_PARAMS)
-        p[0] = self.declination
+        p[ar.P_DECLINATION] = self.declination
         return p
 
 

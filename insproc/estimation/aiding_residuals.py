@@ -8,9 +8,13 @@ the error state (estimate minus truth), so that ``y ≈ H dx - noise``. With the
     C_est^T v_est ≈ C^T v_true + C^T dv + C^T [v x] psi
 
 which is where the attitude blocks below come from. Auxiliary states (baro bias and scale,
-odometer scale)
-are read from ``aux``; their position in the error state is a parameter of the measurement, and
-their index in ``aux`` is that minus the number of IMU states (``n_states - len(aux)``).
+odometer scale) are read from ``aux``; their error-state indices are the measurement's integer
+``states`` (named by the ``S_*`` constants below; -1: not estimated), its constants the float
+``params`` (``P_*``), and ``lay`` is the run's :class:`.state_index.KernelLayout`.
+
+Every residual function has the same signature, ``(val, sig, dt_meas, params, states, nav,
+motion, corr, aux, lay, earth_rate) -> (y, H, R)``, so that the measurement registry
+(:mod:`.measurements`) dispatches on the type's code alone.
 """
 
 from __future__ import annotations
@@ -19,9 +23,33 @@ import numpy as np
 from numba import njit
 
 from ..nav.attitude import quat_to_dcm, skew
+from .state_index import (
+    CORR_BG,
+    CORR_SG,
+    ERR_ATT,
+    ERR_BG,
+    ERR_POS,
+    ERR_SG,
+    ERR_VEL,
+    MOTION_RATE,
+    NAV_H,
+    NAV_LAT,
+    NAV_QUAT,
+    NAV_VEL,
+)
 
 #: measurement codes of :func:`insproc.estimation.measurements.residual_kernel`
 BARO, ZUPT, ZARU, NHC, ODOMETRY, MAG_HEADING = 2, 3, 4, 5, 6, 7
+
+#: baro: float parameter (the height where the bias was initialised, m) and states
+P_BARO_H_REF = 0
+S_BARO_BIAS, S_BARO_SCALE = 0, 1
+#: vehicle frame (NHC, odometer): mounting pitch and yaw (rad), lever arm of the constraint
+#: point (body FRD m, 3 numbers); the odometer's scale-error state
+P_MOUNT_PITCH, P_MOUNT_YAW, P_VEHICLE_LEVER = 0, 1, 2
+S_ODOMETER_SCALE = 0
+#: magnetic heading: the declination, rad
+P_DECLINATION = 0
 
 
 @njit(cache=True)
@@ -34,70 +62,73 @@ def mount_matrix(pitch, yaw):
 
 
 @njit(cache=True)
-def aux_value(aux, state_index, n_states):
-    return aux[state_index - (n_states - aux.shape[0])]
+def aux_value(aux, state_index, lay):
+    """Value of the aux state at error-state index ``state_index``."""
+    return aux[state_index - lay.aux_offset]
 
 
 @njit(cache=True)
-def baro_altitude(val, sig, dt_meas, params, nav, aux, n_states):
+def baro_altitude(val, sig, dt_meas, params, states, nav, motion, corr, aux, lay, earth_rate):
     """Baro altitude ``val[0]`` (m, up) = true height + bias + scale * (height - h_ref) + noise;
-    the bias is the aux state at ``params[0]``, the scale error the one at ``params[1]`` (none
-    when negative) and ``h_ref = params[2]`` (m) the height where the bias was initialised.
-    The state is extrapolated to the sample time by its vertical velocity."""
-    k = int(params[0])
-    k_s = int(params[1])
-    h = nav[2] - nav[5] * dt_meas
+    the bias is the aux state ``states[S_BARO_BIAS]``, the scale error ``states[S_BARO_SCALE]``
+    (none when negative) and ``h_ref = params[P_BARO_H_REF]`` (m) the height where the bias was
+    initialised. The state is extrapolated to the sample time by its vertical velocity."""
+    k = states[S_BARO_BIAS]
+    k_s = states[S_BARO_SCALE]
+    h = nav[NAV_H] - nav[NAV_VEL + 2] * dt_meas
     y = np.empty(1)
-    y[0] = h + aux_value(aux, k, n_states) - val[0]
-    H = np.zeros((1, n_states))
-    H[0, 2] = -1.0  # h_est - h_true = -dr_D
+    y[0] = h + aux_value(aux, k, lay) - val[0]
+    H = np.zeros((1, lay.n_states))
+    H[0, ERR_POS + 2] = -1.0  # h_est - h_true = -dr_D
     H[0, k] = 1.0
     if k_s >= 0:
-        s = aux_value(aux, k_s, n_states)
-        y[0] += s * (h - params[2])
-        H[0, 2] = -(1.0 + s)
-        H[0, k_s] = h - params[2]
+        s = aux_value(aux, k_s, lay)
+        y[0] += s * (h - params[P_BARO_H_REF])
+        H[0, ERR_POS + 2] = -(1.0 + s)
+        H[0, k_s] = h - params[P_BARO_H_REF]
     R = np.empty((1, 1))
     R[0, 0] = sig[0] * sig[0]
     return y, H, R
 
 
 @njit(cache=True)
-def zero_velocity(sig, nav, n_states):
+def zero_velocity(val, sig, dt_meas, params, states, nav, motion, corr, aux, lay, earth_rate):
     """ZUPT: the NED velocity is zero (measured value 0)."""
-    y = nav[3:6].copy()
-    H = np.zeros((3, n_states))
+    y = nav[NAV_VEL:NAV_VEL + 3].copy()
+    H = np.zeros((3, lay.n_states))
     for i in range(3):
-        H[i, 3 + i] = 1.0
+        H[i, ERR_VEL + i] = 1.0
     return y, H, np.diag(sig[0:3] ** 2)
 
 
 @njit(cache=True)
-def zero_angular_rate(val, sig, nav, corr, aux, n_states, earth_rate):
-    """ZARU: at rest the gyro senses only Earth rate (``earth_rate``, rad/s, of the run). ``val`` is the mean *raw* gyro rate
+def zero_angular_rate(val, sig, dt_meas, params, states, nav, motion, corr, aux, lay,
+                      earth_rate):
+    """ZARU: at rest the gyro senses only Earth rate (``earth_rate``, rad/s, of the run).
+    ``val`` is the mean *raw* gyro rate
     (rad/s, body) over a short window; corrected with the current estimates it must equal
     ``C^T w_ie``. Corrected rate = (raw - b) / (1 + s), so d(rate)/d(db) = -1 / (1 + s) and
     d(rate)/d(ds) = -rate / (1 + s) per axis (the latter when scale factors are estimated)."""
-    c = quat_to_dcm(nav[6:10])
-    sl, cl = np.sin(nav[0]), np.cos(nav[0])
+    c = quat_to_dcm(nav[NAV_QUAT:NAV_QUAT + 4])
+    sl, cl = np.sin(nav[NAV_LAT]), np.cos(nav[NAV_LAT])
     w_ie = np.array([earth_rate * cl, 0.0, -earth_rate * sl])
     y = np.empty(3)
-    H = np.zeros((3, n_states))
-    with_scale = n_states - aux.shape[0] > 15
+    H = np.zeros((3, lay.n_states))
     for j in range(3):
-        y[j] = (val[j] - corr[3 + j]) / (1.0 + corr[9 + j])
-        H[j, 12 + j] = -1.0 / (1.0 + corr[9 + j])
-        if with_scale:
-            H[j, 18 + j] = -y[j] / (1.0 + corr[9 + j])
+        y[j] = (val[j] - corr[CORR_BG + j]) / (1.0 + corr[CORR_SG + j])
+        H[j, ERR_BG + j] = -1.0 / (1.0 + corr[CORR_SG + j])
+        if lay.scale_factors:
+            H[j, ERR_SG + j] = -y[j] / (1.0 + corr[CORR_SG + j])
     y -= c.T @ w_ie
-    H[:, 6:9] = -c.T @ skew(w_ie)
+    H[:, ERR_ATT:ERR_ATT + 3] = -c.T @ skew(w_ie)
     return y, H, np.diag(sig[0:3] ** 2)
 
 
 @njit(cache=True)
-def _vehicle_velocity(nav, params, omega_b, corr, n_imu, earth_rate):
-    """Velocity (m/s, vehicle frame) of the constraint point at ``params[3:6]`` (body FRD, m,
-    from the IMU) and its Jacobian ``(3, n_imu)`` over the IMU error states.
+def _vehicle_velocity(nav, params, omega_b, corr, lay, earth_rate):
+    """Velocity (m/s, vehicle frame) of the constraint point at
+    ``params[P_VEHICLE_LEVER:+3]`` (body FRD, m, from the IMU) and its Jacobian
+    ``(3, lay.aux_offset)`` over the INS and IMU error states.
 
     The point moves relative to the Earth at ``C^T v + w_eb x l`` (body axes) with
     ``w_eb = w_ib - C^T w_ie``; ``omega_b`` is the corrected gyro rate ``w_ib`` of the epoch
@@ -106,51 +137,53 @@ def _vehicle_velocity(nav, params, omega_b, corr, n_imu, earth_rate):
     corrected rate is ``(raw - b) / (1 + s)``, so its error is ``-db / (1 + s) - w ds / (1 + s)``
     per axis and ``d(w x l) = -[l x] d(w)`` gives the gyro bias and scale-factor columns.
     """
-    c = quat_to_dcm(nav[6:10])
-    m = mount_matrix(params[0], params[1])
-    lever = params[3:6]
-    sl, cl = np.sin(nav[0]), np.cos(nav[0])
+    c = quat_to_dcm(nav[NAV_QUAT:NAV_QUAT + 4])
+    m = mount_matrix(params[P_MOUNT_PITCH], params[P_MOUNT_YAW])
+    lever = params[P_VEHICLE_LEVER:P_VEHICLE_LEVER + 3]
+    sl, cl = np.sin(nav[NAV_LAT]), np.cos(nav[NAV_LAT])
     w_ie = np.array([earth_rate * cl, 0.0, -earth_rate * sl])
     w_eb = omega_b - c.T @ w_ie
-    v_vehicle = m @ (c.T @ nav[3:6] + np.cross(w_eb, lever))
-    J = np.zeros((3, n_imu))
+    vel = nav[NAV_VEL:NAV_VEL + 3]
+    v_vehicle = m @ (c.T @ vel + np.cross(w_eb, lever))
+    J = np.zeros((3, lay.aux_offset))
     mct = m @ c.T
-    J[:, 3:6] = mct
+    J[:, ERR_VEL:ERR_VEL + 3] = mct
     # C_est^T u = C^T u + C^T [u x] psi, for u = v and (through -w_eb x l) u = w_ie
-    J[:, 6:9] = mct @ skew(nav[3:6]) + m @ skew(lever) @ c.T @ skew(w_ie)
+    J[:, ERR_ATT:ERR_ATT + 3] = mct @ skew(vel) + m @ skew(lever) @ c.T @ skew(w_ie)
     ml = m @ skew(lever)
     for j in range(3):
-        J[:, 12 + j] = ml[:, j] / (1.0 + corr[9 + j])
-        if n_imu > 15:
-            J[:, 18 + j] = ml[:, j] * omega_b[j] / (1.0 + corr[9 + j])
+        J[:, ERR_BG + j] = ml[:, j] / (1.0 + corr[CORR_SG + j])
+        if lay.scale_factors:
+            J[:, ERR_SG + j] = ml[:, j] * omega_b[j] / (1.0 + corr[CORR_SG + j])
     return v_vehicle, J
 
 
 @njit(cache=True)
-def non_holonomic(sig, params, nav, omega_b, corr, aux, n_states, earth_rate):
+def non_holonomic(val, sig, dt_meas, params, states, nav, motion, corr, aux, lay, earth_rate):
     """NHC: a ground vehicle's lateral and vertical velocity (vehicle frame) at its constraint
-    point (lever arm ``params[3:6]``, body FRD m) are zero."""
-    n_imu = n_states - aux.shape[0]
-    v_vehicle, J = _vehicle_velocity(nav, params, omega_b, corr, n_imu, earth_rate)
+    point (lever arm ``params[P_VEHICLE_LEVER:+3]``, body FRD m) are zero; ``motion[MOTION_RATE:+3]`` is
+    the corrected body rate of the epoch."""
+    v_vehicle, J = _vehicle_velocity(nav, params, motion[MOTION_RATE:MOTION_RATE + 3], corr, lay,
+                                     earth_rate)
     y = v_vehicle[1:3].copy()
-    H = np.zeros((2, n_states))
-    H[:, 0:n_imu] = J[1:3]
+    H = np.zeros((2, lay.n_states))
+    H[:, 0:lay.aux_offset] = J[1:3]
     return y, H, np.diag(sig[0:2] ** 2)
 
 
 @njit(cache=True)
-def odometer_speed(val, sig, params, nav, omega_b, corr, aux, n_states, earth_rate):
+def odometer_speed(val, sig, dt_meas, params, states, nav, motion, corr, aux, lay, earth_rate):
     """Odometer forward speed ``val[0]`` = (1 + k) * true forward speed of the constraint point
-    (lever arm ``params[3:6]``) + noise, with the scale error ``k`` the aux state at
-    ``params[2]``."""
-    k_idx = int(params[2])
-    n_imu = n_states - aux.shape[0]
-    scale = 1.0 + aux_value(aux, k_idx, n_states)
-    v_vehicle, J = _vehicle_velocity(nav, params, omega_b, corr, n_imu, earth_rate)
+    (lever arm ``params[P_VEHICLE_LEVER:+3]``) + noise, with the scale error ``k`` the aux
+    state ``states[S_ODOMETER_SCALE]``."""
+    k_idx = states[S_ODOMETER_SCALE]
+    scale = 1.0 + aux_value(aux, k_idx, lay)
+    v_vehicle, J = _vehicle_velocity(nav, params, motion[MOTION_RATE:MOTION_RATE + 3], corr, lay,
+                                     earth_rate)
     y = np.empty(1)
     y[0] = scale * v_vehicle[0] - val[0]
-    H = np.zeros((1, n_states))
-    H[0, 0:n_imu] = scale * J[0]
+    H = np.zeros((1, lay.n_states))
+    H[0, 0:lay.aux_offset] = scale * J[0]
     H[0, k_idx] = v_vehicle[0]
     R = np.empty((1, 1))
     R[0, 0] = sig[0] * sig[0]
@@ -158,23 +191,24 @@ def odometer_speed(val, sig, params, nav, omega_b, corr, aux, n_states, earth_ra
 
 
 @njit(cache=True)
-def mag_heading(val, sig, params, nav, n_states):
+def mag_heading(val, sig, dt_meas, params, states, nav, motion, corr, aux, lay, earth_rate):
     """Magnetic heading: the measured body field ``val`` (any unit), rotated into NED with the
     estimated attitude, points to magnetic north, whose azimuth is the declination
-    ``params[0]`` (rad). ``y`` is the azimuth of the rotated field minus the declination.
+    ``params[P_DECLINATION]`` (rad). ``y`` is the azimuth of the rotated field minus the
+    declination.
 
     With ``m = C_est m_b = m_true + psi x m_true`` the azimuth changes by
     ``psi_D - (m_N m_D psi_N + m_E m_D psi_E) / (m_N^2 + m_E^2)``: mostly the yaw error, plus
     the tilt error seen through the field's inclination.
     """
-    m = quat_to_dcm(nav[6:10]) @ val
+    m = quat_to_dcm(nav[NAV_QUAT:NAV_QUAT + 4]) @ val
     h2 = m[0] * m[0] + m[1] * m[1]
     y = np.empty(1)
-    y[0] = (np.arctan2(m[1], m[0]) - params[0] + np.pi) % (2.0 * np.pi) - np.pi
-    H = np.zeros((1, n_states))
-    H[0, 6] = -m[0] * m[2] / h2
-    H[0, 7] = -m[1] * m[2] / h2
-    H[0, 8] = 1.0
+    y[0] = (np.arctan2(m[1], m[0]) - params[P_DECLINATION] + np.pi) % (2.0 * np.pi) - np.pi
+    H = np.zeros((1, lay.n_states))
+    H[0, ERR_ATT] = -m[0] * m[2] / h2
+    H[0, ERR_ATT + 1] = -m[1] * m[2] / h2
+    H[0, ERR_ATT + 2] = 1.0
     R = np.empty((1, 1))
     R[0, 0] = sig[0] * sig[0]
     return y, H, R

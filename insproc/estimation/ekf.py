@@ -29,8 +29,10 @@ from ..errors import FilterDivergedError
 from ..nav.earth import OMEGA_IE, gravity
 from ..nav.strapdown import NAV_SIZE, make_nav_state
 from ..solution import InnovationRecord
-from .error_model import FORCE_SMOOTHING_S, IMU_CORR_SIZE, StateLayout, apply_correction, propagate
-from .measurements import N_PARAMS, Measurement, residual_kernel
+from .error_model import FORCE_SMOOTHING_S, StateLayout, corrected_rate, feedback, propagate
+from .measurements import N_PARAMS, N_STATE_REFS, Measurement, residual_kernel
+from .state_index import (ERR_POS, ERR_VEL, IMU_CORR_SIZE, MOTION_ACCEL, MOTION_RATE, MOTION_SIZE,
+                          NAV_H, NAV_LAT)
 
 #: above this many bytes the epoch store goes to disk
 MEMMAP_THRESHOLD_BYTES = 1.5e9
@@ -207,12 +209,9 @@ def _reacquire_wait(c, t, last_ok, run_gap, reacquire, vouch, vouch_wait):
 
 @njit(cache=True)
 def _forward_epochs(k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes, m_t, m_val,
-                    m_sig, m_dim, params, gates, reacquire, reacq_state, vouch, vouch_wait, nav,
-                    corr, aux, P,
-                    noise,
-                    max_step, gap, n_imu, scale, last_ok, run_gap, st_phi, st_p_prior, st_p_post,
-                    st_dx,
-                    st_nav, st_corr, st_aux, f_smooth,
+                    m_sig, m_dim, params, states, gates, reacquire, reacq_state, vouch, vouch_wait,
+                    nav, corr, aux, P, noise, max_step, gap, lay, last_ok, run_gap, st_phi,
+                    st_p_prior, st_p_post, st_dx, st_nav, st_corr, st_aux, f_smooth,
                     q_scale, rec_nu, rec_s, rec_nis, rec_ok, rec_reset, earth_rate):
     """Epochs ``k0 .. k1-1`` of the forward filter; state arrays are updated in place.
 
@@ -235,20 +234,20 @@ def _forward_epochs(k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes
     dx = np.zeros(n)
     # corrected body rate of the epoch's IMU interval (rad/s, body) and NED acceleration
     # (m/s^2, vibration filtered out), for the measurement kernels
-    motion = np.zeros(6)
+    motion = np.zeros(MOTION_SIZE)
     for k in range(k0, k1):
         i_e = epochs[k]
         if k > 0:
             propagate(nav, corr, dtheta, dvel, dt, epochs[k - 1] + 1, i_e + 1, P, phi, noise,
-                      max_step, n_imu, scale, gap, f_smooth, earth_rate, q_scale[k])
+                      max_step, lay, gap, f_smooth, earth_rate, q_scale[k])
             for j in range(3):
-                motion[j] = (dtheta[i_e, j] / dt[i_e] - corr[3 + j]) / (1.0 + corr[9 + j])
+                motion[MOTION_RATE + j] = corrected_rate(dtheta[i_e], dt[i_e], corr, j)
             # the NED acceleration: the low-passed specific force of the corrected trajectory
             # (see propagate) plus gravity
             if not np.isnan(f_smooth[0]):
                 for j in range(3):
-                    motion[3 + j] = f_smooth[j]
-                motion[5] += gravity(nav[0], nav[2])
+                    motion[MOTION_ACCEL + j] = f_smooth[j]
+                motion[MOTION_ACCEL + 2] += gravity(nav[NAV_LAT], nav[NAV_H])
         else:
             phi[:, :] = np.eye(n)
         st_phi[k] = phi
@@ -259,7 +258,7 @@ def _forward_epochs(k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes
             c = codes[p]
             d = m_dim[p]
             y, H, R = residual_kernel(c, m_val[r], m_sig[r], m_t[r] - t_imu[i_e], params[c],
-                                      nav, motion, corr, aux, n, earth_rate)
+                                      states[c], nav, motion, corr, aux, lay, earth_rate)
             nis, ok, z, S = kalman_update(P, dx, y, H, R, gates[c])
             if not np.isfinite(nis):
                 return k
@@ -276,10 +275,11 @@ def _forward_epochs(k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes
                     # it in the prior covariance too
                     grow_p, grow_v = z[a] * z[a], (z[a] / elapsed) ** 2
                     i_p = reacq_state[c] + a
+                    i_v = i_p - ERR_POS + ERR_VEL
                     P[i_p, i_p] += grow_p
-                    P[3 + i_p, 3 + i_p] += grow_v
+                    P[i_v, i_v] += grow_v
                     st_p_prior[k, i_p, i_p] += grow_p
-                    st_p_prior[k, 3 + i_p, 3 + i_p] += grow_v
+                    st_p_prior[k, i_v, i_v] += grow_v
                 nis, ok, z, S = kalman_update(P, dx, y, H, R, gates[c])
                 last_ok[c] = m_t[r]
                 run_gap[c] = np.nan
@@ -291,12 +291,12 @@ def _forward_epochs(k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes
             rec_nis[r] = nis
             rec_ok[r] = ok
         if starts[k + 1] > starts[k]:
-            apply_correction(nav, corr, aux, dx, n_imu, scale)
+            feedback(nav, corr, aux, dx, lay)
             if not np.isnan(f_smooth[0]):
                 # the low-passed specific force follows the corrected velocity: a correction
                 # is a velocity step, i.e. an impulse into the filter (see propagate)
                 for j in range(3):
-                    f_smooth[j] -= dx[3 + j] / FORCE_SMOOTHING_S
+                    f_smooth[j] -= dx[ERR_VEL + j] / FORCE_SMOOTHING_S
             for i in range(n):
                 if not (P[i, i] > 0.0):
                     return k
@@ -414,6 +414,7 @@ def run_forward(t_imu, dt, dtheta, dvel, init: InitialState, measurements: list[
         dim_by_row = np.zeros(total, np.int64)
         n_codes = max([m.code for m in measurements], default=0) + 1
         params = np.zeros((n_codes, N_PARAMS))
+        states = np.full((n_codes, N_STATE_REFS), -1, np.int64)
         gates = np.zeros(n_codes)
         reacquire = np.zeros(n_codes)
         reacq_state = np.zeros(n_codes, np.int64)
@@ -425,6 +426,7 @@ def run_forward(t_imu, dt, dtheta, dvel, init: InitialState, measurements: list[
             codes_by_row[o:o + len(m)] = m.code
             dim_by_row[o:o + len(m)] = m.dim
             params[m.code] = m.params
+            states[m.code] = m.states
             gates[m.code] = chi2.ppf(gate_probability, m.dim)
             reacquire[m.code] = reacquire_s if m.reacquire else 0.0
             reacq_state[m.code] = m.reacquire_state
@@ -460,10 +462,9 @@ def run_forward(t_imu, dt, dtheta, dvel, init: InitialState, measurements: list[
             k1 = min(n_ep, k0 + chunk)
             bad = _forward_epochs(
                 k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes_by_row[rows], m_t,
-                m_val, m_sig, dim_by_row[rows], params, gates, reacquire, reacq_state, vouch,
-                vouch_wait, nav,
-                corr, aux, P, noise,
-                max_step, gap, layout.n_imu, layout.scale_factors, last_ok, run_gap,
+                m_val, m_sig, dim_by_row[rows], params, states, gates, reacquire, reacq_state,
+                vouch, vouch_wait, nav, corr, aux, P, noise, max_step, gap, layout.kernel(),
+                last_ok, run_gap,
                 np.asarray(store.phi), np.asarray(store.p_prior), np.asarray(store.p_post),
                 np.asarray(store.dx), np.asarray(store.nav), np.asarray(store.corr),
                 np.asarray(store.aux), f_smooth, q_scale, rec_nu, rec_s, rec_nis, rec_ok, rec_reset,

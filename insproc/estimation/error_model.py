@@ -17,10 +17,16 @@ IMU corrections are ``[b_a (3), b_g (3), s_a (3), s_g (3)]``; corrected incremen
 ``(raw - b dt) / (1 + s)``. With ``delta_f = -delta_b_a - diag(f) delta_s_a`` (and likewise for
 the gyro) the continuous error dynamics are (phi-angle form, Schuler loop included):
 
-    d(dr)/dt   = F_rr dr + dv
-    d(dv)/dt   = F_vr dr + F_vv dv - [f_n x] psi - C delta_b_a - C diag(f_b) delta_s_a + w_v
-    d(psi)/dt  = F_pr dr + F_pv dv - [w_in x] psi - C delta_b_g - C diag(w_b) delta_s_g + w_psi
-    d(db)/dt   = -db / tau + w_b
+    (E1) d(dr)/dt  = F_rr dr + dv
+    (E2) d(dv)/dt  = F_vr dr + F_vv dv - [f_n x] psi - C delta_b_a - C diag(f_b) delta_s_a + w_v
+    (E3) d(psi)/dt = F_pr dr + F_pv dv - [w_in x] psi - C delta_b_g - C diag(w_b) delta_s_g
+                     + w_psi
+    (E4) d(db)/dt  = -db / tau + w_b
+
+(the local-navigation-frame error equations of Groves, *Principles of GNSS, Inertial, and
+Multisensor Integrated Navigation Systems*, 2nd ed., 2013, section 14.2.4, in the psi-angle
+form and with this module's estimate-minus-truth sign; :func:`fill_dynamics` names the equation
+of each block). The state indices are the named constants of :mod:`.state_index`.
 
 Covariance propagation runs at a lower rate than the IMU: increments are accumulated over
 sub-steps of at most ``max_step`` seconds (0.05 s by default), F is evaluated once per sub-step
@@ -33,8 +39,6 @@ every sample.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
 import numpy as np
 from numba import njit
 
@@ -42,62 +46,36 @@ from ..config import ImuModel
 from ..nav.attitude import quat_product, quat_to_dcm, rotvec_quat
 from ..nav.earth import E2, A, gravity
 from ..nav.strapdown import strapdown_step
+from .state_index import (  # noqa: F401  (AuxState, StateLayout, slices: re-exported)
+    ATT, BA, BG, CORR_BA, CORR_BG, CORR_SA, CORR_SG, ERR_ATT, ERR_BA, ERR_BG, ERR_POS, ERR_SA,
+    ERR_SG, ERR_VEL, IMU_CORR_SIZE, N_CORE, NAV_H, NAV_LAT, NAV_LON, NAV_QUAT, NAV_VEL,
+    NOISE_ARW2, NOISE_BA_INV_TAU, NOISE_BA_PSD, NOISE_BG_INV_TAU, NOISE_BG_PSD, NOISE_VRW2, POS,
+    SA, SG, VEL, AuxState, KernelLayout, StateLayout, noise_aux_inv_tau, noise_aux_psd)
 
 #: time constant of the low-pass on the specific force used in the dynamics matrix, s
 FORCE_SMOOTHING_S = 0.3
 #: noise level of that low-passed specific force, horizontally (see propagate), m/s^2
 HORIZONTAL_FORCE_NOISE_M_S2 = 0.1
 
-POS, VEL, ATT, BA, BG, SA, SG = (slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12),
-                                 slice(12, 15), slice(15, 18), slice(18, 21))
-N_CORE = 15
-IMU_CORR_SIZE = 12
-
-
-@dataclass
-class AuxState:
-    """One scalar auxiliary error state of an aiding sensor (e.g. a barometer bias)."""
-
-    name: str
-    sigma0: float  #: initial 1-sigma
-    tau_s: float  #: correlation time; inf for a random walk
-    psd: float  #: driving noise power spectral density, unit^2/s
-    unit: str = ""  #: SI unit of the state ("" for dimensionless), for the output columns
-
-
-@dataclass
-class StateLayout:
-    """Which error states a run estimates, and where they sit in the state vector."""
-
-    scale_factors: bool = False
-    aux: list[AuxState] = field(default_factory=list)
-
-    @property
-    def n_imu(self) -> int:
-        return N_CORE + (6 if self.scale_factors else 0)
-
-    @property
-    def size(self) -> int:
-        return self.n_imu + len(self.aux)
-
-    def aux_index(self, name: str) -> int:
-        for i, a in enumerate(self.aux):
-            if a.name == name:
-                return self.n_imu + i
-        raise KeyError(name)
-
 
 def noise_vector(imu: ImuModel, layout: StateLayout) -> np.ndarray:
-    """Packed process-noise parameters for :func:`propagate`.
+    """Packed process-noise parameters for :func:`propagate`, indexed by the ``NOISE_*``
+    constants of :mod:`.state_index` (names: ``layout.noise_names()``).
 
     ``[vrw^2, arw^2, accel-bias psd, gyro-bias psd, 1/tau_a, 1/tau_g, then per aux state:
     1/tau, psd]`` (an infinite tau gives 1/tau = 0: random walk).
     """
-    v = [imu.accel_vrw**2, imu.gyro_arw**2, imu.accel_bias_driving_psd(),
-         imu.gyro_bias_driving_psd(), 1.0 / imu.accel_bias_tau_s, 1.0 / imu.gyro_bias_tau_s]
-    for a in layout.aux:
-        v += [1.0 / a.tau_s, a.psd]
-    return np.array(v, dtype=float)
+    v = np.zeros(len(layout.noise_names()))
+    v[NOISE_VRW2] = imu.accel_vrw**2
+    v[NOISE_ARW2] = imu.gyro_arw**2
+    v[NOISE_BA_PSD] = imu.accel_bias_driving_psd()
+    v[NOISE_BG_PSD] = imu.gyro_bias_driving_psd()
+    v[NOISE_BA_INV_TAU] = 1.0 / imu.accel_bias_tau_s
+    v[NOISE_BG_INV_TAU] = 1.0 / imu.gyro_bias_tau_s
+    for i, a in enumerate(layout.aux):
+        v[noise_aux_inv_tau(i)] = 1.0 / a.tau_s
+        v[noise_aux_psd(i)] = a.psd
+    return v
 
 
 def initial_covariance(layout: StateLayout, pos_sigma, vel_sigma, att_sigma, imu: ImuModel,
@@ -113,34 +91,43 @@ def initial_covariance(layout: StateLayout, pos_sigma, vel_sigma, att_sigma, imu
         d[SA] = imu.accel_scale_sigma
         d[SG] = imu.gyro_scale_sigma
     for i, a in enumerate(layout.aux):
-        d[layout.n_imu + i] = a.sigma0
+        d[layout.aux_offset + i] = a.sigma0
     return np.diag(d**2)
+
+
+@njit(cache=True)
+def corrected_rate(dtheta, dt, corr, j):
+    """Corrected body rate (rad/s) about axis ``j`` over an interval of ``dt`` s."""
+    return (dtheta[j] / dt - corr[CORR_BG + j]) / (1.0 + corr[CORR_SG + j])
 
 
 @njit(cache=True)
 def _corrected(dtheta, dvel, dt, corr, out_dth, out_dv):
     for j in range(3):
-        out_dth[j] = (dtheta[j] - corr[3 + j] * dt) / (1.0 + corr[9 + j])
-        out_dv[j] = (dvel[j] - corr[j] * dt) / (1.0 + corr[6 + j])
+        out_dth[j] = (dtheta[j] - corr[CORR_BG + j] * dt) / (1.0 + corr[CORR_SG + j])
+        out_dv[j] = (dvel[j] - corr[CORR_BA + j] * dt) / (1.0 + corr[CORR_SA + j])
 
 
 @njit(cache=True)
-def fill_dynamics(F, nav, f_n, w_b, noise, n_imu, scale, earth_rate):
+def fill_dynamics(F, nav, f_n, w_b, noise, lay, earth_rate):
     """Write the continuous error-dynamics matrix for the state at ``nav`` into ``F``.
 
     ``f_n``: specific force (m/s^2, NED), smoothed (see :func:`propagate`); ``w_b``: mean
-    corrected rate (rad/s, body); ``earth_rate``: Earth's rotation rate (rad/s) of the run.
+    corrected rate (rad/s, body); ``lay``: the run's :class:`.state_index.KernelLayout`;
+    ``earth_rate``: Earth's rotation rate (rad/s) of the run.
+
+    The block comments refer to equations (E1)-(E4) of the module docstring.
     """
     F[:, :] = 0.0
-    lat, h = nav[0], nav[2]
-    vn, ve, vd = nav[3], nav[4], nav[5]
+    lat, h = nav[NAV_LAT], nav[NAV_H]
+    vn, ve, vd = nav[NAV_VEL], nav[NAV_VEL + 1], nav[NAV_VEL + 2]
     sl, cl = np.sin(lat), np.cos(lat)
     tl = sl / cl
     w = 1.0 - E2 * sl * sl
     r_n = A / np.sqrt(w) + h
     r_m = A * (1.0 - E2) / (w * np.sqrt(w)) + h
     g = gravity(lat, h)
-    c = quat_to_dcm(nav[6:10])
+    c = quat_to_dcm(nav[NAV_QUAT:NAV_QUAT + 4])
     f_b = c.T @ f_n
 
     w_ie = np.array([earth_rate * cl, 0.0, -earth_rate * sl])
@@ -161,61 +148,67 @@ def fill_dynamics(F, nav, f_n, w_b, noise, n_imu, scale, earth_rate):
     a_en_v[1, 0] = -1.0 / r_m
     a_en_v[2, 1] = -tl / r_n
 
-    # position
-    F[0, 0] = -vd / r_m
-    F[0, 2] = vn / r_m
-    F[1, 0] = ve * tl / r_n
-    F[1, 1] = -(vd + vn * tl) / r_n
-    F[1, 2] = ve / r_n
+    P, V, T = ERR_POS, ERR_VEL, ERR_ATT
+    # (E1) position rows, in NED metres: F_rr (the frame's curvature under velocity) and the
+    # identity on the velocity error
+    F[P, P] = -vd / r_m
+    F[P, P + 2] = vn / r_m
+    F[P + 1, P] = ve * tl / r_n
+    F[P + 1, P + 1] = -(vd + vn * tl) / r_n
+    F[P + 1, P + 2] = ve / r_n
     for i in range(3):
-        F[i, 3 + i] = 1.0
+        F[P + i, V + i] = 1.0
 
-    # velocity
+    # (E2) velocity rows: Coriolis and transport-rate terms F_vr, F_vv, the gravity gradient
+    # (Schuler loop, F_vr[D, D]), -[f_n x] on the attitude error and -C on the accel bias
     v_x = np.array([[0.0, -vd, ve], [vd, 0.0, -vn], [-ve, vn, 0.0]])
-    F[3:6, 0:3] = v_x @ (2.0 * a_ie_r + a_en_r)
-    F[5, 2] += 2.0 * g / np.sqrt(r_m * r_n)
+    F[V:V + 3, P:P + 3] = v_x @ (2.0 * a_ie_r + a_en_r)
+    F[V + 2, P + 2] += 2.0 * g / np.sqrt(r_m * r_n)
     wc = 2.0 * w_ie + w_en
-    F[3:6, 3:6] = v_x @ a_en_v - np.array(
+    F[V:V + 3, V:V + 3] = v_x @ a_en_v - np.array(
         [[0.0, -wc[2], wc[1]], [wc[2], 0.0, -wc[0]], [-wc[1], wc[0], 0.0]])
-    F[3:6, 6:9] = -np.array(
+    F[V:V + 3, T:T + 3] = -np.array(
         [[0.0, -f_n[2], f_n[1]], [f_n[2], 0.0, -f_n[0]], [-f_n[1], f_n[0], 0.0]])
-    F[3:6, 9:12] = -c
+    F[V:V + 3, ERR_BA:ERR_BA + 3] = -c
 
-    # attitude
-    F[6:9, 0:3] = -(a_ie_r + a_en_r)
-    F[6:9, 3:6] = -a_en_v
-    F[6:9, 6:9] = -np.array(
+    # (E3) attitude rows: F_pr, F_pv from the rate of the frame, -[w_in x] on the attitude
+    # error, -C on the gyro bias
+    F[T:T + 3, P:P + 3] = -(a_ie_r + a_en_r)
+    F[T:T + 3, V:V + 3] = -a_en_v
+    F[T:T + 3, T:T + 3] = -np.array(
         [[0.0, -w_in[2], w_in[1]], [w_in[2], 0.0, -w_in[0]], [-w_in[1], w_in[0], 0.0]])
-    F[6:9, 12:15] = -c
+    F[T:T + 3, ERR_BG:ERR_BG + 3] = -c
 
-    # sensor errors
+    # (E4) sensor errors: first-order Gauss-Markov (or random walk with 1/tau = 0)
     for i in range(3):
-        F[9 + i, 9 + i] = -noise[4]
-        F[12 + i, 12 + i] = -noise[5]
-    if scale:
+        F[ERR_BA + i, ERR_BA + i] = -noise[NOISE_BA_INV_TAU]
+        F[ERR_BG + i, ERR_BG + i] = -noise[NOISE_BG_INV_TAU]
+    if lay.scale_factors:
+        # (E2), (E3): delta_f = -diag(f_b) delta_s_a, delta_w = -diag(w_b) delta_s_g, through C
         for j in range(3):
-            F[3:6, 15 + j] = -c[:, j] * f_b[j]
-            F[6:9, 18 + j] = -c[:, j] * w_b[j]
-    n_aux = F.shape[0] - n_imu
-    for i in range(n_aux):
-        F[n_imu + i, n_imu + i] = -noise[6 + 2 * i]
+            F[V:V + 3, ERR_SA + j] = -c[:, j] * f_b[j]
+            F[T:T + 3, ERR_SG + j] = -c[:, j] * w_b[j]
+    for i in range(lay.n_states - lay.aux_offset):
+        F[lay.aux_offset + i, lay.aux_offset + i] = -noise[noise_aux_inv_tau(i)]
 
 
 @njit(cache=True)
-def _noise_diag(n, noise, n_imu):
-    q = np.zeros(n)
+def _noise_diag(noise, lay):
+    """Diagonal of the continuous white-noise PSD matrix: velocity and attitude random walk,
+    bias driving noise, aux states' driving noise (scale factors: none)."""
+    q = np.zeros(lay.n_states)
     for i in range(3):
-        q[3 + i] = noise[0]
-        q[6 + i] = noise[1]
-        q[9 + i] = noise[2]
-        q[12 + i] = noise[3]
-    for i in range(n - n_imu):
-        q[n_imu + i] = noise[7 + 2 * i]
+        q[ERR_VEL + i] = noise[NOISE_VRW2]
+        q[ERR_ATT + i] = noise[NOISE_ARW2]
+        q[ERR_BA + i] = noise[NOISE_BA_PSD]
+        q[ERR_BG + i] = noise[NOISE_BG_PSD]
+    for i in range(lay.n_states - lay.aux_offset):
+        q[lay.aux_offset + i] = noise[noise_aux_psd(i)]
     return q
 
 
 @njit(cache=True)
-def propagate(nav, corr, dtheta, dvel, dt, i0, i1, P, phi_out, noise, max_step, n_imu, scale,
+def propagate(nav, corr, dtheta, dvel, dt, i0, i1, P, phi_out, noise, max_step, lay,
               gap, f_smooth, earth_rate, q_scale=1.0):
     """Mechanize IMU samples ``i0 .. i1-1`` and propagate the error covariance over them.
 
@@ -248,11 +241,12 @@ def propagate(nav, corr, dtheta, dvel, dt, i0, i1, P, phi_out, noise, max_step, 
     eye = np.eye(n)
     phi_out[:, :] = eye
     F = np.zeros((n, n))
-    qdiag = _noise_diag(n, noise, n_imu)
+    qdiag = _noise_diag(noise, lay)
     # a boost says how far the INS may have drifted: velocity and attitude random walk, not the
     # sensor biases (free biases would wander to absurd values) nor the aiding sensors' states
-    for i in range(3, 9):
-        qdiag[i] *= q_scale
+    for i in range(3):
+        qdiag[ERR_VEL + i] *= q_scale
+        qdiag[ERR_ATT + i] *= q_scale
     dth_c = np.zeros(3)
     dv_c = np.zeros(3)
     prev_dth = np.zeros(3)
@@ -273,10 +267,10 @@ def propagate(nav, corr, dtheta, dvel, dt, i0, i1, P, phi_out, noise, max_step, 
         sum_t += dt[k]
         if dt[k] > gap[0]:
             for j in range(3):
-                P[3 + j, 3 + j] += (gap[1] * dt[k]) ** 2
-                P[6 + j, 6 + j] += (gap[2] * dt[k]) ** 2
+                P[ERR_VEL + j, ERR_VEL + j] += (gap[1] * dt[k]) ** 2
+                P[ERR_ATT + j, ERR_ATT + j] += (gap[2] * dt[k]) ** 2
         if sum_t >= max_step or k == i1 - 1:
-            f_now = quat_to_dcm(nav[6:10]) @ (sum_dv / sum_t)
+            f_now = quat_to_dcm(nav[NAV_QUAT:NAV_QUAT + 4]) @ (sum_dv / sum_t)
             if np.isnan(f_smooth[0]):
                 f_smooth[:] = f_now
             else:
@@ -289,7 +283,7 @@ def propagate(nav, corr, dtheta, dvel, dt, i0, i1, P, phi_out, noise, max_step, 
             f_used[0] = f_smooth[0] * shrink
             f_used[1] = f_smooth[1] * shrink
             f_used[2] = f_smooth[2]
-            fill_dynamics(F, nav, f_used, sum_dth / sum_t, noise, n_imu, scale, earth_rate)
+            fill_dynamics(F, nav, f_used, sum_dth / sum_t, noise, lay, earth_rate)
             ft = F * sum_t
             phi = eye + ft + 0.5 * (ft @ ft)
             # trapezoidal discretisation of the white process noise
@@ -306,29 +300,39 @@ def propagate(nav, corr, dtheta, dvel, dt, i0, i1, P, phi_out, noise, max_step, 
 
 @njit(cache=True)
 def apply_correction(nav, corr, aux, dx, n_imu, scale):
-    """Feed the estimated error ``dx`` (estimate minus truth) back into the nominal state."""
-    lat, h = nav[0], nav[2]
+    """Feed the estimated error ``dx`` (estimate minus truth) back into the nominal state,
+    for a layout with ``n_imu`` INS/IMU states and scale factors when ``scale``."""
+    feedback(nav, corr, aux, dx, KernelLayout(dx.shape[0], n_imu, scale))
+
+
+@njit(cache=True)
+def feedback(nav, corr, aux, dx, lay):
+    """Feed the estimated error ``dx`` (estimate minus truth) back into the nominal state
+    (``lay``: the run's KernelLayout)."""
+    lat, h = nav[NAV_LAT], nav[NAV_H]
     sl = np.sin(lat)
     w = 1.0 - E2 * sl * sl
     r_n = A / np.sqrt(w) + h
     r_m = A * (1.0 - E2) / (w * np.sqrt(w)) + h
-    nav[0] = lat - dx[0] / r_m
-    nav[1] = nav[1] - dx[1] / (r_n * np.cos(lat))
-    nav[2] = h + dx[2]
-    nav[3] -= dx[3]
-    nav[4] -= dx[4]
-    nav[5] -= dx[5]
+    nav[NAV_LAT] = lat - dx[ERR_POS] / r_m
+    nav[NAV_LON] = nav[NAV_LON] - dx[ERR_POS + 1] / (r_n * np.cos(lat))
+    nav[NAV_H] = h + dx[ERR_POS + 2]
+    for j in range(3):
+        nav[NAV_VEL + j] -= dx[ERR_VEL + j]
     # C_true = exp(-[psi x]) C_est: left-multiply the quaternion by the inverse error rotation
-    e0, e1, e2, e3 = rotvec_quat(-dx[6], -dx[7], -dx[8])
-    m0, m1, m2, m3 = quat_product(e0, e1, e2, e3, nav[6], nav[7], nav[8], nav[9])
+    q = NAV_QUAT
+    e0, e1, e2, e3 = rotvec_quat(-dx[ERR_ATT], -dx[ERR_ATT + 1], -dx[ERR_ATT + 2])
+    m0, m1, m2, m3 = quat_product(e0, e1, e2, e3, nav[q], nav[q + 1], nav[q + 2], nav[q + 3])
     norm = np.sqrt(m0 * m0 + m1 * m1 + m2 * m2 + m3 * m3)
     if m0 < 0.0:
         norm = -norm
-    nav[6], nav[7], nav[8], nav[9] = m0 / norm, m1 / norm, m2 / norm, m3 / norm
-    for j in range(6):
-        corr[j] -= dx[9 + j]
-    if scale:
-        for j in range(6):
-            corr[6 + j] -= dx[15 + j]
+    nav[q], nav[q + 1], nav[q + 2], nav[q + 3] = m0 / norm, m1 / norm, m2 / norm, m3 / norm
+    for j in range(3):
+        corr[CORR_BA + j] -= dx[ERR_BA + j]
+        corr[CORR_BG + j] -= dx[ERR_BG + j]
+    if lay.scale_factors:
+        for j in range(3):
+            corr[CORR_SA + j] -= dx[ERR_SA + j]
+            corr[CORR_SG + j] -= dx[ERR_SG + j]
     for j in range(aux.shape[0]):
-        aux[j] -= dx[n_imu + j]
+        aux[j] -= dx[lay.aux_offset + j]

@@ -15,16 +15,54 @@ from ..nav.attitude import quat_to_dcm
 from ..nav.attitude import skew as _skew
 from ..nav.earth import E2, OMEGA_IE, A
 from . import aiding_residuals as ar
-from .error_model import IMU_CORR_SIZE
+from .state_index import (
+    CORR_SG,
+    ERR_ATT,
+    ERR_BG,
+    ERR_POS,
+    ERR_SG,
+    ERR_VEL,
+    IMU_CORR_SIZE,
+    MOTION_ACCEL,
+    MOTION_RATE,
+    MOTION_SIZE,
+    N_CORE,
+    N_SCALE,
+    NAV_H,
+    NAV_LAT,
+    NAV_LON,
+    NAV_QUAT,
+    NAV_VEL,
+    KernelLayout,
+    StateLayout,
+)
 
+#: length of a measurement's float constants (``params``) and of its error-state references
+#: (``states``, integers, -1 where a state is not estimated)
 N_PARAMS = 8
+N_STATE_REFS = 4
+
+#: GNSS: lever arm (body FRD m, 3 numbers); lever-arm offset (3 states), extra delay (s) and
+#: receiver position error (3 states, NED m)
+P_GNSS_LEVER = 0
+S_GNSS_LEVER, S_GNSS_DELAY, S_GNSS_ERROR = 0, 1, 2
+
+
+def kernel_layout(n_states, aux) -> KernelLayout:
+    """The kernels' layout from a :class:`StateLayout`, or from a state count and the aux
+    values (scale factors are then present when the IMU block is 21 states long)."""
+    if isinstance(n_states, StateLayout):
+        return n_states.kernel()
+    n_imu = int(n_states) - len(aux)
+    return KernelLayout(int(n_states), n_imu, n_imu == N_CORE + N_SCALE)
 
 
 class Measurement:
     """Base: samples at ``time_s`` with per-sample 1-sigma ``sigma`` (M, dim).
 
     ``code`` selects the compiled residual function in :func:`residual_kernel`; ``params`` are
-    the model's constants (up to :data:`N_PARAMS` numbers, e.g. a lever arm).
+    the model's constants (up to :data:`N_PARAMS` numbers, e.g. a lever arm) and ``states``
+    the error-state indices of its estimated states (:data:`N_STATE_REFS` integers, -1: none).
     """
 
     name = "measurement"
@@ -52,18 +90,23 @@ class Measurement:
     def params(self) -> np.ndarray:
         return np.zeros(N_PARAMS)
 
+    @property
+    def states(self) -> np.ndarray:
+        return np.full(N_STATE_REFS, -1, np.int64)
+
     def __len__(self) -> int:
         return len(self.time_s)
 
     def residual(self, j: int, nav: np.ndarray, motion: np.ndarray, t_epoch: float,
-                 n_states: int, corr: np.ndarray | None = None, aux: np.ndarray | None = None,
+                 n_states, corr: np.ndarray | None = None, aux: np.ndarray | None = None,
                  earth_rate: float = OMEGA_IE):
         """(y, H, R) for sample ``j`` given the nominal state at ``t_epoch``; ``motion`` is
         the corrected body rate (rad/s, body FRD) of the last IMU interval and, optionally, the
         NED acceleration (m/s^2) at the epoch (3 or 6 numbers), ``corr`` the IMU corrections
         and ``aux`` the auxiliary state values (zeros when not given); ``earth_rate`` the
-        Earth's rotation rate of the run (rad/s)."""
-        m6 = np.zeros(6)
+        Earth's rotation rate of the run (rad/s). ``n_states``: the run's StateLayout, or its
+        size (see :func:`kernel_layout`)."""
+        m6 = np.zeros(MOTION_SIZE)
         m6[:len(motion)] = motion
         val = np.zeros(3)
         sig = np.ones(3)
@@ -72,71 +115,73 @@ class Measurement:
         corr = np.zeros(IMU_CORR_SIZE) if corr is None else np.asarray(corr, dtype=float)
         aux = np.zeros(0) if aux is None else np.asarray(aux, dtype=float)
         return residual_kernel(self.code, val, sig, self.time_s[j] - t_epoch, self.params,
-                               nav, m6, corr, aux, n_states, float(earth_rate))
+                               self.states, nav, m6, corr, aux, kernel_layout(n_states, aux),
+                               float(earth_rate))
 
 
 @njit(cache=True)
-def _antenna_states(params, aux, n_states):
+def _antenna_states(params, states, aux, lay):
     """Lever arm (body FRD, m) and extra GNSS delay (s) in use, and their error-state indices
-    (-1 when not estimated). ``params = [lever x, y, z, lever state, delay state, ...]``; the
-    estimated states are offsets added to the configured lever arm and latency."""
-    lever = params[0:3].copy()
-    i_lever, i_delay = int(params[3]), int(params[4])
+    (-1 when not estimated); the estimated states are offsets added to the configured lever
+    arm and latency."""
+    lever = params[P_GNSS_LEVER:P_GNSS_LEVER + 3].copy()
+    i_lever, i_delay = states[S_GNSS_LEVER], states[S_GNSS_DELAY]
     if i_lever >= 0:
         for j in range(3):
-            lever[j] += ar.aux_value(aux, i_lever + j, n_states)
-    delay = ar.aux_value(aux, i_delay, n_states) if i_delay >= 0 else 0.0
+            lever[j] += ar.aux_value(aux, i_lever + j, lay)
+    delay = ar.aux_value(aux, i_delay, lay) if i_delay >= 0 else 0.0
     return lever, delay, i_lever, i_delay
 
 
 @njit(cache=True)
-def _gnss_position(lla_meas, sigma, dt_meas, params, nav, aux, n_states):
+def gnss_position(lla_meas, sigma, dt_meas, params, states, nav, motion, corr, aux, lay,
+                  earth_rate):
     """Antenna position at the fix time ``dt_meas - delay`` from the epoch (the state is
     extrapolated by its velocity), lever arm included. With ``tau`` the estimated extra delay,
     ``d y / d tau = -v``; with ``l`` the estimated lever arm, ``d y / d l = C``."""
-    lever, delay, i_lever, i_delay = _antenna_states(params, aux, n_states)
-    c = quat_to_dcm(nav[6:10])
+    lever, delay, i_lever, i_delay = _antenna_states(params, states, aux, lay)
+    c = quat_to_dcm(nav[NAV_QUAT:NAV_QUAT + 4])
     l_n = c @ lever
     lat, h = lla_meas[0], lla_meas[2]
     sl = np.sin(lat)
     w = 1.0 - E2 * sl * sl
     r_n = A / np.sqrt(w)
     r_m = r_n * (1.0 - E2) / w
-    dlon = (nav[1] - lla_meas[1] + np.pi) % (2.0 * np.pi) - np.pi
+    dlon = (nav[NAV_LON] - lla_meas[1] + np.pi) % (2.0 * np.pi) - np.pi
     dt_fix = dt_meas - delay
     y = np.empty(3)
-    y[0] = (nav[0] - lat) * (r_m + h) + l_n[0] + nav[3] * dt_fix
-    y[1] = dlon * (r_n + h) * np.cos(lat) + l_n[1] + nav[4] * dt_fix
-    y[2] = -(nav[2] - h) + l_n[2] + nav[5] * dt_fix
-    H = np.zeros((3, n_states))
+    y[0] = (nav[NAV_LAT] - lat) * (r_m + h) + l_n[0] + nav[NAV_VEL] * dt_fix
+    y[1] = dlon * (r_n + h) * np.cos(lat) + l_n[1] + nav[NAV_VEL + 1] * dt_fix
+    y[2] = -(nav[NAV_H] - h) + l_n[2] + nav[NAV_VEL + 2] * dt_fix
+    H = np.zeros((3, lay.n_states))
     for i in range(3):
-        H[i, i] = 1.0
-    H[:, 6:9] = -_skew(l_n)
-    i_err = int(params[5])
+        H[i, ERR_POS + i] = 1.0
+    H[:, ERR_ATT:ERR_ATT + 3] = -_skew(l_n)
+    i_err = states[S_GNSS_ERROR]
     if i_err >= 0:
         # the receiver's slowly varying position error (NED m) is part of the prediction
         for i in range(3):
-            y[i] += ar.aux_value(aux, i_err + i, n_states)
+            y[i] += ar.aux_value(aux, i_err + i, lay)
             H[i, i_err + i] = 1.0
     if i_lever >= 0:
         H[:, i_lever:i_lever + 3] = c
     if i_delay >= 0:
         for i in range(3):
-            H[i, i_delay] = -nav[3 + i]
+            H[i, i_delay] = -nav[NAV_VEL + i]
     return y, H, np.diag(sigma**2)
 
 
 @njit(cache=True)
-def _gnss_velocity(vel_meas, sigma, dt_meas, params, nav, motion, corr, aux, n_states,
-                   earth_rate):
+def gnss_velocity(vel_meas, sigma, dt_meas, params, states, nav, motion, corr, aux, lay,
+                  earth_rate):
     """Antenna velocity ``v + C (w_b x l) - w_in x (C l)``, extrapolated to the fix time with
-    the epoch's NED acceleration ``motion[3:6]``: ``d y / d tau = -a``; ``d y / d l =
+    the epoch's NED acceleration ``motion[MOTION_ACCEL:+3]``: ``d y / d tau = -a``; ``d y / d l =
     C [w_b x] - [w_in x] C``; ``w_in`` with the run's Earth rate ``earth_rate`` (rad/s)."""
-    lever, delay, i_lever, i_delay = _antenna_states(params, aux, n_states)
-    omega_b = motion[0:3]
-    c = quat_to_dcm(nav[6:10])
+    lever, delay, i_lever, i_delay = _antenna_states(params, states, aux, lay)
+    omega_b = motion[MOTION_RATE:MOTION_RATE + 3]
+    c = quat_to_dcm(nav[NAV_QUAT:NAV_QUAT + 4])
     l_n = c @ lever
-    lat, h, vn, ve = nav[0], nav[2], nav[3], nav[4]
+    lat, h, vn, ve = nav[NAV_LAT], nav[NAV_H], nav[NAV_VEL], nav[NAV_VEL + 1]
     sl, cl = np.sin(lat), np.cos(lat)
     w = 1.0 - E2 * sl * sl
     r_n = A / np.sqrt(w) + h
@@ -145,25 +190,25 @@ def _gnss_velocity(vel_meas, sigma, dt_meas, params, nav, motion, corr, aux, n_s
                      -earth_rate * sl - ve * sl / cl / r_n])
     rot = c @ np.cross(omega_b, lever)
     dt_fix = dt_meas - delay
-    y = nav[3:6] + rot - np.cross(w_in, l_n) + motion[3:6] * dt_fix - vel_meas
-    H = np.zeros((3, n_states))
+    y = (nav[NAV_VEL:NAV_VEL + 3] + rot - np.cross(w_in, l_n) + motion[MOTION_ACCEL:MOTION_ACCEL + 3] * dt_fix
+         - vel_meas)
+    H = np.zeros((3, lay.n_states))
     for i in range(3):
-        H[i, 3 + i] = 1.0
+        H[i, ERR_VEL + i] = 1.0
     # C_est u = C u + psi x (C u) for u = w_b x l and u = l (under -w_in x)
-    H[:, 6:9] = -_skew(rot) + _skew(w_in) @ _skew(l_n)
+    H[:, ERR_ATT:ERR_ATT + 3] = -_skew(rot) + _skew(w_in) @ _skew(l_n)
     # corrected rate (raw - b) / (1 + s): d(w x l) = -[l x] dw gives the gyro bias and
     # scale-factor columns
     cl = c @ _skew(lever)
-    n_imu = n_states - aux.shape[0]
     for j in range(3):
-        H[:, 12 + j] = cl[:, j] / (1.0 + corr[9 + j])
-        if n_imu > 15:
-            H[:, 18 + j] = cl[:, j] * omega_b[j] / (1.0 + corr[9 + j])
+        H[:, ERR_BG + j] = cl[:, j] / (1.0 + corr[CORR_SG + j])
+        if lay.scale_factors:
+            H[:, ERR_SG + j] = cl[:, j] * omega_b[j] / (1.0 + corr[CORR_SG + j])
     if i_lever >= 0:
         H[:, i_lever:i_lever + 3] = c @ _skew(omega_b) - _skew(w_in) @ c
     if i_delay >= 0:
         for i in range(3):
-            H[i, i_delay] = -motion[3 + i]
+            H[i, i_delay] = -motion[MOTION_ACCEL + i]
     return y, H, np.diag(sigma**2)
 
 
@@ -187,11 +232,16 @@ class _AntennaMeasurement(Measurement):
     @property
     def params(self):
         p = np.zeros(N_PARAMS)
-        p[0:3] = self.lever_arm
-        p[3] = self.lever_index
-        p[4] = self.delay_index
-        p[5] = self.error_index
+        p[P_GNSS_LEVER:P_GNSS_LEVER + 3] = self.lever_arm
         return p
+
+    @property
+    def states(self):
+        s = super().states
+        s[S_GNSS_LEVER] = self.lever_index
+        s[S_GNSS_DELAY] = self.delay_index
+        s[S_GNSS_ERROR] = self.error_index
+        return s
 
 
 class GnssPosition(_AntennaMeasurement):
@@ -221,31 +271,32 @@ class GnssVelocity(_AntennaMeasurement):
 
 
 @njit(cache=True)
-def residual_kernel(code, val, sig, dt_meas, params, nav, motion, corr, aux, n_states,
+def residual_kernel(code, val, sig, dt_meas, params, states, nav, motion, corr, aux, lay,
                     earth_rate):
     """Dispatch to the residual function of measurement type ``code``.
 
     ``val``/``sig`` are padded to 3 entries; ``dt_meas`` is measurement time minus epoch time;
-    ``motion`` is the corrected body rate (rad/s, body FRD) and the NED acceleration (m/s^2,
-    over the last 0.1 s) at the epoch;
-    ``corr`` are the current IMU corrections and ``aux`` the auxiliary state values;
-    ``earth_rate`` is the Earth's rotation rate of the run (rad/s).
+    ``params``/``states`` the measurement's constants and error-state indices; ``motion`` is
+    the corrected body rate (rad/s, body FRD) and the NED acceleration (m/s^2) at the epoch;
+    ``corr`` are the current IMU corrections and ``aux`` the auxiliary state values; ``lay``
+    the run's KernelLayout; ``earth_rate`` is the Earth's rotation rate of the run (rad/s).
     Returns (y, H, R) with y = predicted - measured.
     """
+    args = (val, sig, dt_meas, params, states, nav, motion, corr, aux, lay, earth_rate)
     if code == 0:
-        return _gnss_position(val, sig, dt_meas, params, nav, aux, n_states)
+        return gnss_position(*args)
+    if code == 1:
+        return gnss_velocity(*args)
     if code == ar.BARO:
-        return ar.baro_altitude(val, sig, dt_meas, params, nav, aux, n_states)
+        return ar.baro_altitude(*args)
     if code == ar.ZUPT:
-        return ar.zero_velocity(sig, nav, n_states)
+        return ar.zero_velocity(*args)
     if code == ar.ZARU:
-        return ar.zero_angular_rate(val, sig, nav, corr, aux, n_states, earth_rate)
+        return ar.zero_angular_rate(*args)
     if code == ar.NHC:
-        return ar.non_holonomic(sig, params, nav, motion[0:3], corr, aux, n_states, earth_rate)
+        return ar.non_holonomic(*args)
     if code == ar.ODOMETRY:
-        return ar.odometer_speed(val, sig, params, nav, motion[0:3], corr, aux, n_states,
-                                 earth_rate)
+        return ar.odometer_speed(*args)
     if code == ar.MAG_HEADING:
-        return ar.mag_heading(val, sig, params, nav, n_states)
-    return _gnss_velocity(val, sig, dt_meas, params, nav, motion, corr, aux, n_states,
-                          earth_rate)
+        return ar.mag_heading(*args)
+    raise ValueError("unknown measurement code")

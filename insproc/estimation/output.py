@@ -6,7 +6,8 @@ import numpy as np
 
 from ..nav.attitude import euler_from_quat
 from ..solution import NavSolution
-from .error_model import ATT, BA, BG, POS, SA, SG, VEL, StateLayout
+from .state_index import (ATT, BA, BG, CORR_BA, CORR_BG, CORR_SA, CORR_SG, NAV_LAT, NAV_QUAT,
+                          NAV_VEL, POS, SA, SG, VEL, StateLayout)
 
 
 def attitude_error_to_euler(euler: np.ndarray, p_att: np.ndarray) -> np.ndarray:
@@ -28,24 +29,24 @@ def attitude_error_to_euler(euler: np.ndarray, p_att: np.ndarray) -> np.ndarray:
 
 def solution_from_states(label, time_s, nav, corr, aux, P, layout: StateLayout) -> NavSolution:
     """NavSolution from nominal states (N, 10), IMU corrections (N, 12), aux (N, k), P (N, n, n)."""
-    euler = euler_from_quat(nav[:, 6:10])
+    euler = euler_from_quat(nav[:, NAV_QUAT:NAV_QUAT + 4])
     diag = np.sqrt(np.maximum(np.einsum("nii->ni", P), 0.0))
     eul_cov = attitude_error_to_euler(euler, P[:, ATT, ATT])
     extra, extra_sigma, units = {}, {}, {}
     if layout.scale_factors:
-        extra["accel_scale"], extra_sigma["accel_scale"] = corr[:, 6:9], diag[:, SA]
-        extra["gyro_scale"], extra_sigma["gyro_scale"] = corr[:, 9:12], diag[:, SG]
+        extra["accel_scale"], extra_sigma["accel_scale"] = corr[:, CORR_SA:CORR_SA + 3], diag[:, SA]
+        extra["gyro_scale"], extra_sigma["gyro_scale"] = corr[:, CORR_SG:CORR_SG + 3], diag[:, SG]
         units["accel_scale"] = units["gyro_scale"] = ""
     for i, a in enumerate(layout.aux):
         extra[a.name] = aux[:, i:i + 1]
         units[a.name] = a.unit
-        extra_sigma[a.name] = diag[:, layout.n_imu + i:layout.n_imu + i + 1]
+        extra_sigma[a.name] = diag[:, layout.aux_offset + i:layout.aux_offset + i + 1]
     return NavSolution(
-        label=label, time_s=np.asarray(time_s, float), lla=nav[:, 0:3].copy(),
-        vel_ned=nav[:, 3:6].copy(), euler=euler, pos_sigma_ned=diag[:, POS],
+        label=label, time_s=np.asarray(time_s, float), lla=nav[:, NAV_LAT:NAV_LAT + 3].copy(),
+        vel_ned=nav[:, NAV_VEL:NAV_VEL + 3].copy(), euler=euler, pos_sigma_ned=diag[:, POS],
         vel_sigma_ned=diag[:, VEL],
         euler_sigma=np.sqrt(np.maximum(np.einsum("nii->ni", eul_cov), 0.0)),
-        accel_bias=corr[:, 0:3].copy(), gyro_bias=corr[:, 3:6].copy(),
+        accel_bias=corr[:, CORR_BA:CORR_BA + 3].copy(), gyro_bias=corr[:, CORR_BG:CORR_BG + 3].copy(),
         accel_bias_sigma=diag[:, BA], gyro_bias_sigma=diag[:, BG],
         pos_cov_ned=P[:, POS, POS].copy(), extra=extra, extra_sigma=extra_sigma,
         extra_units=units)

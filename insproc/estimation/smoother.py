@@ -18,7 +18,7 @@ import numpy as np
 from numba import njit
 
 from .ekf import ForwardRun
-from .error_model import apply_correction
+from .error_model import feedback
 
 
 @njit(cache=True)
@@ -50,7 +50,7 @@ def smooth(run: ForwardRun):
     nav = np.array(st.nav[sel])
     corr = np.array(st.corr[sel])
     aux = np.array(st.aux[sel])
+    lay = run.layout.kernel()
     for row, k in enumerate(sel):
-        apply_correction(nav[row], corr[row], aux[row], xs[k], run.layout.n_imu,
-                         run.layout.scale_factors)
+        feedback(nav[row], corr[row], aux[row], xs[k], lay)
     return nav, corr, aux, np.array(st.p_post[sel])

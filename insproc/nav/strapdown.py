@@ -27,15 +27,18 @@ from .attitude import quat_rotate as _qrot
 from .attitude import rotvec_quat as _rotvec_quat
 from .earth import E2, OMEGA_IE, A, gravity
 
+#: indices of the navigation state: latitude, longitude (rad), height (m), first of the NED
+#: velocity (m/s) and first of the scalar-first quaternion (body FRD to NED)
+NAV_LAT, NAV_LON, NAV_H, NAV_VEL, NAV_QUAT = 0, 1, 2, 3, 6
 NAV_SIZE = 10
 
 
 def make_nav_state(lla, vel_ned, quat) -> np.ndarray:
     """Pack position (lat rad, lon rad, h m), NED velocity (m/s) and quaternion into a nav state."""
     nav = np.empty(NAV_SIZE)
-    nav[0:3] = lla
-    nav[3:6] = vel_ned
-    nav[6:10] = quat
+    nav[NAV_LAT:NAV_H + 1] = lla
+    nav[NAV_VEL:NAV_VEL + 3] = vel_ned
+    nav[NAV_QUAT:NAV_QUAT + 4] = quat
     return nav
 
 
@@ -69,9 +72,9 @@ def strapdown_step(nav, dtheta, dvel, dtheta_prev, dvel_prev, dt, two_sample, ea
     time-reversed pass: see :func:`integrate`).
     Written with scalars only: no array is allocated per sample.
     """
-    lat, h = nav[0], nav[2]
-    vn, ve, vd = nav[3], nav[4], nav[5]
-    q0, q1, q2, q3 = nav[6], nav[7], nav[8], nav[9]
+    lat, h = nav[NAV_LAT], nav[NAV_H]
+    vn, ve, vd = nav[NAV_VEL], nav[NAV_VEL + 1], nav[NAV_VEL + 2]
+    q0, q1, q2, q3 = nav[NAV_QUAT], nav[NAV_QUAT + 1], nav[NAV_QUAT + 2], nav[NAV_QUAT + 3]
     a0, a1, a2 = dtheta[0], dtheta[1], dtheta[2]
     u0, u1, u2 = dvel[0], dvel[1], dvel[2]
 
@@ -109,7 +112,7 @@ def strapdown_step(nav, dtheta, dvel, dtheta_prev, dvel_prev, dt, two_sample, ea
     lat_new = lat + 0.5 * (vn + vn_new) / (r_m + h_mid) * dt
     lat_mid = 0.5 * (lat + lat_new)
     r_n_mid = A / np.sqrt(1.0 - E2 * np.sin(lat_mid) ** 2)
-    lon_new = nav[1] + 0.5 * (ve + ve_new) / ((r_n_mid + h_mid) * np.cos(lat_mid)) * dt
+    lon_new = nav[NAV_LON] + 0.5 * (ve + ve_new) / ((r_n_mid + h_mid) * np.cos(lat_mid)) * dt
 
     # Attitude: body rotation (with coning), then the nav frame's own rotation.
     p0, p1, p2 = a0, a1, a2
@@ -124,16 +127,16 @@ def strapdown_step(nav, dtheta, dvel, dtheta_prev, dvel_prev, dt, two_sample, ea
     if m0 < 0.0:
         norm = -norm
 
-    nav[0] = lat_new
-    nav[1] = lon_new
-    nav[2] = h_new
-    nav[3] = vn_new
-    nav[4] = ve_new
-    nav[5] = vd_new
-    nav[6] = m0 / norm
-    nav[7] = m1 / norm
-    nav[8] = m2 / norm
-    nav[9] = m3 / norm
+    nav[NAV_LAT] = lat_new
+    nav[NAV_LON] = lon_new
+    nav[NAV_H] = h_new
+    nav[NAV_VEL] = vn_new
+    nav[NAV_VEL + 1] = ve_new
+    nav[NAV_VEL + 2] = vd_new
+    nav[NAV_QUAT] = m0 / norm
+    nav[NAV_QUAT + 1] = m1 / norm
+    nav[NAV_QUAT + 2] = m2 / norm
+    nav[NAV_QUAT + 3] = m3 / norm
 
 
 @njit(cache=True)
