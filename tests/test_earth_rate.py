@@ -8,9 +8,9 @@ import pytest
 from insproc import sim
 from insproc.config import preset_imu
 from insproc.estimation import error_model
-from insproc.estimation.aiding_residuals import NHC
+from insproc.estimation.aiding_residuals import NonHolonomic
 from insproc.estimation.ekf import InitialState, run_forward
-from insproc.estimation.measurements import GnssVelocity, Measurement
+from insproc.estimation.measurements import GnssVelocity
 from insproc.nav import attitude, earth
 from insproc.nav import strapdown as sd
 
@@ -105,19 +105,9 @@ def test_error_dynamics_use_the_runs_earth_rate():
     assert np.allclose(F[-earth.OMEGA_IE] - F[0.0], -part, rtol=0, atol=1e-15)
 
 
-class _Nhc(Measurement):
-    name, code = "nhc", NHC
-
-    @property
-    def params(self):
-        p = np.zeros(8)
-        p[3:6] = [1.2, 0.3, 0.4]
-        return p
-
-
 @pytest.mark.parametrize("meas", [
     GnssVelocity(np.zeros(1), np.zeros((1, 3)), np.ones((1, 3)), [0.5, -0.3, -0.8]),
-    _Nhc(np.zeros(1), np.zeros((1, 2)), np.ones((1, 2))),
+    NonHolonomic(np.zeros(1), np.ones((1, 2)), 0.02, -0.05, [1.2, 0.3, 0.4]),
 ])
 def test_lever_arm_velocity_terms_reverse_with_the_earth(meas):
     """The antenna's (or the constraint point's) velocity flips sign in the reversed world:

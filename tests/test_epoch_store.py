@@ -103,9 +103,9 @@ def test_pipeline_failures_leave_no_store(tmp_temp, monkeypatch, two_imu_log):
     real = ekf._forward_epochs
     bad_gyro = two_imu_log.other_imus[0].gyro
 
-    def candidate_b_diverges(*args):
+    def candidate_b_diverges(k0, k1, imu, *args):
         # the forward runs on imu_b's increments diverge at their first epoch
-        return 0 if any(a is bad_gyro for a in args) else real(*args)
+        return 0 if imu.dtheta is bad_gyro else real(k0, k1, imu, *args)
 
     monkeypatch.setattr(ekf, "_forward_epochs", candidate_b_diverges)
     opts = pipeline.SolveOptions(initial_yaw=0.0, initial_yaw_sigma=np.radians(3.0),

@@ -37,9 +37,16 @@ import numpy as np
 from ..config import AidingConfig, Config
 from ..errors import InsprocError
 from ..log import BaroData, GnssData, ImuData, Log, OdometryData
-from . import aiding_residuals as ar
+from .aiding_residuals import (  # noqa: F401  (the aiding measurement types, re-exported)
+    BaroAltitude,
+    MagHeading,
+    NonHolonomic,
+    OdometerSpeed,
+    ZeroAngularRate,
+    ZeroVelocity,
+)
 from .error_model import AuxState, StateLayout
-from .measurements import N_PARAMS, Measurement
+from .measurement_registry import Measurement
 
 #: ISA troposphere: sea-level pressure (Pa) and temperature (K), lapse rate (K/m), and the
 #: exponent R L / (g0 M) with R = 8.314462618 J/(mol K), g0 = 9.80665, M = 0.0289644 kg/mol
@@ -72,137 +79,6 @@ def bin_average(time_s: np.ndarray, values: np.ndarray, rate_hz: float):
     v = np.add.reduceat(values, first, axis=0)
     v = v / (count if v.ndim == 1 else count[:, None])
     return t, v
-
-
-class BaroAltitude(Measurement):
-    """Baro altitude (m, up) = height + bias (aux state ``bias_index``) + noise, optionally
-    + scale (aux state ``scale_index``, -1: none) * (height - ``h_ref`` m)."""
-
-    name = "baro"
-    components = ["up"]
-    unit = "m"
-    code = ar.BARO
-    #: a baro the filter rejects for long has not failed: the INS height has run off (a tilt
-    #: error in aggressive flight); widen the height and re-acquire, as for GNSS
-    reacquire = True
-    reacquire_state = 2
-
-    def __init__(self, time_s, alt_m, sigma_m, bias_index: int, scale_index: int = -1,
-                 h_ref: float = 0.0):
-        super().__init__(time_s, np.reshape(alt_m, (-1, 1)), np.reshape(sigma_m, (-1, 1)))
-        self.bias_index = int(bias_index)
-        self.scale_index = int(scale_index)
-        self.h_ref = float(h_ref)
-
-    @property
-    def params(self):
-        p = np.zeros(N_PARAMS)
-        p[ar.P_BARO_H_REF] = self.h_ref
-        return p
-
-    @property
-    def states(self):
-        s = super().states
-        s[ar.S_BARO_BIAS], s[ar.S_BARO_SCALE] = self.bias_index, self.scale_index
-        return s
-
-
-class ZeroVelocity(Measurement):
-    """Zero NED velocity while stationary; ``sigma`` (M, 3) m/s."""
-
-    name = "zupt"
-    components = ["north", "east", "down"]
-    unit = "m/s"
-    code = ar.ZUPT
-
-    def __init__(self, time_s, sigma):
-        super().__init__(time_s, np.zeros((len(time_s), 3)), sigma)
-
-
-class ZeroAngularRate(Measurement):
-    """Zero rate over the Earth while stationary; ``values`` are the mean raw gyro rates
-    (rad/s, body) over the update interval, ``sigma`` (M, 3) rad/s."""
-
-    name = "zaru"
-    components = ["x", "y", "z"]
-    unit = "rad/s"
-    code = ar.ZARU
-
-
-class _VehicleFrame(Measurement):
-    """Measurements in the vehicle frame (IMU turned by the mounting yaw and pitch, rad) at the
-    vehicle's constraint point, ``lever_arm`` (body FRD, m) from the IMU."""
-
-    def __init__(self, time_s, values, sigma, mount_pitch=0.0, mount_yaw=0.0, lever_arm=None):
-        super().__init__(time_s, values, sigma)
-        self.mount = (float(mount_pitch), float(mount_yaw))
-        self.lever_arm = np.zeros(3) if lever_arm is None else np.asarray(lever_arm, float)
-
-    @property
-    def params(self):
-        p = np.zeros(N_PARAMS)
-        p[ar.P_MOUNT_PITCH], p[ar.P_MOUNT_YAW] = self.mount
-        p[ar.P_VEHICLE_LEVER:ar.P_VEHICLE_LEVER + 3] = self.lever_arm
-        return p
-
-
-class NonHolonomic(_VehicleFrame):
-    """Zero lateral and vertical vehicle-frame velocity; ``sigma`` (M, 2) m/s."""
-
-    name = "nhc"
-    components = ["lateral", "vertical"]
-    unit = "m/s"
-    code = ar.NHC
-
-    def __init__(self, time_s, sigma, mount_pitch=0.0, mount_yaw=0.0, lever_arm=None):
-        super().__init__(time_s, np.zeros((len(time_s), 2)), sigma, mount_pitch, mount_yaw,
-                         lever_arm)
-
-
-class OdometerSpeed(_VehicleFrame):
-    """Odometer forward speed (m/s) = (1 + k) * vehicle forward speed; ``k`` is the aux state
-    ``scale_index``."""
-
-    name = "odometry"
-    components = ["forward"]
-    unit = "m/s"
-    code = ar.ODOMETRY
-
-    def __init__(self, time_s, speed, sigma, scale_index: int, mount_pitch=0.0, mount_yaw=0.0,
-                 lever_arm=None):
-        super().__init__(time_s, np.reshape(speed, (-1, 1)), np.reshape(sigma, (-1, 1)),
-                         mount_pitch, mount_yaw, lever_arm)
-        self.scale_index = int(scale_index)
-
-    @property
-    def states(self):
-        s = super().states
-        s[ar.S_ODOMETER_SCALE] = self.scale_index
-        return s
-
-
-class MagHeading(Measurement):
-    """Magnetometer heading: the body field (``values``, tesla) must point, once rotated into
-    NED by the estimated attitude, at the declination (``params[0]``, rad); sigma in rad."""
-
-    name = "mag_heading"
-    components = ["heading"]
-    unit = "rad"
-    code = ar.MAG_HEADING
-
-    def __init__(self, time_s, field_t, sigma, declination):
-        super().__init__(time_s, field_t, np.asarray(sigma, dtype=float)[:, None])
-        self.declination = float(declination)
-
-    @property
-    def dim(self) -> int:
-        return 1
-
-    @property
-    def params(self):
-        p = np.zeros(N_PARAMS)
-        p[ar.P_DECLINATION] = self.declination
-        return p
 
 
 #: magnetometer samples whose field strength is this far from the log's median are disturbed

@@ -1,6 +1,8 @@
-"""Compiled residual functions of the aiding measurements (barometer, ZUPT, ZARU, NHC, odometry).
+"""The aiding measurement types (barometer, ZUPT, ZARU, NHC, odometer, magnetic heading): the
+class and the compiled residual kernel of each, registered with its code
+(:mod:`.measurement_registry`). The builder that makes them from a log is :mod:`.aiding`.
 
-Same contract as the GNSS ones in :mod:`.measurements`: each returns ``(y, H, R)`` with
+Same contract as the GNSS ones in :mod:`.measurements`: each kernel returns ``(y, H, R)`` with
 ``y = predicted - measured`` at the nominal state and ``H`` the Jacobian of ``y`` with respect to
 the error state (estimate minus truth), so that ``y ≈ H dx - noise``. With the attitude error
 ``C_est = (I + [psi x]) C_true`` a body-frame projection of an NED vector ``v`` linearises as
@@ -23,6 +25,7 @@ import numpy as np
 from numba import njit
 
 from ..nav.attitude import quat_to_dcm, skew
+from .measurement_registry import N_PARAMS, Measurement, register
 from .state_index import (
     CORR_BG,
     CORR_SG,
@@ -212,3 +215,136 @@ def mag_heading(val, sig, dt_meas, params, states, nav, motion, corr, aux, lay, 
     R = np.empty((1, 1))
     R[0, 0] = sig[0] * sig[0]
     return y, H, R
+
+
+# ------------------------------------------------------------------ the measurement classes
+
+@register(BARO, baro_altitude)
+class BaroAltitude(Measurement):
+    """Baro altitude (m, up) = height + bias (aux state ``bias_index``) + noise, optionally
+    + scale (aux state ``scale_index``, -1: none) * (height - ``h_ref`` m)."""
+
+    name = "baro"
+    components = ["up"]
+    unit = "m"
+    #: a baro the filter rejects for long has not failed: the INS height has run off (a tilt
+    #: error in aggressive flight); widen the height and re-acquire, as for GNSS
+    reacquire = True
+    reacquire_state = 2
+
+    def __init__(self, time_s, alt_m, sigma_m, bias_index: int, scale_index: int = -1,
+                 h_ref: float = 0.0):
+        super().__init__(time_s, np.reshape(alt_m, (-1, 1)), np.reshape(sigma_m, (-1, 1)))
+        self.bias_index = int(bias_index)
+        self.scale_index = int(scale_index)
+        self.h_ref = float(h_ref)
+
+    @property
+    def params(self):
+        p = np.zeros(N_PARAMS)
+        p[P_BARO_H_REF] = self.h_ref
+        return p
+
+    @property
+    def states(self):
+        s = super().states
+        s[S_BARO_BIAS], s[S_BARO_SCALE] = self.bias_index, self.scale_index
+        return s
+
+
+@register(ZUPT, zero_velocity)
+class ZeroVelocity(Measurement):
+    """Zero NED velocity while stationary; ``sigma`` (M, 3) m/s."""
+
+    name = "zupt"
+    components = ["north", "east", "down"]
+    unit = "m/s"
+
+    def __init__(self, time_s, sigma):
+        super().__init__(time_s, np.zeros((len(time_s), 3)), sigma)
+
+
+@register(ZARU, zero_angular_rate)
+class ZeroAngularRate(Measurement):
+    """Zero rate over the Earth while stationary; ``values`` are the mean raw gyro rates
+    (rad/s, body) over the update interval, ``sigma`` (M, 3) rad/s."""
+
+    name = "zaru"
+    components = ["x", "y", "z"]
+    unit = "rad/s"
+
+
+class _VehicleFrame(Measurement):
+    """Measurements in the vehicle frame (IMU turned by the mounting yaw and pitch, rad) at the
+    vehicle's constraint point, ``lever_arm`` (body FRD, m) from the IMU."""
+
+    def __init__(self, time_s, values, sigma, mount_pitch=0.0, mount_yaw=0.0, lever_arm=None):
+        super().__init__(time_s, values, sigma)
+        self.mount = (float(mount_pitch), float(mount_yaw))
+        self.lever_arm = np.zeros(3) if lever_arm is None else np.asarray(lever_arm, float)
+
+    @property
+    def params(self):
+        p = np.zeros(N_PARAMS)
+        p[P_MOUNT_PITCH], p[P_MOUNT_YAW] = self.mount
+        p[P_VEHICLE_LEVER:P_VEHICLE_LEVER + 3] = self.lever_arm
+        return p
+
+
+@register(NHC, non_holonomic)
+class NonHolonomic(_VehicleFrame):
+    """Zero lateral and vertical vehicle-frame velocity; ``sigma`` (M, 2) m/s."""
+
+    name = "nhc"
+    components = ["lateral", "vertical"]
+    unit = "m/s"
+
+    def __init__(self, time_s, sigma, mount_pitch=0.0, mount_yaw=0.0, lever_arm=None):
+        super().__init__(time_s, np.zeros((len(time_s), 2)), sigma, mount_pitch, mount_yaw,
+                         lever_arm)
+
+
+@register(ODOMETRY, odometer_speed)
+class OdometerSpeed(_VehicleFrame):
+    """Odometer forward speed (m/s) = (1 + k) * vehicle forward speed; ``k`` is the aux state
+    ``scale_index``."""
+
+    name = "odometry"
+    components = ["forward"]
+    unit = "m/s"
+
+    def __init__(self, time_s, speed, sigma, scale_index: int, mount_pitch=0.0, mount_yaw=0.0,
+                 lever_arm=None):
+        super().__init__(time_s, np.reshape(speed, (-1, 1)), np.reshape(sigma, (-1, 1)),
+                         mount_pitch, mount_yaw, lever_arm)
+        self.scale_index = int(scale_index)
+
+    @property
+    def states(self):
+        s = super().states
+        s[S_ODOMETER_SCALE] = self.scale_index
+        return s
+
+
+@register(MAG_HEADING, mag_heading)
+class MagHeading(Measurement):
+    """Magnetometer heading: the body field (``values``, tesla) must point, once rotated into
+    NED by the estimated attitude, at the declination (``params[0]``, rad); sigma in rad."""
+
+    name = "mag_heading"
+    components = ["heading"]
+    unit = "rad"
+
+    def __init__(self, time_s, field_t, sigma, declination):
+        super().__init__(time_s, field_t, np.asarray(sigma, dtype=float)[:, None])
+        self.declination = float(declination)
+
+    @property
+    def dim(self) -> int:
+        return 1
+
+    @property
+    def params(self):
+        p = np.zeros(N_PARAMS)
+        p[P_DECLINATION] = self.declination
+        return p

@@ -19,6 +19,7 @@ import shutil
 import tempfile
 import time
 import weakref
+from collections import namedtuple
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -30,7 +31,8 @@ from ..nav.earth import OMEGA_IE, gravity
 from ..nav.strapdown import NAV_SIZE, make_nav_state
 from ..solution import InnovationRecord
 from .error_model import FORCE_SMOOTHING_S, StateLayout, corrected_rate, feedback, propagate
-from .measurements import N_PARAMS, N_STATE_REFS, Measurement, residual_kernel
+from .measurements import (N_PARAMS, N_STATE_REFS, Measurement, check_registered,
+                           residual_kernel)
 from .state_index import (ERR_POS, ERR_VEL, IMU_CORR_SIZE, MOTION_ACCEL, MOTION_RATE, MOTION_SIZE,
                           NAV_H, NAV_LAT)
 
@@ -191,44 +193,74 @@ def build_epochs(t_imu: np.ndarray, i_start: int, measurements: list[Measurement
     return epochs, is_output, meas_epoch
 
 
-@njit(cache=True)
-def _reacquire_wait(c, t, last_ok, run_gap, reacquire, vouch, vouch_wait):
-    """How long rejections of type ``c`` must last before it re-acquires: ``reacquire[c]``,
-    or the longer ``vouch_wait[c]`` while the measurement type ``vouch[c]`` (GNSS velocity for
-    GNSS position) has been accepted within the last VOUCH_RECENT_S, if the run of rejections
-    began while ``c`` was being accepted (``run_gap[c]``, the time from its last acceptance
-    to the run's first rejection, at most VOUCH_TRACKING_GAP_S): then the INS demonstrably
-    tracks the motion, and a position disagreement that appears out of a tracking state is far
-    more likely the receiver's (multipath, a bad solution) than the state's. After a GNSS
-    outage the INS has drifted while velocity recovers first: no vouching there."""
-    v = vouch[c]
-    if v >= 0 and t - last_ok[v] <= VOUCH_RECENT_S and run_gap[c] <= VOUCH_TRACKING_GAP_S:
-        return vouch_wait[c]
-    return reacquire[c]
+#: the IMU increments (each ending at ``t``), body FRD: ``dt`` s, ``dtheta`` rad, ``dvel`` m/s
+ImuArrays = namedtuple("ImuArrays", ["t", "dt", "dtheta", "dvel"])
+#: the epochs (IMU sample index of each), the measurement rows processed at each epoch
+#: (``rows[starts[k]:starts[k + 1]]``) and the process-noise factor up to each epoch
+Schedule = namedtuple("Schedule", ["epochs", "starts", "rows", "q_scale"])
+#: every measurement sample of the run, one row each: its source (index into the sources),
+#: time (s), value and 1-sigma padded to 3, dimension
+MeasurementTable = namedtuple("MeasurementTable", ["source", "t", "val", "sig", "dim"])
+#: per measurement source (instance): type code, constants, state references, chi-square gate,
+#: re-acquisition wait (s, 0: never), first position state it measures, the source that vouches
+#: for it (-1: none) and the longer wait while it does (see _reacquire_wait)
+Sources = namedtuple("Sources", ["code", "params", "states", "gate", "reacquire",
+                                 "reacq_state", "vouch", "vouch_wait"])
+#: the filter state, updated in place: nominal navigation state, IMU corrections, aux states,
+#: covariance, the low-passed specific force (see error_model.propagate), and per source the
+#: time of its last accepted update and how long before its current run of rejections began
+FilterState = namedtuple("FilterState", ["nav", "corr", "aux", "P", "f_smooth", "last_ok",
+                                         "run_gap"])
+#: the run's constants: process-noise vector, covariance sub-step (s), IMU gap bridging
+#: ``[threshold s, accel sigma, rate sigma]``, KernelLayout, Earth rate (rad/s)
+RunSettings = namedtuple("RunSettings", ["noise", "max_step", "gap", "lay", "earth_rate"])
+#: the arrays of an EpochStore, one row per epoch
+StoreArrays = namedtuple("StoreArrays", ["phi", "p_prior", "p_post", "dx", "nav", "corr",
+                                         "aux"])
+#: per measurement row: innovation (measured minus predicted), its covariance, NIS, accepted,
+#: re-acquired
+Records = namedtuple("Records", ["nu", "s", "nis", "ok", "reset"])
 
 
 @njit(cache=True)
-def _forward_epochs(k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes, m_t, m_val,
-                    m_sig, m_dim, params, states, gates, reacquire, reacq_state, vouch, vouch_wait,
-                    nav, corr, aux, P, noise, max_step, gap, lay, last_ok, run_gap, st_phi,
-                    st_p_prior, st_p_post, st_dx, st_nav, st_corr, st_aux, f_smooth,
-                    q_scale, rec_nu, rec_s, rec_nis, rec_ok, rec_reset, earth_rate):
-    """Epochs ``k0 .. k1-1`` of the forward filter; state arrays are updated in place.
+def _reacquire_wait(c, t, src, state):
+    """How long rejections of source ``c`` must last before it re-acquires:
+    ``src.reacquire[c]``, or the longer ``src.vouch_wait[c]`` while the source ``src.vouch[c]``
+    (GNSS velocity for GNSS position) has been accepted within the last VOUCH_RECENT_S, if the
+    run of rejections began while ``c`` was being accepted (``state.run_gap[c]``, the time from
+    its last acceptance to the run's first rejection, at most VOUCH_TRACKING_GAP_S): then the
+    INS demonstrably tracks the motion, and a position disagreement that appears out of a
+    tracking state is far more likely the receiver's (multipath, a bad solution) than the
+    state's. After a GNSS outage the INS has drifted while velocity recovers first: no
+    vouching there."""
+    v = src.vouch[c]
+    if (v >= 0 and t - state.last_ok[v] <= VOUCH_RECENT_S
+            and state.run_gap[c] <= VOUCH_TRACKING_GAP_S):
+        return src.vouch_wait[c]
+    return src.reacquire[c]
+
+
+@njit(cache=True)
+def _forward_epochs(k0, k1, imu, sched, meas, src, state, cfg, store, rec):
+    """Epochs ``k0 .. k1-1`` of the forward filter; ``state``, ``store`` and ``rec`` are
+    updated in place (the bundles are the namedtuples above).
 
     Returns -1 on success, or the epoch at which the covariance stopped being positive definite
     (or the state became non-finite).
 
-    Re-acquisition: a measurement type with ``reacquire[code] > 0`` (GNSS position, baro)
-    that has been rejected for longer than that many seconds (see :func:`_reacquire_wait`)
-    means the state has left the truth behind (after an IMU gap, a bad alignment, a long
-    outage); the covariance of the position states it measures (from ``reacq_state[code]``)
-    is then widened to the size of the residual, and that of their velocities to the residual
-    over the elapsed time, and the update is tried again, so the filter recovers instead of
-    rejecting forever. ``last_ok[code]`` holds the time of the last accepted update of each
-    type and ``run_gap[code]`` how long before the current run of rejections began (both
-    updated here). ``q_scale[k]`` multiplies the INS process noise up to epoch ``k``.
-    ``earth_rate``: Earth's rotation rate of the run, rad/s (see :func:`run_forward`).
+    Re-acquisition: a source with ``src.reacquire[c] > 0`` (GNSS position, baro) that has been
+    rejected for longer than that many seconds (see :func:`_reacquire_wait`) means the state
+    has left the truth behind (after an IMU gap, a bad alignment, a long outage); the
+    covariance of the position states it measures (from ``src.reacq_state[c]``) is then
+    widened to the size of the residual, and that of their velocities to the residual over the
+    elapsed time, and the update is tried again, so the filter recovers instead of rejecting
+    forever. ``state.last_ok[c]`` holds the time of the last accepted update of each source and
+    ``state.run_gap[c]`` how long before the current run of rejections began (both updated
+    here). ``sched.q_scale[k]`` multiplies the INS process noise up to epoch ``k``.
     """
+    nav, corr, aux, P, f_smooth = state.nav, state.corr, state.aux, state.P, state.f_smooth
+    last_ok, run_gap = state.last_ok, state.run_gap
+    epochs = sched.epochs
     n = P.shape[0]
     phi = np.eye(n)
     dx = np.zeros(n)
@@ -238,10 +270,11 @@ def _forward_epochs(k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes
     for k in range(k0, k1):
         i_e = epochs[k]
         if k > 0:
-            propagate(nav, corr, dtheta, dvel, dt, epochs[k - 1] + 1, i_e + 1, P, phi, noise,
-                      max_step, lay, gap, f_smooth, earth_rate, q_scale[k])
+            propagate(nav, corr, imu.dtheta, imu.dvel, imu.dt, epochs[k - 1] + 1, i_e + 1, P,
+                      phi, cfg.noise, cfg.max_step, cfg.lay, cfg.gap, f_smooth, cfg.earth_rate,
+                      sched.q_scale[k])
             for j in range(3):
-                motion[MOTION_RATE + j] = corrected_rate(dtheta[i_e], dt[i_e], corr, j)
+                motion[MOTION_RATE + j] = corrected_rate(imu.dtheta[i_e], imu.dt[i_e], corr, j)
             # the NED acceleration: the low-passed specific force of the corrected trajectory
             # (see propagate) plus gravity
             if not np.isnan(f_smooth[0]):
@@ -250,48 +283,50 @@ def _forward_epochs(k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes
                 motion[MOTION_ACCEL + 2] += gravity(nav[NAV_LAT], nav[NAV_H])
         else:
             phi[:, :] = np.eye(n)
-        st_phi[k] = phi
-        st_p_prior[k] = P
+        store.phi[k] = phi
+        store.p_prior[k] = P
         dx[:] = 0.0
-        for p in range(starts[k], starts[k + 1]):
-            r = rows[p]
-            c = codes[p]
-            d = m_dim[p]
-            y, H, R = residual_kernel(c, m_val[r], m_sig[r], m_t[r] - t_imu[i_e], params[c],
-                                      states[c], nav, motion, corr, aux, lay, earth_rate)
-            nis, ok, z, S = kalman_update(P, dx, y, H, R, gates[c])
+        for p in range(sched.starts[k], sched.starts[k + 1]):
+            r = sched.rows[p]
+            c = meas.source[r]
+            d = meas.dim[r]
+            t_m = meas.t[r]
+            y, H, R = residual_kernel(src.code[c], meas.val[r], meas.sig[r], t_m - imu.t[i_e],
+                                      src.params[c], src.states[c], nav, motion, corr, aux,
+                                      cfg.lay, cfg.earth_rate)
+            nis, ok, z, S = kalman_update(P, dx, y, H, R, src.gate[c])
             if not np.isfinite(nis):
                 return k
             if ok:
-                last_ok[c] = m_t[r]
+                last_ok[c] = t_m
                 run_gap[c] = np.nan
             elif np.isnan(run_gap[c]):
-                run_gap[c] = m_t[r] - last_ok[c]
-            if not ok and reacquire[c] > 0.0 and m_t[r] - last_ok[c] > _reacquire_wait(
-                    c, m_t[r], last_ok, run_gap, reacquire, vouch, vouch_wait):
-                elapsed = m_t[r] - last_ok[c]
+                run_gap[c] = t_m - last_ok[c]
+            if (not ok and src.reacquire[c] > 0.0
+                    and t_m - last_ok[c] > _reacquire_wait(c, t_m, src, state)):
+                elapsed = t_m - last_ok[c]
                 for a in range(d):
                     # the widening is extra process noise at this epoch: the smoother must see
                     # it in the prior covariance too
                     grow_p, grow_v = z[a] * z[a], (z[a] / elapsed) ** 2
-                    i_p = reacq_state[c] + a
+                    i_p = src.reacq_state[c] + a
                     i_v = i_p - ERR_POS + ERR_VEL
                     P[i_p, i_p] += grow_p
                     P[i_v, i_v] += grow_v
-                    st_p_prior[k, i_p, i_p] += grow_p
-                    st_p_prior[k, i_v, i_v] += grow_v
-                nis, ok, z, S = kalman_update(P, dx, y, H, R, gates[c])
-                last_ok[c] = m_t[r]
+                    store.p_prior[k, i_p, i_p] += grow_p
+                    store.p_prior[k, i_v, i_v] += grow_v
+                nis, ok, z, S = kalman_update(P, dx, y, H, R, src.gate[c])
+                last_ok[c] = t_m
                 run_gap[c] = np.nan
-                rec_reset[r] = True
+                rec.reset[r] = True
             for a in range(d):
-                rec_nu[r, a] = -z[a]
+                rec.nu[r, a] = -z[a]
                 for b in range(d):
-                    rec_s[r, a, b] = S[a, b]
-            rec_nis[r] = nis
-            rec_ok[r] = ok
-        if starts[k + 1] > starts[k]:
-            feedback(nav, corr, aux, dx, lay)
+                    rec.s[r, a, b] = S[a, b]
+            rec.nis[r] = nis
+            rec.ok[r] = ok
+        if sched.starts[k + 1] > sched.starts[k]:
+            feedback(nav, corr, aux, dx, cfg.lay)
             if not np.isnan(f_smooth[0]):
                 # the low-passed specific force follows the corrected velocity: a correction
                 # is a velocity step, i.e. an impulse into the filter (see propagate)
@@ -303,11 +338,11 @@ def _forward_epochs(k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes
             for i in range(nav.shape[0]):
                 if not np.isfinite(nav[i]):
                     return k
-        st_dx[k] = dx
-        st_p_post[k] = P
-        st_nav[k] = nav
-        st_corr[k] = corr
-        st_aux[k] = aux
+        store.dx[k] = dx
+        store.p_post[k] = P
+        store.nav[k] = nav
+        store.corr[k] = corr
+        store.aux[k] = aux
     return -1
 
 
@@ -368,6 +403,31 @@ def reacquisition_boosts(run: ForwardRun) -> list:
     return out
 
 
+def _sources(measurements: list[Measurement], gate_probability: float, reacquire_s: float,
+             reacquire_vouched_s: float) -> Sources:
+    """The per-source table of the kernel: each measurement instance's code, constants, state
+    references and gate (its own ``gate_probability``, else the run's); its re-acquisition
+    settings, and the source named by its ``vouched_by``."""
+    check_registered(measurements)
+    n = len(measurements)
+    src = Sources(code=np.array([m.code for m in measurements], np.int64),
+                  params=np.zeros((n, N_PARAMS)), states=np.full((n, N_STATE_REFS), -1, np.int64),
+                  gate=np.zeros(n), reacquire=np.zeros(n), reacq_state=np.zeros(n, np.int64),
+                  vouch=np.full(n, -1, np.int64), vouch_wait=np.zeros(n))
+    names = [m.name for m in measurements]
+    for i, m in enumerate(measurements):
+        src.params[i] = m.params
+        src.states[i] = m.states
+        prob = gate_probability if m.gate_probability is None else m.gate_probability
+        src.gate[i] = chi2.ppf(prob, m.dim)
+        src.reacquire[i] = reacquire_s if m.reacquire else 0.0
+        src.reacq_state[i] = m.reacquire_state
+        if m.reacquire and m.vouched_by in names:
+            src.vouch[i] = names.index(m.vouched_by)
+            src.vouch_wait[i] = reacquire_vouched_s
+    return src
+
+
 def run_forward(t_imu, dt, dtheta, dvel, init: InitialState, measurements: list[Measurement],
                 layout: StateLayout, noise: np.ndarray, output_times: np.ndarray,
                 gate_probability: float = 0.9999, max_step: float = 0.05,
@@ -407,68 +467,45 @@ def run_forward(t_imu, dt, dtheta, dvel, init: InitialState, measurements: list[
         sizes = [len(m) for m in measurements]
         offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
         total = int(offsets[-1])
-        m_t = np.concatenate([m.time_s for m in measurements]) if total else np.zeros(0)
-        m_val = np.zeros((total, 3))
-        m_sig = np.ones((total, 3))
-        codes_by_row = np.zeros(total, np.int64)
-        dim_by_row = np.zeros(total, np.int64)
-        n_codes = max([m.code for m in measurements], default=0) + 1
-        params = np.zeros((n_codes, N_PARAMS))
-        states = np.full((n_codes, N_STATE_REFS), -1, np.int64)
-        gates = np.zeros(n_codes)
-        reacquire = np.zeros(n_codes)
-        reacq_state = np.zeros(n_codes, np.int64)
-        vouch = np.full(n_codes, -1, np.int64)
-        vouch_wait = np.zeros(n_codes)
+        meas = MeasurementTable(
+            source=np.repeat(np.arange(len(measurements), dtype=np.int64),
+                             np.asarray(sizes, np.int64)),
+            t=np.concatenate([m.time_s for m in measurements]) if total else np.zeros(0),
+            val=np.zeros((total, 3)), sig=np.ones((total, 3)),
+            dim=np.repeat(np.array([m.dim for m in measurements], np.int64),
+                          np.asarray(sizes, np.int64)))
         for m, o in zip(measurements, offsets):
-            m_val[o:o + len(m), :m.values.shape[1]] = m.values
-            m_sig[o:o + len(m), :m.dim] = m.sigma
-            codes_by_row[o:o + len(m)] = m.code
-            dim_by_row[o:o + len(m)] = m.dim
-            params[m.code] = m.params
-            states[m.code] = m.states
-            gates[m.code] = chi2.ppf(gate_probability, m.dim)
-            reacquire[m.code] = reacquire_s if m.reacquire else 0.0
-            reacq_state[m.code] = m.reacquire_state
-            if m.reacquire and m.vouched_by is not None:
-                partner = [x.code for x in measurements if x.name == m.vouched_by]
-                if partner:
-                    vouch[m.code] = partner[0]
-                    vouch_wait[m.code] = reacquire_vouched_s
+            meas.val[o:o + len(m), :m.values.shape[1]] = m.values
+            meas.sig[o:o + len(m), :m.dim] = m.sigma
+        src = _sources(measurements, gate_probability, reacquire_s, reacquire_vouched_s)
         ep_by_row = np.concatenate(meas_epoch) if total else np.zeros(0, np.int64)
         valid = np.flatnonzero(ep_by_row >= 0)
         rows = valid[np.argsort(ep_by_row[valid], kind="stable")]
-        starts = np.searchsorted(ep_by_row[rows], np.arange(n_ep + 1)).astype(np.int64)
-        rec_nu = np.full((total, 3), np.nan)
-        rec_s = np.full((total, 3, 3), np.nan)
-        rec_nis = np.full(total, np.nan)
-        rec_ok = np.zeros(total, np.bool_)
-        rec_reset = np.zeros(total, np.bool_)
-        last_ok = np.full(n_codes, init.time_s)
-        run_gap = np.full(n_codes, np.nan)  # see _reacquire_wait
         q_scale = np.ones(n_ep)
         t_ep = t_imu[epochs]
         for t0, t1, factor in noise_boosts:
             q_scale[(t_ep > t0) & (t_ep <= t1)] *= factor
-        gap = np.asarray(gap, dtype=float)
-
-        nav = make_nav_state(init.lla, init.vel_ned, init.quat)
-        corr = init.imu_corr.astype(float).copy()
-        aux = init.aux.astype(float).copy()
-        P = init.P0.astype(float).copy()
-        f_smooth = np.full(3, np.nan)  # specific force for the dynamics matrix (see propagate)
+        sched = Schedule(epochs.astype(np.int64), np.searchsorted(
+            ep_by_row[rows], np.arange(n_ep + 1)).astype(np.int64), rows.astype(np.int64),
+            q_scale)
+        rec = Records(nu=np.full((total, 3), np.nan), s=np.full((total, 3, 3), np.nan),
+                      nis=np.full(total, np.nan), ok=np.zeros(total, np.bool_),
+                      reset=np.zeros(total, np.bool_))
+        state = FilterState(
+            nav=make_nav_state(init.lla, init.vel_ned, init.quat),
+            corr=init.imu_corr.astype(float).copy(), aux=init.aux.astype(float).copy(),
+            P=init.P0.astype(float).copy(),
+            f_smooth=np.full(3, np.nan),  # specific force for the dynamics matrix (propagate)
+            last_ok=np.full(len(measurements), float(init.time_s)),
+            run_gap=np.full(len(measurements), np.nan))  # see _reacquire_wait
+        cfg = RunSettings(np.asarray(noise, dtype=float), float(max_step),
+                          np.asarray(gap, dtype=float), layout.kernel(), float(earth_rate))
+        imu = ImuArrays(t_imu, dt, dtheta, dvel)
+        arrays = StoreArrays(*(np.asarray(getattr(store, name)) for name in StoreArrays._fields))
         chunk = max(1, n_ep // 50)
         for k0 in range(0, n_ep, chunk):
             k1 = min(n_ep, k0 + chunk)
-            bad = _forward_epochs(
-                k0, k1, epochs, t_imu, dt, dtheta, dvel, starts, rows, codes_by_row[rows], m_t,
-                m_val, m_sig, dim_by_row[rows], params, states, gates, reacquire, reacq_state,
-                vouch, vouch_wait, nav, corr, aux, P, noise, max_step, gap, layout.kernel(),
-                last_ok, run_gap,
-                np.asarray(store.phi), np.asarray(store.p_prior), np.asarray(store.p_post),
-                np.asarray(store.dx), np.asarray(store.nav), np.asarray(store.corr),
-                np.asarray(store.aux), f_smooth, q_scale, rec_nu, rec_s, rec_nis, rec_ok, rec_reset,
-                float(earth_rate))
+            bad = _forward_epochs(k0, k1, imu, sched, meas, src, state, cfg, arrays, rec)
             if bad >= 0:
                 raise FilterDivergedError(
                     f"covariance stopped being positive definite at t={t_imu[epochs[bad]]:.3f} s "
@@ -476,7 +513,7 @@ def run_forward(t_imu, dt, dtheta, dvel, init: InitialState, measurements: list[
             if progress is not None:
                 progress(k1 / n_ep)
         try:
-            np.linalg.cholesky(P)
+            np.linalg.cholesky(state.P)
         except np.linalg.LinAlgError:
             raise FilterDivergedError("final covariance is not positive definite; the filter "
                                       "diverged (check IMU units, preset and GNSS sigmas)") from None
@@ -485,18 +522,18 @@ def run_forward(t_imu, dt, dtheta, dvel, init: InitialState, measurements: list[
         for m, o in zip(measurements, offsets):
             sl = slice(o, o + len(m))
             attempted = ep_by_row[sl] >= 0
-            ok = rec_ok[sl]
-            for r in np.flatnonzero(rec_reset[sl]):
-                resets.append(_reset_event(m, r, ok, attempted, rec_nu[o + r, :m.dim],
+            ok = rec.ok[sl]
+            for r in np.flatnonzero(rec.reset[sl]):
+                resets.append(_reset_event(m, r, ok, attempted, rec.nu[o + r, :m.dim],
                                            ep_by_row[o + r], init.time_s))
             innovations[m.name] = InnovationRecord(
                 name=m.name, components=list(m.components), unit=m.unit,
-                time_s=m.time_s[attempted], innovation=rec_nu[sl][attempted, :m.dim],
-                innovation_cov=rec_s[sl][attempted, :m.dim, :m.dim], nis=rec_nis[sl][attempted],
+                time_s=m.time_s[attempted], innovation=rec.nu[sl][attempted, :m.dim],
+                innovation_cov=rec.s[sl][attempted, :m.dim, :m.dim], nis=rec.nis[sl][attempted],
                 accepted=ok[attempted])
             updates[m.name] = {"used": int(ok.sum()), "rejected": int((attempted & ~ok).sum()),
                                "outside_imu_span": int((~attempted).sum()),
-                               "reacquired": int(rec_reset[sl].sum())}
+                               "reacquired": int(rec.reset[sl].sum())}
         stats = {
             "reacquisitions": resets,
             "epochs": int(n_ep),

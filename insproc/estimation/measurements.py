@@ -1,9 +1,9 @@
-"""Measurement models: one small class per aiding source.
+"""GNSS measurement types (antenna position and velocity: class and residual kernel of each),
+and the dispatch of the compiled filter loop to every registered type's kernel.
 
-Each model holds its samples (time, values, 1-sigma) and, for sample ``j``, returns the residual
-``y = predicted - measured`` (estimate minus measurement), its Jacobian ``H`` with respect to the
-error state (estimate minus truth, see :mod:`.error_model`), and the noise covariance ``R``, so
-that ``y ≈ H dx - noise``. The filter logs the innovation as measurement minus prediction.
+The base class, the registry and the kernel contract are in :mod:`.measurement_registry`; the
+aiding sensors' types in :mod:`.aiding_residuals`. The filter logs the innovation as
+measurement minus prediction.
 """
 
 from __future__ import annotations
@@ -13,8 +13,17 @@ from numba import njit
 
 from ..nav.attitude import quat_to_dcm
 from ..nav.attitude import skew as _skew
-from ..nav.earth import E2, OMEGA_IE, A
+from ..nav.earth import E2, A
 from . import aiding_residuals as ar
+from .measurement_registry import (  # noqa: F401  (re-exported: the measurements' API)
+    N_PARAMS,
+    N_STATE_REFS,
+    REGISTRY,
+    Measurement,
+    check_registered,
+    kernel_layout,
+    register,
+)
 from .state_index import (
     CORR_SG,
     ERR_ATT,
@@ -22,101 +31,21 @@ from .state_index import (
     ERR_POS,
     ERR_SG,
     ERR_VEL,
-    IMU_CORR_SIZE,
     MOTION_ACCEL,
     MOTION_RATE,
-    MOTION_SIZE,
-    N_CORE,
-    N_SCALE,
     NAV_H,
     NAV_LAT,
     NAV_LON,
     NAV_QUAT,
     NAV_VEL,
-    KernelLayout,
-    StateLayout,
 )
 
-#: length of a measurement's float constants (``params``) and of its error-state references
-#: (``states``, integers, -1 where a state is not estimated)
-N_PARAMS = 8
-N_STATE_REFS = 4
-
+#: measurement codes of the GNSS types
+GNSS_POSITION, GNSS_VELOCITY = 0, 1
 #: GNSS: lever arm (body FRD m, 3 numbers); lever-arm offset (3 states), extra delay (s) and
 #: receiver position error (3 states, NED m)
 P_GNSS_LEVER = 0
 S_GNSS_LEVER, S_GNSS_DELAY, S_GNSS_ERROR = 0, 1, 2
-
-
-def kernel_layout(n_states, aux) -> KernelLayout:
-    """The kernels' layout from a :class:`StateLayout`, or from a state count and the aux
-    values (scale factors are then present when the IMU block is 21 states long)."""
-    if isinstance(n_states, StateLayout):
-        return n_states.kernel()
-    n_imu = int(n_states) - len(aux)
-    return KernelLayout(int(n_states), n_imu, n_imu == N_CORE + N_SCALE)
-
-
-class Measurement:
-    """Base: samples at ``time_s`` with per-sample 1-sigma ``sigma`` (M, dim).
-
-    ``code`` selects the compiled residual function in :func:`residual_kernel`; ``params`` are
-    the model's constants (up to :data:`N_PARAMS` numbers, e.g. a lever arm) and ``states``
-    the error-state indices of its estimated states (:data:`N_STATE_REFS` integers, -1: none).
-    """
-
-    name = "measurement"
-    components: list[str] = []
-    unit = ""
-    code = -1
-    #: re-acquire after a long run of rejections (see insproc.estimation.ekf); the
-    #: measurement's components are positions along the position states from this index on
-    #: (0: north, east, down; 2: down only), whose covariance (and their velocities') is widened
-    reacquire = False
-    reacquire_state = 0
-    #: name of a measurement whose acceptance makes the re-acquisition wait longer
-    vouched_by: str | None = None
-
-    def __init__(self, time_s: np.ndarray, values: np.ndarray, sigma: np.ndarray):
-        self.time_s = np.asarray(time_s, dtype=float)
-        self.values = np.asarray(values, dtype=float)
-        self.sigma = np.asarray(sigma, dtype=float)
-
-    @property
-    def dim(self) -> int:
-        return self.values.shape[1]
-
-    @property
-    def params(self) -> np.ndarray:
-        return np.zeros(N_PARAMS)
-
-    @property
-    def states(self) -> np.ndarray:
-        return np.full(N_STATE_REFS, -1, np.int64)
-
-    def __len__(self) -> int:
-        return len(self.time_s)
-
-    def residual(self, j: int, nav: np.ndarray, motion: np.ndarray, t_epoch: float,
-                 n_states, corr: np.ndarray | None = None, aux: np.ndarray | None = None,
-                 earth_rate: float = OMEGA_IE):
-        """(y, H, R) for sample ``j`` given the nominal state at ``t_epoch``; ``motion`` is
-        the corrected body rate (rad/s, body FRD) of the last IMU interval and, optionally, the
-        NED acceleration (m/s^2) at the epoch (3 or 6 numbers), ``corr`` the IMU corrections
-        and ``aux`` the auxiliary state values (zeros when not given); ``earth_rate`` the
-        Earth's rotation rate of the run (rad/s). ``n_states``: the run's StateLayout, or its
-        size (see :func:`kernel_layout`)."""
-        m6 = np.zeros(MOTION_SIZE)
-        m6[:len(motion)] = motion
-        val = np.zeros(3)
-        sig = np.ones(3)
-        val[:self.values.shape[1]] = self.values[j]
-        sig[:self.dim] = self.sigma[j]
-        corr = np.zeros(IMU_CORR_SIZE) if corr is None else np.asarray(corr, dtype=float)
-        aux = np.zeros(0) if aux is None else np.asarray(aux, dtype=float)
-        return residual_kernel(self.code, val, sig, self.time_s[j] - t_epoch, self.params,
-                               self.states, nav, m6, corr, aux, kernel_layout(n_states, aux),
-                               float(earth_rate))
 
 
 @njit(cache=True)
@@ -244,6 +173,7 @@ class _AntennaMeasurement(Measurement):
         return s
 
 
+@register(GNSS_POSITION, gnss_position)
 class GnssPosition(_AntennaMeasurement):
     """GNSS antenna position; ``values`` are (lat rad, lon rad, h m), ``sigma`` NED metres.
 
@@ -254,26 +184,26 @@ class GnssPosition(_AntennaMeasurement):
     name = "gnss_pos"
     components = ["north", "east", "down"]
     unit = "m"
-    code = 0
     reacquire = True
     vouched_by = "gnss_vel"
 
 
-
+@register(GNSS_VELOCITY, gnss_velocity)
 class GnssVelocity(_AntennaMeasurement):
     """GNSS antenna velocity, NED m/s, with the lever-arm rotation term."""
 
     name = "gnss_vel"
     components = ["north", "east", "down"]
     unit = "m/s"
-    code = 1
 
 
 
 @njit(cache=True)
 def residual_kernel(code, val, sig, dt_meas, params, states, nav, motion, corr, aux, lay,
                     earth_rate):
-    """Dispatch to the residual function of measurement type ``code``.
+    """Dispatch to the residual kernel of the registered measurement type ``code`` (numba
+    cannot call through a table of functions, so the branches are written out; a test checks
+    them against :data:`.measurement_registry.REGISTRY`).
 
     ``val``/``sig`` are padded to 3 entries; ``dt_meas`` is measurement time minus epoch time;
     ``params``/``states`` the measurement's constants and error-state indices; ``motion`` is
@@ -283,9 +213,9 @@ def residual_kernel(code, val, sig, dt_meas, params, states, nav, motion, corr, 
     Returns (y, H, R) with y = predicted - measured.
     """
     args = (val, sig, dt_meas, params, states, nav, motion, corr, aux, lay, earth_rate)
-    if code == 0:
+    if code == GNSS_POSITION:
         return gnss_position(*args)
-    if code == 1:
+    if code == GNSS_VELOCITY:
         return gnss_velocity(*args)
     if code == ar.BARO:
         return ar.baro_altitude(*args)
@@ -299,4 +229,5 @@ def residual_kernel(code, val, sig, dt_meas, params, states, nav, motion, corr, 
         return ar.odometer_speed(*args)
     if code == ar.MAG_HEADING:
         return ar.mag_heading(*args)
+    # run_forward checks every code against the registry first (check_registered)
     raise ValueError("unknown measurement code")
