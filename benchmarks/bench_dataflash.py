@@ -24,7 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from insproc.readers import ReadOptions  # noqa: E402
 from insproc.readers.dataflash import read_dataflash  # noqa: E402
-from insproc.readers.dataflash_synth import build_log, message_format  # noqa: E402
+from tests.dataflash_synth import build_log, message_format  # noqa: E402
 
 IMU = message_format(10, "IMU", "QBffffffIIfBBHH",
                      "TimeUS,I,GyrX,GyrY,GyrZ,AccX,AccY,AccZ,EG,EA,T,GH,AH,GHz,AHz")

@@ -197,6 +197,13 @@ class FilterConfig:
     #: process noise over that outage raised to match the drift found, so that the smoother
     #: can bring the outage back to the fixes on both sides (one extra forward pass)
     reacquire_rerun: bool = True
+    #: the filter's other heuristics, on by default (see insproc.estimation.policies):
+    #: horizontal specific-force shrink in F, force impulse at velocity corrections,
+    #: covariance widening at re-acquisition, and its longer wait while GNSS velocity vouches
+    shrink_horizontal_force: bool = True
+    force_impulse: bool = True
+    reacquire_widening: bool = True
+    vouching: bool = True
     #: motion assumed unknown inside an IMU gap: accelerations and rates of this 1-sigma
     gap_accel_sigma_m_s2: float = 2.0
     gap_rate_sigma_rad_s: float = 0.2

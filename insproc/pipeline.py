@@ -20,6 +20,7 @@ from .estimation.gnss_quality import assess as assess_gnss_quality
 from .estimation.latency import estimate_gnss_latency
 from .estimation.measurements import GnssPosition, GnssVelocity, Measurement
 from .estimation.output import solution_from_states
+from .estimation.policies import FilterPolicies
 from .estimation.smoother import smooth
 from .log import GnssData, ImuData, Log
 from .nav.attitude import quat_from_euler
@@ -392,6 +393,8 @@ def _filter_and_smooth(t_imu, dt, dtheta, dvel, init, measurements, layout, conf
     When the forward filter had to re-acquire after an outage and the smoother will run, the
     forward pass is repeated with the process noise over each such outage raised to the drift
     it showed (:func:`insproc.estimation.ekf.reacquisition_boosts`)."""
+    policies = FilterPolicies.from_config(config.filter)
+
     def forward_pass(boosts=()):
         return run_forward(t_imu, dt, dtheta, dvel, init, measurements, layout,
                            error_model.noise_vector(config.imu, layout), output_times,
@@ -402,13 +405,14 @@ def _filter_and_smooth(t_imu, dt, dtheta, dvel, init, measurements, layout, conf
                            gap=(config.filter.gap_factor * float(np.median(dt)),
                                 config.filter.gap_accel_sigma_m_s2,
                                 config.filter.gap_rate_sigma_rad_s),
-                           progress=progress, noise_boosts=boosts, earth_rate=earth_rate)
+                           progress=progress, noise_boosts=boosts, earth_rate=earth_rate,
+                           policies=policies)
 
     run = forward_pass()
     try:
         first = run.stats["reacquisitions"]
         boosts: dict = {}
-        for _ in range(REACQUIRE_RERUNS if smooth_too and config.filter.reacquire_rerun else 0):
+        for _ in range(REACQUIRE_RERUNS if smooth_too and policies.reacquire_rerun else 0):
             # the process noise drives only part of the covariance growth, so one boost may not
             # be enough: repeat (a few times at most) while an outage still ends in a
             # re-acquisition

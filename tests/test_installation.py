@@ -11,7 +11,7 @@ from insproc.config import Config, load_config
 from insproc.log import Log
 from insproc.pipeline import lever_arm_from_log
 from insproc.readers import read_log
-from insproc.readers.dataflash_synth import build_log, message_format
+from .dataflash_synth import build_log, message_format
 
 from .test_reader_dataflash import GPS_I, IMU_I
 

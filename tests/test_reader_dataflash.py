@@ -13,7 +13,7 @@ from insproc.nav.earth import lla_difference_ned
 from insproc.readers import ReadOptions, read_log
 from insproc.readers.dataflash import NO_IMU_WARNING, read_dataflash
 from insproc.readers.dataflash_decode import DataFlashRecords
-from insproc.readers.dataflash_synth import build_log, message_format
+from .dataflash_synth import build_log, message_format
 from tests.bad_files import empty_and_noise_files
 
 DATA = Path(__file__).parent / "data"

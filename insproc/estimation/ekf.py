@@ -33,6 +33,7 @@ from ..solution import InnovationRecord
 from .error_model import FORCE_SMOOTHING_S, StateLayout, corrected_rate, feedback, propagate
 from .measurements import (N_PARAMS, N_STATE_REFS, Measurement, check_registered,
                            residual_kernel)
+from .policies import FilterPolicies
 from .state_index import (ERR_POS, ERR_VEL, IMU_CORR_SIZE, MOTION_ACCEL, MOTION_RATE, MOTION_SIZE,
                           NAV_H, NAV_LAT)
 
@@ -212,8 +213,10 @@ Sources = namedtuple("Sources", ["code", "params", "states", "gate", "reacquire"
 FilterState = namedtuple("FilterState", ["nav", "corr", "aux", "P", "f_smooth", "last_ok",
                                          "run_gap"])
 #: the run's constants: process-noise vector, covariance sub-step (s), IMU gap bridging
-#: ``[threshold s, accel sigma, rate sigma]``, KernelLayout, Earth rate (rad/s)
-RunSettings = namedtuple("RunSettings", ["noise", "max_step", "gap", "lay", "earth_rate"])
+#: ``[threshold s, accel sigma, rate sigma]``, KernelLayout, Earth rate (rad/s), and the
+#: heuristics switched on (policies.KernelPolicies)
+RunSettings = namedtuple("RunSettings", ["noise", "max_step", "gap", "lay", "earth_rate",
+                                         "policy"])
 #: the arrays of an EpochStore, one row per epoch
 StoreArrays = namedtuple("StoreArrays", ["phi", "p_prior", "p_post", "dx", "nav", "corr",
                                          "aux"])
@@ -272,7 +275,7 @@ def _forward_epochs(k0, k1, imu, sched, meas, src, state, cfg, store, rec):
         if k > 0:
             propagate(nav, corr, imu.dtheta, imu.dvel, imu.dt, epochs[k - 1] + 1, i_e + 1, P,
                       phi, cfg.noise, cfg.max_step, cfg.lay, cfg.gap, f_smooth, cfg.earth_rate,
-                      sched.q_scale[k])
+                      sched.q_scale[k], cfg.policy.shrink_horizontal_force)
             for j in range(3):
                 motion[MOTION_RATE + j] = corrected_rate(imu.dtheta[i_e], imu.dt[i_e], corr, j)
             # the NED acceleration: the low-passed specific force of the corrected trajectory
@@ -302,7 +305,7 @@ def _forward_epochs(k0, k1, imu, sched, meas, src, state, cfg, store, rec):
                 run_gap[c] = np.nan
             elif np.isnan(run_gap[c]):
                 run_gap[c] = t_m - last_ok[c]
-            if (not ok and src.reacquire[c] > 0.0
+            if (not ok and cfg.policy.reacquire_widening and src.reacquire[c] > 0.0
                     and t_m - last_ok[c] > _reacquire_wait(c, t_m, src, state)):
                 elapsed = t_m - last_ok[c]
                 for a in range(d):
@@ -327,7 +330,7 @@ def _forward_epochs(k0, k1, imu, sched, meas, src, state, cfg, store, rec):
             rec.ok[r] = ok
         if sched.starts[k + 1] > sched.starts[k]:
             feedback(nav, corr, aux, dx, cfg.lay)
-            if not np.isnan(f_smooth[0]):
+            if cfg.policy.force_impulse and not np.isnan(f_smooth[0]):
                 # the low-passed specific force follows the corrected velocity: a correction
                 # is a velocity step, i.e. an impulse into the filter (see propagate)
                 for j in range(3):
@@ -404,10 +407,10 @@ def reacquisition_boosts(run: ForwardRun) -> list:
 
 
 def _sources(measurements: list[Measurement], gate_probability: float, reacquire_s: float,
-             reacquire_vouched_s: float) -> Sources:
+             reacquire_vouched_s: float, vouching: bool = True) -> Sources:
     """The per-source table of the kernel: each measurement instance's code, constants, state
     references and gate (its own ``gate_probability``, else the run's); its re-acquisition
-    settings, and the source named by its ``vouched_by``."""
+    settings, and the source named by its ``vouched_by`` (none when not ``vouching``)."""
     check_registered(measurements)
     n = len(measurements)
     src = Sources(code=np.array([m.code for m in measurements], np.int64),
@@ -422,7 +425,7 @@ def _sources(measurements: list[Measurement], gate_probability: float, reacquire
         src.gate[i] = chi2.ppf(prob, m.dim)
         src.reacquire[i] = reacquire_s if m.reacquire else 0.0
         src.reacq_state[i] = m.reacquire_state
-        if m.reacquire and m.vouched_by in names:
+        if vouching and m.reacquire and m.vouched_by in names:
             src.vouch[i] = names.index(m.vouched_by)
             src.vouch_wait[i] = reacquire_vouched_s
     return src
@@ -434,7 +437,8 @@ def run_forward(t_imu, dt, dtheta, dvel, init: InitialState, measurements: list[
                 reacquire_s: float = 5.0, reacquire_vouched_s: float = 30.0,
                 gap=(np.inf, 0.0, 0.0),
                 progress=None, in_memory: bool | None = None,
-                noise_boosts=(), earth_rate: float = OMEGA_IE) -> ForwardRun:
+                noise_boosts=(), earth_rate: float = OMEGA_IE,
+                policies: FilterPolicies | None = None) -> ForwardRun:
     """Run the forward filter from ``init`` to the end of the IMU data.
 
     ``t_imu``, ``dt``, ``dtheta``, ``dvel``: IMU increments (each ending at ``t_imu``), body FRD.
@@ -454,6 +458,7 @@ def run_forward(t_imu, dt, dtheta, dvel, init: InitialState, measurements: list[
     (increments in reverse order, gyro increments and velocity negated, accelerometer
     increments as they are) is a forward pass in a world spinning the other way:
     ``earth_rate=-OMEGA_IE``.
+    ``policies``: the heuristics to use (:class:`.policies.FilterPolicies`; default all on).
     """
     wall0 = time.perf_counter()
     i_start = int(np.searchsorted(t_imu, init.time_s))
@@ -477,7 +482,9 @@ def run_forward(t_imu, dt, dtheta, dvel, init: InitialState, measurements: list[
         for m, o in zip(measurements, offsets):
             meas.val[o:o + len(m), :m.values.shape[1]] = m.values
             meas.sig[o:o + len(m), :m.dim] = m.sigma
-        src = _sources(measurements, gate_probability, reacquire_s, reacquire_vouched_s)
+        policies = FilterPolicies() if policies is None else policies
+        src = _sources(measurements, gate_probability, reacquire_s, reacquire_vouched_s,
+                       policies.vouching)
         ep_by_row = np.concatenate(meas_epoch) if total else np.zeros(0, np.int64)
         valid = np.flatnonzero(ep_by_row >= 0)
         rows = valid[np.argsort(ep_by_row[valid], kind="stable")]
@@ -499,7 +506,8 @@ def run_forward(t_imu, dt, dtheta, dvel, init: InitialState, measurements: list[
             last_ok=np.full(len(measurements), float(init.time_s)),
             run_gap=np.full(len(measurements), np.nan))  # see _reacquire_wait
         cfg = RunSettings(np.asarray(noise, dtype=float), float(max_step),
-                          np.asarray(gap, dtype=float), layout.kernel(), float(earth_rate))
+                          np.asarray(gap, dtype=float), layout.kernel(), float(earth_rate),
+                          policies.kernel())
         imu = ImuArrays(t_imu, dt, dtheta, dvel)
         arrays = StoreArrays(*(np.asarray(getattr(store, name)) for name in StoreArrays._fields))
         chunk = max(1, n_ep // 50)

@@ -44,7 +44,7 @@ from numba import njit
 
 from ..config import ImuModel
 from ..nav.attitude import quat_product, quat_to_dcm, rotvec_quat
-from ..nav.earth import E2, A, gravity
+from ..nav.earth import gravity, radii, transport_rate_ned
 from ..nav.strapdown import strapdown_step
 from .state_index import (  # noqa: F401  (AuxState, StateLayout, slices: re-exported)
     ATT, BA, BG, CORR_BA, CORR_BG, CORR_SA, CORR_SG, ERR_ATT, ERR_BA, ERR_BG, ERR_POS, ERR_SA,
@@ -123,15 +123,14 @@ def fill_dynamics(F, nav, f_n, w_b, noise, lay, earth_rate):
     vn, ve, vd = nav[NAV_VEL], nav[NAV_VEL + 1], nav[NAV_VEL + 2]
     sl, cl = np.sin(lat), np.cos(lat)
     tl = sl / cl
-    w = 1.0 - E2 * sl * sl
-    r_n = A / np.sqrt(w) + h
-    r_m = A * (1.0 - E2) / (w * np.sqrt(w)) + h
+    r_m, r_n = radii(lat)
+    r_m, r_n = r_m + h, r_n + h  # radii of the curvature at the height
     g = gravity(lat, h)
     c = quat_to_dcm(nav[NAV_QUAT:NAV_QUAT + 4])
     f_b = c.T @ f_n
 
     w_ie = np.array([earth_rate * cl, 0.0, -earth_rate * sl])
-    w_en = np.array([ve / r_n, -vn / r_m, -ve * tl / r_n])
+    w_en = transport_rate_ned(lat, h, vn, ve)
     w_in = w_ie + w_en
     # Sensitivities of Earth rate and transport rate to position (dr) and velocity (dv) errors;
     # dlat = dr_N / r_m, dh = -dr_D.
@@ -209,7 +208,7 @@ def _noise_diag(noise, lay):
 
 @njit(cache=True)
 def propagate(nav, corr, dtheta, dvel, dt, i0, i1, P, phi_out, noise, max_step, lay,
-              gap, f_smooth, earth_rate, q_scale=1.0):
+              gap, f_smooth, earth_rate, q_scale=1.0, shrink_horizontal_force=True):
     """Mechanize IMU samples ``i0 .. i1-1`` and propagate the error covariance over them.
 
     ``nav`` (nominal navigation state) and ``P`` are updated in place; ``phi_out`` receives the
@@ -236,6 +235,8 @@ def propagate(nav, corr, dtheta, dvel, dt, i0, i1, P, phi_out, noise, max_step, 
     horizontal accelerations that turn a heading error into velocity error, so the filter would
     "see" its heading while standing still (a consumer IMU claimed 3 deg of heading it could
     not have); at rest the corrected trajectory does not accelerate.
+    ``shrink_horizontal_force`` (policy, see :mod:`.policies`): shrink the horizontal part of
+    that force towards zero where it is at the level of HORIZONTAL_FORCE_NOISE_M_S2.
     """
     n = P.shape[0]
     eye = np.eye(n)
@@ -278,8 +279,10 @@ def propagate(nav, corr, dtheta, dvel, dt, i0, i1, P, phi_out, noise, max_step, 
             # horizontal specific force at the level of its own noise is no acceleration the
             # filter may learn heading from: shrink it towards zero (0.5 m/s^2 keeps 96 %,
             # 0.2 m/s^2 80 %, 0.02 m/s^2 4 %)
-            h2 = f_smooth[0] * f_smooth[0] + f_smooth[1] * f_smooth[1]
-            shrink = h2 / (h2 + HORIZONTAL_FORCE_NOISE_M_S2 * HORIZONTAL_FORCE_NOISE_M_S2)
+            shrink = 1.0
+            if shrink_horizontal_force:
+                h2 = f_smooth[0] * f_smooth[0] + f_smooth[1] * f_smooth[1]
+                shrink = h2 / (h2 + HORIZONTAL_FORCE_NOISE_M_S2 * HORIZONTAL_FORCE_NOISE_M_S2)
             f_used[0] = f_smooth[0] * shrink
             f_used[1] = f_smooth[1] * shrink
             f_used[2] = f_smooth[2]
@@ -310,10 +313,8 @@ def feedback(nav, corr, aux, dx, lay):
     """Feed the estimated error ``dx`` (estimate minus truth) back into the nominal state
     (``lay``: the run's KernelLayout)."""
     lat, h = nav[NAV_LAT], nav[NAV_H]
-    sl = np.sin(lat)
-    w = 1.0 - E2 * sl * sl
-    r_n = A / np.sqrt(w) + h
-    r_m = A * (1.0 - E2) / (w * np.sqrt(w)) + h
+    r_m, r_n = radii(lat)
+    r_m, r_n = r_m + h, r_n + h
     nav[NAV_LAT] = lat - dx[ERR_POS] / r_m
     nav[NAV_LON] = nav[NAV_LON] - dx[ERR_POS + 1] / (r_n * np.cos(lat))
     nav[NAV_H] = h + dx[ERR_POS + 2]

@@ -13,7 +13,7 @@ from numba import njit
 
 from ..nav.attitude import quat_to_dcm
 from ..nav.attitude import skew as _skew
-from ..nav.earth import E2, A
+from ..nav.earth import earth_rate_ned, radii, transport_rate_ned
 from . import aiding_residuals as ar
 from .measurement_registry import (  # noqa: F401  (re-exported: the measurements' API)
     N_PARAMS,
@@ -72,10 +72,7 @@ def gnss_position(lla_meas, sigma, dt_meas, params, states, nav, motion, corr, a
     c = quat_to_dcm(nav[NAV_QUAT:NAV_QUAT + 4])
     l_n = c @ lever
     lat, h = lla_meas[0], lla_meas[2]
-    sl = np.sin(lat)
-    w = 1.0 - E2 * sl * sl
-    r_n = A / np.sqrt(w)
-    r_m = r_n * (1.0 - E2) / w
+    r_m, r_n = radii(lat)
     dlon = (nav[NAV_LON] - lla_meas[1] + np.pi) % (2.0 * np.pi) - np.pi
     dt_fix = dt_meas - delay
     y = np.empty(3)
@@ -111,12 +108,7 @@ def gnss_velocity(vel_meas, sigma, dt_meas, params, states, nav, motion, corr, a
     c = quat_to_dcm(nav[NAV_QUAT:NAV_QUAT + 4])
     l_n = c @ lever
     lat, h, vn, ve = nav[NAV_LAT], nav[NAV_H], nav[NAV_VEL], nav[NAV_VEL + 1]
-    sl, cl = np.sin(lat), np.cos(lat)
-    w = 1.0 - E2 * sl * sl
-    r_n = A / np.sqrt(w) + h
-    r_m = A * (1.0 - E2) / (w * np.sqrt(w)) + h
-    w_in = np.array([earth_rate * cl + ve / r_n, -vn / r_m,
-                     -earth_rate * sl - ve * sl / cl / r_n])
+    w_in = earth_rate_ned(lat, earth_rate) + transport_rate_ned(lat, h, vn, ve)
     rot = c @ np.cross(omega_b, lever)
     dt_fix = dt_meas - delay
     y = (nav[NAV_VEL:NAV_VEL + 3] + rot - np.cross(w_in, l_n) + motion[MOTION_ACCEL:MOTION_ACCEL + 3] * dt_fix

@@ -51,10 +51,18 @@ def earth_rate_ned(lat, earth_rate=OMEGA_IE):
 
 
 @njit(cache=True)
+def transport_rate(lat, h, vn, ve):
+    """Rotation rate of NED relative to the Earth caused by moving over it (rad/s), as the
+    three NED components (scalars: the strapdown step allocates nothing per sample)."""
+    r_m, r_n = radii(lat)
+    return ve / (r_n + h), -vn / (r_m + h), -ve * np.tan(lat) / (r_n + h)
+
+
+@njit(cache=True)
 def transport_rate_ned(lat, h, vn, ve):
     """Rotation rate of NED relative to the Earth caused by moving over it, rad/s, shape (3,)."""
-    r_m, r_n = radii(lat)
-    return np.array([ve / (r_n + h), -vn / (r_m + h), -ve * np.tan(lat) / (r_n + h)])
+    w0, w1, w2 = transport_rate(lat, h, vn, ve)
+    return np.array([w0, w1, w2])
 
 
 def lla_to_ecef(lla):

@@ -25,7 +25,7 @@ from .attitude import cross3 as _cross
 from .attitude import quat_product as _qmul
 from .attitude import quat_rotate as _qrot
 from .attitude import rotvec_quat as _rotvec_quat
-from .earth import E2, OMEGA_IE, A, gravity
+from .earth import OMEGA_IE, gravity, radii, transport_rate
 
 #: indices of the navigation state: latitude, longitude (rad), height (m), first of the NED
 #: velocity (m/s) and first of the scalar-first quaternion (body FRD to NED)
@@ -79,12 +79,10 @@ def strapdown_step(nav, dtheta, dvel, dtheta_prev, dvel_prev, dt, two_sample, ea
     u0, u1, u2 = dvel[0], dvel[1], dvel[2]
 
     sl, cl = np.sin(lat), np.cos(lat)
-    w = 1.0 - E2 * sl * sl
-    r_n = A / np.sqrt(w)
-    r_m = r_n * (1.0 - E2) / w
+    r_m, r_n = radii(lat)
     # Earth rate and transport rate in NED
     wie0, wie2 = earth_rate * cl, -earth_rate * sl
-    wen0, wen1, wen2 = ve / (r_n + h), -vn / (r_m + h), -ve * sl / cl / (r_n + h)
+    wen0, wen1, wen2 = transport_rate(lat, h, vn, ve)
     z0, z1, z2 = (wie0 + wen0) * dt, wen1 * dt, (wie2 + wen2) * dt
 
     # Velocity: body increment with rotation and sculling compensation, projected with the
@@ -111,7 +109,7 @@ def strapdown_step(nav, dtheta, dvel, dtheta_prev, dvel_prev, dt, two_sample, ea
     h_mid = 0.5 * (h + h_new)
     lat_new = lat + 0.5 * (vn + vn_new) / (r_m + h_mid) * dt
     lat_mid = 0.5 * (lat + lat_new)
-    r_n_mid = A / np.sqrt(1.0 - E2 * np.sin(lat_mid) ** 2)
+    r_n_mid = radii(lat_mid)[1]
     lon_new = nav[NAV_LON] + 0.5 * (ve + ve_new) / ((r_n_mid + h_mid) * np.cos(lat_mid)) * dt
 
     # Attitude: body rotation (with coning), then the nav frame's own rotation.

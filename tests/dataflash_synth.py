@@ -10,12 +10,12 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .dataflash_decode import FMT_LENGTH, FMT_TYPE, HEAD1, HEAD2, MessageFormat, _build_dtype
+from insproc.readers.dataflash_decode import FMT_LENGTH, FMT_TYPE, HEAD1, HEAD2, MessageFormat, _build_dtype
 
 
 def message_format(type_id: int, name: str, fmt: str, columns: str) -> MessageFormat:
     """A message layout from its format characters and comma-separated column names."""
-    from .dataflash_decode import _numpy_code
+    from insproc.readers.dataflash_decode import _numpy_code
 
     size = sum(np.dtype(_numpy_code(c)[0]).itemsize for c in fmt)
     mf = MessageFormat(type_id, name, size + 3, fmt, columns.split(","))
