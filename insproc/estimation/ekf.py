@@ -24,7 +24,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numba import njit
-from scipy.stats import chi2
 
 from ..errors import FilterDivergedError
 from ..nav.earth import OMEGA_IE, gravity
@@ -33,6 +32,8 @@ from ..solution import InnovationRecord
 from .error_model import FORCE_SMOOTHING_S, StateLayout, corrected_rate, feedback, propagate
 from .measurements import (N_PARAMS, N_STATE_REFS, Measurement, check_registered,
                            residual_kernel)
+from .kalman import chi2_gate
+from .kalman import update as kalman_update
 from .policies import FilterPolicies
 from .state_index import (ERR_POS, ERR_VEL, IMU_CORR_SIZE, MOTION_ACCEL, MOTION_RATE, MOTION_SIZE,
                           NAV_H, NAV_LAT)
@@ -139,33 +140,6 @@ class ForwardRun:
 
     def __exit__(self, *exc) -> None:
         self.close()
-
-
-@njit(cache=True)
-def kalman_update(P, dx, y, H, R, gate):
-    """Gate and apply one measurement, in place on ``P`` and ``dx``.
-
-    ``y`` is predicted minus measured at the nominal state, ``H`` its Jacobian; earlier updates
-    of this epoch are in ``dx``. Returns (NIS, accepted, residual, innovation covariance); the
-    NIS is NaN when the innovation covariance is singular. Joseph form keeps P symmetric
-    positive definite.
-    """
-    z = y - H @ dx
-    pht = P @ H.T
-    S = H @ pht + R
-    try:
-        s_inv = np.linalg.inv(S)
-    except Exception:  # numba raises a generic error for a singular matrix
-        return np.nan, False, z, S
-    nis = z @ s_inv @ z
-    if not nis <= gate:
-        return nis, False, z, S
-    K = pht @ s_inv
-    dx += K @ z
-    ikh = np.eye(P.shape[0]) - K @ H
-    P[:, :] = ikh @ P @ ikh.T + K @ R @ K.T
-    P[:, :] = 0.5 * (P + P.T)
-    return nis, True, z, S
 
 
 def build_epochs(t_imu: np.ndarray, i_start: int, measurements: list[Measurement],
@@ -422,7 +396,7 @@ def _sources(measurements: list[Measurement], gate_probability: float, reacquire
         src.params[i] = m.params
         src.states[i] = m.states
         prob = gate_probability if m.gate_probability is None else m.gate_probability
-        src.gate[i] = chi2.ppf(prob, m.dim)
+        src.gate[i] = chi2_gate(prob, m.dim)
         src.reacquire[i] = reacquire_s if m.reacquire else 0.0
         src.reacq_state[i] = m.reacquire_state
         if vouching and m.reacquire and m.vouched_by in names:

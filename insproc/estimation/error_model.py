@@ -46,6 +46,7 @@ from ..config import ImuModel
 from ..nav.attitude import quat_product, quat_to_dcm, rotvec_quat
 from ..nav.earth import gravity, radii, transport_rate_ned
 from ..nav.strapdown import strapdown_step
+from .kalman import discretise, predict, symmetrize
 from .state_index import (  # noqa: F401  (AuxState, StateLayout, slices: re-exported)
     ATT, BA, BG, CORR_BA, CORR_BG, CORR_SA, CORR_SG, ERR_ATT, ERR_BA, ERR_BG, ERR_POS, ERR_SA,
     ERR_SG, ERR_VEL, IMU_CORR_SIZE, N_CORE, NAV_H, NAV_LAT, NAV_LON, NAV_QUAT, NAV_VEL,
@@ -287,18 +288,13 @@ def propagate(nav, corr, dtheta, dvel, dt, i0, i1, P, phi_out, noise, max_step, 
             f_used[1] = f_smooth[1] * shrink
             f_used[2] = f_smooth[2]
             fill_dynamics(F, nav, f_used, sum_dth / sum_t, noise, lay, earth_rate)
-            ft = F * sum_t
-            phi = eye + ft + 0.5 * (ft @ ft)
-            # trapezoidal discretisation of the white process noise
-            qd = phi * qdiag
-            qd = 0.5 * (qd @ phi.T + np.diag(qdiag)) * sum_t
-            P[:, :] = phi @ P @ phi.T + qd
+            phi, qd = discretise(F, qdiag, sum_t, eye)
+            predict(P, phi, qd)
             phi_out[:, :] = phi @ phi_out
             sum_dth[:] = 0.0
             sum_dv[:] = 0.0
             sum_t = 0.0
-    # keep P exactly symmetric
-    P[:, :] = 0.5 * (P + P.T)
+    symmetrize(P)
 
 
 @njit(cache=True)
