@@ -32,7 +32,6 @@ from .mounting import check_gravity_axis
 
 MAGIC = b"\x89MCAP0\r\n"
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK, OP_DATA_END = 1, 2, 3, 4, 5, 6, 15
-MAX_OPCODE = 0x0F
 MESSAGE_HEADER_BYTES = 22  # channel_id u16, sequence u32, log_time u64, publish_time u64
 
 # ---------------------------------------------------------------- CDR layouts (XCDR1, ROS 2)
