@@ -17,7 +17,6 @@ from insproc.estimation import ekf
 from insproc.estimation import error_model as em
 from insproc.estimation.measurements import GnssPosition
 from insproc.nav import attitude, earth
-from insproc.nav import strapdown as sd
 
 LLA0 = np.array([np.radians(47.4), np.radians(8.5), 500.0])
 
