@@ -21,6 +21,7 @@ from .estimation.gnss_quality import assess as assess_gnss_quality
 from .estimation.latency import estimate_gnss_latency
 from .estimation.measurements import GnssPosition, GnssVelocity, Measurement
 from .estimation.output import solution_from_states
+from .estimation.policies import FilterPolicies
 from .estimation.smoother import smooth
 from .log import GnssData, ImuData, Log
 from .nav.attitude import quat_from_euler
@@ -556,6 +557,8 @@ def _filter_and_smooth(t_imu, dt, dtheta, dvel, init, measurements, layout, conf
     When the forward filter had to re-acquire after an outage and the smoother will run, the
     forward pass is repeated with the process noise over each such outage raised to the drift
     it showed (:func:`insproc.estimation.ekf.reacquisition_boosts`)."""
+    policies = FilterPolicies.from_config(config.filter)
+
     def forward_pass(boosts=()):
         return run_forward(t_imu, dt, dtheta, dvel, init, measurements, layout,
                            error_model.noise_vector(config.imu, layout), output_times,
@@ -566,26 +569,28 @@ def _filter_and_smooth(t_imu, dt, dtheta, dvel, init, measurements, layout, conf
                            gap=(config.filter.gap_factor * float(np.median(dt)),
                                 config.filter.gap_accel_sigma_m_s2,
                                 config.filter.gap_rate_sigma_rad_s),
-                           progress=progress, noise_boosts=boosts, earth_rate=earth_rate)
+                           progress=progress, noise_boosts=boosts, earth_rate=earth_rate,
+                           policies=policies)
 
     run = forward_pass()
-    first = run.stats["reacquisitions"]
-    boosts: dict = {}
-    for _ in range(REACQUIRE_RERUNS if smooth_too and config.filter.reacquire_rerun else 0):
-        # the process noise drives only part of the covariance growth, so one boost may not be
-        # enough: repeat (a few times at most) while an outage still ends in a re-acquisition
-        new = reacquisition_boosts(run)
-        if not new:
-            break
-        for t0, t1, factor in new:
-            boosts[(t0, t1)] = min(boosts.get((t0, t1), 1.0) * factor, MAX_NOISE_BOOST)
-        run.store.close()
-        run = forward_pass([(a, b, f) for (a, b), f in boosts.items()])
-    if boosts:
-        run.stats["reacquisition_boosts"] = [
-            {"start_s": a, "end_s": b, "noise_factor": f} for (a, b), f in boosts.items()]
-        run.stats["reacquisitions_first_pass"] = first
     try:
+        first = run.stats["reacquisitions"]
+        boosts: dict = {}
+        for _ in range(REACQUIRE_RERUNS if smooth_too and policies.reacquire_rerun else 0):
+            # the process noise drives only part of the covariance growth, so one boost may not
+            # be enough: repeat (a few times at most) while an outage still ends in a
+            # re-acquisition
+            new = reacquisition_boosts(run)
+            if not new:
+                break
+            for t0, t1, factor in new:
+                boosts[(t0, t1)] = min(boosts.get((t0, t1), 1.0) * factor, MAX_NOISE_BOOST)
+            run.close()
+            run = forward_pass([(a, b, f) for (a, b), f in boosts.items()])
+        if boosts:
+            run.stats["reacquisition_boosts"] = [
+                {"start_s": a, "end_s": b, "noise_factor": f} for (a, b), f in boosts.items()]
+            run.stats["reacquisitions_first_pass"] = first
         sel = np.flatnonzero(run.is_output)
         st = run.store
         times = run.epoch_time_s[sel]
@@ -599,5 +604,6 @@ def _filter_and_smooth(t_imu, dt, dtheta, dvel, init, measurements, layout, conf
             smoothed = solution_from_states("smoothed", times, nav, corr, aux, P, layout)
             run.stats["smoother_wall_s"] = time.perf_counter() - t_s
     finally:
-        run.store.close()
+        # also on a failed re-run (its own store is closed by run_forward) and on Ctrl-C
+        run.close()
     return forward, smoothed, run.innovations, run.stats

@@ -1,9 +1,9 @@
-"""Measurement models: one small class per aiding source.
+"""GNSS measurement types (antenna position and velocity: class and residual kernel of each),
+and the dispatch of the compiled filter loop to every registered type's kernel.
 
-Each model holds its samples (time, values, 1-sigma) and, for sample ``j``, returns the residual
-``y = predicted - measured`` (estimate minus measurement), its Jacobian ``H`` with respect to the
-error state (estimate minus truth, see :mod:`.error_model`), and the noise covariance ``R``, so
-that ``y ≈ H dx - noise``. The filter logs the innovation as measurement minus prediction.
+The base class, the registry and the kernel contract are in :mod:`.measurement_registry`; the
+aiding sensors' types in :mod:`.aiding_residuals`. The filter logs the innovation as
+measurement minus prediction.
 """
 
 from __future__ import annotations
@@ -13,157 +13,123 @@ from numba import njit
 
 from ..nav.attitude import quat_to_dcm
 from ..nav.attitude import skew as _skew
-from ..nav.earth import E2, OMEGA_IE, A
+from ..nav.earth import earth_rate_ned, radii, transport_rate_ned
 from . import aiding_residuals as ar
-from .error_model import IMU_CORR_SIZE
+from .measurement_registry import (  # noqa: F401  (re-exported: the measurements' API)
+    N_PARAMS,
+    N_STATE_REFS,
+    REGISTRY,
+    Measurement,
+    check_registered,
+    kernel_layout,
+    register,
+)
+from .state_index import (
+    CORR_SG,
+    ERR_ATT,
+    ERR_BG,
+    ERR_POS,
+    ERR_SG,
+    ERR_VEL,
+    MOTION_ACCEL,
+    MOTION_RATE,
+    NAV_H,
+    NAV_LAT,
+    NAV_LON,
+    NAV_QUAT,
+    NAV_VEL,
+)
 
-N_PARAMS = 8
-
-
-class Measurement:
-    """Base: samples at ``time_s`` with per-sample 1-sigma ``sigma`` (M, dim).
-
-    ``code`` selects the compiled residual function in :func:`residual_kernel`; ``params`` are
-    the model's constants (up to :data:`N_PARAMS` numbers, e.g. a lever arm).
-    """
-
-    name = "measurement"
-    components: list[str] = []
-    unit = ""
-    code = -1
-    #: re-acquire after a long run of rejections (see insproc.estimation.ekf); the
-    #: measurement's components are positions along the position states from this index on
-    #: (0: north, east, down; 2: down only), whose covariance (and their velocities') is widened
-    reacquire = False
-    reacquire_state = 0
-    #: name of a measurement whose acceptance makes the re-acquisition wait longer
-    vouched_by: str | None = None
-
-    def __init__(self, time_s: np.ndarray, values: np.ndarray, sigma: np.ndarray):
-        self.time_s = np.asarray(time_s, dtype=float)
-        self.values = np.asarray(values, dtype=float)
-        self.sigma = np.asarray(sigma, dtype=float)
-
-    @property
-    def dim(self) -> int:
-        return self.values.shape[1]
-
-    @property
-    def params(self) -> np.ndarray:
-        return np.zeros(N_PARAMS)
-
-    def __len__(self) -> int:
-        return len(self.time_s)
-
-    def residual(self, j: int, nav: np.ndarray, motion: np.ndarray, t_epoch: float,
-                 n_states: int, corr: np.ndarray | None = None, aux: np.ndarray | None = None,
-                 earth_rate: float = OMEGA_IE):
-        """(y, H, R) for sample ``j`` given the nominal state at ``t_epoch``; ``motion`` is
-        the corrected body rate (rad/s, body FRD) of the last IMU interval and, optionally, the
-        NED acceleration (m/s^2) at the epoch (3 or 6 numbers), ``corr`` the IMU corrections
-        and ``aux`` the auxiliary state values (zeros when not given); ``earth_rate`` the
-        Earth's rotation rate of the run (rad/s)."""
-        m6 = np.zeros(6)
-        m6[:len(motion)] = motion
-        val = np.zeros(3)
-        sig = np.ones(3)
-        val[:self.values.shape[1]] = self.values[j]
-        sig[:self.dim] = self.sigma[j]
-        corr = np.zeros(IMU_CORR_SIZE) if corr is None else np.asarray(corr, dtype=float)
-        aux = np.zeros(0) if aux is None else np.asarray(aux, dtype=float)
-        return residual_kernel(self.code, val, sig, self.time_s[j] - t_epoch, self.params,
-                               nav, m6, corr, aux, n_states, float(earth_rate))
+#: measurement codes of the GNSS types
+GNSS_POSITION, GNSS_VELOCITY = 0, 1
+#: GNSS: lever arm (body FRD m, 3 numbers); lever-arm offset (3 states), extra delay (s) and
+#: receiver position error (3 states, NED m)
+P_GNSS_LEVER = 0
+S_GNSS_LEVER, S_GNSS_DELAY, S_GNSS_ERROR = 0, 1, 2
 
 
 @njit(cache=True)
-def _antenna_states(params, aux, n_states):
+def _antenna_states(params, states, aux, lay):
     """Lever arm (body FRD, m) and extra GNSS delay (s) in use, and their error-state indices
-    (-1 when not estimated). ``params = [lever x, y, z, lever state, delay state, ...]``; the
-    estimated states are offsets added to the configured lever arm and latency."""
-    lever = params[0:3].copy()
-    i_lever, i_delay = int(params[3]), int(params[4])
+    (-1 when not estimated); the estimated states are offsets added to the configured lever
+    arm and latency."""
+    lever = params[P_GNSS_LEVER:P_GNSS_LEVER + 3].copy()
+    i_lever, i_delay = states[S_GNSS_LEVER], states[S_GNSS_DELAY]
     if i_lever >= 0:
         for j in range(3):
-            lever[j] += ar.aux_value(aux, i_lever + j, n_states)
-    delay = ar.aux_value(aux, i_delay, n_states) if i_delay >= 0 else 0.0
+            lever[j] += ar.aux_value(aux, i_lever + j, lay)
+    delay = ar.aux_value(aux, i_delay, lay) if i_delay >= 0 else 0.0
     return lever, delay, i_lever, i_delay
 
 
 @njit(cache=True)
-def _gnss_position(lla_meas, sigma, dt_meas, params, nav, aux, n_states):
+def gnss_position(lla_meas, sigma, dt_meas, params, states, nav, motion, corr, aux, lay,
+                  earth_rate):
     """Antenna position at the fix time ``dt_meas - delay`` from the epoch (the state is
     extrapolated by its velocity), lever arm included. With ``tau`` the estimated extra delay,
     ``d y / d tau = -v``; with ``l`` the estimated lever arm, ``d y / d l = C``."""
-    lever, delay, i_lever, i_delay = _antenna_states(params, aux, n_states)
-    c = quat_to_dcm(nav[6:10])
+    lever, delay, i_lever, i_delay = _antenna_states(params, states, aux, lay)
+    c = quat_to_dcm(nav[NAV_QUAT:NAV_QUAT + 4])
     l_n = c @ lever
     lat, h = lla_meas[0], lla_meas[2]
-    sl = np.sin(lat)
-    w = 1.0 - E2 * sl * sl
-    r_n = A / np.sqrt(w)
-    r_m = r_n * (1.0 - E2) / w
-    dlon = (nav[1] - lla_meas[1] + np.pi) % (2.0 * np.pi) - np.pi
+    r_m, r_n = radii(lat)
+    dlon = (nav[NAV_LON] - lla_meas[1] + np.pi) % (2.0 * np.pi) - np.pi
     dt_fix = dt_meas - delay
     y = np.empty(3)
-    y[0] = (nav[0] - lat) * (r_m + h) + l_n[0] + nav[3] * dt_fix
-    y[1] = dlon * (r_n + h) * np.cos(lat) + l_n[1] + nav[4] * dt_fix
-    y[2] = -(nav[2] - h) + l_n[2] + nav[5] * dt_fix
-    H = np.zeros((3, n_states))
+    y[0] = (nav[NAV_LAT] - lat) * (r_m + h) + l_n[0] + nav[NAV_VEL] * dt_fix
+    y[1] = dlon * (r_n + h) * np.cos(lat) + l_n[1] + nav[NAV_VEL + 1] * dt_fix
+    y[2] = -(nav[NAV_H] - h) + l_n[2] + nav[NAV_VEL + 2] * dt_fix
+    H = np.zeros((3, lay.n_states))
     for i in range(3):
-        H[i, i] = 1.0
-    H[:, 6:9] = -_skew(l_n)
-    i_err = int(params[5])
+        H[i, ERR_POS + i] = 1.0
+    H[:, ERR_ATT:ERR_ATT + 3] = -_skew(l_n)
+    i_err = states[S_GNSS_ERROR]
     if i_err >= 0:
         # the receiver's slowly varying position error (NED m) is part of the prediction
         for i in range(3):
-            y[i] += ar.aux_value(aux, i_err + i, n_states)
+            y[i] += ar.aux_value(aux, i_err + i, lay)
             H[i, i_err + i] = 1.0
     if i_lever >= 0:
         H[:, i_lever:i_lever + 3] = c
     if i_delay >= 0:
         for i in range(3):
-            H[i, i_delay] = -nav[3 + i]
+            H[i, i_delay] = -nav[NAV_VEL + i]
     return y, H, np.diag(sigma**2)
 
 
 @njit(cache=True)
-def _gnss_velocity(vel_meas, sigma, dt_meas, params, nav, motion, corr, aux, n_states,
-                   earth_rate):
+def gnss_velocity(vel_meas, sigma, dt_meas, params, states, nav, motion, corr, aux, lay,
+                  earth_rate):
     """Antenna velocity ``v + C (w_b x l) - w_in x (C l)``, extrapolated to the fix time with
-    the epoch's NED acceleration ``motion[3:6]``: ``d y / d tau = -a``; ``d y / d l =
+    the epoch's NED acceleration ``motion[MOTION_ACCEL:+3]``: ``d y / d tau = -a``; ``d y / d l =
     C [w_b x] - [w_in x] C``; ``w_in`` with the run's Earth rate ``earth_rate`` (rad/s)."""
-    lever, delay, i_lever, i_delay = _antenna_states(params, aux, n_states)
-    omega_b = motion[0:3]
-    c = quat_to_dcm(nav[6:10])
+    lever, delay, i_lever, i_delay = _antenna_states(params, states, aux, lay)
+    omega_b = motion[MOTION_RATE:MOTION_RATE + 3]
+    c = quat_to_dcm(nav[NAV_QUAT:NAV_QUAT + 4])
     l_n = c @ lever
-    lat, h, vn, ve = nav[0], nav[2], nav[3], nav[4]
-    sl, cl = np.sin(lat), np.cos(lat)
-    w = 1.0 - E2 * sl * sl
-    r_n = A / np.sqrt(w) + h
-    r_m = A * (1.0 - E2) / (w * np.sqrt(w)) + h
-    w_in = np.array([earth_rate * cl + ve / r_n, -vn / r_m,
-                     -earth_rate * sl - ve * sl / cl / r_n])
+    lat, h, vn, ve = nav[NAV_LAT], nav[NAV_H], nav[NAV_VEL], nav[NAV_VEL + 1]
+    w_in = earth_rate_ned(lat, earth_rate) + transport_rate_ned(lat, h, vn, ve)
     rot = c @ np.cross(omega_b, lever)
     dt_fix = dt_meas - delay
-    y = nav[3:6] + rot - np.cross(w_in, l_n) + motion[3:6] * dt_fix - vel_meas
-    H = np.zeros((3, n_states))
+    y = (nav[NAV_VEL:NAV_VEL + 3] + rot - np.cross(w_in, l_n) + motion[MOTION_ACCEL:MOTION_ACCEL + 3] * dt_fix
+         - vel_meas)
+    H = np.zeros((3, lay.n_states))
     for i in range(3):
-        H[i, 3 + i] = 1.0
+        H[i, ERR_VEL + i] = 1.0
     # C_est u = C u + psi x (C u) for u = w_b x l and u = l (under -w_in x)
-    H[:, 6:9] = -_skew(rot) + _skew(w_in) @ _skew(l_n)
+    H[:, ERR_ATT:ERR_ATT + 3] = -_skew(rot) + _skew(w_in) @ _skew(l_n)
     # corrected rate (raw - b) / (1 + s): d(w x l) = -[l x] dw gives the gyro bias and
     # scale-factor columns
     cl = c @ _skew(lever)
-    n_imu = n_states - aux.shape[0]
     for j in range(3):
-        H[:, 12 + j] = cl[:, j] / (1.0 + corr[9 + j])
-        if n_imu > 15:
-            H[:, 18 + j] = cl[:, j] * omega_b[j] / (1.0 + corr[9 + j])
+        H[:, ERR_BG + j] = cl[:, j] / (1.0 + corr[CORR_SG + j])
+        if lay.scale_factors:
+            H[:, ERR_SG + j] = cl[:, j] * omega_b[j] / (1.0 + corr[CORR_SG + j])
     if i_lever >= 0:
         H[:, i_lever:i_lever + 3] = c @ _skew(omega_b) - _skew(w_in) @ c
     if i_delay >= 0:
         for i in range(3):
-            H[i, i_delay] = -motion[3 + i]
+            H[i, i_delay] = -motion[MOTION_ACCEL + i]
     return y, H, np.diag(sigma**2)
 
 
@@ -187,13 +153,19 @@ class _AntennaMeasurement(Measurement):
     @property
     def params(self):
         p = np.zeros(N_PARAMS)
-        p[0:3] = self.lever_arm
-        p[3] = self.lever_index
-        p[4] = self.delay_index
-        p[5] = self.error_index
+        p[P_GNSS_LEVER:P_GNSS_LEVER + 3] = self.lever_arm
         return p
 
+    @property
+    def states(self):
+        s = super().states
+        s[S_GNSS_LEVER] = self.lever_index
+        s[S_GNSS_DELAY] = self.delay_index
+        s[S_GNSS_ERROR] = self.error_index
+        return s
 
+
+@register(GNSS_POSITION, gnss_position)
 class GnssPosition(_AntennaMeasurement):
     """GNSS antenna position; ``values`` are (lat rad, lon rad, h m), ``sigma`` NED metres.
 
@@ -204,48 +176,50 @@ class GnssPosition(_AntennaMeasurement):
     name = "gnss_pos"
     components = ["north", "east", "down"]
     unit = "m"
-    code = 0
     reacquire = True
     vouched_by = "gnss_vel"
 
 
-
+@register(GNSS_VELOCITY, gnss_velocity)
 class GnssVelocity(_AntennaMeasurement):
     """GNSS antenna velocity, NED m/s, with the lever-arm rotation term."""
 
     name = "gnss_vel"
     components = ["north", "east", "down"]
     unit = "m/s"
-    code = 1
 
 
 
 @njit(cache=True)
-def residual_kernel(code, val, sig, dt_meas, params, nav, motion, corr, aux, n_states,
+def residual_kernel(code, val, sig, dt_meas, params, states, nav, motion, corr, aux, lay,
                     earth_rate):
-    """Dispatch to the residual function of measurement type ``code``.
+    """Dispatch to the residual kernel of the registered measurement type ``code`` (numba
+    cannot call through a table of functions, so the branches are written out; a test checks
+    them against :data:`.measurement_registry.REGISTRY`).
 
     ``val``/``sig`` are padded to 3 entries; ``dt_meas`` is measurement time minus epoch time;
-    ``motion`` is the corrected body rate (rad/s, body FRD) and the NED acceleration (m/s^2,
-    over the last 0.1 s) at the epoch;
-    ``corr`` are the current IMU corrections and ``aux`` the auxiliary state values;
-    ``earth_rate`` is the Earth's rotation rate of the run (rad/s).
+    ``params``/``states`` the measurement's constants and error-state indices; ``motion`` is
+    the corrected body rate (rad/s, body FRD) and the NED acceleration (m/s^2) at the epoch;
+    ``corr`` are the current IMU corrections and ``aux`` the auxiliary state values; ``lay``
+    the run's KernelLayout; ``earth_rate`` is the Earth's rotation rate of the run (rad/s).
     Returns (y, H, R) with y = predicted - measured.
     """
-    if code == 0:
-        return _gnss_position(val, sig, dt_meas, params, nav, aux, n_states)
+    args = (val, sig, dt_meas, params, states, nav, motion, corr, aux, lay, earth_rate)
+    if code == GNSS_POSITION:
+        return gnss_position(*args)
+    if code == GNSS_VELOCITY:
+        return gnss_velocity(*args)
     if code == ar.BARO:
-        return ar.baro_altitude(val, sig, dt_meas, params, nav, aux, n_states)
+        return ar.baro_altitude(*args)
     if code == ar.ZUPT:
-        return ar.zero_velocity(sig, nav, n_states)
+        return ar.zero_velocity(*args)
     if code == ar.ZARU:
-        return ar.zero_angular_rate(val, sig, nav, corr, aux, n_states, earth_rate)
+        return ar.zero_angular_rate(*args)
     if code == ar.NHC:
-        return ar.non_holonomic(sig, params, nav, motion[0:3], corr, aux, n_states, earth_rate)
+        return ar.non_holonomic(*args)
     if code == ar.ODOMETRY:
-        return ar.odometer_speed(val, sig, params, nav, motion[0:3], corr, aux, n_states,
-                                 earth_rate)
+        return ar.odometer_speed(*args)
     if code == ar.MAG_HEADING:
-        return ar.mag_heading(val, sig, params, nav, n_states)
-    return _gnss_velocity(val, sig, dt_meas, params, nav, motion, corr, aux, n_states,
-                          earth_rate)
+        return ar.mag_heading(*args)
+    # run_forward checks every code against the registry first (check_registered)
+    raise ValueError("unknown measurement code")
