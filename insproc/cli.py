@@ -170,10 +170,14 @@ class _Progress:
               type=click.Choice(list(VEHICLE_PROFILES)),
               help="vehicle profile choosing the aiding defaults (non-holonomic constraints "
                    "for car/rover); default: the config file's, else generic")
+@click.option("--tune", type=click.Choice(["on", "off"]), default="on", show_default=True,
+              help="identify the IMU and GNSS noise model from the log (the preset and the "
+                   "config file's values are the starting point; values set in the file stay "
+                   "fixed); off: use them as they are")
 @reader_options
 def solve(log_path, outdir, force, no_smooth, rate, preset, config_path, lever_arm,
           nhc_lever_arm, gnss_latency, heading_source, initial_yaw, initial_yaw_sigma,
-          align_path, window, gnss_outage, mcap_flavor, quiet, vehicle, **read_kw):
+          align_path, window, gnss_outage, mcap_flavor, quiet, vehicle, tune, **read_kw):
     """Align, run the forward EKF and the RTS smoother on LOG; write solution files."""
     import json
     import math
@@ -234,7 +238,7 @@ def solve(log_path, outdir, force, no_smooth, rate, preset, config_path, lever_a
         initial_yaw=None if initial_yaw is None else math.radians(initial_yaw),
         initial_yaw_sigma=None if initial_yaw_sigma is None else math.radians(initial_yaw_sigma),
         alignment=alignment, gnss_outages=outages, progress=progress, align_window=align_window,
-        choose_imu=read_kw.get("imu") is None)
+        choose_imu=read_kw.get("imu") is None, tune=tune == "on")
     try:
         result = run_solve(log, config, options)
     finally:
@@ -286,6 +290,10 @@ def format_solve_summary(result, outdir, files, wall_s) -> str:
         lines.append(f"re-ran the forward filter with raised INS process noise over {spans}: "
                      "GNSS had to be re-acquired after it, so the INS drifted more than its "
                      "model allowed there")
+    if st.get("noise_model"):
+        from .estimation.tuning import format_report
+
+        lines += format_report(st["noise_model"])
     lines += format_outage_drift(st.get("outage_drift", []))
     s_pos = best.pos_sigma_ned[-1]
     s_att = [math.degrees(x) for x in best.euler_sigma[-1]]

@@ -171,6 +171,10 @@ class GnssConfig:
     #: fixes with a larger HDOP are not used (receivers send 99.99 for "no usable geometry");
     #: inf turns the check off
     max_hdop: float = 5.0
+    #: factors on every fix's position and velocity sigma (whatever their source); noise
+    #: identification (insproc.estimation.tuning) estimates them from the innovations
+    pos_sigma_scale: float = 1.0
+    vel_sigma_scale: float = 1.0
 
 
 @dataclass
@@ -256,6 +260,26 @@ class AidingConfig:
     mag_inclination_tolerance_rad: float = 10.0 * DEG
 
 
+@dataclass
+class TuningConfig:
+    """Noise identification (:mod:`insproc.estimation.tuning`): the IMU and GNSS noise model
+    fitted to the log by the innovation likelihood of quick forward passes. Whether it runs is
+    a per-run choice (``solve --tune on|off``, :class:`insproc.pipeline.SolveOptions`)."""
+
+    #: the passes use at most this much of the log after the alignment epoch, s
+    window_s: float = 600.0
+    #: ... with the IMU increments summed down to at most this rate, Hz
+    max_imu_rate_hz: float = 50.0
+    #: ... and every n-th GNSS fix, for at most this rate, Hz
+    max_gnss_rate_hz: float = 2.5
+    #: ... and the covariance propagated in steps of at most this, s
+    covariance_step_s: float = 0.4
+    #: forward passes at most
+    max_evaluations: int = 44
+    #: 1-sigma of the log-normal prior around the starting values, as a factor
+    prior_factor: float = 10.0
+
+
 #: Defaults per vehicle type: NHC only where wheels keep the body from sliding sideways.
 VEHICLE_PROFILES: dict[str, dict] = {
     "generic": {},
@@ -287,6 +311,10 @@ class Config:
     gnss: GnssConfig = field(default_factory=GnssConfig)
     filter: FilterConfig = field(default_factory=FilterConfig)
     aiding: AidingConfig = field(default_factory=AidingConfig)
+    tuning: TuningConfig = field(default_factory=TuningConfig)
+    #: noise parameters the user set in the TOML file ("imu.gyro_arw", "gnss.pos_sigma_scale",
+    #: ...): noise identification keeps them fixed
+    fixed_noise: list = field(default_factory=list)
 
     def as_dict(self) -> dict:
         """Plain-JSON view (for summary.json)."""
@@ -344,8 +372,11 @@ _GNSS_KEYS = {
     "vdop_per_hdop": ("vdop_per_hdop", 1.0),
     "min_satellites": ("min_satellites", None),
     "max_hdop": ("max_hdop", 1.0),
+    "pos_sigma_scale": ("pos_sigma_scale", 1.0),
+    "vel_sigma_scale": ("vel_sigma_scale", 1.0),
 }
 _FILTER_KEYS = {f.name: (f.name, None) for f in dataclasses.fields(FilterConfig)}
+_TUNING_KEYS = {f.name: (f.name, None) for f in dataclasses.fields(TuningConfig)}
 _AIDING_KEYS = {f.name: (f.name, None) for f in dataclasses.fields(AidingConfig)
                 if f.name not in ("vehicle", "zaru_sigma_rad_s", "mount_pitch", "mount_yaw",
                                   "nhc_sigma_m_s", "mag_heading_sigma_rad", "nhc_lever_arm_m",
@@ -393,10 +424,11 @@ def load_config(path: str | Path | None = None, preset: str | None = None,
             raise InsprocError(f"{path}: not valid TOML ({exc}); fix the syntax") from None
     name = preset or data.get("preset", "consumer")
     cfg = Config(preset=name, imu=preset_imu(name))
-    unknown = set(data) - {"preset", "imu", "gnss", "filter", "aiding"}
+    unknown = set(data) - {"preset", "imu", "gnss", "filter", "aiding", "tuning"}
     if unknown:
         raise InsprocError(
-            f"{path}: unknown section(s) {sorted(unknown)}; use imu, gnss, filter, aiding")
+            f"{path}: unknown section(s) {sorted(unknown)}; use imu, gnss, filter, aiding, "
+            "tuning")
     aiding = dict(data.get("aiding", {}))
     cfg.aiding = aiding_profile(vehicle or aiding.pop("vehicle", "generic"))
     aiding.pop("vehicle", None)
@@ -408,4 +440,7 @@ def load_config(path: str | Path | None = None, preset: str | None = None,
     if "latency_s" in data.get("gnss", {}):
         cfg.gnss.latency_from_log = False
     _apply(data.get("filter", {}), cfg.filter, _FILTER_KEYS, str(path), "filter")
+    _apply(data.get("tuning", {}), cfg.tuning, _TUNING_KEYS, str(path), "tuning")
+    cfg.fixed_noise = [f"imu.{_IMU_KEYS[k][0]}" for k in data.get("imu", {})] + [
+        f"gnss.{_GNSS_KEYS[k][0]}" for k in data.get("gnss", {})]
     return cfg

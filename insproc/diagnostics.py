@@ -693,6 +693,57 @@ def _drift_check(section: str, drift: list[dict]) -> dict:
                   else WARN, _f(worst_ratio, 2), thr, detail)
 
 
+# ---- the identified noise model --------------------------------------------------------------
+
+#: per-axis white noise at rest differing by more than this factor is reported (warn)
+ANISOTROPY_WARN = 3.0
+
+
+def noise_model(stats: dict, consistency_by_name: dict) -> dict | None:
+    """The noise model ``solve`` identified (``stats["noise_model"]``, see
+    :mod:`insproc.estimation.tuning`) with its checks; None when it was not identified."""
+    nm = (stats or {}).get("noise_model")
+    if not nm:
+        return None
+    out = dict(nm)
+    checks = []
+    gain = float(nm.get("loglik_gain", 0.0))
+    unid = [k for k, v in nm.get("parameters", {}).items() if not v.get("identified")]
+    checks.append(_check(
+        "noise model", "identification", PASS if not nm.get("failed_evaluations") else WARN,
+        _f(gain, 1), "innovation log-likelihood gain over the starting model (>= 0 by "
+        "construction); warn if candidate passes failed",
+        f"{nm.get('evaluations')} passes, {nm.get('updates')} updates; "
+        + ", ".join(f"{k} {v['value']:.3g}" + (f" x/ {v['sigma_factor']:.2f}"
+                                              if v.get("sigma_factor") else " (not identified)")
+                    for k, v in nm.get("parameters", {}).items())
+        + (f"; the log cannot show {', '.join(unid)}: kept near the start" if unid else "")))
+    axes = nm.get("rest_per_axis") or {}
+    for key, values in axes.items():
+        v = np.asarray(values, float)
+        if len(v) == 3 and np.all(v > 0):
+            ratio = float(v.max() / v.min())
+            checks.append(_check(
+                "noise model", f"{key.split('_')[0]} noise per axis at rest",
+                WARN if ratio > ANISOTROPY_WARN else PASS, _f(ratio, 2),
+                f"max/min axis: warn above {ANISOTROPY_WARN}",
+                "x/y/z " + "/".join(f"{x:.3g}" for x in v)
+                + (": the filter uses one value per triad (the identified one)"
+                   if ratio > ANISOTROPY_WARN else "")))
+    failing = [f"{n} {c['name']}" for n, cons in consistency_by_name.items()
+               if n.startswith("gnss") for c in cons["checks"]
+               if c["verdict"] == FAIL and c["name"] in ("NIS mean", "NIS over time", "whiteness")]
+    if failing:
+        checks.append(_check(
+            "noise model", "what remains", WARN, len(failing),
+            "GNSS NIS or whiteness failing with the identified noise model",
+            f"{', '.join(failing)} fail although the noise model was fitted to this log: the "
+            "remaining misfit is the receiver's (errors correlated in time, multipath "
+            "episodes), not the tuning; [gnss] correlated_errors = true models the slow part"))
+    out["checks"] = checks
+    return out
+
+
 # ---- all together ---------------------------------------------------------------------------
 
 def diagnose(result: RunResult, reference: Trajectory | None = None,
@@ -712,10 +763,11 @@ def diagnose(result: RunResult, reference: Trajectory | None = None,
         "gnss_outages": gnss_outages(result),
         "warnings": list(result.warnings),
     }
+    d["noise_model"] = noise_model(result.stats, d["consistency"])
     checks = list(d["convergence"]["checks"])
     for c in d["consistency"].values():
         checks += c["checks"]
-    for key in ("forward_vs_smoothed", "gnss_outages", "reference", "truth"):
+    for key in ("forward_vs_smoothed", "gnss_outages", "reference", "truth", "noise_model"):
         if d[key] is not None:
             checks += d[key]["checks"]
     d["checks"] = checks

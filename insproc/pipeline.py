@@ -43,6 +43,9 @@ class SolveOptions:
     #: with several IMUs of the same rate, try each (forward only) and keep the one whose GNSS
     #: updates the gate rejects least; off when the user named the IMU
     choose_imu: bool = True
+    #: identify the IMU and GNSS noise model from the log before the final run
+    #: (:mod:`insproc.estimation.tuning`); the CLI's default (``solve --tune on``)
+    tune: bool = False
     progress: object | None = None  #: callable(stage: str, fraction: float)
 
 
@@ -79,7 +82,7 @@ def gnss_measurements(gnss: GnssData, config: Config, outages: list[tuple[float,
     for start, duration in outages:
         ok &= ~((gnss.time_s >= start) & (gnss.time_s < start + duration))
     t_fix = gnss.time_s - g.latency_s
-    pos_sigma = quality.pos_sigma_ned[ok]
+    pos_sigma = quality.pos_sigma_ned[ok] * g.pos_sigma_scale
     if error_index >= 0:
         pos_sigma = pos_sigma * np.sqrt(1.0 - g.correlated_fraction)
     out: list[Measurement] = [GnssPosition(t_fix[ok], gnss.lla[ok], pos_sigma, g.lever_arm_m,
@@ -87,7 +90,8 @@ def gnss_measurements(gnss: GnssData, config: Config, outages: list[tuple[float,
     if g.use_velocity and gnss.vel_ned is not None:
         vel_ok = ok & np.all(np.isfinite(gnss.vel_ned), axis=1)
         out.append(GnssVelocity(t_fix[vel_ok], gnss.vel_ned[vel_ok],
-                                quality.vel_sigma_ned[vel_ok], g.lever_arm_m, lever_index,
+                                quality.vel_sigma_ned[vel_ok] * g.vel_sigma_scale, g.lever_arm_m,
+                                lever_index,
                                 delay_index))
     return out
 
@@ -125,7 +129,7 @@ def gnss_states(config: Config, layout: error_model.StateLayout, gnss: GnssData)
             raise InsprocError("[gnss] correlated_fraction must be between 0 and 1 and "
                                "correlation_time_s positive")
         quality = assess_gnss_quality(gnss, g)
-        typical = np.nanmedian(quality.pos_sigma_ned[quality.usable], axis=0)
+        typical = np.nanmedian(quality.pos_sigma_ned[quality.usable], axis=0) * g.pos_sigma_scale
         for name, sigma in zip(ERROR_STATES, typical * np.sqrt(g.correlated_fraction)):
             aux.append(error_model.AuxState(name, float(sigma), g.correlation_time_s,
                                             2.0 * float(sigma) ** 2 / g.correlation_time_s, "m"))
@@ -314,8 +318,15 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
         else:
             warnings.append(f"GNSS latency not observable in this log "
                             f"({latency_report['note']}); kept {latency:.3f} s")
+    noise_report = None
+    if options.tune:
+        config, layout, init, noise_report = identify_noise_model(
+            t_imu, dt, dtheta, dvel, init, layout, aiding, gnss, config, options, latency,
+            (lever_index, delay_index, error_index), alignment, imu)
     forward, smoothed, innovations, stats = run_filter(latency, config.filter.smooth, "forward",
                                                        init)
+    if noise_report is not None:
+        stats["noise_model"] = noise_report
     gnss_report = gnss_state_report(forward, layout, init, config, latency)
     if gnss_report:
         stats["gnss_states"] = gnss_report
@@ -340,6 +351,69 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
                      stats=stats, alignment=align_dict, warnings=warnings)
 
 
+def _with_error_states(config: Config, layout, init, aiding, gnss):
+    """Layout and start with the correlated GNSS error states sized for ``config``'s position
+    sigma scale (unchanged when those states are off)."""
+    if not config.gnss.correlated_errors:
+        return layout, init
+    new, *_ = gnss_states(config, aiding.layout, gnss)
+    P0 = init.P0.copy()
+    for name in ERROR_STATES:
+        i = new.aux_index(name)
+        P0[i, :] = P0[:, i] = 0.0
+        P0[i, i] = new.aux[i - new.n_imu].sigma0 ** 2
+    return new, dataclasses.replace(init, P0=P0)
+
+
+def identify_noise_model(t_imu, dt, dtheta, dvel, init, layout, aiding, gnss, config, options,
+                         latency_s, indices, alignment, imu):
+    """The configuration (and layout, start) with the noise model identified by
+    :func:`insproc.estimation.tuning.identify`, and its report. Its forward passes run on
+    ``config.tuning.window_s`` of the log after the start, with the IMU increments summed down
+    to ``max_imu_rate_hz`` and the covariance stepped by ``covariance_step_s``."""
+    from .estimation import tuning
+
+    tc = config.tuning
+    i0 = int(np.searchsorted(t_imu, init.time_s))
+    i1 = int(np.searchsorted(t_imu, init.time_s + tc.window_s, side="right"))
+    rate = 1.0 / float(np.median(dt))
+    k = max(1, int(rate / tc.max_imu_rate_hz + 1e-9)) if tc.max_imu_rate_hz > 0 else 1
+    # whole groups of k samples, the first ending at the start
+    first = max(0, i0 - k + 1)
+    n = (min(i1, len(t_imu)) - first) // k
+    seg = slice(first, first + n * k)
+    t_q = np.ascontiguousarray(t_imu[seg][k - 1::k])
+    dt_q = dt[seg].reshape(n, k).sum(axis=1)
+    dth_q = dtheta[seg].reshape(n, k, 3).sum(axis=1)
+    dv_q = dvel[seg].reshape(n, k, 3).sum(axis=1)
+    out_q = np.array([init.time_s])  # no outputs needed: the innovations are the result
+    # GNSS thinned to at most max_gnss_rate_hz (white receiver noise scales the same at any
+    # rate; updates are most of a pass's cost)
+    gnss_rate = (len(gnss) - 1) / max(float(gnss.time_s[-1] - gnss.time_s[0]), 1e-9)
+    every = max(1, int(gnss_rate / tc.max_gnss_rate_hz + 0.5)) if tc.max_gnss_rate_hz > 0 else 1
+    gnss_q = GnssData(**{f.name: (np.ascontiguousarray(v[::every]) if isinstance(v, np.ndarray)
+                                  else v)
+                         for f in dataclasses.fields(gnss) for v in [getattr(gnss, f.name)]})
+
+    def evaluate(cfg: Config):
+        lay, start = _with_error_states(cfg, layout, init, aiding, gnss)
+        cfg = dataclasses.replace(cfg, filter=dataclasses.replace(
+            cfg.filter, max_propagation_step_s=max(cfg.filter.max_propagation_step_s,
+                                                   tc.covariance_step_s)))
+        g = dataclasses.replace(cfg.gnss, latency_s=latency_s)
+        meas = gnss_measurements(gnss_q, dataclasses.replace(cfg, gnss=g), options.gnss_outages,
+                                 *indices) + aiding.measurements
+        return _filter_and_smooth(t_q, dt_q, dth_q, dv_q, start, meas, lay, cfg, out_q, False,
+                                  None)[2]
+
+    tuned, report = tuning.identify(evaluate, config, alignment, imu)
+    report["pass"] = {"window_s": float(t_q[-1] - init.time_s) if n else 0.0,
+                      "imu_rate_hz": rate / k, "gnss_every": every,
+                      "covariance_step_s": tc.covariance_step_s}
+    layout, init = _with_error_states(tuned, layout, init, aiding, gnss)
+    return tuned, layout, init, report
+
+
 def choose_imu(log: Log, config: Config, options: SolveOptions):
     """The log with the IMU that fits the GNSS best, and the scores of the candidates.
 
@@ -355,7 +429,8 @@ def choose_imu(log: Log, config: Config, options: SolveOptions):
         return log, None
     quick = dataclasses.replace(config, filter=dataclasses.replace(config.filter, smooth=False))
     # chosen on all the GNSS: outages withheld on purpose test the chosen IMU, not the choice
-    quick_opts = dataclasses.replace(options, choose_imu=False, progress=None, gnss_outages=[])
+    quick_opts = dataclasses.replace(options, choose_imu=False, progress=None, gnss_outages=[],
+                                     tune=False)
     scores = {}
     for cand in candidates:
         trial = dataclasses.replace(log, imu=cand,

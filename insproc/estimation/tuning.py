@@ -1,0 +1,302 @@
+"""Noise identification: the IMU and GNSS error model that best explains the log's innovations.
+
+A preset is a guess at the IMU grade; the log itself says more. Each candidate noise model is
+scored by the innovation log-likelihood of a quick forward pass (IMU increments summed down to a
+lower rate, a coarser covariance step, a stretch of the log after the alignment epoch):
+
+    L = sum over updates of -0.5 (log det S + rho(nu^T S^-1 nu) + d log 2 pi)
+
+where ``rho`` is the squared Mahalanobis distance up to the chi-square gate and grows only
+linearly in the distance beyond it (a Huber loss on the distance). Updates the gate rejected are
+kept in the sum: a model that is too confident cannot win by rejecting what it cannot explain,
+and a few real outliers (multipath) cannot drag the whole model towards large noise either.
+
+The parameters are searched in log space, one at a time (a coordinate search with steps of a
+factor 4, then 2, and a parabola through the best three points), under a broad log-normal prior
+around the starting values: the rest-period noise figures of the alignment where it measured
+them, else the preset or the TOML file. Values the user set in the TOML file stay fixed. The
+curvature of L along each parameter at the optimum gives its uncertainty (as a factor); the
+innovations of real receivers are correlated in time, which makes L too sharp, so on real logs
+that uncertainty is a lower bound.
+
+The filter's process noise is one value per sensor triad (isotropic). The rest period shows
+the per-axis noise; it is reported (``rest_per_axis``) so that an anisotropic IMU is visible.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.stats import chi2
+
+from ..config import DEG, G0, SQRT_HOUR, Config
+
+#: search steps in log space: a factor 8, then 2
+STEPS = (math.log(8.0), math.log(2.0))
+#: moves in one direction along one parameter at most per sweep (a factor 8^4 = 4096)
+MAX_MOVES = 4
+#: a first sweep that changes the log-likelihood less than this leaves a parameter alone
+FLAT_LOGLIK = 0.5
+#: a parameter whose likelihood curvature is below this (per unit log) is not identified
+MIN_CURVATURE = 0.5
+
+
+@dataclass
+class NoiseParameter:
+    """One identified parameter: where it lives in the configuration, its unit for the report."""
+
+    name: str  #: report name, with unit
+    section: str  #: "imu" or "gnss"
+    attr: str  #: attribute of that config section (SI)
+    unit_factor: float  #: SI value * factor = value in the report unit
+
+    def get(self, config: Config) -> float:
+        return float(getattr(getattr(config, self.section), self.attr))
+
+    def set(self, config: Config, value: float) -> Config:
+        sec = dataclasses.replace(getattr(config, self.section), **{self.attr: value})
+        return dataclasses.replace(config, **{self.section: sec})
+
+
+def parameters(config: Config) -> list[NoiseParameter]:
+    """The parameters identified for ``config``'s IMU model (bias sigma with its correlation
+    time kept, or the random-walk density when the time is infinite) and GNSS sigmas."""
+    imu = config.imu
+    gyro_bias = (NoiseParameter("gyro_bias_rw_deg_h_sqrt_h", "imu", "gyro_bias_rw",
+                                3600.0 * SQRT_HOUR / DEG)
+                 if math.isinf(imu.gyro_bias_tau_s) else
+                 NoiseParameter("gyro_bias_sigma_deg_h", "imu", "gyro_bias_sigma", 3600.0 / DEG))
+    accel_bias = (NoiseParameter("accel_bias_rw_mg_sqrt_h", "imu", "accel_bias_rw",
+                                 SQRT_HOUR / (1e-3 * G0))
+                  if math.isinf(imu.accel_bias_tau_s) else
+                  NoiseParameter("accel_bias_sigma_mg", "imu", "accel_bias_sigma", 1.0 / (1e-3 * G0)))
+    out = [NoiseParameter("gnss_pos_sigma_scale", "gnss", "pos_sigma_scale", 1.0)]
+    if config.gnss.use_velocity:
+        out.append(NoiseParameter("gnss_vel_sigma_scale", "gnss", "vel_sigma_scale", 1.0))
+    # the biases first: a preset is furthest off there (its grade), white noise is measured
+    # at rest already
+    out += [gyro_bias, accel_bias,
+            NoiseParameter("gyro_arw_deg_sqrt_h", "imu", "gyro_arw", SQRT_HOUR / DEG),
+            NoiseParameter("accel_vrw_m_s_sqrt_h", "imu", "accel_vrw", SQRT_HOUR)]
+    return out
+
+
+#: TOML settings that fix a parameter (any of them set by the user)
+_FIXED_BY = {"pos_sigma_scale": ("gnss.pos_sigma_scale", "gnss.pos_sigma_m", "gnss.uere_m"),
+             "vel_sigma_scale": ("gnss.vel_sigma_scale", "gnss.vel_sigma_m_s")}
+
+
+def _is_fixed(p: NoiseParameter, config: Config) -> bool:
+    keys = _FIXED_BY.get(p.attr, (f"{p.section}.{p.attr}",))
+    return any(k in config.fixed_noise for k in keys)
+
+
+def innovation_loglik(innovations: dict, gate_probability: float) -> tuple[float, int, int]:
+    """Robust innovation log-likelihood of a forward pass (see the module docstring), the
+    number of updates attempted and the number the gate rejected."""
+    total, n, rejected = 0.0, 0, 0
+    for rec in innovations.values():
+        if len(rec) == 0:
+            continue
+        d = rec.dim
+        S = np.asarray(rec.innovation_cov, float)
+        sign, logdet = np.linalg.slogdet(S)
+        nis = np.asarray(rec.nis, float)
+        good = (sign > 0) & np.isfinite(logdet) & np.isfinite(nis)
+        k2 = float(chi2.ppf(gate_probability, d))
+        rho = np.where(nis <= k2, nis, 2.0 * math.sqrt(k2) * np.sqrt(np.maximum(nis, 0.0)) - k2)
+        total += float(-0.5 * np.sum(logdet[good] + rho[good] + d * math.log(2.0 * math.pi)))
+        n += int(good.sum())
+        rejected += int(np.sum(~np.asarray(rec.accepted, bool)))
+    return total, n, rejected
+
+
+def rest_noise_per_axis(imu, window) -> dict | None:
+    """Per-axis white-noise densities of the gyros (deg/sqrt(h)) and accelerometers
+    (m/s/sqrt(h)) over the rest period ``window`` (start_s, end_s), from the sample standard
+    deviation of the rates; None without a window of at least 50 samples."""
+    if window is None:
+        return None
+    sel = (imu.time_s >= window[0]) & (imu.time_s <= window[1])
+    if sel.sum() < 50:
+        return None
+    gyro, accel = imu.rates()
+    dt = float(np.median(np.diff(imu.time_s[sel])))
+    g = gyro[sel].std(axis=0) * math.sqrt(dt) * SQRT_HOUR / DEG
+    a = accel[sel].std(axis=0) * math.sqrt(dt) * SQRT_HOUR
+    return {"gyro_arw_deg_sqrt_h": [float(x) for x in g],
+            "accel_vrw_m_s_sqrt_h": [float(x) for x in a]}
+
+
+def starting_model(config: Config, alignment) -> tuple[Config, dict]:
+    """The configuration to start the search from and where each value came from: the
+    alignment's rest-period white-noise densities and Allan bias instabilities where it
+    measured them (and the user did not fix them), else the preset's or the file's."""
+    sources = {}
+    imu = config.imu
+    measured = {
+        "gyro_arw": getattr(alignment, "gyro_arw_rad_sqrt_s", None),
+        "accel_vrw": getattr(alignment, "accel_vrw_m_s_sqrt_s", None),
+    }
+    if not math.isinf(imu.gyro_bias_tau_s):
+        measured["gyro_bias_sigma"] = getattr(alignment, "gyro_bias_instability_rad_s", None)
+    if not math.isinf(imu.accel_bias_tau_s):
+        measured["accel_bias_sigma"] = getattr(alignment, "accel_bias_instability_m_s2", None)
+    changes = {}
+    for attr, value in measured.items():
+        configured = getattr(imu, attr)
+        if f"imu.{attr}" in config.fixed_noise:
+            sources[attr] = "fixed (configuration file)"
+        elif value is not None and math.isfinite(value) and value > 1e-3 * configured:
+            # (far below the preset: a noise-free simulation or quantised data, not a real IMU)
+            changes[attr] = float(value)
+            sources[attr] = "rest period"
+        else:
+            sources[attr] = f"preset {config.preset} / configuration"
+    return dataclasses.replace(config, imu=dataclasses.replace(imu, **changes)), sources
+
+
+def identify(evaluate, config: Config, alignment=None, imu=None) -> tuple[Config, dict]:
+    """Search the noise model that maximizes the innovation likelihood.
+
+    ``evaluate(config) -> innovations`` runs a quick forward pass with a candidate configuration
+    (its ``imu`` model and ``gnss`` sigma scales) and returns its innovation records by name.
+    Returns the configuration with the identified values and a plain-JSON report.
+    """
+    wall0 = time.perf_counter()
+    tcfg = config.tuning
+    gate = config.filter.gate_probability
+    start_cfg, sources = starting_model(config, alignment)
+    params = [p for p in parameters(start_cfg) if not _is_fixed(p, start_cfg)]
+    fixed = [p for p in parameters(start_cfg) if _is_fixed(p, start_cfg)]
+    x0 = np.array([math.log(max(p.get(start_cfg), 1e-300)) for p in params])
+    prior_sigma = math.log(max(tcfg.prior_factor, 1.0 + 1e-6))
+    cache: dict = {}
+    count = {"n": 0, "failed": 0}
+
+    def config_at(x):
+        cfg = start_cfg
+        for p, xi in zip(params, x):
+            cfg = p.set(cfg, float(math.exp(xi)))
+        return cfg
+
+    def score(x) -> float:
+        key = tuple(np.round(x, 6))
+        if key in cache:
+            return cache[key][0]
+        if count["n"] >= tcfg.max_evaluations:
+            return -math.inf
+        count["n"] += 1
+        try:
+            ll, n, rej = innovation_loglik(evaluate(config_at(x)), gate)
+        except Exception:  # noqa: BLE001 - a diverging candidate is a bad candidate
+            count["failed"] += 1
+            ll, n, rej = -math.inf, 0, 0
+        prior = -0.5 * float(np.sum(((x - x0) / prior_sigma) ** 2))
+        cache[key] = (ll + prior, ll, n, rej)
+        return ll + prior
+
+    x = x0.copy()
+    f0 = score(x)
+    first = cache[tuple(np.round(x0, 6))]
+    curvature = np.full(len(params), np.nan)
+    flat = np.zeros(len(params), bool)
+    for sweep, step in enumerate(STEPS):
+        for i in range(len(params)):
+            if count["n"] >= tcfg.max_evaluations or flat[i]:
+                continue
+            x, curvature[i], spread = _line_search(score, x, i, step, score(x))
+            # the likelihood hardly changes over a factor 8 either way: the log cannot show
+            # this parameter (e.g. a white noise far below what the GNSS can see); no refining
+            flat[i] = sweep == 0 and spread < FLAT_LOGLIK
+    best = cache[tuple(np.round(x, 6))]
+    tuned = config_at(x)
+    report = {
+        "method": "innovation likelihood of quick forward passes, coordinate search in log space",
+        "parameters": {},
+        "fixed": {p.name: p.get(start_cfg) * p.unit_factor for p in fixed},
+        "loglik_start": first[1], "loglik_final": best[1],
+        "loglik_gain": best[1] - first[1],
+        "updates": best[2], "rejected_start": first[3], "rejected_final": best[3],
+        "evaluations": count["n"], "failed_evaluations": count["failed"],
+        "wall_s": time.perf_counter() - wall0,
+    }
+    for p, xi, ci in zip(params, x, curvature):
+        start_value = p.get(start_cfg) * p.unit_factor
+        entry = {"value": math.exp(xi) * p.unit_factor, "start": start_value,
+                 "preset": p.get(config) * p.unit_factor,
+                 "source_of_start": sources.get(p.attr, "receiver sigmas")}
+        if np.isfinite(ci) and ci > MIN_CURVATURE:
+            factor = math.exp(1.0 / math.sqrt(ci))
+            entry["sigma_factor"] = factor
+            entry["range_1sigma"] = [entry["value"] / factor, entry["value"] * factor]
+            entry["identified"] = True
+        else:
+            entry["sigma_factor"] = None
+            entry["identified"] = False
+        report["parameters"][p.name] = entry
+    per_axis = rest_noise_per_axis(imu, getattr(alignment, "window", None)) if imu is not None \
+        else None
+    if per_axis is not None:
+        report["rest_per_axis"] = per_axis
+    return tuned, report
+
+
+def _line_search(score, x, i, step, f):
+    """Best point along coordinate ``i`` from ``x`` (value ``f``) by steps of ``step``, refined
+    by a parabola through the best point and its neighbours; also the likelihood curvature
+    (minus the second derivative, per unit log) there, NaN if not bracketed, and the spread of
+    the likelihood over the points tried."""
+    def moved(k, extra=0.0):
+        y = x.copy()
+        y[i] += k * step + extra
+        return y
+
+    pts = {0: f}  # multiples of the step -> score
+    pts[1] = score(moved(1))
+    direction = 1 if pts[1] > f else 0
+    if not direction:
+        pts[-1] = score(moved(-1))
+        direction = -1 if pts[-1] > f else 0
+    best = max(pts, key=pts.get)
+    if direction:
+        for _ in range(MAX_MOVES):
+            nxt = best + direction
+            pts[nxt] = score(moved(nxt))
+            if not pts[nxt] > pts[best]:
+                break
+            best = nxt
+    fc = pts[best]
+    finite = [v for v in pts.values() if np.isfinite(v)]
+    spread = max(finite) - min(finite) if len(finite) > 1 else np.inf
+    fl, fr = pts.get(best - 1, np.nan), pts.get(best + 1, np.nan)
+    if not np.isfinite([fl, fc, fr]).all():
+        return moved(best), np.nan, spread  # not bracketed (edge of the moves, or no budget)
+    curv = (2.0 * fc - fl - fr) / step ** 2  # minus the second derivative, >= 0 at a maximum
+    shift = 0.5 * step * (fr - fl) / (2.0 * fc - fl - fr) if curv > 0 else 0.0
+    if abs(shift) > 0.15 * step:
+        z = moved(best, shift)
+        if score(z) > fc:
+            return z, curv, spread
+    return moved(best), curv, spread
+
+
+def format_report(report: dict) -> list[str]:
+    """Summary lines for the terminal: each identified value with its start and uncertainty."""
+    if not report:
+        return []
+    lines = [f"noise model identified from the log ({report['evaluations']} quick passes, "
+             f"{report['wall_s']:.1f} s): log-likelihood {report['loglik_start']:.1f} -> "
+             f"{report['loglik_final']:.1f} over {report['updates']} updates"]
+    for name, p in report.get("parameters", {}).items():
+        unc = (f" x/ {p['sigma_factor']:.2f}" if p.get("sigma_factor") else
+               " (not identified by this log)")
+        lines.append(f"  {name:>26}: {p['value']:.4g}{unc}  (start {p['start']:.4g}, "
+                     f"{p['source_of_start']})")
+    for name, value in report.get("fixed", {}).items():
+        lines.append(f"  {name:>26}: {value:.4g} (fixed in the configuration file)")
+    return lines
