@@ -44,6 +44,8 @@ def main():
     ap.add_argument("--start", type=float, default=60.0, help="s after the first GNSS fix")
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--every", type=float, default=180.0)
+    ap.add_argument("--tune", choices=("on", "off"), default="on",
+                    help="noise identification, as solve --tune (default on)")
     args = ap.parse_args()
     rot = tuple(float(x) for x in args.imu_rotation.split(",")) if args.imu_rotation else None
     log = read_log(args.log, ReadOptions(imu_rotation_deg=rot))
@@ -56,7 +58,7 @@ def main():
             cfg.gnss.latency_s = args.gnss_latency
         for key in off:
             setattr(cfg.aiding, key, False)
-        return solve(log, cfg, SolveOptions(gnss_outages=outage))
+        return solve(log, cfg, SolveOptions(gnss_outages=outage, tune=args.tune == "on"))
 
     full = run(())
     present = [a for a in AIDS if full.stats["updates"].get(AID_UPDATES[a], {}).get("used")]

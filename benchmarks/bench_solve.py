@@ -88,6 +88,12 @@ def main() -> None:
         wall, peak_mb = run_solve(tmp / "log", tmp / "out")
         print(f"insproc solve end to end: {wall:.1f} s wall, {n / wall / 1e3:.0f} k IMU samples/s, "
               f"peak memory {peak_mb:.0f} MB")
+        import json
+
+        nm = json.loads((tmp / "out" / "summary.json").read_text())["stats"].get("noise_model")
+        if nm:
+            print(f"  of which noise identification: {nm['wall_s']:.1f} s "
+                  f"({nm['evaluations']} quick forward passes)")
         for name, (rms, yaw_rms) in accuracy(tmp / "out", tmp / "log").items():
             print(f"  {name:22s} position RMS N/E/D {rms[0]:.3f}/{rms[1]:.3f}/{rms[2]:.3f} m, "
                   f"yaw RMS {yaw_rms:.3f} deg")

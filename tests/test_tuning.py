@@ -1,0 +1,140 @@
+"""Noise identification (insproc.estimation.tuning): a mid-grade MEMS IMU (10 deg/h, 2 mg),
+between the consumer and industrial presets, driven round a racetrack with 60 s GNSS outages.
+Started from the default (consumer) preset, the identified model must do about as well as the
+true model, bracket the truth, and give honest 2-sigma fractions."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from insproc import sim
+from insproc.config import DEG, G0, ImuModel, load_config
+from insproc.estimation import tuning
+from insproc.nav import earth
+from insproc.pipeline import SolveOptions, solve
+from insproc.solution import InnovationRecord
+
+TRUE = ImuModel(gyro_arw=0.3 * DEG / 60.0, accel_vrw=0.05 / 60.0,
+                gyro_bias_sigma=10.0 * DEG / 3600.0, accel_bias_sigma=2e-3 * G0,
+                gyro_bias_tau_s=600.0, accel_bias_tau_s=1200.0)
+OUTAGES = [(120.0, 60.0, 180.0)]
+
+
+@pytest.fixture(scope="module")
+def log():
+    return sim.simulate(sim.racetrack(600.0, wait_s=30.0), TRUE, imu_rate_hz=100.0,
+                        gnss_rate_hz=5.0, seed=3)
+
+
+@pytest.fixture(scope="module")
+def runs(log):
+    true_cfg = load_config(None, None)
+    true_cfg.imu = dataclasses.replace(TRUE)
+    return {"true": solve(log, true_cfg, SolveOptions(gnss_outages=OUTAGES)),
+            "tuned": solve(log, load_config(None, None),
+                           SolveOptions(gnss_outages=OUTAGES, tune=True))}
+
+
+def _errors(log, sol):
+    idx = np.clip(np.searchsorted(log.truth.time_s, sol.time_s), 0, len(log.truth.time_s) - 1)
+    late = sol.time_s > sol.time_s[0] + 30.0
+    pos = earth.lla_difference_ned(sol.lla, log.truth.lla[idx])
+    vel = sol.vel_ned - log.truth.vel_ned[idx]
+    att = (sol.euler - log.truth.euler[idx] + np.pi) % (2 * np.pi) - np.pi
+    return {k: (e[late], s[late]) for k, e, s in (("pos", pos, sol.pos_sigma_ned),
+                                                   ("vel", vel, sol.vel_sigma_ned),
+                                                   ("att", att, sol.euler_sigma))}
+
+
+def _drift(result):
+    return math.sqrt(np.mean([r["forward"]["horizontal_max_m"] ** 2
+                              for r in result.stats["outage_drift"]]))
+
+
+def _within_2_sigma(log, sol):
+    return {k: np.mean(np.abs(e) < 2.0 * s, axis=0) for k, (e, s) in _errors(log, sol).items()}
+
+
+def test_default_run_does_as_well_as_the_true_model(log, runs):
+    true, tuned = runs["true"], runs["tuned"]
+    # the consumer preset alone drifts about 3x as far (57 m against 18 m on this log)
+    assert _drift(tuned) < 1.1 * _drift(true), (_drift(tuned), _drift(true))
+    rms = {k: math.sqrt(np.mean(np.sum(_errors(log, r.smoothed)["pos"][0] ** 2, axis=1)))
+           for k, r in runs.items()}
+    assert rms["tuned"] < 1.15 * rms["true"], rms
+
+
+def test_identified_parameters_bracket_the_truth(runs):
+    p = runs["tuned"].stats["noise_model"]["parameters"]
+    # the receiver's sigmas are the simulation's: scale 1
+    for name in ("gnss_pos_sigma_scale", "gnss_vel_sigma_scale"):
+        assert 0.8 < p[name]["value"] < 1.25, (name, p[name])
+    # the search started at the consumer preset (360 deg/h, 20 mg): a factor 36 and 10 off
+    assert p["gyro_bias_sigma_deg_h"]["start"] == pytest.approx(360.0)
+    truth = {"gyro_bias_sigma_deg_h": 10.0, "accel_bias_sigma_mg": 2.0,
+             "gyro_arw_deg_sqrt_h": 0.3, "accel_vrw_m_s_sqrt_h": 0.05}
+    # stated factors: the bias correlation time is the preset's (300/600 s against the true
+    # 600/1200 s), so the sigma that matches the bias's driving noise is 0.7x the truth, and
+    # the coordinate curvature ignores the trade-off between white noise and bias instability
+    factor = {"gyro_bias_sigma_deg_h": 3.0, "accel_bias_sigma_mg": 1.6,
+              "gyro_arw_deg_sqrt_h": 2.0, "accel_vrw_m_s_sqrt_h": 1.5}
+    for name, value in truth.items():
+        got = p[name]["value"]
+        assert value / factor[name] < got < value * factor[name], (name, p[name])
+    assert p["gyro_bias_sigma_deg_h"]["identified"] and p["accel_bias_sigma_mg"]["identified"]
+    nm = runs["tuned"].stats["noise_model"]
+    assert nm["loglik_final"] > nm["loglik_start"] + 50.0
+    assert nm["evaluations"] <= load_config(None, None).tuning.max_evaluations
+
+
+def test_two_sigma_fractions_are_honest(log, runs):
+    for label in ("forward", "smoothed"):
+        sol = getattr(runs["tuned"], label)
+        frac = _within_2_sigma(log, sol)
+        for kind, f in frac.items():
+            for axis, value in enumerate(f):
+                if label == "forward" and kind == "att" and axis == 2:
+                    continue  # see below
+                assert 0.85 <= value <= 0.995, (label, kind, axis, frac)
+    # the forward yaw sigma is about twice its error even with the true noise model (100 %
+    # inside 2 sigma): that is not the tuning, the identified model matches the true one there
+    f_true = _within_2_sigma(log, runs["true"].forward)["att"][2]
+    f_tuned = _within_2_sigma(log, runs["tuned"].forward)["att"][2]
+    assert f_tuned == pytest.approx(f_true, abs=0.03)
+
+
+def test_loglik_penalizes_a_model_that_rejects_what_it_cannot_explain():
+    rng = np.random.default_rng(0)
+    nu = rng.normal(0.0, 1.0, (500, 1))
+
+    def record(sigma):
+        nis = (nu[:, 0] / sigma) ** 2
+        return {"x": InnovationRecord("x", ["x"], "m", np.arange(500.0), nu,
+                                      np.full((500, 1, 1), sigma ** 2), nis, nis < 15.1)}
+
+    ll = {s: tuning.innovation_loglik(record(s), 0.9999)[0] for s in (0.01, 0.3, 1.0, 3.0)}
+    # too small an S rejects almost everything and must still lose
+    assert ll[1.0] > ll[0.3] > ll[0.01] and ll[1.0] > ll[3.0]
+    assert tuning.innovation_loglik(record(0.01), 0.9999)[2] > 450
+
+
+def test_values_set_in_the_config_file_stay_fixed(log, tmp_path):
+    path = tmp_path / "fixed.toml"
+    path.write_text("[imu]\ngyro_arw_deg_sqrt_h = 0.3\n[gnss]\npos_sigma_scale = 1.0\n")
+    cfg = load_config(path, None)
+    cfg.tuning.max_evaluations = 6
+    cfg.tuning.window_s = 200.0
+    result = solve(log, cfg, SolveOptions(tune=True))
+    nm = result.stats["noise_model"]
+    assert "gyro_arw_deg_sqrt_h" not in nm["parameters"]
+    assert nm["fixed"]["gyro_arw_deg_sqrt_h"] == pytest.approx(0.3)
+    assert "gnss_pos_sigma_scale" in nm["fixed"]
+    assert nm["evaluations"] <= 6
+    assert nm["pass"]["imu_rate_hz"] == pytest.approx(50.0)
+
+
+def test_tune_off_leaves_the_configured_model(runs):
+    # SolveOptions.tune defaults to off in the library (the CLI's --tune defaults to on)
+    assert "noise_model" not in runs["true"].stats
