@@ -278,6 +278,8 @@ class TuningConfig:
     max_evaluations: int = 44
     #: 1-sigma of the log-normal prior around the starting values, as a factor
     prior_factor: float = 10.0
+    #: share of the worst-fitting updates left out of the likelihood (see tuning)
+    trim_fraction: float = 0.05
 
 
 #: Defaults per vehicle type: NHC only where wheels keep the body from sliding sideways.

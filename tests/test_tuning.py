@@ -138,3 +138,15 @@ def test_values_set_in_the_config_file_stay_fixed(log, tmp_path):
 def test_tune_off_leaves_the_configured_model(runs):
     # SolveOptions.tune defaults to off in the library (the CLI's --tune defaults to on)
     assert "noise_model" not in runs["true"].stats
+
+
+def test_diagnose_reports_the_identified_model(runs):
+    from insproc.diagnostics import diagnose
+
+    d = diagnose(runs["tuned"])
+    checks = {c["name"]: c for c in d["checks"] if c["section"] == "noise model"}
+    assert checks["identification"]["verdict"] == "pass"
+    assert "gyro_bias_sigma_deg_h" in checks["identification"]["detail"]
+    # the simulated IMU is isotropic: no anisotropy warning
+    assert checks["gyro noise per axis at rest"]["verdict"] == "pass"
+    assert diagnose(runs["true"])["noise_model"] is None

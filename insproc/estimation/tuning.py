@@ -9,7 +9,9 @@ lower rate, a coarser covariance step, a stretch of the log after the alignment 
 where ``rho`` is the squared Mahalanobis distance up to the chi-square gate and grows only
 linearly in the distance beyond it (a Huber loss on the distance). Updates the gate rejected are
 kept in the sum: a model that is too confident cannot win by rejecting what it cannot explain,
-and a few real outliers (multipath) cannot drag the whole model towards large noise either.
+and a few real outliers (multipath) cannot drag the whole model towards large noise either;
+the worst-fitting 5 % of the terms are left out (``[tuning] trim_fraction``), whatever the
+model, so that an episode no noise model describes does not decide it.
 
 The parameters are searched in log space, one at a time (a coordinate search with steps of a
 factor 4, then 2, and a parabola through the best three points), under a broad log-normal prior
@@ -53,6 +55,8 @@ class NoiseParameter:
     section: str  #: "imu" or "gnss"
     attr: str  #: attribute of that config section (SI)
     unit_factor: float  #: SI value * factor = value in the report unit
+    #: the physically plausible range, in the report unit (the search stays inside)
+    bounds: tuple = (0.0, math.inf)
 
     def get(self, config: Config) -> float:
         return float(getattr(getattr(config, self.section), self.attr))
@@ -66,22 +70,33 @@ def parameters(config: Config) -> list[NoiseParameter]:
     """The parameters identified for ``config``'s IMU model (bias sigma with its correlation
     time kept, or the random-walk density when the time is infinite) and GNSS sigmas."""
     imu = config.imu
+    # upper bounds: about three times the consumer preset (a flight-controller MEMS on a
+    # vibrating frame); beyond them the INS would be no help and a misfit of the GNSS model is
+    # the likelier explanation
     gyro_bias = (NoiseParameter("gyro_bias_rw_deg_h_sqrt_h", "imu", "gyro_bias_rw",
-                                3600.0 * SQRT_HOUR / DEG)
+                                3600.0 * SQRT_HOUR / DEG, (1e-5, 3000.0))
                  if math.isinf(imu.gyro_bias_tau_s) else
-                 NoiseParameter("gyro_bias_sigma_deg_h", "imu", "gyro_bias_sigma", 3600.0 / DEG))
+                 NoiseParameter("gyro_bias_sigma_deg_h", "imu", "gyro_bias_sigma", 3600.0 / DEG,
+                                (1e-3, 1000.0)))
     accel_bias = (NoiseParameter("accel_bias_rw_mg_sqrt_h", "imu", "accel_bias_rw",
-                                 SQRT_HOUR / (1e-3 * G0))
+                                 SQRT_HOUR / (1e-3 * G0), (1e-5, 300.0))
                   if math.isinf(imu.accel_bias_tau_s) else
-                  NoiseParameter("accel_bias_sigma_mg", "imu", "accel_bias_sigma", 1.0 / (1e-3 * G0)))
-    out = [NoiseParameter("gnss_pos_sigma_scale", "gnss", "pos_sigma_scale", 1.0)]
+                  NoiseParameter("accel_bias_sigma_mg", "imu", "accel_bias_sigma",
+                                 1.0 / (1e-3 * G0), (1e-3, 60.0)))
+    # The receiver's position sigma is never made smaller: its errors are correlated over
+    # minutes (multipath, atmosphere), which a white-noise likelihood cannot see, and it would
+    # buy a small fix-to-fix scatter with an INS let loose to follow every fix. Reported
+    # sigmas describe the total error; where they are too small, the scale goes up.
+    out = [NoiseParameter("gnss_pos_sigma_scale", "gnss", "pos_sigma_scale", 1.0, (1.0, 10.0))]
     if config.gnss.use_velocity:
-        out.append(NoiseParameter("gnss_vel_sigma_scale", "gnss", "vel_sigma_scale", 1.0))
+        out.append(NoiseParameter("gnss_vel_sigma_scale", "gnss", "vel_sigma_scale", 1.0,
+                                  (0.5, 10.0)))
     # the biases first: a preset is furthest off there (its grade), white noise is measured
     # at rest already
     out += [gyro_bias, accel_bias,
-            NoiseParameter("gyro_arw_deg_sqrt_h", "imu", "gyro_arw", SQRT_HOUR / DEG),
-            NoiseParameter("accel_vrw_m_s_sqrt_h", "imu", "accel_vrw", SQRT_HOUR)]
+            NoiseParameter("gyro_arw_deg_sqrt_h", "imu", "gyro_arw", SQRT_HOUR / DEG,
+                           (1e-4, 10.0)),
+            NoiseParameter("accel_vrw_m_s_sqrt_h", "imu", "accel_vrw", SQRT_HOUR, (1e-4, 2.0))]
     return out
 
 
@@ -95,24 +110,29 @@ def _is_fixed(p: NoiseParameter, config: Config) -> bool:
     return any(k in config.fixed_noise for k in keys)
 
 
-def innovation_loglik(innovations: dict, gate_probability: float) -> tuple[float, int, int]:
+def innovation_loglik(innovations: dict, gate_probability: float,
+                      trim_fraction: float = 0.0) -> tuple[float, int, int]:
     """Robust innovation log-likelihood of a forward pass (see the module docstring), the
-    number of updates attempted and the number the gate rejected."""
-    total, n, rejected = 0.0, 0, 0
+    number of updates attempted and the number the gate rejected. ``trim_fraction``: the
+    worst-fitting share of the updates is left out of the sum (whatever the model), so that
+    one episode no model describes (a flip a 50 Hz IMU cannot follow, a multipath burst)
+    cannot decide the noise of the whole log."""
+    terms, rejected = [], 0
     for rec in innovations.values():
         if len(rec) == 0:
             continue
         d = rec.dim
-        S = np.asarray(rec.innovation_cov, float)
-        sign, logdet = np.linalg.slogdet(S)
+        sign, logdet = np.linalg.slogdet(np.asarray(rec.innovation_cov, float))
         nis = np.asarray(rec.nis, float)
         good = (sign > 0) & np.isfinite(logdet) & np.isfinite(nis)
         k2 = float(chi2.ppf(gate_probability, d))
         rho = np.where(nis <= k2, nis, 2.0 * math.sqrt(k2) * np.sqrt(np.maximum(nis, 0.0)) - k2)
-        total += float(-0.5 * np.sum(logdet[good] + rho[good] + d * math.log(2.0 * math.pi)))
-        n += int(good.sum())
+        terms.append(-0.5 * (logdet[good] + rho[good] + d * math.log(2.0 * math.pi)))
         rejected += int(np.sum(~np.asarray(rec.accepted, bool)))
-    return total, n, rejected
+    if not terms:
+        return 0.0, 0, rejected
+    t = np.sort(np.concatenate(terms))
+    return float(t[int(trim_fraction * len(t)):].sum()), len(t), rejected
 
 
 def rest_noise_per_axis(imu, window) -> dict | None:
@@ -173,7 +193,10 @@ def identify(evaluate, config: Config, alignment=None, imu=None) -> tuple[Config
     start_cfg, sources = starting_model(config, alignment)
     params = [p for p in parameters(start_cfg) if not _is_fixed(p, start_cfg)]
     fixed = [p for p in parameters(start_cfg) if _is_fixed(p, start_cfg)]
-    x0 = np.array([math.log(max(p.get(start_cfg), 1e-300)) for p in params])
+    lo = np.array([math.log(p.bounds[0] / p.unit_factor) if p.bounds[0] > 0 else -np.inf
+                   for p in params])
+    hi = np.array([math.log(p.bounds[1] / p.unit_factor) for p in params])
+    x0 = np.clip([math.log(max(p.get(start_cfg), 1e-300)) for p in params], lo, hi)
     prior_sigma = math.log(max(tcfg.prior_factor, 1.0 + 1e-6))
     cache: dict = {}
     count = {"n": 0, "failed": 0}
@@ -188,11 +211,13 @@ def identify(evaluate, config: Config, alignment=None, imu=None) -> tuple[Config
         key = tuple(np.round(x, 6))
         if key in cache:
             return cache[key][0]
+        if np.any(x < lo - 1e-9) or np.any(x > hi + 1e-9):
+            return -math.inf  # outside the plausible range: not tried
         if count["n"] >= tcfg.max_evaluations:
             return -math.inf
         count["n"] += 1
         try:
-            ll, n, rej = innovation_loglik(evaluate(config_at(x)), gate)
+            ll, n, rej = innovation_loglik(evaluate(config_at(x)), gate, tcfg.trim_fraction)
         except Exception:  # noqa: BLE001 - a diverging candidate is a bad candidate
             count["failed"] += 1
             ll, n, rej = -math.inf, 0, 0
@@ -228,6 +253,9 @@ def identify(evaluate, config: Config, alignment=None, imu=None) -> tuple[Config
     for p, xi, ci in zip(params, x, curvature):
         start_value = p.get(start_cfg) * p.unit_factor
         entry = {"value": math.exp(xi) * p.unit_factor, "start": start_value,
+                 "bounds": list(p.bounds),
+                 "at_bound": bool(abs(xi - lo[params.index(p)]) < 1e-6
+                                  or abs(xi - hi[params.index(p)]) < 1e-6),
                  "preset": p.get(config) * p.unit_factor,
                  "source_of_start": sources.get(p.attr, "receiver sigmas")}
         if np.isfinite(ci) and ci > MIN_CURVATURE:
