@@ -196,7 +196,10 @@ def identify(evaluate, config: Config, alignment=None, imu=None) -> tuple[Config
     lo = np.array([math.log(p.bounds[0] / p.unit_factor) if p.bounds[0] > 0 else -np.inf
                    for p in params])
     hi = np.array([math.log(p.bounds[1] / p.unit_factor) for p in params])
-    x0 = np.clip([math.log(max(p.get(start_cfg), 1e-300)) for p in params], lo, hi)
+    x0 = np.array([math.log(max(p.get(start_cfg), 1e-300)) for p in params])
+    # the range always holds the start: a value measured at rest or set by the user is never
+    # ruled out as implausible (the Husky's 30 Hz IMU shows 11 deg/sqrt(h) at rest)
+    lo, hi = np.minimum(lo, x0), np.maximum(hi, x0)
     prior_sigma = math.log(max(tcfg.prior_factor, 1.0 + 1e-6))
     cache: dict = {}
     count = {"n": 0, "failed": 0}
