@@ -230,8 +230,11 @@ def test_solve_starts_at_the_chosen_candidate_and_records_it():
     result = solve(log, load_config(None, "consumer"), SolveOptions())
     cands = result.alignment["candidates"]
     (chosen,) = [c for c in cands if c["chosen"]]
+    # the alignment is at the chosen candidate; the backward pass then carries it to the start
+    # of the log (insproc.estimation.backward), so the solution covers the whole span
+    cov = result.stats["coverage"]
+    assert cov["alignment_time_s"] == pytest.approx(chosen["filter_start_s"], abs=0.11)
     t = result.forward.time_s
-    assert t[0] == pytest.approx(chosen["filter_start_s"], abs=0.11)  # next 10 Hz output
     assert t[0] < 60.0 and t[-1] > log.imu.time_s[-1] - 0.2  # to the last 10 Hz output
     sol = result.best
     k = np.searchsorted(log.truth.time_s, sol.time_s)

@@ -25,8 +25,12 @@ GOOD = ["vtol-cubeorange-short.ulg"]
 #: logs that must fail, and words of their one-line errors (the truncated plane log, 0.97 s,
 #: has neither a rest period nor GNSS motion to align on)
 BAD = {"plane-4.2-no-imu.bin": "no IMU samples", "auav-x21-no-gps.ulg": "no usable GNSS",
-       "plane-3.8-truncated.bin": "plane-3.8-truncated.bin: no stationary period",
+       "plane-3.8-truncated.bin": "plane-3.8-truncated.bin",
        "garbage.bin": "not a log format"}
+#: how each bad log fails: the truncated log (0.97 s) now aligns (alignment anywhere) and
+#: the filter then cannot navigate it
+BAD_STATUS = {"plane-3.8-truncated.bin": ("error", "diverged")}
+FAILED = ("error", "diverged", "timeout", "out of memory", "crashed")
 
 
 def _real(name: str) -> Path:
@@ -88,7 +92,7 @@ def test_dask_cluster_solves_good_logs_and_records_bad_ones(dask_batch):
     assert by_run["vtol-cubeorange-short"]["onboard"] is not None  # vs the PX4 EKF2
     for name, words in BAD.items():
         r = by_run[Path(name).stem]
-        assert r["status"] == "error"
+        assert r["status"] in BAD_STATUS.get(name, ("error",)), (name, r["status"], r["error"])
         assert words in r["error"] and "\n" not in r["error"]
         assert not (runs / Path(name).stem).exists()  # nothing of a failed log is left
     assert not any((runs / ".staging").glob("*"))
@@ -102,11 +106,11 @@ def test_fleet_table_loads_in_pandas(dask_batch):
         assert len(df) == len(rows) == 6
         assert list(df.columns) == list(batch.FLEET_COLUMNS)
         assert (df["status"] == "ok").sum() == 2
-        assert df.loc[df["status"] == "error", "error"].str.len().min() > 20
+        assert df.loc[df["status"] != "ok", "error"].str.len().min() > 20
         ok = df[df["status"] == "ok"]
         assert ok["final_sigma_n_m"].notna().all() and ok["duration_s"].gt(5).all()
         # failures first, then the diagnose verdicts fail, warn, pass
-        assert list(df["status"][:4]) == ["error"] * 4
+        assert all(st in FAILED for st in df["status"][:4])
     df = pd.read_parquet(runs / "fleet.parquet")
     assert str(df["gnss_used"].dtype) == "Int64" and df["duration_s"].dtype == float
 
