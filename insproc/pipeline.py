@@ -58,6 +58,10 @@ class SolveOptions:
     progress: object | None = None  #: callable(stage: str, fraction: float)
 
 
+#: shortest stretch with both IMU and GNSS that solve navigates, s (alignment alone needs more)
+MIN_NAVIGABLE_S = 5.0
+
+
 def require_streams(log: Log) -> tuple[ImuData, GnssData]:
     """The IMU and GNSS streams that ``solve`` needs, or a one-line error naming what is missing."""
     if log.imu is None or len(log.imu) < 10:
@@ -69,6 +73,13 @@ def require_streams(log: Log) -> tuple[ImuData, GnssData]:
         raise LogFormatError(
             f"{log.source}: no usable GNSS fixes in this log; solve needs GNSS positions "
             "(a 3D fix) to bound the inertial drift")
+    t_fix = log.gnss.time_s[log.gnss.usable()]
+    t0, t1 = max(log.imu.time_s[0], t_fix[0]), min(log.imu.time_s[-1], t_fix[-1])
+    if t1 - t0 < MIN_NAVIGABLE_S:
+        raise LogFormatError(
+            f"{log.source}: IMU ({log.imu.time_s[0]:.2f}-{log.imu.time_s[-1]:.2f} s) and GNSS "
+            f"fixes ({t_fix[0]:.2f}-{t_fix[-1]:.2f} s) overlap for only {max(t1 - t0, 0.0):.1f} "
+            f"s; solve needs at least {MIN_NAVIGABLE_S:g} s of both (is the file truncated?)")
     return log.imu, log.gnss
 
 
