@@ -2,19 +2,63 @@
 
 from __future__ import annotations
 
+import os
+import signal
 import sys
 
-import click
-import numpy as np
 
-from . import __version__
-from .config import VEHICLE_PROFILES
-from .errors import InsprocError
-from .outage_drift import expand_outages
+def _interrupted_at_start(signum, frame):
+    # Ctrl-C while the modules below load: nothing has been written yet, so just leave
+    sys.stderr.write("insproc: interrupted\n")
+    os._exit(130)
+
+
+_default_sigint = signal.signal(signal.SIGINT, _interrupted_at_start)
+
+import math  # noqa: E402
+
+import click  # noqa: E402
+import numpy as np  # noqa: E402
+
+from . import __version__  # noqa: E402
+from .config import VEHICLE_PROFILES, check_option  # noqa: E402
+from .errors import InsprocError  # noqa: E402
+from .outage_drift import expand_outages  # noqa: E402
+
+# the modules are loaded: from here on Ctrl-C is a KeyboardInterrupt that the commands turn
+# into one line and exit status 130 after removing what they had started to write
+signal.signal(signal.SIGINT, _default_sigint)
 
 
 class _Group(click.Group):
-    """Turns InsprocError into one line on stderr and exit status 2, never a traceback."""
+    """Turns InsprocError and usage errors into one line on stderr and exit status 2, never a
+    traceback."""
+
+    def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):
+        import warnings
+
+        # numpy's RuntimeWarnings (NaN in a reduction of damaged data) are not for the user:
+        # the checks say what is wrong with the data in plain words
+        warnings.filterwarnings("ignore", category=RuntimeWarning)
+        try:
+            rv = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        except click.ClickException as exc:
+            message = " ".join(exc.format_message().split()).rstrip(".")
+            hint = ""
+            if isinstance(exc, click.UsageError) and exc.ctx is not None:
+                hint = f"; see '{exc.ctx.command_path} --help'"
+            click.echo(f"insproc: error: {message}{hint}", err=True)
+            if not standalone_mode:
+                raise
+            sys.exit(2 if isinstance(exc, click.UsageError) else exc.exit_code)
+        except click.Abort:
+            click.echo("insproc: interrupted", err=True)
+            if not standalone_mode:
+                raise
+            sys.exit(130)
+        if not standalone_mode:
+            return rv
+        sys.exit(rv if isinstance(rv, int) else 0)
 
     def invoke(self, ctx):
         try:
@@ -41,8 +85,9 @@ def read_options(imu=None, imu_rotation=None, accel_unit=None, gyro_unit=None, *
     if imu_rotation:
         try:
             rot = tuple(float(x) for x in imu_rotation.split(","))
-            assert len(rot) == 3
-        except (ValueError, AssertionError):
+            if len(rot) != 3 or not all(math.isfinite(x) for x in rot):
+                raise ValueError
+        except ValueError:
             raise InsprocError(
                 f"--imu-rotation '{imu_rotation}': give roll,pitch,yaw in degrees, e.g. 0,0,90"
             ) from None
@@ -64,9 +109,14 @@ def reader_options(f):
     f = click.option("--imu-rotation", default=None, metavar="R,P,Y",
                      help="attitude of the IMU sensor frame in the body FRD frame, degrees "
                           "(roll,pitch,yaw), for rotated mountings")(f)
-    f = click.option("--imu", type=int, default=None, metavar="N",
+    f = click.option("--imu", type=int, default=None, metavar="N", callback=_checked,
                      help="which IMU instance to use (0-based); default: the best one")(f)
     return f
+
+
+def _checked(ctx, param, value):
+    """Click callback: the option's value checked against the schema in insproc.config."""
+    return check_option(max(param.opts, key=len), value)
 
 
 def _triple(text: str | None, option: str):
@@ -76,7 +126,7 @@ def _triple(text: str | None, option: str):
         values = [float(x) for x in text.split(",")]
     except ValueError:
         values = []
-    if len(values) != 3:
+    if len(values) != 3 or not all(math.isfinite(v) for v in values):
         raise InsprocError(f"{option} '{text}': give three comma-separated numbers, e.g. 0,0,-0.2")
     return values
 
@@ -86,7 +136,7 @@ def _outages(values):
     for text in values:
         try:
             spec = tuple(float(x) for x in text.split(","))
-            if len(spec) not in (2, 3):
+            if len(spec) not in (2, 3) or not all(math.isfinite(x) for x in spec):
                 raise ValueError
         except ValueError:
             raise InsprocError(
@@ -133,7 +183,7 @@ class _Progress:
               help="output folder (default: LOG's name + '-insproc' in the current folder)")
 @click.option("--force", is_flag=True, help="replace an existing output folder")
 @click.option("--no-smooth", is_flag=True, help="forward filter only, no RTS smoother")
-@click.option("--rate", type=float, default=None, metavar="HZ",
+@click.option("--rate", type=float, default=None, metavar="HZ", callback=_checked,
               help="output rate in Hz (default 10, or the config file's)")
 @click.option("--preset", default=None, help="IMU grade: consumer, industrial, tactical, navigation")
 @click.option("--config", "config_path", default=None, metavar="TOML", help="configuration file")
@@ -151,9 +201,9 @@ class _Progress:
                    "estimator assumes, else 0")
 @click.option("--heading-source", default="auto",
               type=click.Choice(["auto", "gnss-dual", "mag", "gyrocompass", "motion", "course"]))
-@click.option("--initial-yaw", type=float, default=None, metavar="DEG",
+@click.option("--initial-yaw", type=float, default=None, metavar="DEG", callback=_checked,
               help="initial heading, degrees clockwise from true north")
-@click.option("--initial-yaw-sigma", type=float, default=None, metavar="DEG",
+@click.option("--initial-yaw-sigma", type=float, default=None, metavar="DEG", callback=_checked,
               help="1-sigma of --initial-yaw in degrees (default 10)")
 @click.option("--align", "align_path", default=None, metavar="FILE",
               help="use this alignment (JSON written by `insproc align -o`)")
@@ -208,21 +258,24 @@ def solve(log_path, outdir, force, no_smooth, rate, preset, config_path, lever_a
         config.gnss.latency_state = True
     elif gnss_latency is not None:
         try:
-            config.gnss.latency_s = float(gnss_latency)
-            config.gnss.latency_from_log = False
+            latency = float(gnss_latency)
         except ValueError:
             raise InsprocError(f"--gnss-latency '{gnss_latency}': give seconds (e.g. 0.2) "
                                "or 'auto'") from None
+        config.gnss.latency_s = check_option("--gnss-latency", latency)
+        config.gnss.latency_from_log = False
     outdir = Path(outdir) if outdir else Path(Path(log_path).stem + "-insproc")
     prepare_output_dir(outdir, force)  # refuse before a long run, not after it
     alignment = None
     if align_path is not None:
         from .estimation.align import Alignment
+        from .readers.files import require_regular_file
 
+        require_regular_file(align_path, "alignment file")
         try:
             with open(align_path) as fh:
                 alignment = Alignment.from_json_dict(json.load(fh))
-        except (OSError, ValueError, KeyError, TypeError) as exc:
+        except (OSError, ValueError, KeyError, TypeError, AttributeError, IndexError) as exc:
             raise InsprocError(f"{align_path}: not a readable alignment file ({exc}); "
                                "write one with `insproc align LOG -o FILE`") from None
     outages = _outages(gnss_outage)  # bad numbers are refused before the log is read
@@ -320,9 +373,11 @@ def info(log_path, as_json, **options):
 @click.argument("outdir", type=click.Path(file_okay=False))
 @click.option("--scenario", type=click.Choice(["stationary", "racetrack", "coning", "sideways"]),
               default="racetrack", show_default=True, help="trajectory to simulate")
-@click.option("--duration", type=float, default=300.0, show_default=True, help="seconds")
-@click.option("--imu-rate", type=float, default=200.0, show_default=True, help="IMU rate, Hz")
-@click.option("--gnss-rate", type=float, default=10.0, show_default=True,
+@click.option("--duration", type=float, default=300.0, show_default=True, help="seconds",
+              callback=_checked)
+@click.option("--imu-rate", type=float, default=200.0, show_default=True, help="IMU rate, Hz",
+              callback=_checked)
+@click.option("--gnss-rate", type=float, default=10.0, show_default=True, callback=_checked,
               help="GNSS rate, Hz (0: no GNSS)")
 @click.option("--preset", default="consumer", show_default=True,
               help="IMU error grade: consumer, industrial, tactical, navigation, or perfect")
@@ -332,7 +387,7 @@ def info(log_path, as_json, **options):
 @click.option("--lever-arm", default="0,0,0", show_default=True, metavar="X,Y,Z",
               help="GNSS antenna position in body FRD, metres")
 @click.option("--rates", is_flag=True, help="write IMU rates instead of increments")
-@click.option("--truth-rate", type=float, default=None,
+@click.option("--truth-rate", type=float, default=None, callback=_checked,
               help="rate of truth.csv rows, Hz (default: the IMU rate)")
 @click.option("--force", is_flag=True, help="replace OUTDIR if it exists")
 def simulate(outdir, scenario, duration, imu_rate, gnss_rate, preset, seed, outages, lever_arm,
@@ -381,14 +436,12 @@ def diagnose_cmd(run, as_json, html_path):
 
     from .diagnostics import diagnose, format_diagnosis
     from .jsonable import to_json
-    from .writers.run import is_run_dir, load_reference, load_run
+    from .run_folder import load_run_checked
 
-    if not is_run_dir(run):
-        raise InsprocError(
-            f"{run}: not an output folder of 'insproc solve' (no summary.json); run "
-            f"'insproc solve' on the log first and give its output folder")
-    result = load_run(run)
-    reference, truth = load_reference(run, "reference"), load_reference(run, "truth")
+    if html_path:
+        from .writers.atomic import prepare_output_file
+        prepare_output_file(html_path)  # before the work, not after it
+    result, reference, truth = load_run_checked(run)
     d = diagnose(result, reference, truth)
     if html_path:
         from .writers.report import write_report
@@ -406,8 +459,11 @@ def diagnose_cmd(run, as_json, html_path):
 def _parse_window(text):
     try:
         start, end = (float(x) for x in text.split(","))
+        if not (math.isfinite(start) and math.isfinite(end) and end > start):
+            raise ValueError
     except ValueError:
-        raise InsprocError(f"--window '{text}': give START,END in seconds, e.g. 5,25") from None
+        raise InsprocError(f"--window '{text}': give START,END in seconds with END after "
+                           "START, e.g. 5,25") from None
     return start, end
 
 
@@ -423,9 +479,9 @@ def _parse_window(text):
 @click.option("--heading-source", default="auto", show_default=True,
               type=click.Choice(["auto", "gnss-dual", "mag", "gyrocompass", "motion", "course"]),
               help="where the heading comes from")
-@click.option("--initial-yaw", type=float, default=None, metavar="DEG",
+@click.option("--initial-yaw", type=float, default=None, metavar="DEG", callback=_checked,
               help="heading given by the user, degrees clockwise from true north")
-@click.option("--initial-yaw-sigma", type=float, default=None, metavar="DEG",
+@click.option("--initial-yaw-sigma", type=float, default=None, metavar="DEG", callback=_checked,
               help="1-sigma of --initial-yaw, degrees (default 10)")
 @click.option("--window", default=None, metavar="START,END",
               help="align on this period (seconds on the log clock) instead of the detected one")
@@ -434,14 +490,15 @@ def align_command(log_path, as_json, output, preset, config_path, heading_source
     """Find the stationary periods, level, find the heading and the initial sensor errors."""
     import json
     import math
-    import os
-    import tempfile
 
     from .config import load_config
     from .estimation.align import align, format_alignment
     from .readers import read_log
+    from .writers.atomic import atomic_file, prepare_output_file
 
     win = _parse_window(window) if window else None
+    if output:
+        prepare_output_file(output)  # before the work, not after it
     cfg = load_config(config_path, preset)
     log = read_log(log_path, read_options(**read_kw))
     al = align(log, cfg.imu, heading_source=heading_source,
@@ -450,11 +507,8 @@ def align_command(log_path, as_json, output, preset, config_path, heading_source
                else math.radians(initial_yaw_sigma), window=win)
     text = json.dumps(al.to_json_dict(), indent=2)
     if output:
-        folder = os.path.dirname(os.path.abspath(output))
-        fd, tmp = tempfile.mkstemp(prefix=".align-", suffix=".json", dir=folder)
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text + "\n")
-        os.replace(tmp, output)
+        with atomic_file(output) as tmp:
+            tmp.write_text(text + "\n")
     click.echo(text if as_json else format_alignment(al))
 
 

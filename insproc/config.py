@@ -309,72 +309,206 @@ def preset_imu(name: str) -> ImuModel:
             f"unknown IMU preset '{name}'; choose one of {', '.join(IMU_PRESETS)}") from None
 
 
-# TOML key -> (dataclass attribute, factor from file units to SI)
+# ---------------------------------------------------------------------------------------------
+# the schema: type and range of every TOML key and numeric command-line option
+
+
+@dataclass(frozen=True)
+class Spec:
+    """Type and range of one setting, in the units the user writes it in.
+
+    ``kind`` is "float", "int", "bool" or "vector" (``size`` numbers). Numbers must be finite
+    unless ``allow_inf`` (then only +inf, the "no limit" / "random walk" value). ``lo``/``hi``
+    bound each number; ``open_lo``/``open_hi`` exclude the bound itself.
+    """
+
+    kind: str = "float"
+    lo: float = -math.inf
+    hi: float = math.inf
+    open_lo: bool = False
+    open_hi: bool = False
+    size: int = 0
+    allow_inf: bool = False
+
+    def describe(self) -> str:
+        """``"a number > 0 (or inf)"``: what the user has to give."""
+        what = {"float": "a number", "int": "a whole number", "bool": "true or false",
+                "vector": f"a list of {self.size} numbers"}[self.kind]
+        bounds = []
+        if self.lo > -math.inf:
+            bounds.append(f"{'>' if self.open_lo else '>='} {self.lo:g}")
+        if self.hi < math.inf:
+            bounds.append(f"{'<' if self.open_hi else '<='} {self.hi:g}")
+        text = what + (" " + " and ".join(bounds) if bounds else "")
+        return text + (" (or inf)" if self.allow_inf else "")
+
+    def _number(self, value, where: str, whole: bool = False) -> float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise InsprocError(f"{where} = {value!r}: must be {self.describe()}")
+        if whole and not isinstance(value, int):
+            raise InsprocError(f"{where} = {value!r}: must be {self.describe()}")
+        x = float(value)
+        if math.isnan(x) or (math.isinf(x) and not (self.allow_inf and x > 0)):
+            raise InsprocError(f"{where} = {value!r}: must be {self.describe()}")
+        if math.isinf(x):
+            return x
+        if (x < self.lo or x > self.hi or (self.open_lo and x == self.lo)
+                or (self.open_hi and x == self.hi)):
+            raise InsprocError(f"{where} = {value!r}: must be {self.describe()}")
+        return x
+
+    def check(self, value, where: str):
+        """``value`` converted (float, int, bool or ndarray), or a one-line error naming
+        ``where`` (the TOML key with its file and section, or the option)."""
+        if self.kind == "bool":
+            if not isinstance(value, bool):
+                raise InsprocError(f"{where} = {value!r}: must be true or false")
+            return value
+        if self.kind == "int":
+            return int(self._number(value, where, whole=True))
+        if self.kind == "vector":
+            if not isinstance(value, (list, tuple, np.ndarray)) or len(value) != self.size:
+                raise InsprocError(f"{where} = {value!r}: must be {self.describe()}")
+            return np.array([self._number(v, where) for v in value], dtype=float)
+        return self._number(value, where)
+
+
+POSITIVE = Spec(lo=0.0, open_lo=True)
+NON_NEGATIVE = Spec(lo=0.0)
+TIME_CONSTANT = Spec(lo=0.0, open_lo=True, allow_inf=True)  #: s; inf: a random walk
+RATE_HZ = Spec(lo=0.0, hi=1000.0, open_lo=True)
+SIGMA3 = Spec("vector", lo=0.0, open_lo=True, size=3)
+ARM3 = Spec("vector", lo=-100.0, hi=100.0, size=3)  #: a lever arm on a vehicle, m
+FRACTION = Spec(lo=0.0, hi=1.0)
+#: GNSS stamps are late, never early, by at most seconds (a clock in another time scale is a
+#: different problem: leap seconds are handled by the readers)
+LATENCY = Spec(lo=0.0, hi=5.0)
+BOOL = Spec("bool")
+
+# TOML key -> (dataclass attribute, factor from file units to SI, spec in file units)
 _IMU_KEYS = {
-    "gyro_arw_deg_sqrt_h": ("gyro_arw", DEG / SQRT_HOUR),
-    "accel_vrw_m_s_sqrt_h": ("accel_vrw", 1.0 / SQRT_HOUR),
-    "gyro_bias_sigma_deg_h": ("gyro_bias_sigma", DEG / 3600.0),
-    "accel_bias_sigma_mg": ("accel_bias_sigma", 1e-3 * G0),
-    "gyro_bias_tau_s": ("gyro_bias_tau_s", 1.0),
-    "accel_bias_tau_s": ("accel_bias_tau_s", 1.0),
-    "gyro_bias_rw_deg_h_sqrt_h": ("gyro_bias_rw", DEG / 3600.0 / SQRT_HOUR),
-    "accel_bias_rw_mg_sqrt_h": ("accel_bias_rw", 1e-3 * G0 / SQRT_HOUR),
-    "gyro_scale_sigma_ppm": ("gyro_scale_sigma", 1e-6),
-    "accel_scale_sigma_ppm": ("accel_scale_sigma", 1e-6),
-    "estimate_scale_factors": ("estimate_scale_factors", None),
+    "gyro_arw_deg_sqrt_h": ("gyro_arw", DEG / SQRT_HOUR, POSITIVE),
+    "accel_vrw_m_s_sqrt_h": ("accel_vrw", 1.0 / SQRT_HOUR, POSITIVE),
+    "gyro_bias_sigma_deg_h": ("gyro_bias_sigma", DEG / 3600.0, POSITIVE),
+    "accel_bias_sigma_mg": ("accel_bias_sigma", 1e-3 * G0, POSITIVE),
+    "gyro_bias_tau_s": ("gyro_bias_tau_s", 1.0, TIME_CONSTANT),
+    "accel_bias_tau_s": ("accel_bias_tau_s", 1.0, TIME_CONSTANT),
+    "gyro_bias_rw_deg_h_sqrt_h": ("gyro_bias_rw", DEG / 3600.0 / SQRT_HOUR, NON_NEGATIVE),
+    "accel_bias_rw_mg_sqrt_h": ("accel_bias_rw", 1e-3 * G0 / SQRT_HOUR, NON_NEGATIVE),
+    "gyro_scale_sigma_ppm": ("gyro_scale_sigma", 1e-6, NON_NEGATIVE),
+    "accel_scale_sigma_ppm": ("accel_scale_sigma", 1e-6, NON_NEGATIVE),
+    "estimate_scale_factors": ("estimate_scale_factors", None, BOOL),
 }
 _GNSS_KEYS = {
-    "pos_sigma_m": ("pos_sigma_m", 1.0),
-    "vel_sigma_m_s": ("vel_sigma_m_s", 1.0),
-    "lever_arm_m": ("lever_arm_m", 1.0),
-    "use_velocity": ("use_velocity", None),
-    "latency_s": ("latency_s", 1.0),
-    "estimate_latency": ("estimate_latency", None),
-    "latency_state": ("latency_state", None),
-    "latency_state_sigma_s": ("latency_state_sigma_s", 1.0),
-    "lever_arm_state": ("lever_arm_state", None),
-    "lever_arm_state_sigma_m": ("lever_arm_state_sigma_m", 1.0),
-    "correlated_errors": ("correlated_errors", None),
-    "correlated_fraction": ("correlated_fraction", None),
-    "correlation_time_s": ("correlation_time_s", 1.0),
-    "min_pos_sigma_m": ("min_pos_sigma_m", 1.0),
-    "min_vel_sigma_m_s": ("min_vel_sigma_m_s", 1.0),
-    "dop_scaling": ("dop_scaling", None),
-    "uere_m": ("uere_m", 1.0),
-    "vdop_per_hdop": ("vdop_per_hdop", 1.0),
-    "min_satellites": ("min_satellites", None),
-    "max_hdop": ("max_hdop", 1.0),
+    "pos_sigma_m": ("pos_sigma_m", 1.0, SIGMA3),
+    "vel_sigma_m_s": ("vel_sigma_m_s", 1.0, SIGMA3),
+    "lever_arm_m": ("lever_arm_m", 1.0, ARM3),
+    "use_velocity": ("use_velocity", None, BOOL),
+    "latency_s": ("latency_s", 1.0, LATENCY),
+    "estimate_latency": ("estimate_latency", None, BOOL),
+    "latency_state": ("latency_state", None, BOOL),
+    "latency_state_sigma_s": ("latency_state_sigma_s", 1.0, Spec(lo=0.0, hi=5.0, open_lo=True)),
+    "lever_arm_state": ("lever_arm_state", None, BOOL),
+    "lever_arm_state_sigma_m": ("lever_arm_state_sigma_m", 1.0,
+                                Spec(lo=0.0, hi=100.0, open_lo=True)),
+    "correlated_errors": ("correlated_errors", None, BOOL),
+    "correlated_fraction": ("correlated_fraction", None, Spec(lo=0.0, hi=1.0, open_hi=True)),
+    "correlation_time_s": ("correlation_time_s", 1.0, POSITIVE),
+    "min_pos_sigma_m": ("min_pos_sigma_m", 1.0, NON_NEGATIVE),
+    "min_vel_sigma_m_s": ("min_vel_sigma_m_s", 1.0, NON_NEGATIVE),
+    "dop_scaling": ("dop_scaling", None, BOOL),
+    "uere_m": ("uere_m", 1.0, POSITIVE),
+    "vdop_per_hdop": ("vdop_per_hdop", 1.0, POSITIVE),
+    "min_satellites": ("min_satellites", None, Spec("int", lo=0, hi=200)),
+    "max_hdop": ("max_hdop", 1.0, Spec(lo=0.0, open_lo=True, allow_inf=True)),
 }
-_FILTER_KEYS = {f.name: (f.name, None) for f in dataclasses.fields(FilterConfig)}
-_AIDING_KEYS = {f.name: (f.name, None) for f in dataclasses.fields(AidingConfig)
-                if f.name not in ("vehicle", "zaru_sigma_rad_s", "mount_pitch", "mount_yaw",
-                                  "nhc_sigma_m_s", "mag_heading_sigma_rad", "nhc_lever_arm_m",
-                                  "mag_inclination_tolerance_rad")}
-_AIDING_KEYS.update({
-    "zaru_sigma_deg_s": ("zaru_sigma_rad_s", DEG),
-    "mount_pitch_deg": ("mount_pitch", DEG),
-    "mount_yaw_deg": ("mount_yaw", DEG),
-    "mag_heading_sigma_deg": ("mag_heading_sigma_rad", DEG),
-    "mag_inclination_tolerance_deg": ("mag_inclination_tolerance_rad", DEG),
-    "nhc_sigma_m_s": ("nhc_sigma_m_s", 1.0),
-    "nhc_lever_arm_m": ("nhc_lever_arm_m", 1.0),
-})
+#: ranges of [filter] and [aiding] keys that are not simply a positive number or a switch
+_RANGES = {
+    "gate_probability": Spec(lo=0.0, hi=1.0, open_lo=True, open_hi=True),
+    "output_rate_hz": RATE_HZ,
+    "gap_factor": Spec(lo=1.0, open_lo=True),
+    "baro_rate_hz": RATE_HZ, "zupt_rate_hz": RATE_HZ, "nhc_rate_hz": RATE_HZ,
+    "odometry_rate_hz": RATE_HZ, "mag_rate_hz": RATE_HZ,
+    "baro_bias_tau_s": TIME_CONSTANT,
+    "zupt_edge_s": NON_NEGATIVE, "zupt_max_speed_m_s": NON_NEGATIVE,
+    "nhc_min_speed_m_s": NON_NEGATIVE,
+    "mount_pitch_deg": Spec(lo=-90.0, hi=90.0),
+    "mount_yaw_deg": Spec(lo=-360.0, hi=360.0),
+    "mag_inclination_tolerance_deg": Spec(lo=0.0, hi=180.0, open_lo=True),
+    "nhc_sigma_m_s": Spec("vector", lo=0.0, open_lo=True, size=2),
+    "nhc_lever_arm_m": ARM3,
+}
 
 
-def _apply(section: dict, target, keys: dict, path: str, name: str) -> None:
+def _default_spec(key: str, default) -> Spec:
+    """A key's spec: its entry in :data:`_RANGES`, else a switch for booleans, else a
+    positive number (every other setting is a sigma, a rate, a time or a factor)."""
+    if key in _RANGES:
+        return _RANGES[key]
+    if isinstance(default, bool):
+        return BOOL
+    if isinstance(default, int):
+        return Spec("int", lo=0)
+    return POSITIVE
+
+
+def _keys_of(cls, skip=(), renamed=()) -> dict:
+    out = {}
+    for f in dataclasses.fields(cls):
+        if f.name in skip:
+            continue
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        out[f.name] = (f.name, None if isinstance(default, bool) else 1.0,
+                       _default_spec(f.name, default))
+    for key, attr, factor in renamed:
+        out[key] = (attr, factor, _default_spec(key, 0.0))
+    return out
+
+
+_FILTER_KEYS = _keys_of(FilterConfig)
+_AIDING_KEYS = _keys_of(
+    AidingConfig,
+    skip=("vehicle", "zaru_sigma_rad_s", "mount_pitch", "mount_yaw", "mag_heading_sigma_rad",
+          "mag_inclination_tolerance_rad"),
+    renamed=(("zaru_sigma_deg_s", "zaru_sigma_rad_s", DEG),
+             ("mount_pitch_deg", "mount_pitch", DEG),
+             ("mount_yaw_deg", "mount_yaw", DEG),
+             ("mag_heading_sigma_deg", "mag_heading_sigma_rad", DEG),
+             ("mag_inclination_tolerance_deg", "mag_inclination_tolerance_rad", DEG)))
+
+#: command-line options checked with the same schema (values in the option's units)
+OPTION_SPECS = {
+    "--rate": RATE_HZ,
+    "--gnss-latency": LATENCY,
+    "--initial-yaw": Spec(lo=-360.0, hi=360.0),
+    "--initial-yaw-sigma": Spec(lo=0.0, hi=180.0, open_lo=True),
+    "--imu": Spec("int", lo=0, hi=63),
+    "--duration": Spec(lo=0.0, hi=86400.0, open_lo=True),
+    "--imu-rate": Spec(lo=0.0, hi=10000.0, open_lo=True),
+    "--gnss-rate": Spec(lo=0.0, hi=100.0),
+    "--truth-rate": Spec(lo=0.0, hi=10000.0, open_lo=True),
+}
+
+
+def check_option(option: str, value):
+    """``value`` of a command-line option checked against :data:`OPTION_SPECS` (None passes)."""
+    if value is None:
+        return None
+    return OPTION_SPECS[option].check(value, option)
+
+
+def _apply(section, target, keys: dict, path: str, name: str) -> None:
+    if not isinstance(section, dict):
+        raise InsprocError(f"{path}: '{name}' must be a [{name}] section of keys, "
+                           f"not {section!r}")
     for key, value in section.items():
         if key not in keys:
             raise InsprocError(
                 f"{path}: unknown key '{key}' in [{name}]; known keys: {', '.join(keys)}")
-        attr, factor = keys[key]
-        current = getattr(target, attr)
-        if isinstance(current, np.ndarray):
-            arr = np.asarray(value, dtype=float)
-            if arr.shape != current.shape:
-                raise InsprocError(f"{path}: [{name}] {key} needs {current.size} numbers")
-            value = arr * factor
-        elif factor is not None:
-            value = float(value) * factor
+        attr, factor, spec = keys[key]
+        value = spec.check(value, f"{path}: [{name}] {key}")
+        if factor is not None and spec.kind in ("float", "vector"):
+            value = value * factor
         setattr(target, attr, value)
 
 
@@ -384,21 +518,37 @@ def load_config(path: str | Path | None = None, preset: str | None = None,
     (``vehicle``, else the file's ``[aiding] vehicle``), then the file's overrides."""
     data: dict = {}
     if path is not None:
+        from .readers.files import require_regular_file
+
+        require_regular_file(path, "config file")
         try:
             with open(path, "rb") as fh:
                 data = tomllib.load(fh)
         except FileNotFoundError:
             raise InsprocError(f"{path}: config file not found") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise InsprocError(f"{path}: not valid TOML ({exc}); fix the syntax") from None
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+            reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            raise InsprocError(f"{path}: not valid TOML ({reason}); fix the syntax") from None
+        except OSError as exc:
+            raise InsprocError(f"{path}: cannot read the config file ({exc.strerror})") from None
     name = preset or data.get("preset", "consumer")
+    if not isinstance(name, str):
+        raise InsprocError(f"{path}: preset = {name!r}: must be one of {', '.join(IMU_PRESETS)}")
     cfg = Config(preset=name, imu=preset_imu(name))
     unknown = set(data) - {"preset", "imu", "gnss", "filter", "aiding"}
     if unknown:
         raise InsprocError(
             f"{path}: unknown section(s) {sorted(unknown)}; use imu, gnss, filter, aiding")
+    for section in ("imu", "gnss", "filter", "aiding"):
+        if not isinstance(data.get(section, {}), dict):
+            raise InsprocError(f"{path}: '{section}' must be a [{section}] section of keys, "
+                               f"not {data[section]!r}")
     aiding = dict(data.get("aiding", {}))
-    cfg.aiding = aiding_profile(vehicle or aiding.pop("vehicle", "generic"))
+    profile = vehicle or aiding.pop("vehicle", "generic")
+    if not isinstance(profile, str):
+        raise InsprocError(f"{path}: [aiding] vehicle = {profile!r}: must be one of "
+                           f"{', '.join(VEHICLE_PROFILES)}")
+    cfg.aiding = aiding_profile(profile)
     aiding.pop("vehicle", None)
     _apply(aiding, cfg.aiding, _AIDING_KEYS, str(path), "aiding")
     _apply(data.get("imu", {}), cfg.imu, _IMU_KEYS, str(path), "imu")

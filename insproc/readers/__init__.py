@@ -36,13 +36,24 @@ def read_log(path: str | Path, options: ReadOptions | None = None) -> Log:
     """Read any supported log, detected by content, into insproc's frames and units."""
     from . import detect
 
+    from .files import require_regular_file, special_kind
+
     options = options or ReadOptions()
     path = Path(path)
     if not path.exists():
         raise LogFormatError(f"{path}: no such file or folder")
-    fmt = detect.detect_format(path)
-    reader = detect.reader_for(fmt)
-    log = reader(path, options)
+    require_regular_file(path, "log", folder_ok=True)
+    if path.is_dir():
+        for member in path.glob("*.csv"):
+            if special_kind(member):
+                require_regular_file(member, "log file")
+    try:
+        fmt = detect.detect_format(path)
+        reader = detect.reader_for(fmt)
+        log = reader(path, options)
+    except OSError as exc:
+        raise LogFormatError(f"{path}: cannot be read ({exc.strerror or exc}); check the file "
+                             "and its permissions") from None
     if options.imu_rotation_deg is not None:
         apply_imu_rotation(log, options.imu_rotation_deg)
     from ..sanity import apply_imu_units, check_log

@@ -30,7 +30,39 @@ def prepare_output_dir(outdir: str | Path, force: bool = False) -> Path:
         raise InsprocError(
             f"{outdir}: output folder exists and is not empty; choose another one or pass "
             f"--force to replace it")
+    check_writable_parent(outdir)
     return outdir
+
+
+def prepare_output_file(path: str | Path) -> Path:
+    """Check that the file ``path`` can be written (an existing file is replaced); nothing is
+    changed on disk, so a command can call this before its work and fail early."""
+    path = Path(path)
+    if path.is_dir():
+        raise InsprocError(f"{path}: is a folder; give a file name for the output, e.g. "
+                           f"{path / 'out.json'}")
+    if path.exists() and not path.is_file():
+        raise InsprocError(f"{path}: exists and is not a regular file; choose another output file")
+    check_writable_parent(path)
+    return path
+
+
+def check_writable_parent(path: Path) -> None:
+    """The folder that will hold ``path`` (created with its parents when missing) can take new
+    entries: probed with a temporary folder in the nearest existing ancestor, removed at once.
+    Refuses a file where a folder is needed (``/dev/null/out``) and read-only or pseudo file
+    systems (``/proc/x``)."""
+    ancestor = Path(os.path.abspath(path)).parent
+    while not ancestor.exists():
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise InsprocError(f"{path}: cannot be created: {ancestor} is not a folder; choose "
+                           "another output location")
+    try:
+        os.rmdir(tempfile.mkdtemp(prefix=".insproc-probe-", dir=ancestor))
+    except OSError as exc:
+        raise InsprocError(f"{path}: cannot be created in {ancestor} ({exc.strerror}); choose "
+                           "a writable output location") from None
 
 
 @contextlib.contextmanager
