@@ -61,6 +61,8 @@ class _Group(click.Group):
         sys.exit(rv if isinstance(rv, int) else 0)
 
     def invoke(self, ctx):
+        from .writers.atomic import release_output_locks
+
         try:
             return super().invoke(ctx)
         except InsprocError as exc:
@@ -69,6 +71,8 @@ class _Group(click.Group):
         except KeyboardInterrupt:
             click.echo("insproc: interrupted", err=True)
             sys.exit(130)
+        finally:
+            release_output_locks()
 
 
 @click.group(cls=_Group)
@@ -265,7 +269,8 @@ def solve(log_path, outdir, force, no_smooth, rate, preset, config_path, lever_a
         config.gnss.latency_s = check_option("--gnss-latency", latency)
         config.gnss.latency_from_log = False
     outdir = Path(outdir) if outdir else Path(Path(log_path).stem + "-insproc")
-    prepare_output_dir(outdir, force)  # refuse before a long run, not after it
+    # refuse before a long run, not after it; never replace an input; one run at a time
+    prepare_output_dir(outdir, force, inputs=(log_path, config_path, align_path), lock=True)
     alignment = None
     if align_path is not None:
         from .estimation.align import Alignment

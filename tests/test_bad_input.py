@@ -141,3 +141,61 @@ def test_special_files_refused_at_once(tmp_path):
 def test_usage_errors_are_one_line(args):
     result = invoke(*args)
     assert_clean_error(result, "--help")
+
+
+def test_force_never_deletes_an_input(tmp_path):
+    log = tmp_path / "dir" / "log"
+    shutil.copytree(SIM, log)
+    before = sorted(os.listdir(log))
+    # -o is the log, -o contains the log
+    assert_clean_error(invoke("solve", log, "-o", log, "--force", "-q"), "input")
+    assert_clean_error(invoke("solve", log, "-o", tmp_path / "dir", "--force", "-q"), "input")
+    assert_clean_error(invoke("solve", log / "imu.csv", "-o", log, "--force", "-q"), "input")
+    # -o contains the config or the alignment file
+    old = tmp_path / "old"
+    old.mkdir()
+    (old / "c.toml").write_text("[filter]\noutput_rate_hz = 1\n")
+    (old / "a.json").write_text("{}")
+    assert_clean_error(invoke("solve", log, "-o", old, "--force", "--config", old / "c.toml"),
+                       "c.toml")
+    assert_clean_error(invoke("solve", log, "-o", old, "--force", "--align", old / "a.json"),
+                       "a.json")
+    assert sorted(os.listdir(log)) == before and sorted(os.listdir(old)) == ["a.json", "c.toml"]
+
+
+def test_second_run_into_a_locked_output_is_refused(tmp_path):
+    import fcntl
+
+    from insproc.writers import atomic
+
+    out = tmp_path / "out"
+    # another process holds the lock: a separate open file description, as a second run has
+    fd = os.open(atomic._lock_path(out), os.O_CREAT | os.O_RDWR)
+    fcntl.flock(fd, fcntl.LOCK_EX)
+    try:
+        assert_clean_error(invoke("solve", SIM, "-o", out, "-q"), out, "another insproc run")
+    finally:
+        os.close(fd)
+    assert not out.exists()
+    # released when the holder ends: the lock file of a finished run is gone
+    atomic.lock_output(out)
+    atomic.release_output_locks()
+    assert no_debris(tmp_path) == []
+
+
+def test_concurrent_processes_one_wins(tmp_path):
+    """Two real processes lock the same folder: exactly one gets it."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "out"
+    code = ("import sys, time; from insproc.writers import atomic; "
+            "atomic.lock_output(sys.argv[1]); print('locked', flush=True); time.sleep(30)")
+    holder = subprocess.Popen([sys.executable, "-c", code, str(out)], stdout=subprocess.PIPE,
+                              text=True, cwd=os.path.dirname(os.path.dirname(__file__)))
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        assert_clean_error(invoke("solve", SIM, "-o", out, "-q"), "another insproc run")
+    finally:
+        holder.kill()
+        holder.wait()
