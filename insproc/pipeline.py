@@ -336,8 +336,12 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
     stats["duration_s"] = float(t_imu[-1] - init.time_s)
     stats["wall_s"] = time.perf_counter() - wall0
     align_dict = alignment.to_json_dict() if hasattr(alignment, "to_json_dict") else {}
-    return RunResult(forward=forward, smoothed=smoothed, innovations=innovations,
-                     stats=stats, alignment=align_dict, warnings=warnings)
+    result = RunResult(forward=forward, smoothed=smoothed, innovations=innovations,
+                       stats=stats, alignment=align_dict, warnings=warnings)
+    from .plausibility import check_solution
+
+    check_solution(result, gnss)  # a physically impossible solution is never a success
+    return result
 
 
 def choose_imu(log: Log, config: Config, options: SolveOptions):

@@ -14,12 +14,13 @@ All checks are vectorized: a one-hour 400 Hz log takes well under a second.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 
 from .errors import InsprocError
-from .log import GnssData, ImuData, Log
+from .log import BaroData, GnssData, ImuData, Log, MagData, OdometryData
 
 STANDARD_GRAVITY = 9.80665  #: m/s^2, the conventional value that defines the unit g
 
@@ -481,3 +482,134 @@ def _check_nan(log: Log) -> list[str]:
                        f"(first at t={float(t[np.argmax(bad)]):.3f} s); they cannot be used and "
                        "are not repaired; remove those rows from the log")
     return out
+
+
+# ---------------------------------------------------------------------------------------------
+# records no vehicle can produce: dropped and counted before anything else looks at the log
+
+#: the physical envelope of any vehicle insproc is for (well beyond every one of them, so that
+#: only damaged records fall outside it): height from the Dead Sea shore's deepest mines to
+#: stratospheric balloons, speeds up to fast jets, a 1000 g shock, 10,000 rad/s (both far
+#: beyond MEMS full scales even in the wrong unit, so that --accel-unit / --gyro-unit can still
+#: fix a log read in mg or deg/s), a field 20 times the Earth's strongest
+MIN_HEIGHT_M = -2_000.0
+MAX_HEIGHT_M = 100_000.0
+MAX_SPEED_M_S = 1_500.0
+MAX_ACCEL_M_S2 = 1e5
+MAX_RATE_RAD_S = 1e4
+MAX_FIELD_T = 1e-3
+#: a run of at most this many samples (and under STRAY_FRACTION of a stream) cut off from the
+#: rest by clock jumps is a corrupted time stamp, not data: one bad TimeMS would otherwise
+#: stretch a 4-minute log to 50 minutes
+STRAY_MAX_SAMPLES = 3
+STRAY_FRACTION = 0.01
+
+
+def _stray_samples(t: np.ndarray) -> np.ndarray:
+    """Mask of samples in short runs that clock jumps cut off from the rest of the stream."""
+    bad = np.zeros(len(t), dtype=bool)
+    if len(t) < 10:
+        return bad
+    med = median_interval(t)
+    if not np.isfinite(med):
+        return bad
+    cuts = np.flatnonzero(np.abs(np.diff(t)) > _jump_threshold(med)) + 1
+    if not len(cuts):
+        return bad
+    edges = np.concatenate([[0], cuts, [len(t)]])
+    for a, b in zip(edges[:-1], edges[1:]):
+        if b - a <= STRAY_MAX_SAMPLES and b - a < STRAY_FRACTION * len(t):
+            bad[a:b] = True
+    return bad
+
+
+def _rows_outside(stream) -> tuple[np.ndarray, str]:
+    """Mask of records of ``stream`` that are not finite or outside the physical envelope,
+    and what was wrong with them (for the report)."""
+    n = len(stream.time_s)
+    bad = np.zeros(n, dtype=bool)
+    with np.errstate(invalid="ignore", over="ignore"):
+        if isinstance(stream, ImuData):
+            gyro, accel = stream.rates()
+            bad |= ~np.all(np.isfinite(stream.gyro) & np.isfinite(stream.accel), axis=1)
+            bad |= np.linalg.norm(gyro, axis=1) > MAX_RATE_RAD_S
+            bad |= np.linalg.norm(accel, axis=1) > MAX_ACCEL_M_S2
+            return bad, (f"NaN/inf or beyond {MAX_ACCEL_M_S2:g} m/s^2, "
+                         f"{MAX_RATE_RAD_S:g} rad/s")
+        lla = getattr(stream, "lla", None)
+        if lla is not None:
+            # rows without a position are no-fix rows (kept, and counted by the fix check)
+            bad |= np.abs(lla[:, 0]) > np.pi / 2
+            bad |= np.abs(lla[:, 1]) > np.pi
+            bad |= (lla[:, 2] < MIN_HEIGHT_M) | (lla[:, 2] > MAX_HEIGHT_M)
+        vel = getattr(stream, "vel_ned", None)
+        if vel is None:
+            vel = getattr(stream, "vel_body", None)
+        if vel is not None:
+            bad |= np.linalg.norm(vel, axis=1) > MAX_SPEED_M_S
+            bad |= np.isinf(vel).any(axis=1)
+        if isinstance(stream, BaroData):
+            alt = stream.alt_m
+            bad |= ~np.isfinite(alt) | (alt < MIN_HEIGHT_M) | (alt > MAX_HEIGHT_M)
+        if isinstance(stream, MagData):
+            bad |= ~np.all(np.isfinite(stream.field_t), axis=1)
+            bad |= np.linalg.norm(stream.field_t, axis=1) > MAX_FIELD_T
+        if isinstance(stream, OdometryData):
+            bad |= ~np.all(np.isfinite(stream.vel_body), axis=1)
+    return bad, (f"NaN/inf or outside |lat| <= 90 deg, |lon| <= 180 deg, height "
+                 f"{MIN_HEIGHT_M:g}..{MAX_HEIGHT_M:g} m, speed <= {MAX_SPEED_M_S:g} m/s")
+
+
+def _subset(stream, keep: np.ndarray):
+    """A copy of ``stream`` with only the rows in ``keep`` (every per-row array cut)."""
+    n = len(stream.time_s)
+    changes = {}
+    for f in dataclasses.fields(stream):
+        value = getattr(stream, f.name)
+        if isinstance(value, np.ndarray) and value.ndim >= 1 and value.shape[0] == n:
+            changes[f.name] = value[keep]
+    return dataclasses.replace(stream, **changes)
+
+
+def drop_bad_records(log: Log) -> None:
+    """Drop, count (``log.dropped``) and report (``log.warnings``) the records of every stream
+    that no vehicle can produce: non-finite or non-increasing times, corrupted time stamps cut
+    off by clock jumps, NaN/inf samples, positions off the globe, heights and speeds outside
+    the envelope above. Runs after the unit fixes, so that the limits are in SI units."""
+    def clean(stream):
+        if stream is None or len(stream.time_s) == 0:
+            return stream
+        t = np.asarray(stream.time_s, dtype=float)
+        n = len(t)
+        bad_time = ~np.isfinite(t)
+        bad_value, what = _rows_outside(stream)
+        keep = ~(bad_time | bad_value)
+        idx = np.flatnonzero(keep)
+        stray = np.zeros(n, dtype=bool)
+        stray[idx[_stray_samples(t[idx])]] = True
+        keep &= ~stray
+        # strictly increasing after the rest: a record not later than the last kept one goes
+        idx = np.flatnonzero(keep)
+        if len(idx) > 1:
+            tk = t[idx]
+            prior = np.concatenate([[-np.inf], np.maximum.accumulate(tk)[:-1]])
+            late = tk <= prior
+            keep[idx[late]] = False
+            bad_time[idx[late]] = True
+        if keep.all():
+            return stream
+        counts = [(int(bad_time.sum()), "time not finite or not increasing"),
+                  (int((bad_value & ~bad_time).sum()), what),
+                  (int(stray.sum()), "time stamps cut off from the rest by clock jumps "
+                                     "(corrupted records)")]
+        for count, reason in counts:
+            log.note_dropped(f"{stream.name}: {reason}", count)
+        reasons = "; ".join(f"{c} {r}" for c, r in counts if c)
+        log.warnings.append(f"{stream.name}: dropped {int((~keep).sum())} of {n} records that no "
+                            f"vehicle can produce ({reasons}); the rest is used")
+        return _subset(stream, keep)
+
+    log.imu = clean(log.imu)
+    log.other_imus = [clean(i) for i in log.other_imus]
+    for name in ("gnss", "baro", "mag", "odometry", "reference", "truth"):
+        setattr(log, name, clean(getattr(log, name)))

@@ -199,3 +199,211 @@ def test_concurrent_processes_one_wins(tmp_path):
     finally:
         holder.kill()
         holder.wait()
+
+
+# ---- readers: every malformed record is a counted, reported drop ------------------------------
+
+def _csv_copy(tmp_path, name="log"):
+    folder = tmp_path / name
+    shutil.copytree(SIM, folder)
+    return folder
+
+
+def _edit(path, fn):
+    lines = path.read_text().splitlines()
+    path.write_text("\n".join(fn(lines)) + "\n")
+
+
+def test_csv_text_in_numeric_columns_is_dropped_and_counted(tmp_path):
+    import pandas as pd
+
+    from insproc.readers import read_log
+
+    assert int(pd.__version__.split(".")[0]) >= 2
+    folder = _csv_copy(tmp_path)
+    n = len((folder / "imu.csv").read_text().splitlines()) - 1
+
+    def damage(lines):
+        lines[0] += ",note"  # one extra text column
+        lines[1:] = [ln + ",x" for ln in lines[1:]]
+        lines[10] = lines[10].replace(",", ",garbage", 1)  # text in a numeric cell
+        lines[20] = lines[20][:5] + "\xff" + lines[20][6:]  # a flipped byte
+        lines[30] = lines[30] + ",1,2,3"  # too many fields
+        lines[-1] = lines[-1][: len(lines[-1]) // 2]  # cut mid-row
+        return lines
+    _edit(folder / "imu.csv", damage)
+    log = read_log(folder)
+    assert n - 4 <= len(log.imu) < n
+    assert np.isfinite(log.imu.gyro).all() and np.isfinite(log.imu.accel).all()
+    assert sum(log.dropped.values()) >= 3
+    assert any("imu: dropped" in w for w in log.warnings)
+
+
+def test_impossible_gnss_values_are_dropped(tmp_path):
+    import pandas as pd
+
+    from insproc.readers import read_log
+
+    folder = _csv_copy(tmp_path)
+    g = pd.read_csv(folder / "gnss.csv")
+    g.loc[5, "lat_deg"] = 95.0
+    g.loc[6, "lon_deg"] = 400.0
+    g.loc[7, "alt_m"] = 1e9
+    g.loc[8, "vn_m_s"] = 3.6e6
+    g.loc[9, "alt_m"] = np.inf
+    g.to_csv(folder / "gnss.csv", index=False)
+    log = read_log(folder)
+    assert len(log.gnss) == len(g) - 5
+    assert np.all(np.abs(log.gnss.lla[:, 0]) <= np.pi / 2)
+    assert np.all(np.abs(log.gnss.lla[:, 2]) < 1e5)
+    assert any(k.startswith("gnss: NaN/inf or outside") and v == 5 for k, v in log.dropped.items())
+
+
+def test_corrupted_time_stamp_in_every_imu_instance(tmp_path):
+    """One corrupted TimeMS in any IMU record of the sample copter log (the log ends at 254 s)
+    is dropped, whichever instance solve will pick."""
+    from insproc.readers import read_log
+    from insproc.readers.dataflash_decode import DataFlashRecords
+
+    data = bytearray((SIM.parent / "copter-3.3-log171.bin").read_bytes())
+    records = DataFlashRecords(bytes(data))
+    for name in ("IMU", "IMU2"):
+        offsets = records._type_offsets(records.formats[name].type_id)
+        o = int(offsets[len(offsets) // 2])
+        assert records.formats[name].columns[0] == "TimeMS"
+        data[o + 3:o + 7] = (3_000_000).to_bytes(4, "little")  # TimeMS, after the header
+    path = tmp_path / "copter.bin"
+    path.write_bytes(bytes(data))
+    log = read_log(path)
+    imus = [log.imu, *log.other_imus]
+    assert len(imus) >= 2
+    for imu in imus:
+        assert imu.time_s[-1] < 260.0 and np.all(np.diff(imu.time_s) > 0)
+    assert sum(v for k, v in log.dropped.items() if "clock jumps" in k) == 2
+
+
+def test_damaged_dataflash_format_record(tmp_path):
+    """A FMT record whose column name is damaged (KeyError 'Pitch' before): the stream is left
+    out with a warning."""
+    from insproc.readers import read_log
+
+    path = tmp_path / "copter.bin"
+    path.write_bytes((SIM.parent / "copter-3.3-log171.bin").read_bytes()
+                     .replace(b",Pitch,", b",Pitcx,"))
+    log = read_log(path)
+    assert log.imu is not None and log.reference is None
+    assert any("damaged DataFlash format record" in w for w in log.warnings)
+
+
+def test_stray_samples_and_nan_rows_in_every_stream():
+    from insproc.log import BaroData, ImuData, Log, MagData
+    from insproc.sanity import drop_bad_records
+
+    t = np.arange(1000) * 0.01
+    t[500] = 3000.0  # one corrupted time stamp in the middle
+    gyro = np.zeros((1000, 3))
+    accel = np.tile([0.0, 0.0, -9.8], (1000, 1))
+    accel[-1] = np.nan  # a trailing NaN row
+    log = Log(source="x", format="test")
+    log.imu = ImuData(np.arange(1000) * 0.01, gyro.copy(), accel.copy(), name="imu0")
+    log.other_imus = [ImuData(t, gyro.copy(), accel.copy(), name="imu1")]
+    log.baro = BaroData(np.arange(10.0), np.array([1, 2, np.nan, 4, 1e7, 6, 7, 8, 9, 10.0]))
+    log.mag = MagData(np.arange(3.0), np.array([[2e-5, 0, 4e-5], [1.0, 0, 0], [2e-5, 0, 4e-5]]))
+    drop_bad_records(log)
+    assert len(log.imu) == 999 and len(log.other_imus[0]) == 998
+    assert log.other_imus[0].time_s[-1] < 10.0
+    assert len(log.baro) == 8 and len(log.mag) == 2
+    assert sum(log.dropped.values()) == 1 + 2 + 2 + 1
+
+
+# ---- plausibility of the result --------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory):
+    """A short simulated drive, solved: the reference for the plausibility and diagnose tests."""
+    from insproc import sim
+    from insproc.config import load_config, preset_imu
+    from insproc.pipeline import SolveOptions, solve
+
+    log = sim.simulate(sim.SCENARIOS["racetrack"](60.0), preset_imu("consumer"),
+                       imu_rate_hz=100.0, gnss_rate_hz=10.0, seed=3)
+    cfg = load_config()
+    cfg.filter.output_rate_hz = 2.0
+    return log, solve(log, cfg, SolveOptions())
+
+
+def test_plausible_solution_passes(small_run):
+    from insproc.plausibility import check_solution
+
+    log, result = small_run
+    check_solution(result, log.gnss)
+    assert "implausible" not in result.stats
+    assert not any(w.startswith("IMPLAUSIBLE") for w in result.warnings)
+
+
+@pytest.mark.parametrize("what, edit", [
+    ("latitude", lambda s: s.lla.__setitem__((slice(None), 0), np.radians(95.0))),
+    ("height", lambda s: s.lla.__setitem__((slice(-3, None), 2), 1.15e9)),
+    ("speed", lambda s: s.vel_ned.__setitem__((5, 0), 3.6e6)),
+    ("not a number", lambda s: s.lla.__setitem__((7, 1), np.nan)),
+    ("from every accepted GNSS fix", lambda s: s.lla.__setitem__((slice(None), 0),
+                                                                 s.lla[:, 0] + 0.01)),
+])
+def test_impossible_solution_is_an_error(small_run, what, edit):
+    import copy
+
+    from insproc.plausibility import check_solution
+
+    log, result = small_run
+    bad = copy.deepcopy(result)
+    edit(bad.smoothed)
+    with pytest.raises(InsprocError, match=what):
+        check_solution(bad, log.gnss)
+
+
+def test_stretch_far_from_fixes_is_flagged(small_run):
+    import copy
+
+    from insproc.plausibility import check_solution
+
+    log, result = small_run
+    bad = copy.deepcopy(result)
+    n = len(bad.smoothed)
+    bad.smoothed.lla[n // 2:n // 2 + 10, 0] += 5_000.0 / 6.37e6  # 5 km north for 5 s
+    check_solution(bad, log.gnss)
+    (stretch,) = bad.stats["implausible"]
+    assert stretch["max_distance_m"] > 3_000
+    assert any(w.startswith("IMPLAUSIBLE") for w in bad.warnings)
+
+
+# ---- diagnose on damaged runs ----------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def good_run(small_run, tmp_path_factory):
+    from insproc.writers.run import write_run
+
+    log, result = small_run
+    out = tmp_path_factory.mktemp("run") / "run"
+    write_run(result, log, out)
+    return out
+
+
+@pytest.mark.parametrize("name, content", [
+    ("summary.json", b"[]"), ("summary.json", bytes(range(256))), ("summary.json", b""),
+    ("summary.json", b'{"solution": 3}'),
+    ("solution.csv", None), ("innovations.npz", b"PK\x03\x04trunc"),
+    ("reference.csv", b"time_s,lat_deg\nfoo,bar\n\x00\x01"), ("truth.csv", b"time_s\n1\n1\n"),
+])
+def test_diagnose_on_a_damaged_run(good_run, tmp_path, name, content):
+    run = tmp_path / "run"
+    shutil.copytree(good_run, run)
+    path = run / name
+    if content is None:  # header only
+        content = path.read_bytes().split(b"\n")[0] + b"\n"
+    path.write_bytes(content)
+    assert_clean_error(invoke("diagnose", run), name)
+
+
+def test_diagnose_on_the_good_run(good_run):
+    result = invoke("diagnose", good_run, "--json")
+    assert result.exit_code == 0, result.stderr

@@ -183,13 +183,17 @@ def test_messy_csv_counts_are_shown(tmp_path):
     dropped = summary["dropped"]
     assert dropped[f"{folder / 'imu.csv'}: non-finite time"] == 3
     assert dropped[f"{folder / 'imu.csv'}: duplicated time stamp"] == 4
-    assert summary["dropped_total"] == 7
-    assert summary["streams"]["imu"]["samples"] == 4000 - 3
+    # the 2 rows with NaN values are dropped and counted too (issue 15: a NaN IMU row broke
+    # the smoother), instead of being kept with a warning
+    nan_key = next(k for k in dropped if k.startswith("imu: NaN/inf"))
+    assert dropped[nan_key] == 2
+    assert summary["dropped_total"] == 9
+    assert summary["streams"]["imu"]["samples"] == 4000 - 3 - 2
     warnings = summary["warnings"]
     assert any("time goes backwards 1 time(s)" in w for w in warnings)
-    assert any("imu: 2 of 3997 samples contain NaN" in w for w in warnings)
+    assert any("imu: dropped 2 of 3997 records" in w for w in warnings)
     assert any("gnss: 3 of 50 samples" in w for w in warnings)
 
     text = run_info(folder).output
-    assert "Dropped records: 7" in text and "duplicated time stamp: 4" in text
-    assert "imu: 2 of 3997 samples contain NaN" in text
+    assert "Dropped records: 9" in text and "duplicated time stamp: 4" in text
+    assert "imu: dropped 2 of 3997 records" in text

@@ -56,10 +56,11 @@ def read_log(path: str | Path, options: ReadOptions | None = None) -> Log:
                              "and its permissions") from None
     if options.imu_rotation_deg is not None:
         apply_imu_rotation(log, options.imu_rotation_deg)
-    from ..sanity import apply_imu_units, check_log
+    from ..sanity import apply_imu_units, check_log, drop_bad_records
 
     if options.accel_unit is not None or options.gyro_unit is not None:
         apply_imu_units(log, options.accel_unit, options.gyro_unit)
+    drop_bad_records(log)
     check_log(log)
     return log
 

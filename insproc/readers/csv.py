@@ -14,6 +14,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import io
+
 import numpy as np
 import pandas as pd
 
@@ -32,24 +34,54 @@ VEL_SIGMA_COLS = ["sigma_vn_m_s", "sigma_ve_m_s", "sigma_vd_m_s"]
 EULER_COLS = ["roll_deg", "pitch_deg", "yaw_deg"]
 
 
-def _load(path: Path, required: list[str]) -> pd.DataFrame:
+def _load(path: Path, required: list[str], log: Log | None = None) -> pd.DataFrame:
+    """The table in ``path`` with every column numeric. Damaged lines (too many fields,
+    undecodable bytes, text in a numeric column) are not fatal: the line is skipped or the cell
+    becomes NaN, and each is counted in ``log.dropped``; the checks after reading drop rows
+    that lack a needed value."""
+    from .files import require_regular_file
+
+    require_regular_file(path, "CSV file")
+    raw = path.read_bytes()
+    if not raw.strip():
+        raise LogFormatError(f"{path}: file is empty; it needs a header row and data")
+    # bytes that are not UTF-8 become U+FFFD (then a non-numeric cell), NUL bytes are dropped
+    text = raw.decode("utf-8", "replace").replace("\x00", "")
     try:
-        df = pd.read_csv(path, skipinitialspace=True, comment="#")
+        df = pd.read_csv(io.StringIO(text), skipinitialspace=True, comment="#",
+                         on_bad_lines="skip")
     except pd.errors.EmptyDataError:
         raise LogFormatError(f"{path}: file is empty; it needs a header row and data") from None
-    except (pd.errors.ParserError, UnicodeDecodeError) as exc:
+    except pd.errors.ParserError as exc:
         raise LogFormatError(f"{path}: not a readable CSV ({str(exc).splitlines()[0]})") from None
-    df.columns = [c.strip() for c in df.columns]
+    df.columns = [str(c).strip() for c in df.columns]
     missing = [c for c in required if c not in df.columns]
     if missing:
         raise LogFormatError(f"{path}: missing column(s) {', '.join(missing)}; "
                              f"found {', '.join(df.columns[:12])}")
     if len(df) == 0:
         raise LogFormatError(f"{path}: no data rows")
+    lines = sum(1 for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#"))
+    skipped = lines - 1 - len(df)
+    coerced = 0
     for c in df.columns:
-        if df[c].dtype == object:
+        # pandas 3 reads text columns as the "str" dtype, not object: test for numbers instead
+        if not pd.api.types.is_numeric_dtype(df[c]) or pd.api.types.is_bool_dtype(df[c]):
+            was_empty = df[c].isna()
             df[c] = pd.to_numeric(df[c], errors="coerce")
-    return df
+            coerced += int((df[c].isna() & ~was_empty).sum())
+    if log is not None:
+        log.note_dropped(f"{path.name}: malformed lines skipped (wrong number of fields)",
+                         max(skipped, 0))
+        log.note_dropped(f"{path.name}: cells that are not numbers (read as missing)", coerced)
+    return df.astype(float)
+
+
+def _timed(df: pd.DataFrame, log: Log, path: Path) -> pd.DataFrame:
+    """``df`` with the rows :func:`clean_time` keeps (finite, increasing times)."""
+    return pd.DataFrame(clean_time(df.to_numpy(dtype=float), log, str(path),
+                                   time_col=list(df.columns).index("time_s")),
+                        columns=df.columns)
 
 
 def _cols(df: pd.DataFrame, cols: list[str]) -> np.ndarray | None:
@@ -70,7 +102,7 @@ def read_csv_folder(path: Path, options=None) -> Log:
     log.assumptions.append("CSV columns are in the units their names state, body FRD, NED, "
                            "WGS84 ellipsoidal height, one clock")
 
-    df = _load(imu_path, ["time_s"])
+    df = _load(imu_path, ["time_s"], log)
     if all(c in df.columns for c in RATE_COLS):
         cols, inc = RATE_COLS, False
     elif all(c in df.columns for c in INC_COLS):
@@ -85,7 +117,7 @@ def read_csv_folder(path: Path, options=None) -> Log:
 
     gnss_path = folder / "gnss.csv"
     if gnss_path.exists():
-        g = _load(gnss_path, ["time_s", *LLA_COLS])
+        g = _load(gnss_path, ["time_s", *LLA_COLS], log)
         arr = g.to_numpy(dtype=float)
         arr = clean_time(arr, log, str(gnss_path))
         g = pd.DataFrame(arr, columns=g.columns)
@@ -102,17 +134,20 @@ def read_csv_folder(path: Path, options=None) -> Log:
 
     baro_path = folder / "baro.csv"
     if baro_path.exists():
-        b = _load(baro_path, ["time_s", "alt_m"])
+        b = _load(baro_path, ["time_s", "alt_m"], log)
+        b = _timed(b, log, baro_path)
         log.baro = BaroData(b["time_s"].to_numpy(float), b["alt_m"].to_numpy(float),
                             b["pressure_pa"].to_numpy(float) if "pressure_pa" in b else None)
     mag_path = folder / "mag.csv"
     if mag_path.exists():
-        m = _load(mag_path, ["time_s", "mag_x_t", "mag_y_t", "mag_z_t"])
+        m = _load(mag_path, ["time_s", "mag_x_t", "mag_y_t", "mag_z_t"], log)
+        m = _timed(m, log, mag_path)
         log.mag = MagData(m["time_s"].to_numpy(float),
                           m[["mag_x_t", "mag_y_t", "mag_z_t"]].to_numpy(float), calibrated=True)
     odo_path = folder / "odometry.csv"
     if odo_path.exists():
-        o = _load(odo_path, ["time_s", "v_forward_m_s"])
+        o = _load(odo_path, ["time_s", "v_forward_m_s"], log)
+        o = _timed(o, log, odo_path)
         vb = np.zeros((len(o), 3))
         vb[:, 0] = o["v_forward_m_s"].to_numpy(float)
         log.odometry = OdometryData(o["time_s"].to_numpy(float), vb)

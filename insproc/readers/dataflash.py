@@ -117,18 +117,33 @@ def read_dataflash(path: Path, options) -> Log:
     msgs = _Messages(records, log)
     _read_metadata(msgs, log)
 
-    log.imu, log.other_imus = _read_imus(msgs, options, log)
-    undulation = _geoid_undulation(msgs, log)
-    log.gnss = _read_gnss(msgs, undulation, log)
-    log.baro = _read_baro(msgs, log)
-    log.mag = _read_mag(msgs, log)
-    log.reference = _read_reference(msgs, undulation, log)
+    try:
+        log.imu, log.other_imus = _read_imus(msgs, options, log)
+        undulation = _geoid_undulation(msgs, log)
+        log.gnss = _read_gnss(msgs, undulation, log)
+    except KeyError as exc:
+        raise LogFormatError(f"{path}: damaged DataFlash format records (an IMU or GPS message "
+                             f"lacks its column {exc}); the log cannot be read") from None
+    log.baro = _optional(log, "BARO", _read_baro, msgs, log)
+    log.mag = _optional(log, "MAG", _read_mag, msgs, log)
+    log.reference = _optional(log, "onboard estimator", _read_reference, msgs, undulation, log)
     if "gps_time_offset_s" in log.metadata:
         t0 = log.time_span()[0]
         if np.isfinite(t0):
             start = gps_to_utc(log.metadata["gps_time_offset_s"] + t0)
             log.metadata["start_utc"] = start.isoformat()
     return log
+
+
+def _optional(log: Log, what: str, read, *args):
+    """An optional stream, or None with a warning when damaged format records (FMT) renamed
+    one of its columns."""
+    try:
+        return read(*args)
+    except KeyError as exc:
+        log.warnings.append(f"{what}: damaged DataFlash format record (no column {exc}); the "
+                            "stream is left out")
+        return None
 
 
 def _note_damage(records: DataFlashRecords, log: Log) -> None:
