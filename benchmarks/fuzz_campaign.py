@@ -28,15 +28,15 @@ from tests import fuzz_cases as fc  # noqa: E402
 VIOLATIONS = ("traceback", "hang", "stderr", "input", "partial", "implausible")
 
 
-def make_small_log(folder: Path, duration: float = 60.0, seed: int = 0) -> Path:
-    """A short simulated drive as a CSV log folder: enough motion to align and solve."""
-    from insproc import sim
-    from insproc.config import preset_imu
-    from insproc.writers.csv_log import write_csv_log
-
-    log = sim.simulate(sim.SCENARIOS["racetrack"](duration), preset_imu("consumer"),
-                       imu_rate_hz=100.0, gnss_rate_hz=10.0, seed=seed)
-    write_csv_log(log, folder)
+def make_small_log(folder: Path, duration: float = 60.0) -> Path:
+    """The first ``duration`` seconds of the bundled simulated drive as a CSV log folder:
+    enough rest and motion to align and solve in a few seconds."""
+    source = ROOT / "sample_logs" / "sim-racetrack"
+    folder.mkdir(parents=True)
+    for name in ("imu.csv", "gnss.csv", "truth.csv"):
+        lines = (source / name).read_text().splitlines()
+        keep = [ln for ln in lines[1:] if float(ln.split(",", 1)[0]) <= duration]
+        (folder / name).write_text("\n".join([lines[0], *keep]) + "\n")
     return folder
 
 

@@ -532,7 +532,7 @@ def load_config(path: str | Path | None = None, preset: str | None = None,
         except OSError as exc:
             raise InsprocError(f"{path}: cannot read the config file ({exc.strerror})") from None
     name = preset or data.get("preset", "consumer")
-    if not isinstance(name, str):
+    if not isinstance(name, str) or (preset is None and name not in IMU_PRESETS):
         raise InsprocError(f"{path}: preset = {name!r}: must be one of {', '.join(IMU_PRESETS)}")
     cfg = Config(preset=name, imu=preset_imu(name))
     unknown = set(data) - {"preset", "imu", "gnss", "filter", "aiding"}

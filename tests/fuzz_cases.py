@@ -141,12 +141,16 @@ def run_call(call: Call, timeout_s: float = 60.0) -> tuple[str, str]:
 
 # ---- generators -------------------------------------------------------------------------------
 
-def reader_calls(rng, work: Path, per_log: int, logs=READER_LOGS, solve_every: int = 0):
+def reader_calls(rng, work: Path, per_log: int, logs=READER_LOGS, solve_every: int = 0,
+                 prefix: dict | None = None):
     """Each real log damaged by each mutation in turn; ``insproc info`` on it (and ``solve``
-    on every ``solve_every``-th one)."""
+    on every ``solve_every``-th one). ``prefix`` maps a log name to the number of its first
+    bytes to use (short runs: a slow format read in full takes seconds)."""
     k = 0
     for name in logs:
         data = (DATA / name).read_bytes()
+        if prefix and name in prefix:
+            data = data[:prefix[name]]
         for i in range(per_log):
             kind = list(MUTATIONS)[i % len(MUTATIONS)]
             path = work / f"{kind}{i}-{name}"

@@ -321,12 +321,16 @@ def test_stray_samples_and_nan_rows_in_every_stream():
 @pytest.fixture(scope="module")
 def small_run(tmp_path_factory):
     """A short simulated drive, solved: the reference for the plausibility and diagnose tests."""
-    from insproc import sim
-    from insproc.config import load_config, preset_imu
-    from insproc.pipeline import SolveOptions, solve
+    import sys
 
-    log = sim.simulate(sim.SCENARIOS["racetrack"](60.0), preset_imu("consumer"),
-                       imu_rate_hz=100.0, gnss_rate_hz=10.0, seed=3)
+    from insproc.config import load_config
+    from insproc.pipeline import SolveOptions, solve
+    from insproc.readers import read_log
+
+    sys.path.insert(0, str(SIM.parents[1]))
+    from benchmarks.fuzz_campaign import make_small_log
+
+    log = read_log(make_small_log(tmp_path_factory.mktemp("small") / "log"))
     cfg = load_config()
     cfg.filter.output_rate_hz = 2.0
     return log, solve(log, cfg, SolveOptions())
