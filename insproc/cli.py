@@ -13,7 +13,10 @@ def _interrupted_at_start(signum, frame):
     os._exit(130)
 
 
-_default_sigint = signal.signal(signal.SIGINT, _interrupted_at_start)
+try:
+    _default_sigint = signal.signal(signal.SIGINT, _interrupted_at_start)
+except ValueError:  # imported outside the main thread: signals are not ours to handle there
+    _default_sigint = None
 
 import math  # noqa: E402
 
@@ -27,7 +30,8 @@ from .outage_drift import expand_outages  # noqa: E402
 
 # the modules are loaded: from here on Ctrl-C is a KeyboardInterrupt that the commands turn
 # into one line and exit status 130 after removing what they had started to write
-signal.signal(signal.SIGINT, _default_sigint)
+if _default_sigint is not None:
+    signal.signal(signal.SIGINT, _default_sigint)
 
 
 class _Group(click.Group):
