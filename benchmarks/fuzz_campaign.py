@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import os
 import sys
 import tempfile
 import time
@@ -70,7 +71,10 @@ def campaign(work: Path, seed: int = 0, scale: float = 1.0, timeout_s: float = 1
     counts = collections.Counter()
     violations = []
     t0 = time.perf_counter()
+    verbose = bool(os.environ.get("INSPROC_FUZZ_VERBOSE"))
     for call in calls:
+        if verbose:
+            echo(f"call: {call.label}")
         outcome, detail = fc.run_call(call, timeout_s)
         counts[outcome] += 1
         if outcome in VIOLATIONS:

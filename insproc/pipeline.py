@@ -283,6 +283,15 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
     rate = config.filter.output_rate_hz
     if not rate > 0:
         raise InsprocError(f"output rate must be positive, got {rate}")
+    span = float(t_imu[-1] - init.time_s)
+    if span * rate > 2 * len(t_imu) + 10:
+        # a clock that jumps far ahead (a damaged time stamp run) would ask for more output
+        # epochs than there are IMU samples: refuse before allocating them
+        raise InsprocError(
+            f"{log.source}: the IMU clock spans {span:.4g} s but holds only {len(t_imu)} "
+            f"samples ({imu.rate_hz:.4g} Hz): its time stamps jump (damaged records) or the "
+            "output rate exceeds the IMU rate; check 'insproc info' and lower --rate or cut "
+            "the log")
     output_times = np.arange(init.time_s, t_imu[-1] + 1e-9, 1.0 / rate)
 
     def run_filter(latency_s: float, smooth_too: bool, stage_name: str, start=init):

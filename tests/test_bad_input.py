@@ -411,3 +411,24 @@ def test_diagnose_on_a_damaged_run(good_run, tmp_path, name, content):
 def test_diagnose_on_the_good_run(good_run):
     result = invoke("diagnose", good_run, "--json")
     assert result.exit_code == 0, result.stderr
+
+
+def test_clock_jumping_far_ahead_is_refused_not_allocated(tmp_path):
+    """Ten IMU rows stamped 1e8 s later (too many to be one corrupted stamp) asked for 1.6e9
+    output epochs (an 11 GiB array, found by the long fuzz campaign): now one line."""
+    import sys
+
+    sys.path.insert(0, str(SIM.parents[1]))
+    from benchmarks.fuzz_campaign import make_small_log
+
+    folder = make_small_log(tmp_path / "log")
+    imu = folder / "imu.csv"
+    lines = imu.read_text().splitlines()
+    tail = []
+    for ln in lines[-10:]:
+        t, rest = ln.split(",", 1)
+        tail.append(f"{float(t) + 1e8!r},{rest}")
+    imu.write_text("\n".join(lines + tail) + "\n")
+    out = tmp_path / "out"
+    assert_clean_error(invoke("solve", folder, "-o", out, "-q"), "clock spans")
+    assert not out.exists()
