@@ -254,7 +254,6 @@ def solve(log, *, config=None, preset: str | None = None, vehicle: str | None = 
 def diagnose_run(run):
     """(diagnosis, RunResult, reference, truth) of a run folder or a :class:`Solution`."""
     from .diagnostics import diagnose as _diagnose
-    from .errors import InsprocError
 
     if isinstance(run, Solution):
         log = run.log
@@ -262,17 +261,21 @@ def diagnose_run(run):
         truth = log.truth if log is not None else None
         name = Path(log.source).name if log is not None else None
         return _diagnose(run.result, reference, truth, log_name=name), run.result, reference, truth
-    from .writers.run import is_run_dir, load_reference, load_run, load_summary
+    from .run_folder import load_run_checked
 
-    if not is_run_dir(run):
-        raise InsprocError(
-            f"{run}: not an output folder of 'insproc solve' (no summary.json); run "
-            f"'insproc solve' on the log first and give its output folder")
-    result = load_run(run)
-    reference, truth = load_reference(run, "reference"), load_reference(run, "truth")
-    source = (load_summary(run).get("input") or {}).get("path")
+    # every file of the folder checked: a damaged one is one line naming it
+    result, reference, truth = load_run_checked(run)
+    source = _summary_source(run)
     name = Path(source).name if source else None
     return _diagnose(result, reference, truth, log_name=name), result, reference, truth
+
+
+def _summary_source(run) -> str | None:
+    """The input path recorded in a (checked) run folder's summary.json, if any."""
+    from .writers.run import load_summary
+
+    inp = load_summary(run).get("input")
+    return inp.get("path") if isinstance(inp, dict) else None
 
 
 def diagnose(run) -> dict:
