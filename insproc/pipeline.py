@@ -347,6 +347,15 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
     rate = config.filter.output_rate_hz
     if not rate > 0:
         raise InsprocError(f"output rate must be positive, got {rate}")
+    span = float(t_imu[-1] - t_imu[0])
+    if span * rate > 2 * len(t_imu) + 10:
+        # a clock that jumps far ahead (a damaged time stamp run) would ask for more output
+        # epochs than there are IMU samples: refuse before allocating them
+        raise InsprocError(
+            f"{log.source}: the IMU clock spans {span:.4g} s but holds only {len(t_imu)} "
+            f"samples ({imu.rate_hz:.4g} Hz): its time stamps jump (damaged records) or the "
+            "output rate exceeds the IMU rate; check 'insproc info' and lower --rate or cut "
+            "the log")
     # whole-log coverage: the filter starts at the start of the IMU+GNSS span, from a backward
     # pass when the alignment epoch is later; ``aligned`` keeps the alignment's state
     aligned = init
@@ -452,8 +461,12 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
     stats["duration_s"] = float(t_imu[-1] - init.time_s)
     stats["wall_s"] = time.perf_counter() - wall0
     align_dict = alignment.to_json_dict() if hasattr(alignment, "to_json_dict") else {}
-    return RunResult(forward=forward, smoothed=smoothed, innovations=innovations,
-                     stats=stats, alignment=align_dict, warnings=warnings)
+    result = RunResult(forward=forward, smoothed=smoothed, innovations=innovations,
+                       stats=stats, alignment=align_dict, warnings=warnings)
+    from .plausibility import check_solution
+
+    check_solution(result, gnss)  # a physically impossible solution is never a success
+    return result
 
 
 def vehicle_mounting(log: Log, config: Config, options: SolveOptions, warnings: list[str]):
