@@ -286,7 +286,7 @@ class _Progress:
               type=_VehicleChoice(),
               help="vehicle profile choosing the aiding defaults (non-holonomic constraints "
                    "for car/rover); default: the config file's, else generic")
-@click.option("--tune", type=click.Choice(["on", "off"]), default="on", show_default=True,
+@click.option("--tune", type=click.Choice(["on", "off"]), default="off", show_default=True,
               help="identify the IMU and GNSS noise model from the log (the preset and the "
                    "config file's values are the starting point; values set in the file stay "
                    "fixed); off: use them as they are")
