@@ -6,7 +6,7 @@ CSV folders, random TOML configs and option values, damaged solve outputs for ``
 Prints the number of calls per outcome (ok, flagged, clean error, and the violations:
 traceback, hang, stderr, input, partial, implausible) and each violation. Exit status 1 when
 there is any violation. ``tests/test_fuzz.py`` runs a short version of the same in CI; this
-is the benchmark-style run (minutes). Also run by ``INSPROC_FUZZ_LONG=1 pytest tests/test_fuzz.py``.
+is the benchmark-style run (minutes).
 """
 
 from __future__ import annotations

@@ -4,7 +4,7 @@ splice, zero) over every reader, the CSV log folder, the TOML config, the option
 exactly one stderr line; never a traceback, a hang, a changed input or a partial output.
 
 The default run is bounded for CI (well under a minute on a loaded 2-core machine, the CLI in
-process). ``INSPROC_FUZZ_LONG=1`` adds the long campaign of benchmarks/fuzz_campaign.py.
+process). The long campaign is ``python benchmarks/fuzz_campaign.py`` (exit 1 on any violation).
 """
 
 import math
@@ -24,7 +24,6 @@ from insproc.errors import InsprocError
 from . import fuzz_cases as fc
 from .badinput_helpers import SIM, describe, invoke, is_clean, stderr_lines
 
-LONG = os.environ.get("INSPROC_FUZZ_LONG") == "1"
 FAST = settings(max_examples=60, deadline=None, derandomize=True,
                 suppress_health_check=[HealthCheck.function_scoped_fixture,
                                        HealthCheck.too_slow])
@@ -205,20 +204,6 @@ def test_random_toml_files_through_the_cli(tmp_path):
         assert result.exit_code == 2 and is_clean(result), describe(result)
         line = stderr_lines(result)[0]
         assert str(cfg) in line or "missing.bin" in line, line
-
-
-@pytest.mark.skipif(not LONG, reason="long campaign: INSPROC_FUZZ_LONG=1")
-def test_long_campaign(tmp_path):
-    import sys
-
-    sys.path.insert(0, str(fc.ROOT))
-    from benchmarks.fuzz_campaign import VIOLATIONS, campaign
-
-    counts, violations = campaign(tmp_path, seed=int(os.environ.get("INSPROC_FUZZ_SEED", "0")),
-                                  scale=float(os.environ.get("INSPROC_FUZZ_SCALE", "1")))
-    print(counts)
-    assert violations == [], violations
-    assert all(counts[v] == 0 for v in VIOLATIONS)
 
 
 def test_startup_interrupt_is_one_line(tmp_path):
