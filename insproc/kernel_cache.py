@@ -4,8 +4,10 @@ numba's own cache (``@njit(cache=True)``) is keyed by the time stamp of the file
 decorated function only. A kernel that calls a kernel in another file keeps its cached machine
 code when the callee changes, so tests can pass on code that is no longer there (and reverting
 an edit can bring back the edited version). Here the cache folder is named after a hash of
-every source file of the package (and the numba and Python versions): any edit anywhere gives
-a fresh folder, so every kernel is compiled from the sources as they are.
+every source file a kernel can depend on (each file that decorates a kernel and every package
+file it imports, transitively) and the numba and Python versions: an edit to any of them gives
+a fresh folder, so every kernel is compiled from the sources as they are, while an edit to the
+command line or a writer does not cost a recompile.
 
 This must run before the first ``@njit(cache=True)`` decorator of the package is executed: numba
 chooses a function's cache location when the function is decorated. ``insproc/__init__.py``
@@ -14,8 +16,10 @@ calls :func:`use_source_keyed_cache` first thing.
 
 from __future__ import annotations
 
+import ast
 import hashlib
 import os
+import re
 import shutil
 import sys
 import tempfile
@@ -29,8 +33,82 @@ KEEP_OTHER_VERSIONS = 6
 PRUNE_MIN_AGE_S = 24 * 3600.0
 
 
+#: A source file that decorates a numba kernel (cache=True) matches this.
+_KERNEL_DECORATOR = re.compile(r"@(numba\.)?(njit|jit|vectorize|guvectorize)\b|=\s*(numba\.)?njit\(")
+
+
+def _imported_modules(path: Path, package_dir: Path) -> set[Path]:
+    """The package's own source files that ``path`` imports (absolute or relative), anywhere
+    in the file (imports inside functions included)."""
+    try:
+        tree = ast.parse(path.read_bytes(), filename=str(path))
+    except SyntaxError:  # the import will fail anyway; hash the file alone
+        return set()
+    rel_parts = path.relative_to(package_dir).with_suffix("").parts
+    here = list(rel_parts[:-1]) if rel_parts[-1] != "__init__" else list(rel_parts[:-1])
+    found: set[Path] = set()
+
+    def module_file(parts: list[str]) -> Path | None:
+        stem = package_dir.joinpath(*parts)
+        for cand in (stem.with_suffix(".py") if parts else None, stem / "__init__.py"):
+            if cand is not None and cand.is_file():
+                return cand
+        return None
+
+    def add(parts: list[str]) -> None:
+        # The module whose names are read. Ancestor __init__ files also run on import, but a
+        # kernel's globals come from the modules it names, so they are not followed.
+        found_file = module_file(parts)
+        if found_file is not None:
+            found.add(found_file)
+
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for alias in node.names:
+                parts = alias.name.split(".")
+                if parts[0] == package_dir.name:
+                    add(parts[1:])
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = here[: len(here) - (node.level - 1)] if node.level > 1 else list(here)
+                parts = base + (node.module.split(".") if node.module else [])
+            elif node.module and node.module.split(".")[0] == package_dir.name:
+                parts = node.module.split(".")[1:]
+            else:
+                continue
+            submodules = [alias.name for alias in node.names
+                          if module_file(parts + [alias.name]) is not None
+                          and (package_dir.joinpath(*parts, alias.name).with_suffix(".py").is_file()
+                               or package_dir.joinpath(*parts, alias.name).is_dir())]
+            for name in submodules:  # `from . import x` naming a submodule
+                add(parts + [name])
+            if len(submodules) < len(node.names):  # names defined in the module itself
+                add(parts)
+    return found
+
+
+def kernel_sources(package_dir: Path) -> list[Path]:
+    """Every source file a compiled kernel can depend on: the files that decorate kernels and,
+    transitively, every package file they import (sorted).
+
+    numba reads a kernel's globals (constants, called kernels) from the modules the kernel's
+    file imports, so an edit elsewhere (the command line, the writers, the reports) cannot
+    change compiled code and does not need a fresh compile.
+    """
+    todo = [p for p in sorted(package_dir.rglob("*.py"))
+            if _KERNEL_DECORATOR.search(p.read_text(encoding="utf-8", errors="replace"))]
+    seen: set[Path] = set()
+    while todo:
+        path = todo.pop()
+        if path in seen:
+            continue
+        seen.add(path)
+        todo.extend(_imported_modules(path, package_dir) - seen)
+    return sorted(seen)
+
+
 def source_digest(package_dir: Path) -> str:
-    """Hash (hex, 16 characters) of every ``.py`` file below ``package_dir``, names and bytes.
+    """Hash (hex, 16 characters) of :func:`kernel_sources`, names and bytes.
 
     The numba and Python versions are part of it, since their caches are not interchangeable.
     """
@@ -41,7 +119,7 @@ def source_digest(package_dir: Path) -> str:
     except Exception:  # numba not installed as a distribution: its version is unknown here
         h.update(b"numba-unknown")
     h.update(sys.version.encode())
-    for path in sorted(package_dir.rglob("*.py")):
+    for path in kernel_sources(package_dir):
         h.update(path.relative_to(package_dir).as_posix().encode())
         h.update(b"\0")
         h.update(path.read_bytes())

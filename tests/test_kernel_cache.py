@@ -17,6 +17,7 @@ from pathlib import Path
 from insproc import kernel_cache
 
 REPO = Path(__file__).resolve().parents[1]
+PKG = REPO / "insproc"
 
 CALLER = """
 from numba import njit
@@ -75,19 +76,37 @@ def test_source_keyed_cache_follows_edits_and_reverts(tmp_path):
     assert len(compiled) == 2
 
 
-def test_digest_changes_with_any_source_file(tmp_path):
+def test_digest_follows_kernel_files_and_what_they_import(tmp_path):
     pkg = tmp_path / "p"
     (pkg / "sub").mkdir(parents=True)
-    (pkg / "a.py").write_text("x = 1\n")
-    (pkg / "sub" / "b.py").write_text("y = 1\n")
+    (pkg / "__init__.py").write_text("")
+    (pkg / "sub" / "__init__.py").write_text("")
+    (pkg / "k.py").write_text("from numba import njit\nfrom .sub.b import Y\n\n"
+                              "@njit(cache=True)\ndef f():\n    return Y\n")
+    (pkg / "sub" / "b.py").write_text("from ..c import Z\nY = 1\n")  # imported by the kernel
+    (pkg / "c.py").write_text("Z = 1\n")  # imported by an import of the kernel
+    (pkg / "cli.py").write_text("from .k import f\nprint(f())\n")  # imports kernels, not imported by them
     first = kernel_cache.source_digest(pkg)
     assert kernel_cache.source_digest(pkg) == first
-    (pkg / "sub" / "b.py").write_text("y = 2\n")
-    assert kernel_cache.source_digest(pkg) != first
-    (pkg / "sub" / "b.py").write_text("y = 1\n")
+    assert {p.name for p in kernel_cache.kernel_sources(pkg)} == {"k.py", "b.py", "c.py"}
+    for edited in (pkg / "sub" / "b.py", pkg / "c.py", pkg / "k.py"):
+        before = edited.read_text()
+        edited.write_text(before + "W = 2\n")
+        assert kernel_cache.source_digest(pkg) != first, edited.name
+        edited.write_text(before)
+        assert kernel_cache.source_digest(pkg) == first
+    (pkg / "cli.py").write_text("print('edited')\n")  # no kernel can see this file
     assert kernel_cache.source_digest(pkg) == first
-    (pkg / "c.py").write_text("")
-    assert kernel_cache.source_digest(pkg) != first
+    (pkg / "k2.py").write_text("import numba\n\n@numba.njit\ndef g():\n    return 0\n")
+    assert kernel_cache.source_digest(pkg) != first  # a new kernel file
+
+
+def test_insproc_kernel_sources_leave_out_the_edges():
+    sources = {p.relative_to(PKG).as_posix() for p in kernel_cache.kernel_sources(PKG)}
+    assert {"estimation/ekf.py", "estimation/error_model.py", "nav/strapdown.py",
+            "estimation/state_index.py", "readers/dataflash_decode.py"} <= sources
+    # the command line, the pipeline and the reports cannot change compiled code
+    assert not {"cli.py", "pipeline.py", "diagnostics.py", "batch.py"} & sources
 
 
 def test_insproc_kernels_use_the_keyed_folder():
