@@ -368,7 +368,9 @@ def solve(log_path, outdir, force, no_smooth, rate, preset, config_path, lever_a
     align_window = _parse_window(window) if window else None
     progress = _Progress(not quiet)
     say = progress.say
+    t_read = time.perf_counter()
     log = read_log(log_path, read_options(**read_kw))
+    t_read = time.perf_counter() - t_read
     require_streams(log)  # a log solve cannot use is one line, before anything else is said
     announce_compilation(say)
     if align_imu is not None and read_kw.get("imu") is None:
@@ -386,6 +388,8 @@ def solve(log_path, outdir, force, no_smooth, rate, preset, config_path, lever_a
     finally:
         progress.close()
     result.stats["total_wall_s"] = time.perf_counter() - wall0
+    # the stages in the order they run; write_run adds "write" (the files before summary.json)
+    result.stats["stage_wall_s"] = {"read": t_read, **result.stats.get("stage_wall_s", {})}
     files = write_run(result, log, outdir, force=force, mcap_flavor=mcap_flavor,
                       config_dict=config.as_dict(), input_path=log_path, export=export)
     if not quiet:
@@ -462,6 +466,11 @@ def format_solve_summary(result, outdir, files, wall_s) -> str:
 
         lines += format_report(st["noise_model"])
     lines += format_outage_drift(st.get("outage_drift", []))
+    stages = st.get("stage_wall_s") or {}
+    if stages:
+        lines.append("time per stage: " + ", ".join(
+            f"{name.replace('_', ' ')} {sec:.1f} s" for name, sec in stages.items()
+            if sec >= 0.05 or name in ("read", "write")))
     s_pos = best.pos_sigma_ned[-1]
     s_att = [math.degrees(x) for x in best.euler_sigma[-1]]
     lines.append(f"final 1-sigma ({best.label}): position N/E/D {s_pos[0]:.2f}/{s_pos[1]:.2f}/"

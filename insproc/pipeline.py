@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -56,6 +57,22 @@ class SolveOptions:
     #: (:mod:`insproc.estimation.tuning`); the CLI's default (``solve --tune on``)
     tune: bool = False
     progress: object | None = None  #: callable(stage: str, fraction: float)
+
+
+class StageClock(dict):
+    """Wall time of each stage of a run, s (``stats["stage_wall_s"]``): ``with clock("x"):``
+    adds the block's time to stage ``x``; :meth:`add` adds a time measured elsewhere."""
+
+    def add(self, stage: str, seconds: float) -> None:
+        self[stage] = self.get(stage, 0.0) + float(seconds)
+
+    @contextmanager
+    def __call__(self, stage: str):
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.add(stage, time.perf_counter() - t0)
 
 
 #: shortest stretch with both IMU and GNSS that solve navigates, s (alignment alone needs more)
@@ -308,37 +325,44 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
 
     options = options or SolveOptions()
     wall0 = time.perf_counter()
+    clock = StageClock()
     imu, gnss = require_streams(log)
     options = dataclasses.replace(options, gnss_outages=expand_outages(
         options.gnss_outages, float(imu.time_s[0]), float(imu.time_s[-1])))
     imu_choice = None
     if options.choose_imu and options.alignment is None:
-        log, imu_choice = choose_imu(log, config, options)
+        with clock("imu_choice"):
+            log, imu_choice = choose_imu(log, config, options)
         imu = log.imu
     warnings = list(log.warnings)
     config = latency_from_log(log, lever_arm_from_log(log, config, warnings), warnings)
-    log, config, mounting_report = vehicle_mounting(log, config, options, warnings)
+    with clock("mounting"):
+        log, config, mounting_report = vehicle_mounting(log, config, options, warnings)
     if (options.alignment is not None and mounting_report
             and mounting_report.get("applied_deg") is not None):
         from .estimation.mounting import turn_alignment
 
         options = dataclasses.replace(options, alignment=turn_alignment(
             options.alignment, np.radians(mounting_report["applied_deg"])))
-    log, mag_report = magnetometer_calibration(log, config, warnings)
+    with clock("mag_calibration"):
+        log, mag_report = magnetometer_calibration(log, config, warnings)
     imu = log.imu
-    t_imu, dt, dtheta, dvel = imu_increments(imu)
+    with clock("imu_increments"):
+        t_imu, dt, dtheta, dvel = imu_increments(imu)
 
     alignment = options.alignment
     if alignment is None:
-        alignment = align(log, config.imu, heading_source=options.heading_source,
-                          initial_yaw=options.initial_yaw,
-                          initial_yaw_sigma=options.initial_yaw_sigma,
-                          window=options.align_window,
-                          ground_vehicle=config.aiding.nhc
-                          or config.aiding.vehicle in WHEELED_VEHICLES)
+        with clock("alignment"):
+            alignment = align(log, config.imu, heading_source=options.heading_source,
+                              initial_yaw=options.initial_yaw,
+                              initial_yaw_sigma=options.initial_yaw_sigma,
+                              window=options.align_window,
+                              ground_vehicle=config.aiding.nhc
+                              or config.aiding.vehicle in WHEELED_VEHICLES)
     warnings += list(getattr(alignment, "warnings", []))
     layout = error_model.StateLayout(scale_factors=config.imu.estimate_scale_factors)
-    aiding = aiding_setup(log, config, layout, options.gnss_outages)
+    with clock("aiding_setup"):
+        aiding = aiding_setup(log, config, layout, options.gnss_outages)
     warnings += aiding.warnings
     layout, lever_index, delay_index, error_index = gnss_states(config, aiding.layout, gnss)
     init = initial_state(alignment, gnss, config, layout)
@@ -359,10 +383,11 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
     # whole-log coverage: the filter starts at the start of the IMU+GNSS span, from a backward
     # pass when the alignment epoch is later; ``aligned`` keeps the alignment's state
     aligned = init
-    joined = whole_log_start(t_imu, dt, dtheta, dvel, aligned, alignment, gnss, config,
-                             options, layout, gnss_measurements(
-                                 gnss, config, options.gnss_outages, lever_index, delay_index,
-                                 error_index) + aiding.measurements, warnings)
+    with clock("backward"):
+        joined = whole_log_start(t_imu, dt, dtheta, dvel, aligned, alignment, gnss, config,
+                                 options, layout, gnss_measurements(
+                                     gnss, config, options.gnss_outages, lever_index,
+                                     delay_index, error_index) + aiding.measurements, warnings)
     init = joined.start
     output_times = np.arange(init.time_s, t_imu[-1] + 1e-9, 1.0 / rate)
 
@@ -375,8 +400,12 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
         progress = None
         if options.progress is not None:
             progress = lambda frac: options.progress(stage_name, frac)  # noqa: E731
-        return _filter_and_smooth(t_imu, dt, dtheta, dvel, start, measurements, layout, config,
-                                  output_times, smooth_too, progress)
+        if stage_name == "forward":  # the final run: its passes timed one by one
+            return _filter_and_smooth(t_imu, dt, dtheta, dvel, start, measurements, layout,
+                                      config, output_times, smooth_too, progress, clock=clock)
+        with clock(stage_name):
+            return _filter_and_smooth(t_imu, dt, dtheta, dvel, start, measurements, layout,
+                                      config, output_times, smooth_too, progress)
 
     latency = config.gnss.latency_s
     latency_report = None
@@ -399,9 +428,10 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
                             f"({latency_report['note']}); kept {latency:.3f} s")
     noise_report = None
     if options.tune:
-        config, layout, init, noise_report = identify_noise_model(
-            t_imu, dt, dtheta, dvel, init, layout, aiding, gnss, config, options, latency,
-            (lever_index, delay_index, error_index), alignment, imu)
+        with clock("tuning"):
+            config, layout, init, noise_report = identify_noise_model(
+                t_imu, dt, dtheta, dvel, init, layout, aiding, gnss, config, options, latency,
+                (lever_index, delay_index, error_index), alignment, imu)
     forward, smoothed, innovations, stats = run_filter(latency, config.filter.smooth, "forward",
                                                        init)
     backoff = []
@@ -414,7 +444,7 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
             aiding = dataclasses.replace(
                 aiding, measurements=constraint_check.backed_off(aiding.measurements, "off"))
             baseline = constraint_check.gnss_rejected_share(
-                run_filter(latency, False, "baseline", init)[2])
+                run_filter(latency, False, "constraint_check", init)[2])
             aiding = with_them
         reason = constraint_check.contradiction(innovations, baseline)
         if reason is None:
@@ -459,13 +489,17 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
     stats["aiding"] = aiding.summary
     stats["imu_rate_hz"] = imu.rate_hz
     stats["duration_s"] = float(t_imu[-1] - init.time_s)
-    stats["wall_s"] = time.perf_counter() - wall0
     align_dict = alignment.to_json_dict() if hasattr(alignment, "to_json_dict") else {}
     result = RunResult(forward=forward, smoothed=smoothed, innovations=innovations,
                        stats=stats, alignment=align_dict, warnings=warnings)
     from .plausibility import check_solution
 
-    check_solution(result, gnss)  # a physically impossible solution is never a success
+    with clock("plausibility"):
+        check_solution(result, gnss)  # a physically impossible solution is never a success
+    stats["wall_s"] = time.perf_counter() - wall0
+    # what is not in a stage above: setting up, GNSS screening, reports
+    clock.add("other", stats["wall_s"] - sum(clock.values()))
+    stats["stage_wall_s"] = dict(clock)
     return result
 
 
@@ -647,8 +681,12 @@ def choose_imu(log: Log, config: Config, options: SolveOptions):
 
 
 def _filter_and_smooth(t_imu, dt, dtheta, dvel, init, measurements, layout, config,
-                       output_times, smooth_too, progress, earth_rate=OMEGA_IE):
+                       output_times, smooth_too, progress, earth_rate=OMEGA_IE, clock=None):
     """Forward filter and (optionally) smoother: (forward, smoothed or None, innovations, stats).
+
+    ``clock`` (a :class:`StageClock`): adds the time of the first forward pass ("forward"),
+    its re-runs ("forward_reruns"), the smoother ("smoother") and the solutions taken from
+    the states ("output").
 
     ``earth_rate`` (rad/s): Earth's rotation rate of the run; ``-OMEGA_IE`` for increments
     that run backwards in time (see :func:`insproc.estimation.ekf.run_forward`).
@@ -657,6 +695,7 @@ def _filter_and_smooth(t_imu, dt, dtheta, dvel, init, measurements, layout, conf
     forward pass is repeated with the process noise over each such outage raised to the drift
     it showed (:func:`insproc.estimation.ekf.reacquisition_boosts`)."""
     policies = FilterPolicies.from_config(config.filter)
+    clock = StageClock() if clock is None else clock
 
     def forward_pass(boosts=()):
         return run_forward(t_imu, dt, dtheta, dvel, init, measurements, layout,
@@ -671,7 +710,8 @@ def _filter_and_smooth(t_imu, dt, dtheta, dvel, init, measurements, layout, conf
                            progress=progress, noise_boosts=boosts, earth_rate=earth_rate,
                            policies=policies)
 
-    run = forward_pass()
+    with clock("forward"):
+        run = forward_pass()
     try:
         first = run.stats["reacquisitions"]
         boosts: dict = {}
@@ -685,7 +725,8 @@ def _filter_and_smooth(t_imu, dt, dtheta, dvel, init, measurements, layout, conf
             for t0, t1, factor in new:
                 boosts[(t0, t1)] = min(boosts.get((t0, t1), 1.0) * factor, MAX_NOISE_BOOST)
             run.close()
-            run = forward_pass([(a, b, f) for (a, b), f in boosts.items()])
+            with clock("forward_reruns"):
+                run = forward_pass([(a, b, f) for (a, b), f in boosts.items()])
         if boosts:
             run.stats["reacquisition_boosts"] = [
                 {"start_s": a, "end_s": b, "noise_factor": f} for (a, b), f in boosts.items()]
@@ -693,14 +734,17 @@ def _filter_and_smooth(t_imu, dt, dtheta, dvel, init, measurements, layout, conf
         sel = np.flatnonzero(run.is_output)
         st = run.store
         times = run.epoch_time_s[sel]
-        forward = solution_from_states("forward", times, np.asarray(st.nav[sel]),
-                                       np.asarray(st.corr[sel]), np.asarray(st.aux[sel]),
-                                       np.asarray(st.p_post[sel]), layout)
+        with clock("output"):
+            forward = solution_from_states("forward", times, np.asarray(st.nav[sel]),
+                                           np.asarray(st.corr[sel]), np.asarray(st.aux[sel]),
+                                           np.asarray(st.p_post[sel]), layout)
         smoothed = None
         if smooth_too:
             t_s = time.perf_counter()
-            nav, corr, aux, P = smooth(run)
-            smoothed = solution_from_states("smoothed", times, nav, corr, aux, P, layout)
+            with clock("smoother"):
+                nav, corr, aux, P = smooth(run)
+            with clock("output"):
+                smoothed = solution_from_states("smoothed", times, nav, corr, aux, P, layout)
             run.stats["smoother_wall_s"] = time.perf_counter() - t_s
     finally:
         # also on a failed re-run (its own store is closed by run_forward) and on Ctrl-C

@@ -46,7 +46,7 @@ from ..config import ImuModel
 from ..nav.attitude import quat_product, quat_to_dcm, rotvec_quat
 from ..nav.earth import gravity, radii, transport_rate_ned
 from ..nav.strapdown import strapdown_step
-from .kalman import discretise, predict, symmetrize
+from .kalman import discretise_predict, symmetrize
 from .state_index import (  # noqa: F401  (AuxState, StateLayout, slices: re-exported)
     ATT,
     BA,
@@ -321,8 +321,7 @@ def propagate(nav, corr, dtheta, dvel, dt, i0, i1, P, phi_out, noise, max_step, 
             f_used[1] = f_smooth[1] * shrink
             f_used[2] = f_smooth[2]
             fill_dynamics(F, nav, f_used, sum_dth / sum_t, noise, lay, earth_rate)
-            phi, qd = discretise(F, qdiag, sum_t, eye)
-            predict(P, phi, qd)
+            phi = discretise_predict(P, F, qdiag, sum_t, eye)
             phi_out[:, :] = phi @ phi_out
             sum_dth[:] = 0.0
             sum_dv[:] = 0.0

@@ -36,9 +36,32 @@ def predict(P, phi, qd):
 
 
 @njit(cache=True)
+def discretise_predict(P, F, qdiag, dt, eye):
+    """:func:`discretise` then :func:`predict` in one step, in place on ``P``; returns Phi.
+
+    With the trapezoidal ``Qd = (Phi Q Phi^T + Q) dt / 2``, ``Phi P Phi^T + Qd`` is
+    ``Phi (P + Q dt / 2) Phi^T + Q dt / 2``: one product with Phi fewer per step (the
+    covariance step is most of the filter's time)."""
+    ft = F * dt
+    phi = eye + ft + 0.5 * (ft @ ft)
+    half = 0.5 * dt * qdiag
+    m = P.copy()
+    for i in range(P.shape[0]):
+        m[i, i] += half[i]
+    P[:, :] = phi @ m @ phi.T
+    for i in range(P.shape[0]):
+        P[i, i] += half[i]
+    return phi
+
+
+@njit(cache=True)
 def symmetrize(P):
     """Make ``P`` exactly symmetric in place (rounding leaves it slightly off)."""
-    P[:, :] = 0.5 * (P + P.T)
+    for i in range(P.shape[0]):
+        for j in range(i + 1, P.shape[0]):
+            m = 0.5 * (P[i, j] + P[j, i])
+            P[i, j] = m
+            P[j, i] = m
 
 
 @njit(cache=True)
@@ -50,21 +73,75 @@ def update(P, dx, y, H, R, gate):
     NIS is NaN when the innovation covariance is singular. The innovation is accepted when its
     normalized square is at most ``gate`` (see :func:`chi2_gate`). Joseph form keeps P
     symmetric positive definite.
+
+    Written as loops over the measurement's few rows, skipping the zeros of ``H`` (most of
+    it: a GNSS position row has one to a few non-zero entries), instead of n x n matrix
+    products: with n = 15 the products' call overhead, not their arithmetic, was most of the
+    filter's update time.
     """
-    z = y - H @ dx
-    pht = P @ H.T
-    S = H @ pht + R
+    n, d = P.shape[0], y.shape[0]
+    z = y.copy()  # the residual after the earlier updates of the epoch: y - H dx
+    pht = np.zeros((n, d))  # P H^T
+    for a in range(d):
+        for j in range(n):
+            h = H[a, j]
+            if h != 0.0:
+                z[a] -= h * dx[j]
+                for i in range(n):
+                    pht[i, a] += P[i, j] * h
+    S = R.copy()  # H P H^T + R
+    for a in range(d):
+        for j in range(n):
+            h = H[a, j]
+            if h != 0.0:
+                for b in range(d):
+                    S[a, b] += h * pht[j, b]
     try:
         s_inv = np.linalg.inv(S)
     except Exception:  # numba raises a generic error for a singular matrix
         return np.nan, False, z, S
-    nis = z @ s_inv @ z
+    w = s_inv @ z
+    nis = 0.0
+    for a in range(d):
+        nis += z[a] * w[a]
     if not nis <= gate:
         return nis, False, z, S
-    K = pht @ s_inv
-    dx += K @ z
-    ikh = np.eye(P.shape[0]) - K @ H
-    P[:, :] = ikh @ P @ ikh.T + K @ R @ K.T
+    K = np.zeros((n, d))  # P H^T S^-1
+    for i in range(n):
+        for a in range(d):
+            acc = 0.0
+            for b in range(d):
+                acc += pht[i, b] * s_inv[b, a]
+            K[i, a] = acc
+            dx[i] += pht[i, a] * w[a]
+    # Joseph form (I - K H) P (I - K H)^T + K R K^T, multiplied out through the measurement's
+    # rows (P symmetric, so H P = pht^T): (I - K H) P = P - K pht^T = A, then
+    # A (I - K H)^T = A - (A H^T) K^T
+    A = P.copy()
+    for i in range(n):
+        for j in range(n):
+            acc = 0.0
+            for a in range(d):
+                acc += K[i, a] * pht[j, a]
+            A[i, j] -= acc
+    aht = np.zeros((n, d))  # A H^T
+    for a in range(d):
+        for j in range(n):
+            h = H[a, j]
+            if h != 0.0:
+                for i in range(n):
+                    aht[i, a] += A[i, j] * h
+    kr = np.zeros((n, d))  # K R
+    for i in range(n):
+        for a in range(d):
+            for b in range(d):
+                kr[i, a] += K[i, b] * R[b, a]
+    for i in range(n):
+        for j in range(n):
+            acc = A[i, j]
+            for a in range(d):
+                acc += kr[i, a] * K[j, a] - aht[i, a] * K[j, a]
+            P[i, j] = acc
     symmetrize(P)
     return nis, True, z, S
 

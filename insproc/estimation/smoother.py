@@ -36,6 +36,14 @@ def rts_backward(p_prior, p_post, phi, dx, xs):
         p_post[k] = 0.5 * (ps + ps.T)
 
 
+@njit(cache=True)
+def _smoothed_states(nav, corr, aux, xs, sel, lay):
+    """The smoothed error ``xs[sel[row]]`` fed back into row ``row`` of ``nav``, ``corr``,
+    ``aux`` (the forward posterior nominal states at the output epochs ``sel``), in place."""
+    for row in range(len(sel)):
+        feedback(nav[row], corr[row], aux[row], xs[sel[row]], lay)
+
+
 def smooth(run: ForwardRun):
     """Smoothed nominal states and covariances at the output epochs of ``run``.
 
@@ -50,7 +58,5 @@ def smooth(run: ForwardRun):
     nav = np.array(st.nav[sel])
     corr = np.array(st.corr[sel])
     aux = np.array(st.aux[sel])
-    lay = run.layout.kernel()
-    for row, k in enumerate(sel):
-        feedback(nav[row], corr[row], aux[row], xs[k], lay)
+    _smoothed_states(nav, corr, aux, xs, sel.astype(np.int64), run.layout.kernel())
     return nav, corr, aux, np.array(st.p_post[sel])

@@ -13,7 +13,15 @@ from numba import njit
 from ..config import G0, ImuModel
 from ..log import GnssData, ImuData
 from ..nav import earth
-from ..nav.attitude import quat_from_rotvec, quat_multiply, quat_normalize, quat_to_dcm, wrap_angle
+from ..nav.attitude import (
+    quat_from_rotvec,
+    quat_multiply,
+    quat_normalize,
+    quat_product,
+    quat_to_dcm,
+    rotvec_quat,
+    wrap_angle,
+)
 from .heading import MotionResult, Unavailable
 from .stationary import gnss_velocity, runs
 
@@ -99,16 +107,43 @@ def _gsf_kernel(t_imu, gyro, accel, dt, acc_nav, t_gnss, vel_gnss, var_gnss, f0_
     i = i0
     n = len(t_imu)
     t_last = t_gnss[0]
+    we0, we1, we2 = w_ie_n[0], w_ie_n[1], w_ie_n[2]
     while i < n and j < m:
         h = dt[i]
+        g0, g1, g2 = gyro[i, 0] - gyro_bias[0], gyro[i, 1] - gyro_bias[1], gyro[i, 2] - gyro_bias[2]
+        a0, a1, a2 = accel[i, 0], accel[i, 1], accel[i, 2]
         for k in range(n_hyp):
-            c = quat_to_dcm(quats[k])
-            w = gyro[i] - gyro_bias - c.T @ w_ie_n
-            dv = c @ accel[i] * h
-            quats[k] = quat_normalize(quat_multiply(quats[k], quat_from_rotvec(w * h)))
-            x[k, 0] += dv[0]
-            x[k, 1] += dv[1]
-            dv_sum[k] += dv
+            # in scalars (the hottest loop of alignment: n_hyp per IMU sample): the DCM of the
+            # hypothesis (quat_to_dcm), the Earth rate taken out in body axes, the specific
+            # force rotated to NED, the attitude advanced by the corrected increment
+            qw, qx, qy, qz = quats[k, 0], quats[k, 1], quats[k, 2], quats[k, 3]
+            c00 = 1.0 - 2.0 * (qy * qy + qz * qz)
+            c01 = 2.0 * (qx * qy - qw * qz)
+            c02 = 2.0 * (qx * qz + qw * qy)
+            c10 = 2.0 * (qx * qy + qw * qz)
+            c11 = 1.0 - 2.0 * (qx * qx + qz * qz)
+            c12 = 2.0 * (qy * qz - qw * qx)
+            c20 = 2.0 * (qx * qz - qw * qy)
+            c21 = 2.0 * (qy * qz + qw * qx)
+            c22 = 1.0 - 2.0 * (qx * qx + qy * qy)
+            w0 = g0 - (c00 * we0 + c10 * we1 + c20 * we2)
+            w1 = g1 - (c01 * we0 + c11 * we1 + c21 * we2)
+            w2 = g2 - (c02 * we0 + c12 * we1 + c22 * we2)
+            dv0 = (c00 * a0 + c01 * a1 + c02 * a2) * h
+            dv1 = (c10 * a0 + c11 * a1 + c12 * a2) * h
+            dv2 = (c20 * a0 + c21 * a1 + c22 * a2) * h
+            e0, e1, e2, e3 = rotvec_quat(w0 * h, w1 * h, w2 * h)
+            m0, m1, m2, m3 = quat_product(qw, qx, qy, qz, e0, e1, e2, e3)
+            norm = math.sqrt(m0 * m0 + m1 * m1 + m2 * m2 + m3 * m3)
+            if m0 < 0.0:
+                norm = -norm
+            quats[k, 0], quats[k, 1], quats[k, 2], quats[k, 3] = (m0 / norm, m1 / norm,
+                                                                  m2 / norm, m3 / norm)
+            x[k, 0] += dv0
+            x[k, 1] += dv1
+            dv_sum[k, 0] += dv0
+            dv_sum[k, 1] += dv1
+            dv_sum[k, 2] += dv2
         if i + 1 >= n or t_imu[i + 1] > t_gnss[j]:
             big_t = t_imu[i] - t_last
             t_last = t_imu[i]

@@ -22,6 +22,7 @@ import datetime as _dt
 import hashlib
 import json
 import math
+import time
 from pathlib import Path
 
 import numpy as np
@@ -59,6 +60,7 @@ def write_run(result: RunResult, log: Log | None, outdir: str | Path, force: boo
     outdir = Path(outdir)
     names = []
     timebase = TimeBase.from_log(log)
+    wall0 = time.perf_counter()
     with output_dir(outdir, force) as tmp:
         write_solution_csv(result.best, tmp / "solution.csv", timebase)
         names.append("solution.csv")
@@ -83,6 +85,8 @@ def write_run(result: RunResult, log: Log | None, outdir: str | Path, force: boo
             sols = [s for s in (result.smoothed, result.forward) if s is not None]
             label = Path(input_path).name if input_path is not None else outdir.name
             names += [p.name for p in write_exports(sols, timebase, tmp, export, label)]
+        if "stage_wall_s" in result.stats:  # the files so far: summary.json cannot time itself
+            result.stats["stage_wall_s"]["write"] = time.perf_counter() - wall0
         summary = run_summary_dict(result, log, config_dict, input_path, mcap_flavor, counts)
         summary["trajectories"] = trajectories
         summary["files"] = names + [SUMMARY]
