@@ -423,7 +423,6 @@ TIME_CONSTANT = Spec(lo=0.0, open_lo=True, allow_inf=True)  #: s; inf: a random 
 RATE_HZ = Spec(lo=0.0, hi=1000.0, open_lo=True)
 SIGMA3 = Spec("vector", lo=0.0, open_lo=True, size=3)
 ARM3 = Spec("vector", lo=-100.0, hi=100.0, size=3)  #: a lever arm on a vehicle, m
-FRACTION = Spec(lo=0.0, hi=1.0)
 #: GNSS stamps are late, never early, by at most seconds (a clock in another time scale is a
 #: different problem: leap seconds are handled by the readers)
 LATENCY = Spec(lo=0.0, hi=5.0)

@@ -798,7 +798,6 @@ class Kinematics:
             lla = new
             if converged:
                 break
-        self._grid = grid
         self._spline = CubicHermiteSpline(grid, lla, _position_rates(lla[:, 0], lla[:, 2], v_grid),
                                           axis=0, extrapolate=True)
 

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
-import math
 import os
 import shutil
 import signal
@@ -286,10 +285,3 @@ def diagnose_calls(rng, good_run: Path, work: Path, count: int):
         shutil.copytree(good_run, run)
         what = diagnose_damage(rng, run)
         yield Call(f"diagnose {what}", ["diagnose", run, "--json"], [])
-
-
-def isfinite_number(text: str) -> bool:
-    try:
-        return math.isfinite(float(text))
-    except ValueError:
-        return False

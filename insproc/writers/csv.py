@@ -21,8 +21,6 @@ from ..solution import NavSolution
 from .csv_log import write_table
 from .timebase import TimeBase
 
-STATE_COLS = ["time_s", "lat_deg", "lon_deg", "alt_m", "vn_m_s", "ve_m_s", "vd_m_s",
-              "roll_deg", "pitch_deg", "yaw_deg"]
 SIGMA_COLS = ["sigma_n_m", "sigma_e_m", "sigma_d_m", "sigma_vn_m_s", "sigma_ve_m_s",
               "sigma_vd_m_s", "sigma_roll_deg", "sigma_pitch_deg", "sigma_yaw_deg"]
 BIAS_COLS = ["accel_bias_x_m_s2", "accel_bias_y_m_s2", "accel_bias_z_m_s2",

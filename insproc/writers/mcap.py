@@ -138,10 +138,6 @@ INNOVATION_SCHEMA = _obj("insproc.Innovation", {
     "accepted": {"type": "boolean"},
 }, description="measurement minus prediction, its predicted sigma (sqrt diag S) and the NIS")
 
-JSON_SCHEMAS = {s["title"]: s for s in [LOCATION_FIX_SCHEMA, POSE_IN_FRAME_SCHEMA,
-                                         FRAME_TRANSFORM_SCHEMA, NAV_STATE_SCHEMA,
-                                         INNOVATION_SCHEMA]}
-
 
 # --- shared -------------------------------------------------------------------------------
 
