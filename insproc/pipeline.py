@@ -18,6 +18,7 @@ from .errors import InsprocError, LogFormatError
 from .estimation import constraint_check, error_model
 from .estimation.ekf import MAX_NOISE_BOOST, InitialState, reacquisition_boosts, run_forward
 from .estimation.gnss_quality import assess as assess_gnss_quality
+from .estimation.gnss_quality import assessed
 from .estimation.latency import estimate_gnss_latency
 from .estimation.measurements import GnssPosition, GnssVelocity, Measurement
 from .estimation.output import solution_from_states
@@ -85,14 +86,14 @@ def require_streams(log: Log) -> tuple[ImuData, GnssData]:
 
 def gnss_measurements(gnss: GnssData, config: Config, outages: list[tuple[float, float]],
                       lever_index: int = -1, delay_index: int = -1,
-                      error_index: int = -1) -> list[Measurement]:
+                      error_index: int = -1, quality=None) -> list[Measurement]:
     """GNSS position (and velocity) measurement models from the fixes that pass the quality
     screen (:func:`insproc.estimation.gnss_quality.assess`), outside the outage windows; the
     indices are those of the estimated lever-arm, delay and correlated position error states
     (-1: not estimated). With the correlated error states, the position measurement noise is
-    the white share of each fix's variance."""
+    the white share of each fix's variance. ``quality``: the solve's assessment (None: here)."""
     g = config.gnss
-    quality = assess_gnss_quality(gnss, g)
+    quality = assessed(gnss, g, quality)
     ok = quality.usable.copy()
     if not ok.any() and gnss.usable().any():
         raise InsprocError(
@@ -131,7 +132,8 @@ DELAY_STATE = "gnss_delay"
 ERROR_STATES = ("gnss_err_n", "gnss_err_e", "gnss_err_d")
 
 
-def gnss_states(config: Config, layout: error_model.StateLayout, gnss: GnssData):
+def gnss_states(config: Config, layout: error_model.StateLayout, gnss: GnssData,
+                quality=None):
     """The layout with the optional GNSS states appended, and their indices (-1 when off):
     lever-arm (3) and delay (1) offsets from the configured values, random constants starting
     at zero; the receiver's correlated position error (3, NED m, first-order Gauss-Markov with
@@ -148,7 +150,7 @@ def gnss_states(config: Config, layout: error_model.StateLayout, gnss: GnssData)
         if not (0.0 < g.correlated_fraction < 1.0 and g.correlation_time_s > 0):
             raise InsprocError("[gnss] correlated_fraction must be between 0 and 1 and "
                                "correlation_time_s positive")
-        quality = assess_gnss_quality(gnss, g)
+        quality = assessed(gnss, g, quality)
         typical = np.nanmedian(quality.pos_sigma_ned[quality.usable], axis=0) * g.pos_sigma_scale
         for name, sigma in zip(ERROR_STATES, typical * np.sqrt(g.correlated_fraction)):
             aux.append(error_model.AuxState(name, float(sigma), g.correlation_time_s,
@@ -230,10 +232,10 @@ def aiding_setup(log: Log, config: Config, layout: error_model.StateLayout,
 
 
 def initial_state(alignment, gnss: GnssData, config: Config,
-                  layout: error_model.StateLayout) -> InitialState:
+                  layout: error_model.StateLayout, quality=None) -> InitialState:
     """Filter start from an alignment result and the GNSS fix at (or next to) its epoch
     (among the fixes that pass the quality screen, when any do)."""
-    ok = assess_gnss_quality(gnss, config.gnss).usable
+    ok = assessed(gnss, config.gnss, quality).usable
     if not ok.any():
         ok = gnss.usable()
     t, lla = gnss.time_s[ok], gnss.lla[ok]
@@ -273,7 +275,7 @@ def initial_state(alignment, gnss: GnssData, config: Config,
 
 def whole_log_start(t_imu, dt, dtheta, dvel, aligned: InitialState, alignment, gnss: GnssData,
                     config: Config, options: SolveOptions, layout, measurements,
-                    warnings: list[str]) -> backward.WholeLogStart:
+                    warnings: list[str], quality=None) -> backward.WholeLogStart:
     """Where the filter starts so that the solution covers the IMU+GNSS span: the alignment
     state ``aligned``, or, when its epoch is later than the span's start, the state a backward
     pass from it reaches there (:func:`insproc.estimation.backward.whole_log_start`, run on
@@ -281,7 +283,7 @@ def whole_log_start(t_imu, dt, dtheta, dvel, aligned: InitialState, alignment, g
     from .estimation import backward
 
     span = backward.imu_gnss_span(
-        t_imu, gnss.time_s[assess_gnss_quality(gnss, config.gnss).usable])
+        t_imu, gnss.time_s[assessed(gnss, config.gnss, quality).usable])
     if not options.whole_log:
         return backward.WholeLogStart(aligned, [], backward.forward_only_report(aligned.time_s),
                                       span=span)
@@ -340,8 +342,10 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
     layout = error_model.StateLayout(scale_factors=config.imu.estimate_scale_factors)
     aiding = aiding_setup(log, config, layout, options.gnss_outages)
     warnings += aiding.warnings
-    layout, lever_index, delay_index, error_index = gnss_states(config, aiding.layout, gnss)
-    init = initial_state(alignment, gnss, config, layout)
+    quality = assess_gnss_quality(gnss, config.gnss)  # once: every pass below shares it
+    layout, lever_index, delay_index, error_index = gnss_states(config, aiding.layout, gnss,
+                                                                quality)
+    init = initial_state(alignment, gnss, config, layout, quality)
     init.aux = np.concatenate([aiding.aux_initial,
                                np.zeros(layout.size - aiding.layout.size)])
     rate = config.filter.output_rate_hz
@@ -362,7 +366,7 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
     joined = whole_log_start(t_imu, dt, dtheta, dvel, aligned, alignment, gnss, config,
                              options, layout, gnss_measurements(
                                  gnss, config, options.gnss_outages, lever_index, delay_index,
-                                 error_index) + aiding.measurements, warnings)
+                                 error_index, quality) + aiding.measurements, warnings, quality)
     init = joined.start
     output_times = np.arange(init.time_s, t_imu[-1] + 1e-9, 1.0 / rate)
 
@@ -370,7 +374,7 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
         g = dataclasses.replace(config.gnss, latency_s=latency_s)
         measurements = (gnss_measurements(gnss, dataclasses.replace(config, gnss=g),
                                           options.gnss_outages, lever_index, delay_index,
-                                          error_index)
+                                          error_index, quality)
                         + aiding.measurements + joined.extra_measurements)
         progress = None
         if options.progress is not None:
@@ -401,7 +405,7 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
     if options.tune:
         config, layout, init, noise_report = identify_noise_model(
             t_imu, dt, dtheta, dvel, init, layout, aiding, gnss, config, options, latency,
-            (lever_index, delay_index, error_index), alignment, imu)
+            (lever_index, delay_index, error_index), alignment, imu, quality)
     forward, smoothed, innovations, stats = run_filter(latency, config.filter.smooth, "forward",
                                                        init)
     backoff = []
@@ -448,7 +452,7 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
         stats["gnss_latency"] = latency_report
     stats["gnss_latency_s_used"] = latency
     stats["gnss_lever_arm_m_used"] = [float(x) for x in config.gnss.lever_arm_m]
-    stats["gnss_quality"] = assess_gnss_quality(gnss, config.gnss).report
+    stats["gnss_quality"] = quality.report
     if imu_choice is not None:
         stats["imu_choice"] = imu_choice
     # the final run's (after every re-run): coverage, and the check at the alignment epoch
@@ -537,12 +541,12 @@ def magnetometer_calibration(log: Log, config: Config, warnings: list[str]):
     return log, report
 
 
-def _with_error_states(config: Config, layout, init, aiding, gnss):
+def _with_error_states(config: Config, layout, init, aiding, gnss, quality=None):
     """Layout and start with the correlated GNSS error states sized for ``config``'s position
     sigma scale (unchanged when those states are off)."""
     if not config.gnss.correlated_errors:
         return layout, init
-    new, *_ = gnss_states(config, aiding.layout, gnss)
+    new, *_ = gnss_states(config, aiding.layout, gnss, quality)
     P0 = init.P0.copy()
     for name in ERROR_STATES:
         i = new.aux_index(name)
@@ -552,7 +556,7 @@ def _with_error_states(config: Config, layout, init, aiding, gnss):
 
 
 def identify_noise_model(t_imu, dt, dtheta, dvel, init, layout, aiding, gnss, config, options,
-                         latency_s, indices, alignment, imu):
+                         latency_s, indices, alignment, imu, quality=None):
     """The configuration (and layout, start) with the noise model identified by
     :func:`insproc.estimation.tuning.identify`, and its report. Its forward passes run on
     ``config.tuning.window_s`` of the log after the start, with the IMU increments summed down
@@ -580,15 +584,17 @@ def identify_noise_model(t_imu, dt, dtheta, dvel, init, layout, aiding, gnss, co
     gnss_q = GnssData(**{f.name: (np.ascontiguousarray(v[::every]) if isinstance(v, np.ndarray)
                                   else v)
                          for f in dataclasses.fields(gnss) for v in [getattr(gnss, f.name)]})
+    quality = assessed(gnss, config.gnss, quality)
+    quality_q = assess_gnss_quality(gnss_q, config.gnss)  # the thinned fixes, once
 
     def evaluate(cfg: Config):
-        lay, start = _with_error_states(cfg, layout, init, aiding, gnss)
+        lay, start = _with_error_states(cfg, layout, init, aiding, gnss, quality)
         cfg = dataclasses.replace(cfg, filter=dataclasses.replace(
             cfg.filter, max_propagation_step_s=max(cfg.filter.max_propagation_step_s,
                                                    tc.covariance_step_s)))
         g = dataclasses.replace(cfg.gnss, latency_s=latency_s)
         meas = gnss_measurements(gnss_q, dataclasses.replace(cfg, gnss=g), options.gnss_outages,
-                                 *indices) + aiding.measurements
+                                 *indices, quality_q) + aiding.measurements
         return _filter_and_smooth(t_q, dt_q, dth_q, dv_q, start, meas, lay, cfg, out_q, False,
                                   None)[2]
 
@@ -596,7 +602,7 @@ def identify_noise_model(t_imu, dt, dtheta, dvel, init, layout, aiding, gnss, co
     report["pass"] = {"window_s": float(t_q[-1] - init.time_s) if n else 0.0,
                       "imu_rate_hz": rate / k, "gnss_every": every,
                       "covariance_step_s": tc.covariance_step_s}
-    layout, init = _with_error_states(tuned, layout, init, aiding, gnss)
+    layout, init = _with_error_states(tuned, layout, init, aiding, gnss, quality)
     return tuned, layout, init, report
 
 

@@ -114,6 +114,39 @@ def test_toml_keys_and_measurements_follow_the_screen(tmp_path):
         gnss_measurements(fixes(3, num_sats=np.full(3, 4.0)), Config(), [])
 
 
+def test_a_solve_assesses_its_fixes_once_and_every_pass_shares_it(monkeypatch):
+    """The latency pre-pass, the outage and the final pass all use the one assessment."""
+    import dataclasses
+
+    from insproc import pipeline, sim
+
+    cfg = load_config(None, "industrial")
+    cfg = dataclasses.replace(cfg, aiding=dataclasses.replace(cfg.aiding, nhc=False),
+                              gnss=dataclasses.replace(cfg.gnss, estimate_latency=True))
+    log = sim.simulate(sim.racetrack(80.0, wait_s=20.0), cfg.imu, imu_rate_hz=100.0,
+                       gnss_rate_hz=5.0, seed=4)
+    calls = []
+    real = pipeline.assess_gnss_quality
+    monkeypatch.setattr(pipeline, "assess_gnss_quality",
+                        lambda gnss, config: calls.append(len(gnss)) or real(gnss, config))
+    result = pipeline.solve(log, cfg, pipeline.SolveOptions(gnss_outages=[(50.0, 10.0)]))
+    assert calls == [len(log.gnss)]
+    assert result.stats["gnss_quality"] == assess(log.gnss, cfg.gnss).report
+
+
+def test_an_assessment_is_only_taken_for_the_fixes_and_screen_it_was_made_for():
+    gnss = fixes(5, hdop=np.full(5, 2.0))
+    q = assess(gnss, GnssConfig())
+    # the latency and the sigma scales are not part of the screen: a solve varies them
+    pos, _ = gnss_measurements(gnss, Config(gnss=GnssConfig(latency_s=0.2, pos_sigma_scale=2.0)),
+                               [], quality=q)
+    np.testing.assert_allclose(pos.sigma[0], [6.0, 6.0, 12.0])  # HDOP 2 x 1.5 m x 2
+    with pytest.raises(ValueError, match="other"):
+        gnss_measurements(gnss, Config(gnss=GnssConfig(uere_m=3.0)), [], quality=q)
+    with pytest.raises(ValueError, match="other"):
+        gnss_measurements(fixes(4), Config(), [], quality=q)
+
+
 # ----------------------------------------------------------------------------- real logs
 
 def _three_d(path):

@@ -37,18 +37,37 @@ from ..config import GnssConfig
 from ..log import GnssData
 
 SOURCES = ("receiver", "dop", "default")
+#: the :class:`GnssConfig` settings the assessment depends on (not the latency, lever arm or
+#: sigma scales, which a solve varies between its passes)
+SCREEN_SETTINGS = ("min_satellites", "max_hdop", "dop_scaling", "vdop_per_hdop", "uere_m",
+                   "pos_sigma_m", "vel_sigma_m_s", "min_pos_sigma_m", "min_vel_sigma_m_s")
+
+
+def _screen(config: GnssConfig) -> tuple:
+    return tuple(np.asarray(getattr(config, k), dtype=float).tobytes() for k in SCREEN_SETTINGS)
 
 
 @dataclass
 class GnssQuality:
     """Result of :func:`assess`: ``usable`` (N,) bool, ``pos_sigma_ned`` (N, 3) m and
     ``vel_sigma_ned`` (N, 3) m/s for every row (meaningful where ``usable``), ``report`` a
-    plain-JSON dict (counts of fixes dropped and why, which sigma source was used)."""
+    plain-JSON dict (counts of fixes dropped and why, which sigma source was used).
+
+    A solve assesses its fixes once and hands the result to every pass (:meth:`check`)."""
 
     usable: np.ndarray
     pos_sigma_ned: np.ndarray
     vel_sigma_ned: np.ndarray
     report: dict
+    screen: tuple = ()  #: the screen settings it was made with (see :data:`SCREEN_SETTINGS`)
+
+    def check(self, gnss: GnssData, config: GnssConfig) -> GnssQuality:
+        """This assessment, after making sure it is one of ``gnss`` with ``config``'s screen
+        settings (a programming error otherwise: ValueError)."""
+        if len(self.usable) != len(gnss) or self.screen != _screen(config):
+            raise ValueError(f"GNSS quality assessed for other fixes or other [gnss] screen "
+                             f"settings than those of {gnss.name}")
+        return self
 
     @property
     def dropped_for_quality(self) -> int:
@@ -133,7 +152,16 @@ def assess(gnss: GnssData, config: GnssConfig) -> GnssQuality:
         "hdop_used": value_range(hdop[usable]),
         "satellites_used": value_range(sats[usable]),
     }
-    return GnssQuality(usable, pos_sigma, vel_sigma, report)
+    return GnssQuality(usable, pos_sigma, vel_sigma, report, _screen(config))
+
+
+def assessed(gnss: GnssData, config: GnssConfig, quality: GnssQuality | None = None
+             ) -> GnssQuality:
+    """``quality``, a solve's one assessment of ``gnss`` (checked, see
+    :meth:`GnssQuality.check`), or a new assessment when it is None."""
+    if quality is None:
+        return assess(gnss, config)
+    return quality.check(gnss, config)
 
 
 def summary_note(report: dict) -> str | None:
