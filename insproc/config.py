@@ -47,6 +47,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InsprocError
+from .sanity import GAP_FACTOR
 
 DEG = math.pi / 180.0
 G0 = 9.80665
@@ -186,9 +187,9 @@ class FilterConfig:
     smooth: bool = True
     #: initial velocity 1-sigma when the alignment is in motion (at rest it is 0.05 m/s), m/s
     init_vel_sigma_m_s: float = 0.5
-    #: an IMU interval longer than this many nominal ones is a gap: the covariance is widened
-    #: across it (the reader's checks report gaps in `info` and the warnings)
-    gap_factor: float = 5.0
+    #: an IMU interval longer than this many median ones is a gap: the covariance is widened
+    #: across it (the same definition as the gaps `info` and the warnings report)
+    gap_factor: float = GAP_FACTOR
     #: maximum interval over which the error covariance is propagated in one step, s
     max_propagation_step_s: float = 0.05
     #: after this long with every GNSS position update rejected, the filter widens its

@@ -29,6 +29,7 @@ from .nav.attitude import quat_from_euler
 from .nav.earth import OMEGA_IE
 from .nav.strapdown import imu_increments
 from .outage_drift import expand_outages, outage_drift
+from .sanity import gap_threshold_s
 from .solution import RunResult
 
 if TYPE_CHECKING:  # imported where used, to keep `import insproc.pipeline` light
@@ -671,7 +672,7 @@ def _filter_and_smooth(t_imu, dt, dtheta, dvel, init, measurements, layout, conf
                            max_step=config.filter.max_propagation_step_s,
                            reacquire_s=config.filter.reacquire_after_s,
                            reacquire_vouched_s=config.filter.reacquire_vouched_after_s,
-                           gap=(config.filter.gap_factor * float(np.median(dt)),
+                           gap=(gap_threshold_s(t_imu, config.filter.gap_factor),
                                 config.filter.gap_accel_sigma_m_s2,
                                 config.filter.gap_rate_sigma_rad_s),
                            progress=progress, noise_boosts=boosts, earth_rate=earth_rate,

@@ -33,7 +33,10 @@ GYRO_UNIT_SCALE = {"rad/s": 1.0, "deg/s": np.pi / 180.0}
 #: 50 Hz log with clock jitter has a median rate a little under 50, hence the small margin
 MIN_MECHANIZATION_RATE_HZ = 50.0
 RATE_JITTER_MARGIN = 0.98
-#: an interval longer than this many median intervals is a gap (at least one sample missing)
+#: an interval longer than this many median intervals is a gap (samples are missing there):
+#: the one definition, for ``info``, the readers' warnings and the filter, which widens its
+#: covariance across each gap (``[filter] gap_factor``, whose default this is); a single
+#: dropped sample (2 intervals) is not a gap, jitter never is
 GAP_FACTOR = 2.5
 #: an interval longer than this (and than JUMP_FACTOR median intervals) is a clock jump or a
 #: logging pause rather than a few lost samples
@@ -132,6 +135,12 @@ def median_interval(time_s: np.ndarray) -> float:
     return float(np.median(dt)) if len(dt) else float("nan")
 
 
+def gap_threshold_s(time_s: np.ndarray, factor: float = GAP_FACTOR) -> float:
+    """An interval of ``time_s`` longer than this (``factor`` median intervals, s) is a gap
+    (NaN with fewer than two samples)."""
+    return factor * median_interval(time_s)
+
+
 def _jump_threshold(median_dt: float) -> float:
     return max(JUMP_MIN_S, JUMP_FACTOR * median_dt)
 
@@ -144,7 +153,7 @@ def find_gaps(time_s: np.ndarray, factor: float = GAP_FACTOR,
     if not np.isfinite(med):
         return GapReport(0, 0.0, None, 0.0)
     dt = np.diff(time_s)
-    is_gap = (dt > max(factor * med, min_gap_s)) & (dt <= _jump_threshold(med))
+    is_gap = (dt > max(gap_threshold_s(time_s, factor), min_gap_s)) & (dt <= _jump_threshold(med))
     if not is_gap.any():
         return GapReport(0, 0.0, None, 0.0)
     idx = np.flatnonzero(is_gap)
