@@ -32,6 +32,31 @@ def position_errors(solution: pd.DataFrame, truth: pd.DataFrame) -> np.ndarray:
     return lla_difference_ned(lla, lla_t)
 
 
+def onboard_gnss_lag_s() -> float:
+    """How far the copter log's GNSS velocities lag its onboard EKF1 velocity while flying
+    (the shift that fits them best, 5 ms steps), s."""
+    from insproc.readers import read_log
+
+    log = read_log(COPTER)
+    g, ref = log.gnss, log.reference
+    ok = g.usable() & np.all(np.isfinite(g.vel_ned), axis=1) & (g.time_s > 50) & \
+        (g.time_s < 235)
+    t, v = g.time_s[ok], g.vel_ned[ok, :2]
+    lags = np.arange(0.0, 0.6, 0.005)
+    rms = [np.sqrt(np.mean((v - np.column_stack(
+        [np.interp(t - lag, ref.time_s, ref.vel_ned[:, i]) for i in (0, 1)])) ** 2))
+        for lag in lags]
+    return float(lags[int(np.argmin(rms))])
+
+
+def horizontal_velocity_rms(solution: pd.DataFrame, ref: pd.DataFrame) -> float:
+    """RMS (m/s) of the horizontal velocity against the onboard EKF while flying."""
+    s = solution[(solution["time_s"] > 50) & (solution["time_s"] < 235)]
+    d = [s[c].to_numpy() - np.interp(s["time_s"], ref["time_s"], ref[c])
+         for c in ("vn_m_s", "ve_m_s")]
+    return float(np.sqrt(np.mean(np.square(d))))
+
+
 @pytest.fixture(scope="module")
 def sim_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("sim") / "out"
@@ -79,9 +104,22 @@ def test_solve_real_copter_log_agrees_with_onboard_ekf(tmp_path):
     result = run("solve", COPTER, "-o", out, "--gnss-latency", "auto", "--quiet", "--tune", "off")
     assert result.exit_code == 0, result.output
     summary = json.loads((out / "summary.json").read_text())
-    # of its three IMUs the second fits the GNSS best; the receiver stamps fixes ~0.3 s late
-    assert summary["stats"]["imu_choice"]["chosen"] == "imu1"
-    assert summary["stats"]["gnss_latency_s_used"] == pytest.approx(0.3, abs=0.03)
+    # the GNSS latency against the onboard EKF1: its velocity follows the IMU, so the lag of
+    # the GNSS velocities behind it is the receiver's (0.295 s; the log configures 0.2 s)
+    latency = summary["stats"]["gnss_latency_s_used"]
+    assert abs(latency - onboard_gnss_lag_s()) < 0.03, (latency, onboard_gnss_lag_s())
+    # the IMU choice against the onboard EKF1: the IMU the gate ranks worst (imu0 here)
+    # navigates worse than the chosen one (forward solutions both)
+    ranking = summary["stats"]["imu_choice"]["rejected_fraction"]
+    worst = max(ranking, key=ranking.get)
+    assert summary["stats"]["imu_choice"]["chosen"] != worst
+    worse = run("solve", COPTER, "-o", tmp_path / "worst", "--imu", worst.removeprefix("imu"),
+                "--gnss-latency", latency, "--no-smooth", "--quiet", "--tune", "off")
+    assert worse.exit_code == 0, worse.output
+    ref = pd.read_csv(out / "reference.csv", comment="#")
+    chosen_rms = horizontal_velocity_rms(pd.read_csv(out / "solution_forward.csv"), ref)
+    worst_rms = horizontal_velocity_rms(pd.read_csv(tmp_path / "worst" / "solution.csv"), ref)
+    assert chosen_rms < 0.5 * worst_rms, (chosen_rms, worst_rms)
     # the GNSS quality screen's report: no-fix rows counted, the UBX3 accuracies used
     quality = summary["stats"]["gnss_quality"]
     assert quality["dropped"] == {"no_3d_fix": 161, "few_satellites": 0, "high_hdop": 0}
