@@ -587,8 +587,11 @@ def identify_noise_model(t_imu, dt, dtheta, dvel, init, layout, aiding, gnss, co
             cfg.filter, max_propagation_step_s=max(cfg.filter.max_propagation_step_s,
                                                    tc.covariance_step_s)))
         g = dataclasses.replace(cfg.gnss, latency_s=latency_s)
+        # INS and GNSS only: the vehicle constraints and the other aiding keep their configured
+        # noise in the final run, and one that is wrong (a false rest, a crooked mounting) must
+        # not be "explained" by the IMU noise model (see tuning.SCORED_RECORDS)
         meas = gnss_measurements(gnss_q, dataclasses.replace(cfg, gnss=g), options.gnss_outages,
-                                 *indices) + aiding.measurements
+                                 *indices)
         return _filter_and_smooth(t_q, dt_q, dth_q, dv_q, start, meas, lay, cfg, out_q, False,
                                   None)[2]
 

@@ -45,6 +45,8 @@ MAX_MOVES = 4
 FLAT_LOGLIK = 0.5
 #: a parameter whose likelihood curvature is below this (per unit log) is not identified
 MIN_CURVATURE = 0.5
+#: white-noise densities the rest period measured are their floor (see :func:`identify`)
+REST_FLOORED = ("gyro_arw", "accel_vrw")
 
 
 @dataclass
@@ -110,16 +112,26 @@ def _is_fixed(p: NoiseParameter, config: Config) -> bool:
     return any(k in config.fixed_noise for k in keys)
 
 
+#: the innovation records the likelihood scores: the GNSS updates, the independent reference
+#: whose noise (and through it the IMU's) is identified. The vehicle constraints and other
+#: aiding (ZUPT, ZARU, NHC, odometry, baro, magnetometer) still run in the passes, but their
+#: noise is configured, not identified: scoring them lets a wrong constraint decide the IMU
+#: model (a 0.3 m/s rover's false rest periods, scored, were "explained" by an 8x gyro noise
+#: and large GNSS sigmas, and the filter then held a yaw 15 deg off at a 3 deg sigma)
+SCORED_RECORDS = ("gnss_pos", "gnss_vel")
+
+
 def innovation_loglik(innovations: dict, gate_probability: float,
-                      trim_fraction: float = 0.0) -> tuple[float, int, int]:
+                      trim_fraction: float = 0.0,
+                      scored=SCORED_RECORDS) -> tuple[float, int, int]:
     """Robust innovation log-likelihood of a forward pass (see the module docstring), the
     number of updates attempted and the number the gate rejected. ``trim_fraction``: the
     worst-fitting share of the updates is left out of the sum (whatever the model), so that
     one episode no model describes (a flip a 50 Hz IMU cannot follow, a multipath burst)
     cannot decide the noise of the whole log."""
     terms, rejected = [], 0
-    for rec in innovations.values():
-        if len(rec) == 0:
+    for name, rec in innovations.items():
+        if len(rec) == 0 or (scored is not None and name not in scored):
             continue
         d = rec.dim
         sign, logdet = np.linalg.slogdet(np.asarray(rec.innovation_cov, float))
@@ -200,6 +212,12 @@ def identify(evaluate, config: Config, alignment=None, imu=None) -> tuple[Config
     # the range always holds the start: a value measured at rest or set by the user is never
     # ruled out as implausible (the Husky's 30 Hz IMU shows 11 deg/sqrt(h) at rest)
     lo, hi = np.minimum(lo, x0), np.maximum(hi, x0)
+    # physics floor: the white noise the sensors showed at rest is the least they have in
+    # motion (vibration only adds to it); a quick pass on a short or poorly exciting stretch
+    # would otherwise buy a slightly better fit with a model the sensors cannot have
+    for i, p in enumerate(params):
+        if p.attr in REST_FLOORED and sources.get(p.attr) == "rest period":
+            lo[i] = x0[i]
     prior_sigma = math.log(max(tcfg.prior_factor, 1.0 + 1e-6))
     cache: dict = {}
     count = {"n": 0, "failed": 0}
@@ -241,6 +259,16 @@ def identify(evaluate, config: Config, alignment=None, imu=None) -> tuple[Config
             # the likelihood hardly changes over a factor 8 either way: the log cannot show
             # this parameter (e.g. a white noise far below what the GNSS can see); no refining
             flat[i] = sweep == 0 and spread < FLAT_LOGLIK
+    # a parameter the likelihood does not pin down (no curvature worth the name, or not
+    # bracketed) keeps its starting value: a move it made was bought with a likelihood change
+    # of a fraction of a unit, noise of this log, not evidence (on the copter the accelerometer
+    # bias sigma doubled that way, and the tilt it no longer held told after the flip)
+    identified = np.isfinite(curvature) & (curvature > MIN_CURVATURE)
+    if not identified.all():
+        x = np.where(identified, x, x0)
+        score(x)
+        if tuple(np.round(x, 6)) not in cache:  # out of budget: the start is the safe choice
+            x = x0.copy()
     best = cache[tuple(np.round(x, 6))]
     tuned = config_at(x)
     report = {
@@ -253,7 +281,7 @@ def identify(evaluate, config: Config, alignment=None, imu=None) -> tuple[Config
         "evaluations": count["n"], "failed_evaluations": count["failed"],
         "wall_s": time.perf_counter() - wall0,
     }
-    for p, xi, ci in zip(params, x, curvature):
+    for p, xi, ci, ok in zip(params, x, curvature, identified):
         start_value = p.get(start_cfg) * p.unit_factor
         entry = {"value": math.exp(xi) * p.unit_factor, "start": start_value,
                  "bounds": list(p.bounds),
@@ -261,7 +289,9 @@ def identify(evaluate, config: Config, alignment=None, imu=None) -> tuple[Config
                                   or abs(xi - hi[params.index(p)]) < 1e-6),
                  "preset": p.get(config) * p.unit_factor,
                  "source_of_start": sources.get(p.attr, "receiver sigmas")}
-        if np.isfinite(ci) and ci > MIN_CURVATURE:
+        if p.attr in REST_FLOORED and sources.get(p.attr) == "rest period":
+            entry["floor"] = start_value  # (the rest period's)
+        if ok:
             factor = math.exp(1.0 / math.sqrt(ci))
             entry["sigma_factor"] = factor
             entry["range_1sigma"] = [entry["value"] / factor, entry["value"] * factor]
