@@ -73,6 +73,12 @@ class ImuModel:
     gyro_scale_sigma: float = 5e-3
     accel_scale_sigma: float = 5e-3
     estimate_scale_factors: bool = False
+    #: white-noise density per body axis (x, y, z) as factors on ``gyro_arw`` / ``accel_vrw``,
+    #: whose root mean square over the axes is 1 (so the scalars stay the axes' RMS density);
+    #: a car's yaw gyro can be ten times quieter than its roll and pitch gyros. Measured on
+    #: the rest period by noise identification (insproc.estimation.tuning), else isotropic
+    gyro_arw_axis_factors: tuple = (1.0, 1.0, 1.0)
+    accel_vrw_axis_factors: tuple = (1.0, 1.0, 1.0)
 
     def gyro_bias_driving_psd(self) -> float:
         """Power spectral density of the white noise driving the gyro bias, (rad/s)^2/s."""

@@ -1007,9 +1007,11 @@ def apply_imu_errors(gyro: np.ndarray, accel: np.ndarray, dt: float, model: ImuM
     n = len(gyro)
     out, truth = [], {}
     for name, data, noise_density, sigma, tau, rw, scale_sigma, b0, quantum in (
-            ("gyro", gyro, model.gyro_arw, model.gyro_bias_sigma, model.gyro_bias_tau_s,
+            ("gyro", gyro, model.gyro_arw * np.asarray(model.gyro_arw_axis_factors),
+             model.gyro_bias_sigma, model.gyro_bias_tau_s,
              model.gyro_bias_rw, model.gyro_scale_sigma, gyro_bias0, gyro_quantum),
-            ("accel", accel, model.accel_vrw, model.accel_bias_sigma, model.accel_bias_tau_s,
+            ("accel", accel, model.accel_vrw * np.asarray(model.accel_vrw_axis_factors),
+             model.accel_bias_sigma, model.accel_bias_tau_s,
              model.accel_bias_rw, model.accel_scale_sigma, accel_bias0, accel_quantum)):
         bias = bias_series(n, dt, sigma, tau, rw, rng, b0, bias_drift)
         sf, matrix = _error_matrix(scale_sigma, misalignment_sigma, rng, scale_factors)

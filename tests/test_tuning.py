@@ -9,23 +9,18 @@ import math
 import numpy as np
 import pytest
 
-from insproc import sim
-from insproc.config import DEG, G0, ImuModel, load_config
+from insproc.config import load_config
 from insproc.estimation import tuning
-from insproc.nav import earth
 from insproc.pipeline import SolveOptions, solve
 from insproc.solution import InnovationRecord
+from tests.tuning_grid import MID_GRADE, OUTAGES, errors, simulate
 
-TRUE = ImuModel(gyro_arw=0.3 * DEG / 60.0, accel_vrw=0.05 / 60.0,
-                gyro_bias_sigma=10.0 * DEG / 3600.0, accel_bias_sigma=2e-3 * G0,
-                gyro_bias_tau_s=600.0, accel_bias_tau_s=1200.0)
-OUTAGES = [(120.0, 60.0, 180.0)]
+TRUE = MID_GRADE
 
 
 @pytest.fixture(scope="module")
 def log():
-    return sim.simulate(sim.racetrack(600.0, wait_s=30.0), TRUE, imu_rate_hz=100.0,
-                        gnss_rate_hz=5.0, seed=3)
+    return simulate(TRUE)
 
 
 @pytest.fixture(scope="module")
@@ -38,14 +33,7 @@ def runs(log):
 
 
 def _errors(log, sol):
-    idx = np.clip(np.searchsorted(log.truth.time_s, sol.time_s), 0, len(log.truth.time_s) - 1)
-    late = sol.time_s > sol.time_s[0] + 30.0
-    pos = earth.lla_difference_ned(sol.lla, log.truth.lla[idx])
-    vel = sol.vel_ned - log.truth.vel_ned[idx]
-    att = (sol.euler - log.truth.euler[idx] + np.pi) % (2 * np.pi) - np.pi
-    return {k: (e[late], s[late]) for k, e, s in (("pos", pos, sol.pos_sigma_ned),
-                                                   ("vel", vel, sol.vel_sigma_ned),
-                                                   ("att", att, sol.euler_sigma))}
+    return errors(log, sol)
 
 
 def _drift(result):
@@ -63,7 +51,7 @@ def test_default_run_does_as_well_as_the_true_model(log, runs):
     assert _drift(tuned) < 1.1 * _drift(true), (_drift(tuned), _drift(true))
     rms = {k: math.sqrt(np.mean(np.sum(_errors(log, r.smoothed)["pos"][0] ** 2, axis=1)))
            for k, r in runs.items()}
-    assert rms["tuned"] < 1.15 * rms["true"], rms
+    assert rms["tuned"] < 1.1 * rms["true"], rms
 
 
 def test_identified_parameters_bracket_the_truth(runs):
@@ -98,14 +86,20 @@ def test_two_sigma_fractions_are_honest(log, runs):
         frac = _within_2_sigma(log, sol)
         for kind, f in frac.items():
             for axis, value in enumerate(f):
-                if label == "forward" and kind == "att" and axis == 2:
+                if kind == "att" and (label, axis) in FILTER_BOUND:
                     continue  # see below
                 assert 0.85 <= value <= 0.995, (label, kind, axis, frac)
     # the forward yaw sigma is about twice its error even with the true noise model (100 %
-    # inside 2 sigma): that is not the tuning, the identified model matches the true one there
-    f_true = _within_2_sigma(log, runs["true"].forward)["att"][2]
-    f_tuned = _within_2_sigma(log, runs["tuned"].forward)["att"][2]
-    assert f_tuned == pytest.approx(f_true, abs=0.03)
+    # inside 2 sigma), and the smoothed pitch is 99.6 % inside with the true model: that is
+    # not the tuning, the identified model matches the true one there
+    for label, axis in FILTER_BOUND:
+        f_true = _within_2_sigma(log, getattr(runs["true"], label))["att"][axis]
+        f_tuned = _within_2_sigma(log, getattr(runs["tuned"], label))["att"][axis]
+        assert f_tuned == pytest.approx(f_true, abs=0.03), (label, axis)
+
+
+#: attitude components whose 2-sigma fraction is above 99.5 % with the true model too
+FILTER_BOUND = (("forward", 2), ("smoothed", 1))
 
 
 def test_loglik_penalizes_a_model_that_rejects_what_it_cannot_explain():
@@ -117,10 +111,12 @@ def test_loglik_penalizes_a_model_that_rejects_what_it_cannot_explain():
         return {"x": InnovationRecord("x", ["x"], "m", np.arange(500.0), nu,
                                       np.full((500, 1, 1), sigma ** 2), nis, nis < 15.1)}
 
-    ll = {s: tuning.innovation_loglik(record(s), 0.9999)[0] for s in (0.01, 0.3, 1.0, 3.0)}
+    # (scored=None: every record counts, whatever its name; solve scores the GNSS ones)
+    ll = {s: tuning.innovation_loglik(record(s), 0.9999, scored=None)[0]
+          for s in (0.01, 0.3, 1.0, 3.0)}
     # too small an S rejects almost everything and must still lose
     assert ll[1.0] > ll[0.3] > ll[0.01] and ll[1.0] > ll[3.0]
-    assert tuning.innovation_loglik(record(0.01), 0.9999)[2] > 450
+    assert tuning.innovation_loglik(record(0.01), 0.9999, scored=None)[2] > 450
 
 
 def test_values_set_in_the_config_file_stay_fixed(log, tmp_path):

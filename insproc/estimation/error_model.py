@@ -96,14 +96,16 @@ def noise_vector(imu: ImuModel, layout: StateLayout) -> np.ndarray:
     """Packed process-noise parameters for :func:`propagate`, indexed by the ``NOISE_*``
     constants of :mod:`.state_index` (names: ``layout.noise_names()``).
 
-    ``[vrw^2, arw^2, accel-bias psd, gyro-bias psd, 1/tau_a, 1/tau_g, then per aux state:
-    1/tau, psd]`` (an infinite tau gives 1/tau = 0: random walk).
+    ``[vrw^2 (x, y, z), arw^2 (x, y, z), accel-bias psd (x, y, z), gyro-bias psd (x, y, z),
+    1/tau_a, 1/tau_g, then per aux state: 1/tau, psd]`` (an infinite tau gives 1/tau = 0:
+    random walk). The white-noise densities per body axis are ``imu.accel_vrw`` and
+    ``imu.gyro_arw`` times ``imu.*_axis_factors``.
     """
     v = np.zeros(len(layout.noise_names()))
-    v[NOISE_VRW2] = imu.accel_vrw**2
-    v[NOISE_ARW2] = imu.gyro_arw**2
-    v[NOISE_BA_PSD] = imu.accel_bias_driving_psd()
-    v[NOISE_BG_PSD] = imu.gyro_bias_driving_psd()
+    v[NOISE_VRW2:NOISE_VRW2 + 3] = (imu.accel_vrw * np.asarray(imu.accel_vrw_axis_factors)) ** 2
+    v[NOISE_ARW2:NOISE_ARW2 + 3] = (imu.gyro_arw * np.asarray(imu.gyro_arw_axis_factors)) ** 2
+    v[NOISE_BA_PSD:NOISE_BA_PSD + 3] = imu.accel_bias_driving_psd()
+    v[NOISE_BG_PSD:NOISE_BG_PSD + 3] = imu.gyro_bias_driving_psd()
     v[NOISE_BA_INV_TAU] = 1.0 / imu.accel_bias_tau_s
     v[NOISE_BG_INV_TAU] = 1.0 / imu.gyro_bias_tau_s
     for i, a in enumerate(layout.aux):
@@ -228,16 +230,61 @@ def fill_dynamics(F, nav, f_n, w_b, noise, lay, earth_rate):
 @njit(cache=True)
 def _noise_diag(noise, lay):
     """Diagonal of the continuous white-noise PSD matrix: velocity and attitude random walk,
-    bias driving noise, aux states' driving noise (scale factors: none)."""
+    bias driving noise (per body axis: the bias states are in the body frame), aux states'
+    driving noise (scale factors: none). The velocity and attitude entries are the x axis's;
+    with an anisotropic IMU (:func:`_isotropic` false) :func:`_discretise_anisotropic` rotates
+    the per-axis densities into the navigation frame instead."""
     q = np.zeros(lay.n_states)
     for i in range(3):
         q[ERR_VEL + i] = noise[NOISE_VRW2]
         q[ERR_ATT + i] = noise[NOISE_ARW2]
-        q[ERR_BA + i] = noise[NOISE_BA_PSD]
-        q[ERR_BG + i] = noise[NOISE_BG_PSD]
+        q[ERR_BA + i] = noise[NOISE_BA_PSD + i]
+        q[ERR_BG + i] = noise[NOISE_BG_PSD + i]
     for i in range(lay.n_states - lay.aux_offset):
         q[lay.aux_offset + i] = noise[noise_aux_psd(i)]
     return q
+
+
+@njit(cache=True)
+def _isotropic(noise):
+    """True when the accelerometer and gyro white noise are the same on the three axes: then
+    their navigation-frame PSD is diagonal whatever the attitude."""
+    return (noise[NOISE_VRW2 + 1] == noise[NOISE_VRW2] and noise[NOISE_VRW2 + 2] == noise[NOISE_VRW2]
+            and noise[NOISE_ARW2 + 1] == noise[NOISE_ARW2]
+            and noise[NOISE_ARW2 + 2] == noise[NOISE_ARW2])
+
+
+@njit(cache=True)
+def _discretise_anisotropic(F, qdiag, noise, c, q_scale, dt, eye):
+    """:func:`.kalman.discretise` for white noise given per body axis: the velocity and
+    attitude PSD blocks are ``C diag(q_body) C^T`` (``c``: body to NED), full 3x3 blocks; the
+    other states keep the diagonal ``qdiag`` (its velocity and attitude entries are ignored).
+    ``Phi Q`` is formed from the diagonal part and the two 3x3 blocks (no full product)."""
+    ft = F * dt
+    phi = eye + ft + 0.5 * (ft @ ft)
+    qd_diag = qdiag.copy()
+    for i in range(3):
+        qd_diag[ERR_VEL + i] = 0.0
+        qd_diag[ERR_ATT + i] = 0.0
+    qv = np.zeros((3, 3))
+    qa = np.zeros((3, 3))
+    for j in range(3):
+        for k in range(3):
+            sv = 0.0
+            sa = 0.0
+            for m in range(3):
+                sv += c[j, m] * noise[NOISE_VRW2 + m] * c[k, m]
+                sa += c[j, m] * noise[NOISE_ARW2 + m] * c[k, m]
+            qv[j, k] = sv * q_scale
+            qa[j, k] = sa * q_scale
+    pq = phi * qd_diag
+    pq[:, ERR_VEL:ERR_VEL + 3] += phi[:, ERR_VEL:ERR_VEL + 3] @ qv
+    pq[:, ERR_ATT:ERR_ATT + 3] += phi[:, ERR_ATT:ERR_ATT + 3] @ qa
+    qc = np.diag(qd_diag)
+    qc[ERR_VEL:ERR_VEL + 3, ERR_VEL:ERR_VEL + 3] = qv
+    qc[ERR_ATT:ERR_ATT + 3, ERR_ATT:ERR_ATT + 3] = qa
+    qd = 0.5 * (pq @ phi.T + qc) * dt
+    return phi, qd
 
 
 @njit(cache=True)
@@ -277,6 +324,7 @@ def propagate(nav, corr, dtheta, dvel, dt, i0, i1, P, phi_out, noise, max_step, 
     phi_out[:, :] = eye
     F = np.zeros((n, n))
     qdiag = _noise_diag(noise, lay)
+    iso = _isotropic(noise)
     # a boost says how far the INS may have drifted: velocity and attitude random walk, not the
     # sensor biases (free biases would wander to absurd values) nor the aiding sensors' states
     for i in range(3):
@@ -321,7 +369,11 @@ def propagate(nav, corr, dtheta, dvel, dt, i0, i1, P, phi_out, noise, max_step, 
             f_used[1] = f_smooth[1] * shrink
             f_used[2] = f_smooth[2]
             fill_dynamics(F, nav, f_used, sum_dth / sum_t, noise, lay, earth_rate)
-            phi, qd = discretise(F, qdiag, sum_t, eye)
+            if iso:
+                phi, qd = discretise(F, qdiag, sum_t, eye)
+            else:
+                phi, qd = _discretise_anisotropic(
+                    F, qdiag, noise, quat_to_dcm(nav[NAV_QUAT:NAV_QUAT + 4]), q_scale, sum_t, eye)
             predict(P, phi, qd)
             phi_out[:, :] = phi @ phi_out
             sum_dth[:] = 0.0

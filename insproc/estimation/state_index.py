@@ -50,11 +50,16 @@ SA, SG = slice(ERR_SA, ERR_SA + 3), slice(ERR_SG, ERR_SG + 3)
 MOTION_RATE, MOTION_ACCEL, MOTION_SIZE = 0, 3, 6
 
 # --- process-noise parameters ----------------------------------------------------------------
-NOISE_VRW2, NOISE_ARW2, NOISE_BA_PSD, NOISE_BG_PSD, NOISE_BA_INV_TAU, NOISE_BG_INV_TAU = range(6)
+#: first of three entries, one per body axis (x, y, z): white-noise and bias driving densities
+#: are per sensor axis (real IMUs on vibrating vehicles are not isotropic)
+NOISE_VRW2, NOISE_ARW2, NOISE_BA_PSD, NOISE_BG_PSD = 0, 3, 6, 9
+NOISE_BA_INV_TAU, NOISE_BG_INV_TAU = 12, 13
 #: first of the aux states' (1/tau, psd) pairs
-NOISE_AUX = 6
-NOISE_NAMES = ("accel_vrw^2 (m/s)^2/s", "gyro_arw^2 rad^2/s", "accel_bias_psd (m/s^2)^2/s",
-               "gyro_bias_psd (rad/s)^2/s", "1/accel_bias_tau 1/s", "1/gyro_bias_tau 1/s")
+NOISE_AUX = 14
+NOISE_NAMES = tuple(f"{what} {axis}" for what in (
+    "accel_vrw^2 (m/s)^2/s", "gyro_arw^2 rad^2/s", "accel_bias_psd (m/s^2)^2/s",
+    "gyro_bias_psd (rad/s)^2/s") for axis in "xyz") + ("1/accel_bias_tau 1/s",
+                                                        "1/gyro_bias_tau 1/s")
 
 
 @njit(cache=True)

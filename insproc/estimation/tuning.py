@@ -21,8 +21,9 @@ curvature of L along each parameter at the optimum gives its uncertainty (as a f
 innovations of real receivers are correlated in time, which makes L too sharp, so on real logs
 that uncertainty is a lower bound.
 
-The filter's process noise is one value per sensor triad (isotropic). The rest period shows
-the per-axis noise; it is reported (``rest_per_axis``) so that an anisotropic IMU is visible.
+The white noise is per body axis: the rest period's per-axis scatter gives its shape (axis
+factors of root mean square 1, :func:`axis_factors`), the likelihood its level; both are
+reported (``rest_per_axis``, ``axis_factors``).
 """
 
 from __future__ import annotations
@@ -45,8 +46,13 @@ MAX_MOVES = 4
 FLAT_LOGLIK = 0.5
 #: a parameter whose likelihood curvature is below this (per unit log) is not identified
 MIN_CURVATURE = 0.5
+#: log-likelihood gain per parameter that a move of an unidentified parameter must bring to
+#: stay (the likelihood-ratio test at 95 %: chi-square(1) 3.84 / 2)
+LR_MIN = 1.92
 #: white-noise densities the rest period measured are their floor (see :func:`identify`)
 REST_FLOORED = ("gyro_arw", "accel_vrw")
+#: per-axis rest noise that differs less than this (max/min) is taken as isotropic
+ANISOTROPY_MIN = 1.25
 
 
 @dataclass
@@ -164,10 +170,24 @@ def rest_noise_per_axis(imu, window) -> dict | None:
             "accel_vrw_m_s_sqrt_h": [float(x) for x in a]}
 
 
-def starting_model(config: Config, alignment) -> tuple[Config, dict]:
+def axis_factors(per_axis) -> tuple | None:
+    """Per-axis factors (root mean square 1) of three white-noise densities, or None when they
+    differ by less than ANISOTROPY_MIN (max/min): then the sample scatter of a rest period is
+    as large as the difference, and the isotropic model is kept."""
+    d = np.asarray(per_axis, float)
+    if d.shape != (3,) or not np.all(np.isfinite(d)) or np.any(d <= 0):
+        return None
+    if d.max() / d.min() < ANISOTROPY_MIN:
+        return None
+    return tuple(float(x) for x in d / math.sqrt(np.mean(d ** 2)))
+
+
+def starting_model(config: Config, alignment, imu_data=None) -> tuple[Config, dict]:
     """The configuration to start the search from and where each value came from: the
     alignment's rest-period white-noise densities and Allan bias instabilities where it
-    measured them (and the user did not fix them), else the preset's or the file's."""
+    measured them (and the user did not fix them), else the preset's or the file's. With the
+    IMU samples (``imu_data``), the rest period's per-axis noise gives the white noise's axis
+    factors (:attr:`insproc.config.ImuModel.gyro_arw_axis_factors`) where it is anisotropic."""
     sources = {}
     imu = config.imu
     measured = {
@@ -189,6 +209,14 @@ def starting_model(config: Config, alignment) -> tuple[Config, dict]:
             sources[attr] = "rest period"
         else:
             sources[attr] = f"preset {config.preset} / configuration"
+    per_axis = (rest_noise_per_axis(imu_data, getattr(alignment, "window", None))
+                if imu_data is not None else None)
+    for attr, key in (("gyro_arw", "gyro_arw_deg_sqrt_h"), ("accel_vrw", "accel_vrw_m_s_sqrt_h")):
+        factors = axis_factors(per_axis[key]) if per_axis and sources[attr] == "rest period" \
+            else None
+        if factors is not None:
+            changes[f"{attr}_axis_factors"] = factors
+            sources[f"{attr}_axis_factors"] = "rest period"
     return dataclasses.replace(config, imu=dataclasses.replace(imu, **changes)), sources
 
 
@@ -202,7 +230,7 @@ def identify(evaluate, config: Config, alignment=None, imu=None) -> tuple[Config
     wall0 = time.perf_counter()
     tcfg = config.tuning
     gate = config.filter.gate_probability
-    start_cfg, sources = starting_model(config, alignment)
+    start_cfg, sources = starting_model(config, alignment, imu)
     params = [p for p in parameters(start_cfg) if not _is_fixed(p, start_cfg)]
     fixed = [p for p in parameters(start_cfg) if _is_fixed(p, start_cfg)]
     lo = np.array([math.log(p.bounds[0] / p.unit_factor) if p.bounds[0] > 0 else -np.inf
@@ -259,16 +287,17 @@ def identify(evaluate, config: Config, alignment=None, imu=None) -> tuple[Config
             # the likelihood hardly changes over a factor 8 either way: the log cannot show
             # this parameter (e.g. a white noise far below what the GNSS can see); no refining
             flat[i] = sweep == 0 and spread < FLAT_LOGLIK
-    # a parameter the likelihood does not pin down (no curvature worth the name, or not
-    # bracketed) keeps its starting value: a move it made was bought with a likelihood change
-    # of a fraction of a unit, noise of this log, not evidence (on the copter the accelerometer
-    # bias sigma doubled that way, and the tilt it no longer held told after the flip)
+    # parameters the likelihood does not pin down (no curvature worth the name, or not
+    # bracketed) keep their starting values unless their moves pass a likelihood-ratio test
+    # (LR_MIN per parameter): a move bought with a fraction of a unit is this log's noise, not
+    # evidence (on the copter the accelerometer and gyro bias sigmas doubled that way, and the
+    # tilt the filter no longer held told after the flip)
     identified = np.isfinite(curvature) & (curvature > MIN_CURVATURE)
-    if not identified.all():
-        x = np.where(identified, x, x0)
-        score(x)
-        if tuple(np.round(x, 6)) not in cache:  # out of budget: the start is the safe choice
-            x = x0.copy()
+    moved = ~identified & (np.abs(x - x0) > 1e-9)
+    if moved.any():
+        back = np.where(moved, x0, x)
+        if not score(x) - score(back) > LR_MIN * int(moved.sum()):
+            x = back if tuple(np.round(back, 6)) in cache else x0.copy()
     best = cache[tuple(np.round(x, 6))]
     tuned = config_at(x)
     report = {
@@ -304,6 +333,10 @@ def identify(evaluate, config: Config, alignment=None, imu=None) -> tuple[Config
         else None
     if per_axis is not None:
         report["rest_per_axis"] = per_axis
+    report["axis_factors"] = {"gyro_arw": list(tuned.imu.gyro_arw_axis_factors),
+                              "accel_vrw": list(tuned.imu.accel_vrw_axis_factors),
+                              "source": {k: sources.get(f"{k}_axis_factors", "isotropic")
+                                         for k in ("gyro_arw", "accel_vrw")}}
     return tuned, report
 
 
