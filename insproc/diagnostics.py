@@ -717,18 +717,22 @@ def noise_model(stats: dict, consistency_by_name: dict) -> dict | None:
         + ", ".join(f"{k} {v['value']:.3g}" + (f" x/ {v['sigma_factor']:.2f}"
                                               if v.get("sigma_factor") else " (not identified)")
                     for k, v in nm.get("parameters", {}).items())
-        + (f"; the log cannot show {', '.join(unid)}: kept near the start" if unid else "")))
+        + (f"; the log cannot show {', '.join(unid)}: kept at the start unless a likelihood-ratio test took the move" if unid else "")))
     axes = nm.get("rest_per_axis") or {}
+    factors = nm.get("axis_factors") or {}
     for key, values in axes.items():
         v = np.asarray(values, float)
         if len(v) == 3 and np.all(v > 0):
             ratio = float(v.max() / v.min())
+            # the filter takes the rest period's per-axis shape (tuning.axis_factors)
+            used = factors.get("source", {}).get("_".join(key.split("_")[:2])) == "rest period"
             checks.append(_check(
                 "noise model", f"{key.split('_')[0]} noise per axis at rest",
-                WARN if ratio > ANISOTROPY_WARN else PASS, _f(ratio, 2),
-                f"max/min axis: warn above {ANISOTROPY_WARN}",
+                WARN if ratio > ANISOTROPY_WARN and not used else PASS, _f(ratio, 2),
+                f"max/min axis: warn above {ANISOTROPY_WARN} unless the filter uses them",
                 "x/y/z " + "/".join(f"{x:.3g}" for x in v)
-                + (": the filter uses one value per triad (the identified one)"
+                + (": the filter uses these per-axis values (level identified)" if used else
+                   ": the filter uses one value per triad (the identified one)"
                    if ratio > ANISOTROPY_WARN else "")))
     failing = [f"{n} {c['name']}" for n, cons in consistency_by_name.items()
                if n.startswith("gnss") for c in cons["checks"]
