@@ -717,7 +717,8 @@ def noise_model(stats: dict, consistency_by_name: dict) -> dict | None:
         + ", ".join(f"{k} {v['value']:.3g}" + (f" x/ {v['sigma_factor']:.2f}"
                                               if v.get("sigma_factor") else " (not identified)")
                     for k, v in nm.get("parameters", {}).items())
-        + (f"; the log cannot show {', '.join(unid)}: kept at the start unless a likelihood-ratio test took the move" if unid else "")))
+        + (f"; the log cannot show {', '.join(unid)}: kept at the start unless a "
+           "likelihood-ratio test took the move" if unid else "")))
     axes = nm.get("rest_per_axis") or {}
     factors = nm.get("axis_factors") or {}
     for key, values in axes.items():
