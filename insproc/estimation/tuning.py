@@ -95,10 +95,12 @@ def parameters(config: Config) -> list[NoiseParameter]:
     # minutes (multipath, atmosphere), which a white-noise likelihood cannot see, and it would
     # buy a small fix-to-fix scatter with an INS let loose to follow every fix. Reported
     # sigmas describe the total error; where they are too small, the scale goes up.
+    # The same holds for the velocity sigma (its errors are correlated too): on the PX4 SITL
+    # log a scale of 0.5 left a quarter of the GNSS velocities to the gate.
     out = [NoiseParameter("gnss_pos_sigma_scale", "gnss", "pos_sigma_scale", 1.0, (1.0, 10.0))]
     if config.gnss.use_velocity:
         out.append(NoiseParameter("gnss_vel_sigma_scale", "gnss", "vel_sigma_scale", 1.0,
-                                  (0.5, 10.0)))
+                                  (1.0, 10.0)))
     # the biases first: a preset is furthest off there (its grade), white noise is measured
     # at rest already
     out += [gyro_bias, accel_bias,
