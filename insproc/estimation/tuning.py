@@ -21,8 +21,9 @@ curvature of L along each parameter at the optimum gives its uncertainty (as a f
 innovations of real receivers are correlated in time, which makes L too sharp, so on real logs
 that uncertainty is a lower bound.
 
-The filter's process noise is one value per sensor triad (isotropic). The rest period shows
-the per-axis noise; it is reported (``rest_per_axis``) so that an anisotropic IMU is visible.
+The white noise is per body axis: the rest period's per-axis scatter gives its shape (axis
+factors of root mean square 1, :func:`axis_factors`), the likelihood its level; both are
+reported (``rest_per_axis``, ``axis_factors``).
 """
 
 from __future__ import annotations
@@ -45,6 +46,13 @@ MAX_MOVES = 4
 FLAT_LOGLIK = 0.5
 #: a parameter whose likelihood curvature is below this (per unit log) is not identified
 MIN_CURVATURE = 0.5
+#: log-likelihood gain per parameter that a move of an unidentified parameter must bring to
+#: stay (the likelihood-ratio test at 95 %: chi-square(1) 3.84 / 2)
+LR_MIN = 1.92
+#: white-noise densities the rest period measured are their floor (see :func:`identify`)
+REST_FLOORED = ("gyro_arw", "accel_vrw")
+#: per-axis rest noise that differs less than this (max/min) is taken as isotropic
+ANISOTROPY_MIN = 1.25
 
 
 @dataclass
@@ -87,10 +95,12 @@ def parameters(config: Config) -> list[NoiseParameter]:
     # minutes (multipath, atmosphere), which a white-noise likelihood cannot see, and it would
     # buy a small fix-to-fix scatter with an INS let loose to follow every fix. Reported
     # sigmas describe the total error; where they are too small, the scale goes up.
+    # The same holds for the velocity sigma (its errors are correlated too): on the PX4 SITL
+    # log a scale of 0.5 left a quarter of the GNSS velocities to the gate.
     out = [NoiseParameter("gnss_pos_sigma_scale", "gnss", "pos_sigma_scale", 1.0, (1.0, 10.0))]
     if config.gnss.use_velocity:
         out.append(NoiseParameter("gnss_vel_sigma_scale", "gnss", "vel_sigma_scale", 1.0,
-                                  (0.5, 10.0)))
+                                  (1.0, 10.0)))
     # the biases first: a preset is furthest off there (its grade), white noise is measured
     # at rest already
     out += [gyro_bias, accel_bias,
@@ -110,16 +120,26 @@ def _is_fixed(p: NoiseParameter, config: Config) -> bool:
     return any(k in config.fixed_noise for k in keys)
 
 
+#: the innovation records the likelihood scores: the GNSS updates, the independent reference
+#: whose noise (and through it the IMU's) is identified. The vehicle constraints and other
+#: aiding (ZUPT, ZARU, NHC, odometry, baro, magnetometer) still run in the passes, but their
+#: noise is configured, not identified: scoring them lets a wrong constraint decide the IMU
+#: model (a 0.3 m/s rover's false rest periods, scored, were "explained" by an 8x gyro noise
+#: and large GNSS sigmas, and the filter then held a yaw 15 deg off at a 3 deg sigma)
+SCORED_RECORDS = ("gnss_pos", "gnss_vel")
+
+
 def innovation_loglik(innovations: dict, gate_probability: float,
-                      trim_fraction: float = 0.0) -> tuple[float, int, int]:
+                      trim_fraction: float = 0.0,
+                      scored=SCORED_RECORDS) -> tuple[float, int, int]:
     """Robust innovation log-likelihood of a forward pass (see the module docstring), the
     number of updates attempted and the number the gate rejected. ``trim_fraction``: the
     worst-fitting share of the updates is left out of the sum (whatever the model), so that
     one episode no model describes (a flip a 50 Hz IMU cannot follow, a multipath burst)
     cannot decide the noise of the whole log."""
     terms, rejected = [], 0
-    for rec in innovations.values():
-        if len(rec) == 0:
+    for name, rec in innovations.items():
+        if len(rec) == 0 or (scored is not None and name not in scored):
             continue
         d = rec.dim
         sign, logdet = np.linalg.slogdet(np.asarray(rec.innovation_cov, float))
@@ -152,10 +172,24 @@ def rest_noise_per_axis(imu, window) -> dict | None:
             "accel_vrw_m_s_sqrt_h": [float(x) for x in a]}
 
 
-def starting_model(config: Config, alignment) -> tuple[Config, dict]:
+def axis_factors(per_axis) -> tuple | None:
+    """Per-axis factors (root mean square 1) of three white-noise densities, or None when they
+    differ by less than ANISOTROPY_MIN (max/min): then the sample scatter of a rest period is
+    as large as the difference, and the isotropic model is kept."""
+    d = np.asarray(per_axis, float)
+    if d.shape != (3,) or not np.all(np.isfinite(d)) or np.any(d <= 0):
+        return None
+    if d.max() / d.min() < ANISOTROPY_MIN:
+        return None
+    return tuple(float(x) for x in d / math.sqrt(np.mean(d ** 2)))
+
+
+def starting_model(config: Config, alignment, imu_data=None) -> tuple[Config, dict]:
     """The configuration to start the search from and where each value came from: the
     alignment's rest-period white-noise densities and Allan bias instabilities where it
-    measured them (and the user did not fix them), else the preset's or the file's."""
+    measured them (and the user did not fix them), else the preset's or the file's. With the
+    IMU samples (``imu_data``), the rest period's per-axis noise gives the white noise's axis
+    factors (:attr:`insproc.config.ImuModel.gyro_arw_axis_factors`) where it is anisotropic."""
     sources = {}
     imu = config.imu
     measured = {
@@ -177,6 +211,14 @@ def starting_model(config: Config, alignment) -> tuple[Config, dict]:
             sources[attr] = "rest period"
         else:
             sources[attr] = f"preset {config.preset} / configuration"
+    per_axis = (rest_noise_per_axis(imu_data, getattr(alignment, "window", None))
+                if imu_data is not None else None)
+    for attr, key in (("gyro_arw", "gyro_arw_deg_sqrt_h"), ("accel_vrw", "accel_vrw_m_s_sqrt_h")):
+        factors = axis_factors(per_axis[key]) if per_axis and sources[attr] == "rest period" \
+            else None
+        if factors is not None:
+            changes[f"{attr}_axis_factors"] = factors
+            sources[f"{attr}_axis_factors"] = "rest period"
     return dataclasses.replace(config, imu=dataclasses.replace(imu, **changes)), sources
 
 
@@ -190,7 +232,7 @@ def identify(evaluate, config: Config, alignment=None, imu=None) -> tuple[Config
     wall0 = time.perf_counter()
     tcfg = config.tuning
     gate = config.filter.gate_probability
-    start_cfg, sources = starting_model(config, alignment)
+    start_cfg, sources = starting_model(config, alignment, imu)
     params = [p for p in parameters(start_cfg) if not _is_fixed(p, start_cfg)]
     fixed = [p for p in parameters(start_cfg) if _is_fixed(p, start_cfg)]
     lo = np.array([math.log(p.bounds[0] / p.unit_factor) if p.bounds[0] > 0 else -np.inf
@@ -200,6 +242,12 @@ def identify(evaluate, config: Config, alignment=None, imu=None) -> tuple[Config
     # the range always holds the start: a value measured at rest or set by the user is never
     # ruled out as implausible (the Husky's 30 Hz IMU shows 11 deg/sqrt(h) at rest)
     lo, hi = np.minimum(lo, x0), np.maximum(hi, x0)
+    # physics floor: the white noise the sensors showed at rest is the least they have in
+    # motion (vibration only adds to it); a quick pass on a short or poorly exciting stretch
+    # would otherwise buy a slightly better fit with a model the sensors cannot have
+    for i, p in enumerate(params):
+        if p.attr in REST_FLOORED and sources.get(p.attr) == "rest period":
+            lo[i] = x0[i]
     prior_sigma = math.log(max(tcfg.prior_factor, 1.0 + 1e-6))
     cache: dict = {}
     count = {"n": 0, "failed": 0}
@@ -241,6 +289,17 @@ def identify(evaluate, config: Config, alignment=None, imu=None) -> tuple[Config
             # the likelihood hardly changes over a factor 8 either way: the log cannot show
             # this parameter (e.g. a white noise far below what the GNSS can see); no refining
             flat[i] = sweep == 0 and spread < FLAT_LOGLIK
+    # parameters the likelihood does not pin down (no curvature worth the name, or not
+    # bracketed) keep their starting values unless their moves pass a likelihood-ratio test
+    # (LR_MIN per parameter): a move bought with a fraction of a unit is this log's noise, not
+    # evidence (on the copter the accelerometer and gyro bias sigmas doubled that way, and the
+    # tilt the filter no longer held told after the flip)
+    identified = np.isfinite(curvature) & (curvature > MIN_CURVATURE)
+    moved = ~identified & (np.abs(x - x0) > 1e-9)
+    if moved.any():
+        back = np.where(moved, x0, x)
+        if not score(x) - score(back) > LR_MIN * int(moved.sum()):
+            x = back if tuple(np.round(back, 6)) in cache else x0.copy()
     best = cache[tuple(np.round(x, 6))]
     tuned = config_at(x)
     report = {
@@ -253,7 +312,7 @@ def identify(evaluate, config: Config, alignment=None, imu=None) -> tuple[Config
         "evaluations": count["n"], "failed_evaluations": count["failed"],
         "wall_s": time.perf_counter() - wall0,
     }
-    for p, xi, ci in zip(params, x, curvature):
+    for p, xi, ci, ok in zip(params, x, curvature, identified):
         start_value = p.get(start_cfg) * p.unit_factor
         entry = {"value": math.exp(xi) * p.unit_factor, "start": start_value,
                  "bounds": list(p.bounds),
@@ -261,7 +320,9 @@ def identify(evaluate, config: Config, alignment=None, imu=None) -> tuple[Config
                                   or abs(xi - hi[params.index(p)]) < 1e-6),
                  "preset": p.get(config) * p.unit_factor,
                  "source_of_start": sources.get(p.attr, "receiver sigmas")}
-        if np.isfinite(ci) and ci > MIN_CURVATURE:
+        if p.attr in REST_FLOORED and sources.get(p.attr) == "rest period":
+            entry["floor"] = start_value  # (the rest period's)
+        if ok:
             factor = math.exp(1.0 / math.sqrt(ci))
             entry["sigma_factor"] = factor
             entry["range_1sigma"] = [entry["value"] / factor, entry["value"] * factor]
@@ -274,6 +335,10 @@ def identify(evaluate, config: Config, alignment=None, imu=None) -> tuple[Config
         else None
     if per_axis is not None:
         report["rest_per_axis"] = per_axis
+    report["axis_factors"] = {"gyro_arw": list(tuned.imu.gyro_arw_axis_factors),
+                              "accel_vrw": list(tuned.imu.accel_vrw_axis_factors),
+                              "source": {k: sources.get(f"{k}_axis_factors", "isotropic")
+                                         for k in ("gyro_arw", "accel_vrw")}}
     return tuned, report
 
 
