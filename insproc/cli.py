@@ -252,8 +252,9 @@ class _Progress:
 @click.option("--mounting", default=None, metavar="R,P,Y|auto|off",
               help="IMU mounting on the vehicle, roll,pitch,yaw degrees of the IMU frame in "
                    "the vehicle frame (applied after --imu-rotation), for NHC/odometry; "
-                   "'auto' (default with those) estimates yaw and pitch from a first pass "
-                   "without them, 'off' takes the IMU axes as the vehicle's")
+                   "'auto' (default with those, and with ZUPT on a pedestrian) estimates "
+                   "yaw and pitch (roll when it exceeds what the road explains) from a first "
+                   "pass without them, 'off' takes the IMU axes as the vehicle's")
 @click.option("--mag-calibration", type=click.Choice(["auto", "off"]), default=None,
               help="fit hard-iron offsets (and soft-iron scale) of a magnetometer whose "
                    "offsets the log does not say are applied; default auto")
@@ -438,18 +439,10 @@ def format_solve_summary(result, outdir, files, wall_s) -> str:
         note = summary_note(st["gnss_quality"])
         if note:
             lines.append(note)
-    gs = st.get("gnss_states", {})
-    rows = gs.get("lever_arm", []) + ([gs["latency"]] if "latency" in gs else [])
-    for row in rows:
-        lines.append(f"{row['name']:>16}: {row['value']:+.3f} +/- {row['sigma']:.3f} {row['unit']}"
-                     f" (prior 1-sigma {row['prior_sigma']:.3f}): {row['verdict']}")
-    if any(r["verdict"] != "observable" for r in rows):
-        lines.append("                  (the motion did not show those: their values are "
-                     "about the prior's; measure them and pass --lever-arm / --gnss-latency)")
     from .estimation.mag_calibration import format_calibration
-    from .estimation.mounting import format_mounting
+    from .estimation.observability import format_installation
 
-    lines += format_mounting(st.get("mounting") or {})
+    lines += format_installation(st.get("installation") or {})
     lines += format_calibration(st.get("mag_calibration") or {})
     boosts = st.get("reacquisition_boosts") or []
     if boosts:

@@ -166,6 +166,27 @@ def estimated_parameters(stats: dict) -> list[dict]:
         out.append(_check("observability", r["name"], v, _f(r["sigma_ratio"], 3), thr,
                           f"{what}: {r['value']:+.3f} +/- {r['sigma']:.3f} {r['unit']} (prior "
                           f"1-sigma {r['prior_sigma']:.3f})"))
+    return out + mounting_checks(stats)
+
+
+def mounting_checks(stats: dict) -> list[dict]:
+    """Observability checks of the IMU mounting a first pass estimated (the mounting rows of
+    ``stats["installation"]``, see insproc.estimation.observability.installation_report)."""
+    from .estimation import mounting
+
+    rows = [r for r in ((stats or {}).get("installation") or {}).get("rows", [])
+            if r["name"].startswith("mounting") and r["sigma"] is not None]
+    thr = (f"observable if 1-sigma <= {np.degrees(mounting.OBSERVABLE_SIGMA):g} deg; warn "
+           f"(weakly observable) up to {np.degrees(mounting.WEAK_SIGMA):g} deg, and (not "
+           "observable) beyond; roll is weakly observable at best (the road's roll is its "
+           "floor) and passes unless not observable")
+    out = []
+    for r in rows:
+        good = r["verdict"] == "observable" or (r["name"] == "mounting roll"
+                                                 and r["verdict"] == "weakly observable")
+        out.append(_check("observability", r["name"], PASS if good else WARN, _f(r["sigma"], 3),
+                          thr, f"{r['verdict']}: {r['value']:+.2f} +/- {r['sigma']:.2f} deg, "
+                          f"{'applied' if r['applied'] else 'not applied'}; {r['evidence']}"))
     return out
 
 
@@ -750,6 +771,7 @@ def noise_model(stats: dict, consistency_by_name: dict) -> dict | None:
 CHECK_UNITS = {
     "position": "s to settle", "velocity": "s to settle", "attitude": "s to settle",
     "heading": "x initial sigma", "accel bias": "x initial sigma", "gyro bias": "x initial sigma",
+    "mounting roll": "deg 1-sigma", "mounting pitch": "deg 1-sigma", "mounting yaw": "deg 1-sigma",
     "gated outliers": "fraction rejected", "data": "updates", "NIS mean": "x dim",
     "NIS 95% band": "fraction outside", "NIS over time": "fraction of windows",
     "whiteness": "p-value", "bias": "sigma", "overlap": "s", "GNSS updates": "updates",
@@ -805,6 +827,7 @@ def diagnose(result: RunResult, reference: Trajectory | None = None,
         "reference": compare_trajectory(best, reference) if reference is not None else None,
         "truth": compare_trajectory(best, truth, "truth") if truth is not None else None,
         "gnss_outages": gnss_outages(result),
+        "installation": (result.stats or {}).get("installation"),
         "warnings": list(result.warnings),
     }
     d["noise_model"] = noise_model(result.stats, d["consistency"])
@@ -878,6 +901,15 @@ def format_diagnosis(d: dict) -> str:
                     cells = ", ".join(f"{k} {v['mean']}/{v['rms']}/{v['max_abs']}"
                                       for k, v in r[part].items())
                     lines.append(f"  {part.split('_')[0]:<9} mean/RMS/max {unit}: {cells}")
+    inst = (d.get("installation") or {}).get("rows") or []
+    if inst:
+        lines.append("")
+        lines.append("installation: value +/- 1-sigma, observability, applied, evidence")
+        for r in inst:
+            sig = f" +/- {r['sigma']:.3g}" if r["sigma"] is not None else ""
+            lines.append(f"  {r['name']:<15} {r['value']:+.3g}{sig} {r['unit']}: {r['verdict']}"
+                         f", {'applied' if r['applied'] else 'not applied'} ({r['source']}); "
+                         f"{r['evidence']}")
     for wmsg in d.get("warnings", []):
         lines.append(f"warning: {wmsg}")
     return "\n".join(lines)

@@ -316,6 +316,7 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
         log, imu_choice = choose_imu(log, config, options)
         imu = log.imu
     warnings = list(log.warnings)
+    given_gnss = config.gnss
     config = latency_from_log(log, lever_arm_from_log(log, config, warnings), warnings)
     log, config, mounting_report = vehicle_mounting(log, config, options, warnings)
     if (options.alignment is not None and mounting_report
@@ -439,6 +440,8 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
     gnss_report = gnss_state_report(forward, layout, init, config, latency)
     if gnss_report:
         stats["gnss_states"] = gnss_report
+    stats["installation"] = installation(mounting_report, gnss_report, latency_report, config,
+                                         given_gnss, latency, smoothed or forward)
     if options.gnss_outages:
         lever = np.array([r["value"] for r in gnss_report["lever_arm"]]) \
             if "lever_arm" in gnss_report else config.gnss.lever_arm_m
@@ -469,9 +472,27 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
     return result
 
 
+def installation(mounting_report, gnss_report, latency_report, config: Config, given_gnss,
+                 latency_s: float, solution) -> dict:
+    """The run's installation report (:func:`insproc.estimation.observability.
+    installation_report`); ``given_gnss``: the GNSS settings before the log's parameters were
+    taken, to say where the lever arm and latency came from."""
+    from .estimation import observability
+
+    def source(given_flag: bool, flag_now: bool) -> str:
+        return "given" if not given_flag else ("log parameters" if not flag_now else "default")
+    g = config.gnss
+    return observability.installation_report(
+        mounting_report, gnss_report, latency_report, g.lever_arm_m,
+        source(given_gnss.lever_arm_from_log, g.lever_arm_from_log), latency_s,
+        source(given_gnss.latency_from_log, g.latency_from_log),
+        observability.motion_excitation(solution))
+
+
 def vehicle_mounting(log: Log, config: Config, options: SolveOptions, warnings: list[str]):
     """The log and configuration with the IMU turned into the vehicle frame when a vehicle
-    constraint (NHC, odometry) is used, and the mounting report (None when not used).
+    constraint (NHC, odometry, ZUPT on a walker) is used, and the mounting report (None when
+    not used).
 
     ``[aiding] mounting`` "auto" runs the log once without the constraints (forward and
     smoother) and takes the mounting from it (:mod:`insproc.estimation.mounting`); a given
@@ -481,7 +502,9 @@ def vehicle_mounting(log: Log, config: Config, options: SolveOptions, warnings: 
 
     a = config.aiding
     uses_odometry = a.odometry and log.odometry is not None and len(log.odometry) > 0
-    if not (a.nhc or uses_odometry) or a.mounting == "off" or a.mount_pitch or a.mount_yaw:
+    walker = a.zupt and a.vehicle == "pedestrian"
+    if not (a.nhc or uses_odometry or walker) or a.mounting == "off" or a.mount_pitch \
+            or a.mount_yaw:
         return log, config, None
     if a.mounting != "auto":
         rpy = np.asarray(a.mounting, float)
@@ -492,8 +515,9 @@ def vehicle_mounting(log: Log, config: Config, options: SolveOptions, warnings: 
         gnss = dataclasses.replace(config.gnss, estimate_latency=False)
         first = solve(log, dataclasses.replace(config, aiding=off, filter=flt, gnss=gnss),
                       dataclasses.replace(options, choose_imu=False, progress=None))
-        report = mounting.estimate_mounting(first.best, a.nhc_lever_arm_m,
-                                            max(mounting.MIN_SPEED_M_S, a.nhc_min_speed_m_s))
+        report = mounting.estimate_mounting(
+            first.best, a.nhc_lever_arm_m, max(mounting.MIN_SPEED_M_S, a.nhc_min_speed_m_s),
+            average_s=mounting.WALKER_AVERAGE_S if walker and not a.nhc else 0.0)
         report["source"] = "auto"
         report["first_pass_gnss_rejected"] = constraint_check.gnss_rejected_share(
             first.innovations)
@@ -508,12 +532,14 @@ def vehicle_mounting(log: Log, config: Config, options: SolveOptions, warnings: 
             report["applied_deg"] = None
             return log, config, report
         report["applied_deg"] = np.degrees(rpy).tolist()
-        pitch, yaw = report["axes"]["pitch"], report["axes"]["yaw"]
-        if max(abs(rpy[1]), abs(rpy[2])) > mounting.LARGE_ANGLE:
+        pitch, yaw, roll = (report["axes"][n] for n in ("pitch", "yaw", "roll"))
+        if np.max(np.abs(rpy)) > mounting.LARGE_ANGLE:
             warnings.append(
                 f"the IMU is mounted {yaw['value_deg']:+.1f} +/- {yaw['sigma_deg']:.1f} deg in "
                 f"yaw and {pitch['value_deg']:+.1f} +/- {pitch['sigma_deg']:.1f} deg in pitch "
-                "off the vehicle's axes (from a first pass without NHC/odometry); applied, so "
+                + (f"and {roll['value_deg']:+.1f} +/- {roll['sigma_deg']:.1f} deg in roll "
+                   if rpy[0] else "")
+                + "off the vehicle's axes (from a first pass without NHC/odometry); applied, so "
                 "the solution's attitude is the vehicle's (--mounting R,P,Y or off overrides)")
     log, config = mounting.apply_mounting(log, config, rpy)
     return log, config, report

@@ -62,8 +62,19 @@ def test_mounting_is_recovered_and_the_default_run_matches_the_given_mounting(ca
         row = rep["axes"][axis]
         assert row["verdict"] == "observable"
         assert abs(row["value_deg"] - true) < max(row["sigma_deg"], 0.5), (axis, row)
-    assert rep["axes"]["roll"]["verdict"] == "not observable"
+    # roll: only the road's mean roll shows it (weakly observable at best); zero here, within
+    # what a road explains, so not applied
+    roll = rep["axes"]["roll"]
+    assert roll["verdict"] == "weakly observable" and not roll["applied"]
+    assert abs(roll["value_deg"]) < roll["sigma_deg"]
     assert rep["applied_deg"][0] == 0.0
+    # the installation report has the mounting, lever arm and latency, with what was applied
+    inst = {r["name"]: r for r in auto.stats["installation"]["rows"]}
+    assert inst["mounting yaw"]["applied"] and inst["mounting yaw"]["verdict"] == "observable"
+    assert not inst["mounting roll"]["applied"]
+    assert inst["lever arm x"]["verdict"] == "not estimated"
+    assert inst["GNSS latency"]["verdict"] == "not estimated"
+    assert inst["mounting yaw"]["value"] == pytest.approx(rep["axes"]["yaw"]["value_deg"])
     assert any("mounted +8.0" in w for w in auto.warnings), auto.warnings
     assert given.stats["mounting"]["source"] == "given"
     # the default run is within 10 % of the run given the mounting (the issue's check)
@@ -72,6 +83,29 @@ def test_mounting_is_recovered_and_the_default_run_matches_the_given_mounting(ca
     # and without any mounting the constraint is wrong: much worse, or backed off
     assert off["drift"] > 3 * want["drift"], (off, want)
     assert "constraint_backoff" not in auto.stats and "constraint_backoff" not in given.stats
+
+
+def test_a_large_mounting_roll_is_applied_with_the_yaw_and_pitch_that_go_with_it():
+    """A 5 deg roll on top of the crooked yaw/pitch: larger than a road's roll explains, so it
+    is applied, and the yaw and pitch are those of the (roll, pitch, yaw) triple, so the
+    solution's attitude is the vehicle's as with the mounting given."""
+    rpy = np.array([5.0, -6.0, 8.0]) * DEG
+    traj = sim.racetrack(300.0, wait_s=20.0)
+    log = mounted(sim.simulate(traj, IMU_PRESETS["consumer"], imu_rate_hz=100.0,
+                               gnss_rate_hz=5.0, seed=4), rpy)
+    auto, got = _run(log, "auto")
+    _, want = _run(log, tuple(rpy))
+    rep = auto.stats["mounting"]
+    for axis, true in (("roll", 5.0), ("pitch", -6.0), ("yaw", 8.0)):
+        row = rep["axes"][axis]
+        assert abs(row["value_deg"] - true) < max(row["sigma_deg"], 0.5), (axis, row)
+    assert rep["axes"]["roll"]["applied"] and rep["applied_deg"][0] == pytest.approx(
+        rep["axes"]["roll"]["value_deg"])
+    assert any("in roll" in w for w in auto.warnings), auto.warnings
+    # unapplied, the 5 deg would be in the attitude error; applied, it is as given
+    for key in ("drift", "pos_rms", "att_rms"):
+        assert got[key] <= 1.1 * want[key] + 0.02 * (key != "att_rms"), (key, got, want)
+    assert got["att_rms"] < 1.0 * DEG
 
 
 def test_a_constraint_gnss_contradicts_is_backed_off_and_said(car_log):

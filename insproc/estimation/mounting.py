@@ -11,8 +11,16 @@ zero, a vehicle-forward velocity ``s`` appears in the IMU as
 ``s (cos y cos p, -sin y, cos y sin p)``.
 
 Roll is not observable this way: the constraints say that lateral *and* vertical velocity are
-zero, and a roll only mixes those two zeros. The mean IMU roll while driving is reported (on
-average roads are level, to a degree or two of crown and banking), but not applied.
+zero, and a roll only mixes those two zeros. What shows it is the road: on average roads are
+level, to a degree or so of crown and banking, so the mean IMU roll while driving is the
+mounting roll with that degree as its floor of uncertainty (weakly observable at best). It is
+applied only when it is larger than the road could explain (:data:`ROLL_SIGNIFICANCE` sigmas
+and :data:`LARGE_ANGLE`): a roll only changes which frame the solution's attitude is in, not
+what the constraints do, so a smaller one is reported and left alone.
+
+A walker (ZUPT, no wheels) moves along its forward axis on average too, but the gait rocks the
+body and sways it sideways at the step rate: its velocity and turn rate are averaged over
+:data:`WALKER_AVERAGE_S` before the same estimate.
 """
 
 from __future__ import annotations
@@ -39,6 +47,13 @@ OBSERVABLE_SIGMA = 1.0 * DEG
 WEAK_SIGMA = 5.0 * DEG
 #: an estimated angle larger than this gets a warning (rad): the installation is crooked
 LARGE_ANGLE = 2.5 * DEG
+#: 1-sigma of the mean road roll (crown, banking) under a driving vehicle, rad: the floor of
+#: the mounting roll's uncertainty
+ROAD_ROLL_SIGMA = 1.0 * DEG
+#: a mounting roll is applied only when it exceeds this many of its sigmas (and LARGE_ANGLE)
+ROLL_SIGNIFICANCE = 3.0
+#: a walker's velocity and rates are averaged over this (s: a few steps) before the estimate
+WALKER_AVERAGE_S = 2.0
 
 
 def verdict(sigma: float) -> str:
@@ -67,8 +82,31 @@ def _block_mean_sigma(t: np.ndarray, x: np.ndarray, w: np.ndarray | None = None)
     return mean, float(np.sqrt(spread / n_eff)), n
 
 
+def _window_means(t, rot, v_body, euler, euler_sigma, average_s: float):
+    """Means over consecutive windows of ``average_s`` (s) of the body velocity, roll and
+    attitude sigma, and the mean body rate over each window (from its end attitudes); the
+    samples as they are (rates from consecutive attitudes) when ``average_s`` is 0."""
+    if average_s <= 0 or len(t) < 2:
+        w = np.zeros_like(v_body)
+        if len(t) > 1:
+            step = np.diff(t)
+            w[1:] = (rot[:-1].inv() * rot[1:]).as_rotvec() / np.maximum(step, 1e-9)[:, None]
+            w[0] = w[1]
+        return t, v_body, w, euler, euler_sigma
+    win = np.floor((t - t[0]) / average_s).astype(np.int64)
+    starts = np.flatnonzero(np.diff(win, prepend=-1))
+    ends = np.append(starts[1:], len(t)) - 1
+    full = ends > starts
+    starts, ends = starts[full], ends[full]
+    count = (ends - starts + 1).astype(float)
+    csum = np.vstack([np.zeros((1, 9)), np.cumsum(np.hstack([v_body, euler, euler_sigma]), 0)])
+    mean = (csum[ends + 1] - csum[starts]) / count[:, None]
+    w = (rot[starts].inv() * rot[ends]).as_rotvec() / (t[ends] - t[starts])[:, None]
+    return 0.5 * (t[starts] + t[ends]), mean[:, :3], w, mean[:, 3:6], mean[:, 6:9]
+
+
 def estimate_mounting(solution, constraint_lever_m=(0.0, 0.0, 0.0),
-                      min_speed_m_s: float = MIN_SPEED_M_S) -> dict:
+                      min_speed_m_s: float = MIN_SPEED_M_S, average_s: float = 0.0) -> dict:
     """Mounting (roll, pitch, yaw) of the IMU on the vehicle from a navigation solution of a
     run without vehicle constraints (:class:`insproc.solution.NavSolution`, the smoothed one
     when there is one), as a report dict with values and 1-sigmas in degrees.
@@ -76,32 +114,41 @@ def estimate_mounting(solution, constraint_lever_m=(0.0, 0.0, 0.0),
     Each straight, fast sample gives yaw and pitch from the direction of the constraint
     point's body velocity ``C^T v + w x l``; the estimate is the mean, its sigma the scatter
     of block means combined with the solution's own median attitude sigma (an attitude error
-    that persists over the run moves every sample alike)."""
+    that persists over the run moves every sample alike). ``average_s`` > 0 (s, a walker)
+    first averages the samples over windows of that length. Roll: see the module docstring."""
     t = np.asarray(solution.time_s, float)
     rot = rotation_from_euler(np.asarray(solution.euler, float))
     v_body = rot.inv().apply(np.asarray(solution.vel_ned, float))
-    # body rate from consecutive attitudes (Earth rate, < 0.005 deg/s, is left in)
-    w = np.zeros_like(v_body)
-    if len(t) > 1:
-        step = np.diff(t)
-        w[1:] = (rot[:-1].inv() * rot[1:]).as_rotvec() / np.maximum(step, 1e-9)[:, None]
-        w[0] = w[1]
+    # body rate from the attitudes (Earth rate, < 0.005 deg/s, is left in)
+    t, v_body, w, euler, euler_sigma = _window_means(
+        t, rot, v_body, np.asarray(solution.euler, float),
+        np.asarray(solution.euler_sigma, float), average_s)
     v_point = v_body + np.cross(w, np.asarray(constraint_lever_m, float))
     speed = np.linalg.norm(v_point, axis=1)
     use = (speed > min_speed_m_s) & np.all(np.abs(w) < MAX_RATE_RAD_S, axis=1) \
         & np.all(np.isfinite(v_point), axis=1)
     out: dict = {"samples": int(use.sum()),
                  "duration_s": float(use.sum() * np.median(np.diff(t))) if len(t) > 1 else 0.0,
+                 "averaged_s": float(average_s),
                  "convention": "roll, pitch, yaw (deg, ZYX) of the IMU frame in the vehicle "
                                "FRD frame, as --imu-rotation"}
     if out["duration_s"] < MIN_DURATION_S:
         out["note"] = (f"only {out['duration_s']:.0f} s of straight driving faster than "
                        f"{min_speed_m_s:g} m/s (need {MIN_DURATION_S:.0f} s)")
         return out
+    att_sigma = np.median(euler_sigma[use], axis=0)
+    # roll first: the yaw and pitch that go with it differ (a roll turns the forward axis's
+    # lateral and vertical components into each other)
+    roll, roll_sigma, roll_blocks = _block_mean_sigma(t[use], euler[use, 0])
+    roll_sigma = float(np.hypot(np.hypot(roll_sigma, att_sigma[0]), ROAD_ROLL_SIGMA))
+    roll_applied = roll_applicable(roll, roll_sigma)
+    # forward axis u in the IMU frame: C^T(r, p, y) e1 = u, so [cos p cos y, -sin y,
+    # sin p cos y] = Rx(r) u
     u = v_point[use] / speed[use, None]
+    if roll_applied:
+        u = rotation_from_euler(np.array([roll, 0.0, 0.0])).apply(u)
     yaw = np.arcsin(np.clip(-u[:, 1], -1.0, 1.0))
     pitch = np.arctan2(u[:, 2], u[:, 0])
-    att_sigma = np.median(np.asarray(solution.euler_sigma, float)[use], axis=0)
     rows = {}
     for name, x, s_att in (("pitch", pitch, att_sigma[1]), ("yaw", yaw, att_sigma[2])):
         # a few samples where the vehicle slid or the solution was off do not decide it
@@ -113,23 +160,34 @@ def estimate_mounting(solution, constraint_lever_m=(0.0, 0.0, 0.0),
         sigma = float(np.hypot(sigma_scatter, s_att))
         rows[name] = {"value_deg": float(np.degrees(mean)), "sigma_deg": float(np.degrees(sigma)),
                       "blocks": blocks, "verdict": verdict(sigma)}
-    roll, roll_sigma, blocks = _block_mean_sigma(t[use], np.asarray(solution.euler, float)[use, 0])
     rows["roll"] = {"value_deg": float(np.degrees(roll)),
-                    "sigma_deg": float(np.degrees(np.hypot(roll_sigma, 1.0 * DEG))),
-                    "blocks": blocks, "verdict": "not observable",
-                    "note": "the constraints do not show it; mean IMU roll while driving "
-                            "(roads are level only on average), not applied"}
+                    "sigma_deg": float(np.degrees(roll_sigma)), "blocks": roll_blocks,
+                    "verdict": verdict(roll_sigma), "applied": roll_applied,
+                    "note": "the constraints do not show it: mean IMU roll while moving, "
+                            f"with a {np.degrees(ROAD_ROLL_SIGMA):g} deg road (crown, banking) "
+                            "floor on its sigma; applied only when larger than "
+                            f"{ROLL_SIGNIFICANCE:g} sigma and "
+                            f"{np.degrees(LARGE_ANGLE):g} deg"}
     out["axes"] = rows
     return out
 
 
+def roll_applicable(roll: float, sigma: float) -> bool:
+    """Whether a mounting roll (rad) with 1-sigma ``sigma`` is told apart from the road's own
+    roll well enough to apply (see the module docstring)."""
+    return bool(verdict(sigma) != "not observable"
+                and abs(roll) > max(ROLL_SIGNIFICANCE * sigma, LARGE_ANGLE))
+
+
 def applicable_mounting(report: dict) -> np.ndarray | None:
     """(roll, pitch, yaw) rad to apply from an :func:`estimate_mounting` report: pitch and yaw
-    when both are at least weakly observable, roll zero; None when not."""
+    when both are at least weakly observable, roll when :func:`roll_applicable` says so (else
+    zero); None when pitch or yaw is not observable."""
     axes = report.get("axes")
     if not axes or any(axes[a]["verdict"] == "not observable" for a in ("pitch", "yaw")):
         return None
-    return np.radians([0.0, axes["pitch"]["value_deg"], axes["yaw"]["value_deg"]])
+    roll = axes["roll"]["value_deg"] if axes["roll"].get("applied") else 0.0
+    return np.radians([roll, axes["pitch"]["value_deg"], axes["yaw"]["value_deg"]])
 
 
 def apply_mounting(log: Log, config, rpy: np.ndarray):
@@ -168,28 +226,3 @@ def turn_alignment(alignment, rpy):
     return dataclasses.replace(alignment, euler=np.asarray(euler_from_rotation(att)),
                                gyro_bias=c.apply(alignment.gyro_bias),
                                accel_bias=c.apply(alignment.accel_bias))
-
-
-def format_mounting(report: dict) -> list[str]:
-    """Summary lines for a mounting report (see :func:`estimate_mounting`)."""
-    if not report:
-        return []
-    source = report.get("source")
-    applied = report.get("applied_deg")
-    if source == "given":
-        return [f"        mounting: roll/pitch/yaw {applied[0]:+.2f}/{applied[1]:+.2f}/"
-                f"{applied[2]:+.2f} deg (given), applied to NHC/odometry"]
-    lines = []
-    for name in ("roll", "pitch", "yaw"):
-        row = report.get("axes", {}).get(name)
-        if row:
-            lines.append(f"{'mounting ' + name:>16}: {row['value_deg']:+.2f} +/- "
-                         f"{row['sigma_deg']:.2f} deg: {row['verdict']}"
-                         + (" (not applied)" if name == "roll" else ""))
-    if applied is not None:
-        lines.append(f"                  mounting applied: roll/pitch/yaw {applied[0]:+.2f}/"
-                     f"{applied[1]:+.2f}/{applied[2]:+.2f} deg (from a first pass without "
-                     "the vehicle constraints; --mounting R,P,Y or off overrides)")
-    elif "note" in report:
-        lines.append(f"        mounting: not estimated ({report['note']})")
-    return lines
