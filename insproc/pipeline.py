@@ -557,7 +557,8 @@ def magnetometer_calibration(log: Log, config: Config, warnings: list[str]):
     if (not a.mag_heading or a.mag_calibration == "off" or mag is None or mag.calibrated
             or len(mag) < 10):
         return log, None
-    report, calibrated = mag_calibration.calibrate_log(log, warnings)
+    report, calibrated = mag_calibration.calibrate_log(
+        log, warnings, ground_vehicle=a.nhc or a.vehicle in WHEELED_VEHICLES + ("pedestrian",))
     if calibrated is not None:
         log = dataclasses.replace(log, mag=calibrated)
     return log, report

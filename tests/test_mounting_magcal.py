@@ -240,3 +240,77 @@ def test_uncalibrated_magnetometer_is_calibrated_and_holds_the_heading():
     off = solve(log, cfg, SolveOptions())
     assert "mag_heading" not in off.stats["updates"]
     assert any("offsets not known to be applied" in w for w in off.warnings)
+
+
+HARD_IRON = np.array([30e-6, -22e-6, 15e-6])  #: tesla, IMU frame
+
+
+@pytest.fixture(scope="module")
+def car_with_mag(car_log):
+    """The crooked-IMU car driving loops, with a magnetometer on the IMU carrying hard iron
+    and offsets not applied."""
+    when = dt.datetime(2026, 6, 1, tzinfo=dt.timezone.utc)
+    log = dataclasses.replace(car_log, metadata={**car_log.metadata, "start_utc": when})
+    field, _, _, _ = magnetic_model(log.gnss.lla[0], when)
+    traj = sim.racetrack(300.0, wait_s=20.0)
+    mag = sim.simulate_mag(sim.Kinematics(traj), 10.0, np.random.default_rng(7),
+                           field_ned_t=field)
+    c = rotation_from_euler(MOUNT).as_matrix()
+    log.mag = dataclasses.replace(mag, field_t=mag.field_t @ c + HARD_IRON, calibrated=False)
+    return log, field
+
+
+def test_a_car_gets_a_horizontal_only_magnetometer_calibration(car_with_mag):
+    """Loops at a constant tilt (the IMU pitched -6 deg on a level road): the full fit is
+    refused, the levelled circle fit finds the horizontal hard iron; the vertical is left."""
+    log, field = car_with_mag
+    warnings = []
+    full = mc.calibrate(log.mag.field_t, float(np.linalg.norm(field)))
+    assert not full["accepted"] and "orientations" in full["note"]
+    level, how = mc.levelling_rotation(log.imu, log.mag.field_t)
+    assert how == "magnetometer plane"
+    assert np.degrees(attitude.euler_from_rotation(level)[:2]) == pytest.approx([0.0, -6.0],
+                                                                                abs=0.1)
+    # the accelerometer alone is tilted by the steady sideways acceleration of the loops
+    by_accel, how = mc.levelling_rotation(log.imu)
+    assert how == "accelerometer" and (level.inv() * by_accel).magnitude() < 5.0 * DEG
+    rep, cal = mc.calibrate_log(log, warnings, ground_vehicle=True)
+    assert rep["accepted"] and rep["horizontal_only"], rep
+    true_level = level.apply(HARD_IRON) * 1e6
+    got = np.asarray(rep["offsets_level_uT"])
+    assert np.all(np.abs(got - true_level[:2]) < 0.5), (got, true_level)
+    assert rep["vertical_offset_uT"] == pytest.approx(true_level[2], abs=1.0)
+    assert rep["heading_gap_deg"] < 30.0
+    assert any("horizontal-only" in w for w in warnings)
+    # the calibrated field levelled: a circle around zero of the model's horizontal radius
+    h = level.apply(cal.field_t)[:, :2]
+    centre, radius = mc.sphere_fit(h)
+    assert np.abs(centre).max() < 0.5e-6 and np.std(np.linalg.norm(h, axis=1)) < 1.0e-6
+    assert radius == pytest.approx(np.hypot(field[0], field[1]), rel=0.02)
+    # not for aircraft (their tilt varies), and not with half a turn
+    assert mc.calibrate_log(log, [], ground_vehicle=False)[1] is None
+    k = np.clip(np.searchsorted(log.truth.time_s, log.mag.time_s), 0, len(log.truth) - 1)
+    yaw = np.mod(log.truth.euler[k, 2], 2 * np.pi)
+    part = yaw < 150.0 * DEG  # headings over 150 deg only
+    rep = mc.calibrate_horizontal(log.mag.field_t[part], level, field)
+    assert not rep["accepted"] and "gap" in rep["note"], rep
+    # a field far from the model's horizontal (wrong units, a disturbed site) is refused
+    rep = mc.calibrate_horizontal(log.mag.field_t * 1.4, level, field)
+    assert not rep["accepted"] and "World Magnetic Model" in rep["note"], rep
+
+
+def test_the_calibrated_car_magnetometer_aids_the_heading(car_with_mag):
+    log, _ = car_with_mag
+    cfg = load_config(None, "consumer", "car")
+    cfg.aiding.mag_heading = True
+    cfg.filter.smooth = False
+    result = solve(log, cfg, SolveOptions())
+    rep = result.stats["mag_calibration"]
+    assert rep["accepted"] and rep["horizontal_only"]
+    # most of the 2 Hz heading updates of the 300 s are used (the vertical offset left in
+    # moves the dip by ~7 deg: some samples fail the 10 deg dip test)
+    assert result.stats["updates"]["mag_heading"]["used"] > 0.6 * 2.0 * 300.0
+    fwd = result.forward
+    k = np.clip(np.searchsorted(log.truth.time_s, fwd.time_s), 0, len(log.truth) - 1)
+    err = np.degrees(wrap_angle(fwd.euler[:, 2] - log.truth.euler[k, 2]))
+    assert np.abs(err[fwd.time_s > 60.0]).max() < 2.0
