@@ -546,6 +546,10 @@ class GaitTrajectory(TrajectoryModel):
     vertical bounce of ``bounce_m`` (m, amplitude), a surge of the forward speed by
     ``surge_m_s`` and a sideways sway of ``sway_m_s`` at half the step rate, and a roll and
     pitch rocking of ``rock`` (rad). Everything is analytic, derivatives included.
+
+    ``still``: (start, end) intervals (s) where the walker stands (the base must stand there
+    too): the gait fades out over ``ramp_s`` before each and back in over ``ramp_s`` after
+    (a raised-cosine envelope), so the walker is truly at rest in between.
     """
 
     base: CourseTrajectory | None = None
@@ -554,9 +558,27 @@ class GaitTrajectory(TrajectoryModel):
     surge_m_s: float = 0.15
     sway_m_s: float = 0.08
     rock: float = 1.5 * DEG
+    still: tuple = ()
+    ramp_s: float = 1.0
 
     def breakpoints(self) -> np.ndarray:
-        return self.base.breakpoints()
+        corners = [x for t0, t1 in self.still for x in (t0 - self.ramp_s, t0, t1,
+                                                         t1 + self.ramp_s)]
+        return np.union1d(self.base.breakpoints(), corners)
+
+    def _envelope(self, t):
+        """Gait amplitude factor and its first two time derivatives (see ``still``)."""
+        e, de, dde = np.ones_like(t), np.zeros_like(t), np.zeros_like(t)
+        k = np.pi / self.ramp_s
+        for t0, t1 in self.still:
+            e[(t >= t0) & (t <= t1)] = 0.0
+            for lo, sign in ((t0 - self.ramp_s, 1.0), (t1, -1.0)):
+                m = (t > lo) & (t < lo + self.ramp_s)
+                x = k * (t[m] - lo)
+                e[m] = 0.5 * (1.0 + sign * np.cos(x))
+                de[m] = -0.5 * sign * k * np.sin(x)
+                dde[m] = -0.5 * sign * k * k * np.cos(x)
+        return e, de, dde
 
     def motion(self, t):
         t = np.asarray(t, dtype=float)
@@ -565,22 +587,23 @@ class GaitTrajectory(TrajectoryModel):
         w = 2.0 * np.pi * self.step_hz
         ws = 0.5 * w
         st, ct, ss, cs = np.sin(w * t), np.cos(w * t), np.sin(ws * t), np.cos(ws * t)
+        e, de, dde = self._envelope(t)
         # forward and lateral velocity offsets in the course frame, and their rates
-        fwd, dfwd = self.surge_m_s * st, self.surge_m_s * w * ct
-        lat, dlat = self.sway_m_s * ss, self.sway_m_s * ws * cs
+        fwd, dfwd = e * self.surge_m_s * st, self.surge_m_s * (e * w * ct + de * st)
+        lat, dlat = e * self.sway_m_s * ss, self.sway_m_s * (e * ws * cs + de * ss)
         course, dcourse = euler[:, 2], euler_rate[:, 2]
         cc, sc = np.cos(course), np.sin(course)
         vel[:, 0] += fwd * cc - lat * sc
         vel[:, 1] += fwd * sc + lat * cc
         acc[:, 0] += dfwd * cc - dlat * sc - dcourse * (fwd * sc + lat * cc)
         acc[:, 1] += dfwd * sc + dlat * cc + dcourse * (fwd * cc - lat * sc)
-        # bounce: height b sin(w t), so down velocity -b w cos(w t)
-        vel[:, 2] += -self.bounce_m * w * ct
-        acc[:, 2] += self.bounce_m * w * w * st
-        euler[:, 0] += self.rock * ss
-        euler_rate[:, 0] += self.rock * ws * cs
-        euler[:, 1] += self.rock * st
-        euler_rate[:, 1] += self.rock * w * ct
+        # bounce: height e b sin(w t), so down velocity -b (e w cos(w t) + e' sin(w t))
+        vel[:, 2] += -self.bounce_m * (e * w * ct + de * st)
+        acc[:, 2] += self.bounce_m * (e * w * w * st - 2.0 * de * w * ct - dde * st)
+        euler[:, 0] += e * self.rock * ss
+        euler_rate[:, 0] += self.rock * (e * ws * cs + de * ss)
+        euler[:, 1] += e * self.rock * st
+        euler_rate[:, 1] += self.rock * (e * w * ct + de * st)
         return euler, euler_rate, vel, acc
 
 

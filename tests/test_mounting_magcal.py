@@ -314,3 +314,61 @@ def test_the_calibrated_car_magnetometer_aids_the_heading(car_with_mag):
     k = np.clip(np.searchsorted(log.truth.time_s, fwd.time_s), 0, len(log.truth) - 1)
     err = np.degrees(wrap_angle(fwd.euler[:, 2] - log.truth.euler[k, 2]))
     assert np.abs(err[fwd.time_s > 60.0]).max() < 2.0
+
+
+# ---------------------------------------------------------------- a walker
+
+def _walker_with_stops(duration_s=170.0):
+    """A walker who stands 20 s, then walks street blocks (25 s straight, a corner, 10 s) and
+    stands 12 s at each crossing: the gait fades out while standing, so ZUPT has rests."""
+    b = sim.CourseBuilder(sim.DEFAULT_LLA, course0=15 * DEG)
+    b.wait(20.0)
+    still = [(-100.0, 20.0)]
+    k = 0
+    while b.t < duration_s:
+        b.accelerate(1.3, 1.0).straight(25.0)
+        b.turn((1.0 if k % 3 != 1 else -1.0) * np.pi / 2, 0.6, 1.0).straight(10.0)
+        b.accelerate(0.0, 1.0)
+        still.append((b.t, b.t + 12.0))
+        b.wait(12.0)
+        k += 1
+    base = b.build(duration_s, name="walk")
+    return sim.GaitTrajectory(lla0=base.lla0, t_start=base.t_start, t_end=base.t_end,
+                              name="walker-stops", base=base, still=tuple(still))
+
+
+def _walk(log, mounting):
+    cfg = load_config(None, "consumer", "pedestrian")
+    cfg.aiding.mounting = mounting
+    result = solve(log, cfg, SolveOptions(gnss_outages=[(100.0, 30.0)]))
+    best, tr = result.best, log.truth
+    k = np.clip(np.searchsorted(tr.time_s, best.time_s - 1e-9), 0, len(tr) - 1)
+    att = (rotation_from_euler(tr.euler[k]).inv() * rotation_from_euler(best.euler)).magnitude()
+    return result, {"drift": result.stats["outage_drift"][0]["forward"]["horizontal_max_m"],
+                    "pos_rms": np.sqrt(np.mean(earth.lla_difference_ned(
+                        best.lla, tr.lla[k])[:, :2] ** 2)),
+                    "att_rms": np.sqrt(np.mean(att**2))}
+
+
+def test_a_walker_with_zupt_and_a_crooked_mount_matches_the_mounting_given():
+    """A body-worn IMU turned 8 deg in yaw and -6 deg in pitch on a walker (gait: bounce,
+    sway, rocking) with ZUPT at the crossings: the mounting comes from the gait-averaged
+    velocity direction, and the run is within 10 % of the one given the mounting."""
+    traj = _walker_with_stops()
+    log = mounted(sim.simulate(traj, IMU_PRESETS["consumer"], imu_rate_hz=100.0,
+                               gnss_rate_hz=5.0, seed=5), MOUNT)
+    log.mag = None
+    auto, got = _walk(log, "auto")
+    given, want = _walk(log, tuple(MOUNT))
+    assert auto.stats["updates"]["zupt"]["used"] > 50
+    rep = auto.stats["mounting"]
+    assert rep["averaged_s"] > 0
+    for axis, true in (("pitch", -6.0), ("yaw", 8.0)):
+        row = rep["axes"][axis]
+        assert row["verdict"] != "not observable"
+        assert abs(row["value_deg"] - true) < 2.0 * max(row["sigma_deg"], 0.5), (axis, row)
+    for key in ("drift", "pos_rms", "att_rms"):
+        assert got[key] <= 1.1 * want[key] + 0.02, (key, got, want)
+    # the solution's attitude is the walker's: without the mounting it carries the 10 deg
+    _, off = _walk(log, "off")
+    assert off["att_rms"] > 3 * got["att_rms"], (off, got)
