@@ -11,7 +11,8 @@ windows of the maximum horizontal and vertical error, forward and smoothed, e.g.
         --imu-rotation 90,0,0 --start 60 --duration 60 --every 120
 
 (the Husky IMU is mounted on its side, gravity on +Y). ``--start`` is seconds after the first
-GNSS fix. Variants whose aid the log lacks, or the profile leaves off, are skipped.
+GNSS fix. Variants whose aid the log lacks, or the profile leaves off, are skipped. The
+installation report of the profile run (mounting, GNSS lever arm and latency) follows.
 """
 
 from __future__ import annotations
@@ -79,6 +80,11 @@ def main():
               f"{mean('forward', 'vertical_max_m'):8.2f}  "
               f"{mean('smoothed', 'horizontal_max_m'):9.2f}  "
               f"{mean('smoothed', 'vertical_max_m'):8.2f}")
+    # the installation of the profile run: mounting, lever arm, latency and what was applied
+    from insproc.estimation.observability import format_installation
+
+    print(f"{args.vehicle} profile, " + "\n".join(format_installation(
+        full.stats.get("installation") or {})))
 
 
 if __name__ == "__main__":

@@ -75,6 +75,20 @@ def test_mounting_is_recovered_and_the_default_run_matches_the_given_mounting(ca
     assert inst["lever arm x"]["verdict"] == "not estimated"
     assert inst["GNSS latency"]["verdict"] == "not estimated"
     assert inst["mounting yaw"]["value"] == pytest.approx(rep["axes"]["yaw"]["value_deg"])
+    # ... in the summary and in diagnose (checks in the observability section, and the table)
+    from pathlib import Path
+
+    from insproc.cli import format_solve_summary
+    from insproc.diagnostics import diagnose, format_diagnosis
+
+    summary = format_solve_summary(auto, Path("out"), [], 1.0)
+    assert "installation (value +/- 1-sigma" in summary
+    assert "mounting yaw: +7.9" in summary or "mounting yaw: +8.0" in summary, summary
+    d = diagnose(auto)
+    checks = {c["name"]: c for c in d["checks"] if c["section"] == "observability"}
+    assert checks["mounting yaw"]["verdict"] == "pass" and checks["mounting roll"]["verdict"] \
+        == "pass" and checks["mounting yaw"]["unit"] == "deg 1-sigma"
+    assert "installation: value +/- 1-sigma" in format_diagnosis(d)
     assert any("mounted +8.0" in w for w in auto.warnings), auto.warnings
     assert given.stats["mounting"]["source"] == "given"
     # the default run is within 10 % of the run given the mounting (the check)

@@ -136,9 +136,12 @@ def installation_report(mounting: dict | None, gnss_states: dict, latency_prepas
                              lever_source))
     state = gnss_states.get("latency")
     if state is not None:
-        pre = (f"; pre-pass {latency_prepass['note']}" if latency_prepass
-               and latency_prepass.get("observable") else "")
-        rows.append(_row("GNSS latency", "s", state["value"], state["sigma"], state["verdict"],
+        # after a pre-pass that measured it, the state's prior is that measurement's sigma
+        # (widened), so its posterior/prior ratio no longer says whether the log shows it
+        measured = bool(latency_prepass and latency_prepass.get("observable"))
+        pre = f"; pre-pass {latency_prepass['note']}" if measured else ""
+        rows.append(_row("GNSS latency", "s", state["value"], state["sigma"],
+                         "observable" if measured else state["verdict"],
                          f"filter state, posterior/prior sigma {state['sigma_ratio']:.2f}{pre}; "
                          + accel, True, "estimated", state["prior_sigma"]))
     elif latency_prepass is not None:
