@@ -526,9 +526,10 @@ def vehicle_mounting(log: Log, config: Config, options: SolveOptions, warnings: 
             reason = report.get("note") or ", ".join(
                 f"{n} {r['value_deg']:+.1f} +/- {r['sigma_deg']:.1f} deg" for n, r in
                 report["axes"].items() if n != "roll") + ": too uncertain to apply"
-            warnings.append(f"IMU mounting on the vehicle not estimated ({reason}); NHC/"
-                            "odometry act on the IMU axes: give --mounting R,P,Y if the IMU "
-                            "is not aligned with the vehicle")
+            acts = ("NHC/odometry act on the IMU axes" if a.nhc or uses_odometry
+                    else "the solution's attitude is the IMU's")
+            warnings.append(f"IMU mounting on the vehicle not estimated ({reason}); {acts}: "
+                            "give --mounting R,P,Y if the IMU is not aligned with the vehicle")
             report["applied_deg"] = None
             return log, config, report
         report["applied_deg"] = np.degrees(rpy).tolist()
