@@ -521,7 +521,7 @@ def vehicle_mounting(log: Log, config: Config, options: SolveOptions, warnings: 
         report["source"] = "auto"
         report["first_pass_gnss_rejected"] = constraint_check.gnss_rejected_share(
             first.innovations)
-        rpy = mounting.applicable_mounting(report)
+        rpy = mounting.applicable_mounting(report, constraints=a.nhc or uses_odometry)
         if rpy is None:
             reason = report.get("note") or ", ".join(
                 f"{n} {r['value_deg']:+.1f} +/- {r['sigma_deg']:.1f} deg" for n, r in
@@ -533,15 +533,16 @@ def vehicle_mounting(log: Log, config: Config, options: SolveOptions, warnings: 
             report["applied_deg"] = None
             return log, config, report
         report["applied_deg"] = np.degrees(rpy).tolist()
-        pitch, yaw, roll = (report["axes"][n] for n in ("pitch", "yaw", "roll"))
+        if not np.any(rpy):
+            return log, config, report  # a walker whose angles are all within their noise
         if np.max(np.abs(rpy)) > mounting.LARGE_ANGLE:
+            angles = " and ".join(
+                f"{report['axes'][n]['value_deg']:+.1f} +/- {report['axes'][n]['sigma_deg']:.1f} "
+                f"deg in {n}" for i, n in ((2, "yaw"), (1, "pitch"), (0, "roll")) if rpy[i])
             warnings.append(
-                f"the IMU is mounted {yaw['value_deg']:+.1f} +/- {yaw['sigma_deg']:.1f} deg in "
-                f"yaw and {pitch['value_deg']:+.1f} +/- {pitch['sigma_deg']:.1f} deg in pitch "
-                + (f"and {roll['value_deg']:+.1f} +/- {roll['sigma_deg']:.1f} deg in roll "
-                   if rpy[0] else "")
-                + "off the vehicle's axes (from a first pass without NHC/odometry); applied, so "
-                "the solution's attitude is the vehicle's (--mounting R,P,Y or off overrides)")
+                f"the IMU is mounted {angles} off the vehicle's axes (from a first pass without "
+                "NHC/odometry); applied, so the solution's attitude is the vehicle's "
+                "(--mounting R,P,Y or off overrides)")
     log, config = mounting.apply_mounting(log, config, rpy)
     return log, config, report
 

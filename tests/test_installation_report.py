@@ -84,3 +84,18 @@ def test_report_rows_for_estimated_given_and_fixed_values():
     lat = blind["rows"][-1]
     assert lat["verdict"] == "not observable" and not lat["applied"]
     assert not any(r["name"].startswith("mounting") for r in blind["rows"])
+
+
+def test_a_walkers_mounting_is_applied_only_where_it_stands_out_of_its_noise():
+    from insproc.estimation.mounting import applicable_mounting
+
+    axes = {"roll": {"value_deg": 0.5, "sigma_deg": 1.0, "verdict": "weakly observable",
+                     "applied": False},
+            "pitch": {"value_deg": -6.0, "sigma_deg": 0.4, "verdict": "observable"},
+            "yaw": {"value_deg": 1.5, "sigma_deg": 1.3, "verdict": "weakly observable"}}
+    car = np.degrees(applicable_mounting({"axes": axes}))
+    assert car == pytest.approx([0.0, -6.0, 1.5])  # a constraint needs every degree
+    walker = np.degrees(applicable_mounting({"axes": axes}, constraints=False))
+    assert walker == pytest.approx([0.0, -6.0, 0.0])  # ZUPT does not: only what stands out
+    axes["yaw"]["verdict"] = "not observable"
+    assert applicable_mounting({"axes": axes}) is None

@@ -173,21 +173,29 @@ def estimate_mounting(solution, constraint_lever_m=(0.0, 0.0, 0.0),
 
 
 def roll_applicable(roll: float, sigma: float) -> bool:
-    """Whether a mounting roll (rad) with 1-sigma ``sigma`` is told apart from the road's own
-    roll well enough to apply (see the module docstring)."""
+    """Whether a mounting angle (rad) with 1-sigma ``sigma`` is told apart from zero well
+    enough to apply when nothing needs it (a roll: the road's own roll; see the module
+    docstring)."""
     return bool(verdict(sigma) != "not observable"
                 and abs(roll) > max(ROLL_SIGNIFICANCE * sigma, LARGE_ANGLE))
 
 
-def applicable_mounting(report: dict) -> np.ndarray | None:
+def applicable_mounting(report: dict, constraints: bool = True) -> np.ndarray | None:
     """(roll, pitch, yaw) rad to apply from an :func:`estimate_mounting` report: pitch and yaw
     when both are at least weakly observable, roll when :func:`roll_applicable` says so (else
-    zero); None when pitch or yaw is not observable."""
+    zero); None when pitch or yaw is not observable. Without ``constraints`` (a walker: ZUPT
+    does not depend on the mounting, only the attitude's frame does) pitch and yaw too are
+    applied only where :func:`roll_applicable` says so, zero elsewhere."""
     axes = report.get("axes")
     if not axes or any(axes[a]["verdict"] == "not observable" for a in ("pitch", "yaw")):
         return None
     roll = axes["roll"]["value_deg"] if axes["roll"].get("applied") else 0.0
-    return np.radians([roll, axes["pitch"]["value_deg"], axes["yaw"]["value_deg"]])
+    pitch, yaw = axes["pitch"]["value_deg"], axes["yaw"]["value_deg"]
+    if not constraints:
+        pitch, yaw = (r["value_deg"] if roll_applicable(np.radians(r["value_deg"]),
+                                                        np.radians(r["sigma_deg"])) else 0.0
+                      for r in (axes["pitch"], axes["yaw"]))
+    return np.radians([roll, pitch, yaw])
 
 
 def apply_mounting(log: Log, config, rpy: np.ndarray):
