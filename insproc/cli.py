@@ -461,6 +461,10 @@ def format_solve_summary(result, outdir, files, wall_s) -> str:
         from .estimation.tuning import format_report
 
         lines += format_report(st["noise_model"])
+    from .estimation import gnss_error_model
+
+    lines += gnss_error_model.format_report(st.get("gnss_error_model") or {})
+    lines += gnss_error_model.format_rest_noise((st.get("aiding") or {}).get("rest_noise"))
     lines += format_outage_drift(st.get("outage_drift", []))
     s_pos = best.pos_sigma_ned[-1]
     s_att = [math.degrees(x) for x in best.euler_sigma[-1]]

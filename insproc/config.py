@@ -150,6 +150,17 @@ class GnssConfig:
     correlated_errors: bool = False
     correlated_fraction: float = 0.8  #: share of each fix's variance that is slowly varying
     correlation_time_s: float = 120.0  #: its correlation time, s
+    #: identify the white and slowly varying shares of the receiver's position error and its
+    #: correlation time from the log (insproc.estimation.gnss_error_model), and turn the
+    #: correlated-error states on with them when the slow share is significant (unless
+    #: correlated_errors, correlated_fraction or correlation_time_s are set in the file)
+    identify_errors: bool = True
+    #: the correlated-error states' 1-sigma per NED axis, m (None: correlated_fraction of the
+    #: receiver's median sigma); set by the identification
+    correlated_sigma_m: np.ndarray | None = None
+    #: factor per NED axis on the receiver's sigmas that gives the white share of each fix
+    #: (None: sqrt(1 - correlated_fraction)); set by the identification
+    white_sigma_factor: np.ndarray | None = None
     #: floor under the sigmas a receiver reports (receivers are optimistic), m and m/s
     min_pos_sigma_m: float = 0.3
     min_vel_sigma_m_s: float = 0.05
@@ -240,6 +251,9 @@ class AidingConfig:
     zupt_rate_hz: float = 5.0
     zupt_edge_s: float = 0.3  #: left out at both ends of a stationary period
     zupt_max_speed_m_s: float = 0.3  #: no ZUPT where GNSS or odometer speed exceeds this
+    #: lower the ZUPT/ZARU sigmas to the noise the log's own rest periods show (floored; never
+    #: raised), see insproc.estimation.gnss_error_model.identify_rest_noise
+    identify_rest_noise: bool = True
     stationary_min_duration_s: float = 2.0
     #: non-holonomic constraints (no lateral, no vertical velocity in the vehicle frame)
     nhc: bool = False
@@ -458,6 +472,7 @@ _GNSS_KEYS = {
     "correlated_errors": ("correlated_errors", None, BOOL),
     "correlated_fraction": ("correlated_fraction", None, Spec(lo=0.0, hi=1.0, open_hi=True)),
     "correlation_time_s": ("correlation_time_s", 1.0, POSITIVE),
+    "identify_errors": ("identify_errors", None, BOOL),
     "min_pos_sigma_m": ("min_pos_sigma_m", 1.0, NON_NEGATIVE),
     "min_vel_sigma_m_s": ("min_vel_sigma_m_s", 1.0, NON_NEGATIVE),
     "dop_scaling": ("dop_scaling", None, BOOL),
@@ -637,5 +652,6 @@ def load_config(path: str | Path | None = None, preset: str | None = None,
     _apply(data.get("filter", {}), cfg.filter, _FILTER_KEYS, str(path), "filter")
     _apply(data.get("tuning", {}), cfg.tuning, _TUNING_KEYS, str(path), "tuning")
     cfg.fixed_noise = [f"imu.{_IMU_KEYS[k][0]}" for k in data.get("imu", {})] + [
-        f"gnss.{_GNSS_KEYS[k][0]}" for k in data.get("gnss", {})]
+        f"gnss.{_GNSS_KEYS[k][0]}" for k in data.get("gnss", {})] + [
+        f"aiding.{_AIDING_KEYS[k][0]}" for k in data.get("aiding", {}) if k in _AIDING_KEYS]
     return cfg

@@ -744,6 +744,96 @@ def noise_model(stats: dict, consistency_by_name: dict) -> dict | None:
     return out
 
 
+# ---- the identified GNSS error model and rest noise -----------------------------------------
+
+#: GNSS position checks that say the receiver's error model does not fit
+_GNSS_MODEL_CHECKS = ("NIS mean", "NIS 95% band", "NIS over time", "whiteness")
+#: share of the burst updates inside receiver episodes (satellite/HDOP changes) above which
+#: what remains is said to be the receiver's
+RECEIVER_SHARE = 0.5
+
+
+def gnss_error_section(stats: dict, consistency_by_name: dict) -> dict | None:
+    """The GNSS error model ``solve`` identified (``stats["gnss_error_model"]``, see
+    :mod:`insproc.estimation.gnss_error_model`), the ZUPT/ZARU noise from the rest periods, and
+    what remains in the GNSS position innovations; None when neither was identified."""
+    from .estimation.gnss_error_model import format_report, significance_text
+
+    gm = (stats or {}).get("gnss_error_model")
+    rest = ((stats or {}).get("aiding") or {}).get("rest_noise") or {}
+    if not gm and not rest:
+        return None
+    sec = "gnss error model"
+    checks = []
+    out = {"model": gm, "rest_noise": rest, "checks": checks}
+    if gm:
+        if gm.get("identified"):
+            checks.append(_check(sec, "identification", PASS, _f(gm["correlation_time_s"], 1),
+                                 "white and correlated shares with their correlation time "
+                                 "identified (jackknife uncertainties)",
+                                 " ".join(format_report(gm)[0:1]) + "; " + significance_text(gm)
+                                 + f"; correlated-error states {gm.get('applied', 'off')}"))
+        else:
+            checks.append(_check(sec, "identification", WARN, None,
+                                 "white and correlated shares identified",
+                                 f"not identified: {gm.get('note')}; the filter treats the "
+                                 "receiver's errors as white"))
+        pos = consistency_by_name.get("gnss_pos") or {}
+        bad = [c for c in pos.get("checks", []) if c["name"] in _GNSS_MODEL_CHECKS
+               and c["verdict"] == FAIL]
+        ep = gm.get("receiver_episodes") or {}
+        if not bad:
+            checks.append(_check(sec, "what remains", PASS, 0, "GNSS position NIS and whiteness "
+                                 "with the identified error model",
+                                 "the receiver's errors are described by the model"))
+        else:
+            names = ", ".join(f"{c['name']} {c['verdict']}" for c in bad)
+            share = (ep.get("burst_updates_with_receiver_events", 0)
+                     / max(ep.get("burst_updates", 0), 1))
+            listed = [e for e in ep.get("listed", []) if e["receiver_events"]][:5]
+            when = "; ".join(f"{e['start_s']:.0f}-{e['end_s']:.0f} s ({', '.join(e['receiver_events'])})"
+                             for e in listed)
+            if ep.get("burst_updates") and share >= RECEIVER_SHARE:
+                detail = (f"{names}: what remains is the receiver, not the tuning: "
+                          f"{ep['episodes_with_receiver_events']} of {ep['episodes']} innovation "
+                          f"bursts ({share:.0%} of their updates) coincide with satellite count "
+                          f"or HDOP changes (multipath / constellation episodes): {when}")
+            elif ep.get("burst_updates"):
+                detail = (f"{names}: {ep['episodes']} innovation bursts "
+                          f"({ep['burst_fraction']:.1%} of the updates), "
+                          + ("few of them at satellite/HDOP changes" if ep.get("has_quality_fields")
+                             else "the log has no satellite count or HDOP to attribute them")
+                          + ": the receiver's errors beyond the white + Gauss-Markov model "
+                          "(or the INS model) remain")
+            else:
+                detail = (f"{names} without innovation bursts: the receiver's reported sigmas "
+                          "or its error spectrum differ from the model over the whole log")
+            checks.append(_check(sec, "what remains", WARN, len(bad),
+                                 "GNSS position NIS and whiteness with the identified error model",
+                                 detail))
+    for key, r in rest.items():
+        if not r.get("identified"):
+            continue
+        sig = "/".join(f"{x:.3g}" for x in r["sigma"])
+        scat = "/".join(f"{x:.3g}" for x in r["scatter"])
+        conf = "/".join(f"{x:.3g}" for x in r["configured_sigma"])
+        if r.get("above_configured"):
+            checks.append(_check(sec, f"{key} noise at rest", WARN, _f(max(r["scatter"]), 6),
+                                 "scatter during rest within the configured sigma",
+                                 f"scatter {scat} {r['unit']} exceeds the configured {conf}: kept "
+                                 "the configured sigma; is the vehicle really at rest there "
+                                 "(engine, wind, slow creep)?"))
+        else:
+            checks.append(_check(sec, f"{key} noise at rest", PASS, _f(max(r["sigma"]), 6),
+                                 "scatter during rest within the configured sigma",
+                                 f"scatter {scat} {r['unit']}: sigma {sig} used (configured "
+                                 f"{conf}, floor {r['floor']:g})"))
+        checks[-1]["unit"] = r["unit"]
+    for c in checks:
+        c.setdefault("unit", "s" if c["name"] == "identification" else "checks")
+    return out
+
+
 # ---- all together ---------------------------------------------------------------------------
 
 #: unit of each check's value, by check name (reference RMS checks name theirs in the threshold)
@@ -808,10 +898,12 @@ def diagnose(result: RunResult, reference: Trajectory | None = None,
         "warnings": list(result.warnings),
     }
     d["noise_model"] = noise_model(result.stats, d["consistency"])
+    d["gnss_error_model"] = gnss_error_section(result.stats, d["consistency"])
     checks = list(d["convergence"]["checks"])
     for c in d["consistency"].values():
         checks += c["checks"]
-    for key in ("forward_vs_smoothed", "gnss_outages", "reference", "truth", "noise_model"):
+    for key in ("forward_vs_smoothed", "gnss_outages", "reference", "truth", "noise_model",
+                "gnss_error_model"):
         if d[key] is not None:
             checks += d[key]["checks"]
     for c in checks:

@@ -15,7 +15,7 @@ import numpy as np
 
 from .config import Config
 from .errors import InsprocError, LogFormatError
-from .estimation import constraint_check, error_model
+from .estimation import constraint_check, error_model, gnss_error_model
 from .estimation.ekf import MAX_NOISE_BOOST, InitialState, reacquisition_boosts, run_forward
 from .estimation.gnss_quality import assess as assess_gnss_quality
 from .estimation.latency import estimate_gnss_latency
@@ -104,7 +104,8 @@ def gnss_measurements(gnss: GnssData, config: Config, outages: list[tuple[float,
     t_fix = gnss.time_s - g.latency_s
     pos_sigma = quality.pos_sigma_ned[ok] * g.pos_sigma_scale
     if error_index >= 0:
-        pos_sigma = pos_sigma * np.sqrt(1.0 - g.correlated_fraction)
+        pos_sigma = pos_sigma * (np.sqrt(1.0 - g.correlated_fraction)
+                                 if g.white_sigma_factor is None else g.white_sigma_factor)
     out: list[Measurement] = [GnssPosition(t_fix[ok], gnss.lla[ok], pos_sigma, g.lever_arm_m,
                                            lever_index, delay_index, error_index)]
     if g.use_velocity and gnss.vel_ned is not None:
@@ -150,7 +151,9 @@ def gnss_states(config: Config, layout: error_model.StateLayout, gnss: GnssData)
                                "correlation_time_s positive")
         quality = assess_gnss_quality(gnss, g)
         typical = np.nanmedian(quality.pos_sigma_ned[quality.usable], axis=0) * g.pos_sigma_scale
-        for name, sigma in zip(ERROR_STATES, typical * np.sqrt(g.correlated_fraction)):
+        sigmas = (typical * np.sqrt(g.correlated_fraction) if g.correlated_sigma_m is None
+                  else np.asarray(g.correlated_sigma_m, float))
+        for name, sigma in zip(ERROR_STATES, sigmas):
             aux.append(error_model.AuxState(name, float(sigma), g.correlation_time_s,
                                             2.0 * float(sigma) ** 2 / g.correlation_time_s, "m"))
     new = error_model.StateLayout(scale_factors=layout.scale_factors, aux=aux)
@@ -226,7 +229,16 @@ def aiding_setup(log: Log, config: Config, layout: error_model.StateLayout,
     periods = []
     if a.zupt or a.zaru or a.nhc:
         periods = detect_stationary(log.imu, log.gnss, min_duration_s=a.stationary_min_duration_s)
-    return aiding_measurements(log, config, layout, periods, outages)
+    setup = aiding_measurements(log, config, layout, periods, outages)
+    if a.identify_rest_noise and log.imu is not None:
+        from .estimation.gnss_error_model import identify_rest_noise
+
+        meas, rest = identify_rest_noise(setup.measurements, log.imu, 1.0 / a.zupt_rate_hz,
+                                         config.fixed_noise)
+        if rest:
+            setup.summary["rest_noise"] = rest
+        setup = dataclasses.replace(setup, measurements=meas)
+    return setup
 
 
 def initial_state(alignment, gnss: GnssData, config: Config,
@@ -340,6 +352,7 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
     layout = error_model.StateLayout(scale_factors=config.imu.estimate_scale_factors)
     aiding = aiding_setup(log, config, layout, options.gnss_outages)
     warnings += aiding.warnings
+    config, gnss_error_report = gnss_error_model.configure(gnss, config, options.gnss_outages)
     layout, lever_index, delay_index, error_index = gnss_states(config, aiding.layout, gnss)
     init = initial_state(alignment, gnss, config, layout)
     init.aux = np.concatenate([aiding.aux_initial,
@@ -436,6 +449,10 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
         stats["mag_calibration"] = mag_report
     if noise_report is not None:
         stats["noise_model"] = noise_report
+    if gnss_error_report is not None:
+        gnss_error_report["receiver_episodes"] = gnss_error_model.receiver_episodes(
+            innovations.get("gnss_pos"), gnss)
+        stats["gnss_error_model"] = gnss_error_report
     gnss_report = gnss_state_report(forward, layout, init, config, latency)
     if gnss_report:
         stats["gnss_states"] = gnss_report

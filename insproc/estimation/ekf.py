@@ -32,7 +32,14 @@ from ..solution import InnovationRecord
 from .error_model import FORCE_SMOOTHING_S, StateLayout, corrected_rate, feedback, propagate
 from .kalman import chi2_gate
 from .kalman import update as kalman_update
-from .measurements import N_PARAMS, N_STATE_REFS, Measurement, check_registered, residual_kernel
+from .measurements import (
+    N_PARAMS,
+    N_STATE_REFS,
+    Measurement,
+    check_registered,
+    decay_receiver_error,
+    residual_kernel,
+)
 from .policies import FilterPolicies
 from .state_index import (
     ERR_POS,
@@ -257,6 +264,8 @@ def _forward_epochs(k0, k1, imu, sched, meas, src, state, cfg, store, rec):
             propagate(nav, corr, imu.dtheta, imu.dvel, imu.dt, epochs[k - 1] + 1, i_e + 1, P,
                       phi, cfg.noise, cfg.max_step, cfg.lay, cfg.gap, f_smooth, cfg.earth_rate,
                       sched.q_scale[k], cfg.policy.shrink_horizontal_force)
+            decay_receiver_error(aux, src.code, src.states, cfg.noise, cfg.lay,
+                                 imu.t[i_e] - imu.t[epochs[k - 1]])
             for j in range(3):
                 motion[MOTION_RATE + j] = corrected_rate(imu.dtheta[i_e], imu.dt[i_e], corr, j)
             # the NED acceleration: the low-passed specific force of the corrected trajectory

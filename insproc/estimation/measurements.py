@@ -38,6 +38,7 @@ from .state_index import (
     NAV_LON,
     NAV_QUAT,
     NAV_VEL,
+    noise_aux_inv_tau,
 )
 
 #: measurement codes of the GNSS types
@@ -131,6 +132,25 @@ def gnss_velocity(vel_meas, sigma, dt_meas, params, states, nav, motion, corr, a
         for i in range(3):
             H[i, i_delay] = -motion[MOTION_ACCEL + i]
     return y, H, np.diag(sigma**2)
+
+
+@njit(cache=True)
+def decay_receiver_error(aux, codes, states, noise, lay, interval):
+    """Propagate the nominal of the receiver's correlated position error states over
+    ``interval`` s (either sign): a zero-mean first-order Gauss-Markov state's mean decays as
+    ``exp(-|interval| / tau)``. The error-state model (``F = -1/tau``, see
+    :func:`insproc.estimation.error_model.fill_dynamics`) holds only if the nominal follows it;
+    held constant, the estimate of a slowly varying receiver error would never return to zero,
+    and the filter would take that offset for the vehicle's position. ``codes``/``states``: the
+    run's measurement sources (type codes and state references); ``noise``: the process-noise
+    vector (1/tau of aux state i at :func:`.state_index.noise_aux_inv_tau`)."""
+    for c in range(codes.shape[0]):
+        i_err = states[c, S_GNSS_ERROR]
+        if codes[c] != GNSS_POSITION or i_err < 0:
+            continue
+        for i in range(3):
+            j = i_err + i - lay.aux_offset
+            aux[j] *= np.exp(-abs(interval) * noise[noise_aux_inv_tau(j)])
 
 
 class _AntennaMeasurement(Measurement):
