@@ -19,9 +19,11 @@ vehicle did and independent of the IMU. Its structure function (variogram) over 
 
 separates the white share ``s_w`` (the jump at zero lag), the correlated share ``s_c`` with its
 correlation time ``tau`` (the saturating part) and the velocity noise's random walk ``r``
-(m^2/s, the part that grows without bound). It is fitted by weighted least squares in log D
-over log-spaced lags (``s_w``, ``s_c``, ``r`` per axis, one ``tau``), with a time offset between
-the receiver's position and velocity (``q`` then carries ``offset * v``) regressed out first.
+(m^2/s, the part that grows without bound). It is fitted by Cressie's weighted least squares
+(residuals relative to the model) over log-spaced lags: ``s_w`` and ``s_c`` per axis, one
+``tau``, and ``r`` from the velocity's own fix-to-fix scatter (fitted freely it trades against
+a correlated share seen over few correlation times). A time offset between the receiver's
+position and velocity (``q`` then carries ``offset * v``) is regressed out first.
 Uncertainties are delete-one-block jackknife over contiguous blocks of the log, so they hold
 with correlated data. The correlated share is taken as significant (and the filter's
 correlated-error states switched on with the identified sigmas and time) when its horizontal
@@ -67,8 +69,12 @@ SIGNIFICANT_Z, SIGNIFICANT_FRACTION, MIN_TAU_FIXES = 3.0, 0.3, 5.0
 #: lag (s) of the regression that finds a position/velocity time offset, and the velocity
 #: change (m/s RMS) it needs
 OFFSET_LAG_S, OFFSET_MIN_DV = 5.0, 0.5
-#: floor under the identified white sigma of a fix, m
-MIN_WHITE_SIGMA_M = 0.05
+#: floor under the white sigma of a fix the filter uses: this many metres, and this share of
+#: the receiver's (median) sigma. Receivers that smooth their positions with Doppler leave
+#: almost no fix-to-fix noise but errors correlated over seconds, which one Gauss-Markov
+#: process of a minute does not describe: the filter must not take consecutive fixes as exact
+#: (on the copter log a white share at 0.001 m had the gate reject a fifth of the fixes)
+MIN_WHITE_SIGMA_M, MIN_WHITE_SHARE = 0.05, 0.3
 
 
 def _ned(lla: np.ndarray) -> np.ndarray:
@@ -143,7 +149,9 @@ def _fit(d_hat, weight, lag_s, theta0, lo, hi):
     w = np.sqrt(weight)[:, None] * np.ones((1, 3))
 
     def res(th):
-        return ((_model(th, lag_s) - np.log(np.where(good, d_hat, 1.0))) * w)[good]
+        # Cressie's weighted least squares (relative to the model, not to the estimate: the
+        # log of a noisy estimate is biased low where few independent pairs are left)
+        return ((np.where(good, d_hat, 0.0) / np.exp(_model(th, lag_s)) - 1.0) * w)[good]
 
     sol = least_squares(res, np.clip(theta0, lo + 1e-9, hi - 1e-9), bounds=(lo, hi),
                         x_scale=1.0)
@@ -296,6 +304,10 @@ def format_report(rep: dict) -> list[str]:
              + (" at the longest the log can show" if rep["correlation_time_at_bound"] else "")]
     lines.append("  " + significance_text(rep) + (
         f"; correlated-error states {rep['applied']}" if rep.get("applied") else ""))
+    if rep.get("white_sigma_used_m"):
+        lines.append("  white share used per fix N/E/D (median) "
+                     + "/".join(f"{x:.2f}" for x in rep["white_sigma_used_m"])
+                     + f" m (at least {MIN_WHITE_SHARE:g} of the receiver's sigma)")
     return lines
 
 
@@ -308,7 +320,8 @@ def filter_model(rep: dict, reported_median_ned) -> dict | None:
     if not rep.get("identified") or not rep.get("significant"):
         return None
     med = np.asarray(reported_median_ned, float)
-    sw = np.maximum(np.asarray(rep["white_sigma_m"], float), MIN_WHITE_SIGMA_M)
+    sw = np.maximum(np.asarray(rep["white_sigma_m"], float),
+                    np.maximum(MIN_WHITE_SIGMA_M, MIN_WHITE_SHARE * med))
     return {"correlated_sigma_m": np.asarray(rep["correlated_sigma_m"], float),
             "correlation_time_s": float(rep["correlation_time_s"]),
             "white_sigma_factor": sw / np.maximum(med, 1e-6)}
@@ -347,6 +360,8 @@ def configure(gnss, config, outages=()):
         rep["applied"] = "off" if not g.correlated_errors else "on (configured)"
         return config, rep
     rep["applied"] = "on"
+    rep["white_sigma_used_m"] = (model["white_sigma_factor"]
+                                 * np.nanmedian(reported[ok], axis=0)).tolist()
     new = dataclasses.replace(g, correlated_errors=True,
                               correlation_time_s=model["correlation_time_s"],
                               correlated_sigma_m=model["correlated_sigma_m"],
@@ -361,8 +376,11 @@ def configure(gnss, config, outages=()):
 #: uncertainty would only make the updates numerically harsh)
 MIN_ZUPT_SIGMA_M_S = 5e-4
 MIN_ZARU_SIGMA_RAD_S = 2e-5
+#: the ZUPT's sway estimate ignores accelerometer content slower than this, s
+SWAY_HIGH_PASS_S = 2.0
 #: updates at least, in one rest period, for it to count, and in all, for an identification
-MIN_REST_UPDATES, MIN_REST_TOTAL = 5, 20
+#: (a few seconds of "rest" around a take-off or landing are not enough to lower a sigma on)
+MIN_REST_UPDATES, MIN_REST_TOTAL = 5, 50
 
 
 def _rest_groups(t: np.ndarray, step: float) -> np.ndarray:
@@ -391,10 +409,11 @@ def velocity_wobble(imu_time, accel, t_upd, step, group) -> tuple[np.ndarray, np
     """RMS (m/s, body x/y/z) of the IMU's velocity about its mean inside each ZUPT window
     (width ``step`` s around ``t_upd``), from the accelerometer (``accel``, m/s^2, body) minus
     its mean in each window (``group``: the rest period of each update); and the part of it that the
-    accelerometer's white noise alone would give (its sample-to-sample scatter, de-meaned per
-    window and integrated: a Brownian bridge, whose variance about its mean over a window of n
-    samples of dt is sigma_a^2 dt^2 n / 12). The accelerometer is de-meaned per window, so that
-    its slow part (bias drift, tilt) does not count as motion. The excess is what the point
+    accelerometer's white noise alone would give (its sample-to-sample scatter integrated: a
+    random walk, whose variance about its mean over a window of n samples of dt is
+    sigma_a^2 dt^2 n / 6). The accelerometer is high-passed (its running mean over
+    SWAY_HIGH_PASS_S removed), so that its slow part (bias drift, tilt) does not count as
+    motion. The excess is what the point
     really moves at rest (sway, rocking); the white part is already the filter's process
     noise."""
     out_ss = np.zeros(3)
@@ -413,18 +432,21 @@ def velocity_wobble(imu_time, accel, t_upd, step, group) -> tuple[np.ndarray, np
         win = np.clip(np.searchsorted(ts + 0.5 * step, ti), 0, len(ts) - 1)
         cnt = np.bincount(win, minlength=len(ts)).astype(float)
         ok = cnt[win] >= 2
-        # the accelerometer minus its mean in each window: the slow part (bias drift, a tilt
-        # error) is the filter's business, not motion
-        a_mean = np.stack([np.bincount(win, weights=a[:, j], minlength=len(ts))
-                           / np.maximum(cnt, 1) for j in range(3)], axis=1)
-        v = np.cumsum((a - a_mean[win]) * dti[:, None], axis=0)
+        # the accelerometer minus its running mean over SWAY_HIGH_PASS_S: the slow part (bias
+        # drift, a tilt error) is the filter's business, not motion
+        h = max(1, int(round(0.5 * SWAY_HIGH_PASS_S / float(np.median(dti)))))
+        c = np.vstack([np.zeros(3), np.cumsum(a, axis=0)])
+        lo = np.maximum(np.arange(len(a)) - h, 0)
+        hi = np.minimum(np.arange(len(a)) + h + 1, len(a))
+        a_hp = a - (c[hi] - c[lo]) / (hi - lo)[:, None]
+        v = np.cumsum(a_hp * dti[:, None], axis=0)
         # white-noise variance per sample from first differences (var(diff) = 2 sigma^2)
         sa2 = np.var(np.diff(a, axis=0), axis=0) / 2.0
         n_w = float(np.mean(cnt[cnt > 0]))
         for j in range(3):
             mean = np.bincount(win, weights=v[:, j], minlength=len(ts)) / np.maximum(cnt, 1)
             out_ss[j] += np.sum(((v[:, j] - mean[win]) ** 2)[ok])
-            white_ss[j] += sa2[j] * float(np.median(dti)) ** 2 * n_w / 12.0 * int(ok.sum())
+            white_ss[j] += sa2[j] * float(np.median(dti)) ** 2 * n_w / 6.0 * int(ok.sum())
         n += int(ok.sum())
     if not n:
         return np.full(3, np.nan), np.full(3, np.nan)
