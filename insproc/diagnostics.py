@@ -368,9 +368,9 @@ def consistency(rec: InnovationRecord) -> dict:
                          f"and max |r| > {WHITE_R_FAIL}, warn if p < {WHITE_P_WARN}",
                          f"max |autocorrelation| {r_max:.2f} (band +-{band:.3f})"
                          + ("; time-correlated errors or mistuned noise" if vw != PASS else "")
-                         + ("; GNSS errors correlated over minutes can be modelled with [gnss] "
-                            "correlated_errors = true" if vw != PASS and name == "gnss_pos"
-                            else "")))
+                         + ("; GNSS errors correlated over minutes: see the gnss error model "
+                            "section for what the log shows ([gnss] correlated_errors)"
+                            if vw != PASS and name == "gnss_pos" else "")))
     am = abs(m_worst)
     vb = FAIL if am >= BIAS_FAIL_SIGMA else WARN if am >= BIAS_WARN_SIGMA else PASS
     checks.append(_check(name, "bias", vb, _f(m_worst),
@@ -793,7 +793,13 @@ def gnss_error_section(stats: dict, consistency_by_name: dict) -> dict | None:
             listed = [e for e in ep.get("listed", []) if e["receiver_events"]][:5]
             when = "; ".join(f"{e['start_s']:.0f}-{e['end_s']:.0f} s ({', '.join(e['receiver_events'])})"
                              for e in listed)
-            if ep.get("burst_updates") and share >= RECEIVER_SHARE:
+            if gm.get("white_at_bound"):
+                detail = (f"{names}: what remains is the receiver, not the tuning: it smooths "
+                          "its positions (no fix-to-fix noise left, errors correlated at every "
+                          f"lag up to {gm['max_lag_s']:.0f} s), so no white-noise measurement "
+                          "model fits its fixes; the NIS and whiteness of its positions say "
+                          "that, not that the INS is mistuned")
+            elif ep.get("burst_updates") and share >= RECEIVER_SHARE:
                 detail = (f"{names}: what remains is the receiver, not the tuning: "
                           f"{ep['episodes_with_receiver_events']} of {ep['episodes']} innovation "
                           f"bursts ({share:.0%} of their updates) coincide with satellite count "

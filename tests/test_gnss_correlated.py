@@ -24,6 +24,8 @@ def log():
 def _beyond_3_sigma(log, correlated):
     cfg = load_config(None, "industrial")
     cfg.gnss.correlated_errors = correlated
+    # the configured model (80 % share, 120 s) under test, not the one identified from the log
+    cfg.gnss.identify_errors = False
     result = solve(log, cfg, SolveOptions(initial_yaw=0.0, initial_yaw_sigma=np.radians(2.0)))
     out = {}
     for sol in (result.forward, result.smoothed):

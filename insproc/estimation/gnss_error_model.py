@@ -29,7 +29,9 @@ with correlated data. The correlated share is taken as significant (and the filt
 correlated-error states switched on with the identified sigmas and time) when its horizontal
 sigma is at least SIGNIFICANT_Z jackknife sigmas and SIGNIFICANT_FRACTION of the white share,
 and its correlation time at least MIN_TAU_FIXES fix intervals (faster than that it is white
-noise to a filter).
+noise to a filter), and when a white share is left at all (a receiver that smooths its fixes
+has errors correlated at every lag, which one Gauss-Markov process does not describe: then the
+model is reported, not applied).
 
 **ZUPT/ZARU noise** (:func:`identify_rest_noise`). The configured ZUPT/ZARU sigmas are set for
 vehicles whose engine runs while they stand. A log's own rest periods show its noise: the
@@ -247,8 +249,11 @@ def identify(time_s, lla, vel_ned, reported_sigma_ned=None) -> dict:
     sc_h_jack = (float(np.std(np.sqrt(np.mean(np.exp(2 * jack[:, 3:5]), axis=1)))
                  * math.sqrt(m - 1)) if m > 2 else float("nan"))
     at_bound = theta[9] >= hi[9] - 1e-3
+    # a white share at its lower bound: the receiver smooths its fixes, its errors are
+    # correlated at every lag, and white + one Gauss-Markov process does not describe them
+    white_at_bound = bool(np.any(theta[0:2] <= lo[0:2] + 1e-3))
     significant = bool(sc_h >= SIGNIFICANT_Z * sc_h_jack and sc_h >= SIGNIFICANT_FRACTION * sw_h
-                       and tau >= MIN_TAU_FIXES * fix_dt)
+                       and tau >= MIN_TAU_FIXES * fix_dt and not white_at_bound)
     rep = {"identified": True, "method": "structure function of position minus integrated "
            "velocity, jackknife uncertainties",
            "fixes": int(len(t)), "span_s": float(t[-1] - t[0]),
@@ -259,6 +264,7 @@ def identify(time_s, lla, vel_ned, reported_sigma_ned=None) -> dict:
            "correlated_horizontal_m": sc_h, "correlated_horizontal_sigma_m": sc_h_jack,
            "correlation_time_s": tau, "correlation_time_sigma_factor": float(math.exp(sig[9])),
            "correlation_time_at_bound": bool(at_bound),
+           "white_at_bound": white_at_bound,
            "velocity_random_walk_m2_s": r.tolist(),
            "position_velocity_offset_s": offset,
            "fit_cost": cost, "white_only_fit_cost": cost_w,
@@ -279,6 +285,10 @@ def significance_text(rep: dict) -> str:
         return rep.get("note", "not identified")
     sc, sj, sw = rep["correlated_horizontal_m"], rep["correlated_horizontal_sigma_m"], \
         float(np.sqrt(np.mean(np.square(rep["white_sigma_m"][:2]))))
+    if rep.get("white_at_bound"):
+        return (f"no fix-to-fix noise left (white sigma {sw:.3f} m) but errors correlated at "
+                "every lag: the receiver smooths its positions, and white noise plus one "
+                "Gauss-Markov process does not describe them; not applied")
     return (f"horizontal correlated sigma {sc:.2f} m (jackknife +/- {sj:.2f} m) against a white "
             f"sigma of {sw:.2f} m, correlation time {rep['correlation_time_s']:.0f} s: "
             + ("significant" if rep["significant"] else "not significant")
