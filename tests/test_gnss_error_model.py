@@ -170,13 +170,17 @@ def test_rest_noise_sees_sway_and_is_never_raised(rest_log):
     rocked = dataclasses.replace(imu, accel=accel)
     meas = _rest_measurements(rest_log, zupt_sigma=0.02)
     _, rep = gem.identify_rest_noise(meas, rocked, 0.2)
-    assert 5 * gem.MIN_ZUPT_SIGMA_M_S < rep["zupt"]["sigma"][0] < 0.02
+    # a sinusoid of amplitude A about its mean over a window T: variance A^2/2 (1 - sinc^2),
+    # sinc = sin(w T / 2) / (w T / 2); the ZUPT's horizontal value is the RMS over x and y
+    half = np.pi * 1.5 * 0.2
+    expected = math.sqrt(0.01**2 / 2 * (1 - (math.sin(half) / half) ** 2) / 2)
+    assert rep["zupt"]["sigma"][0] == pytest.approx(expected, rel=0.15)
+    assert rep["zupt"]["sigma"][2] == gem.MIN_ZUPT_SIGMA_M_S  # nothing sways vertically
     meas = _rest_measurements(rest_log, zupt_sigma=1e-3)
     out, rep = gem.identify_rest_noise(meas, rocked, 0.2)
     assert rep["zupt"]["above_configured"]
-    # horizontally kept: a larger scatter is reported, not used; vertically (no sway) lowered
-    assert np.allclose(out[0].sigma[:, :2], 1e-3)
-    assert np.allclose(out[0].sigma[:, 2], gem.MIN_ZUPT_SIGMA_M_S)
+    # kept: a larger scatter is reported, not used (and never raised to the floor either)
+    assert np.allclose(out[0].sigma, 1e-3)
     sec = gnss_error_section({"aiding": {"rest_noise": rep}}, {})
     assert any(c["name"] == "zupt noise at rest" and c["verdict"] == "warn"
                for c in sec["checks"])

@@ -13,7 +13,9 @@ minus the integrated velocity, per NED axis and within each stretch of fixes wit
     q_k = p_k - sum_{j<k} (v_j + v_{j+1}) / 2 (t_{j+1} - t_j)
 
 is the position error plus a slow random walk of the integrated velocity noise, whatever the
-vehicle did and independent of the IMU. Its structure function (variogram) over a time lag L,
+vehicle did and independent of the IMU. Its structure function (variogram) over a time lag L
+(the mean of the squared differences; a twin from their median must show the correlated
+share too, so that a multipath episode in a minority of the pairs does not pass for one),
 
     D(L) = E[(q_{k+L} - q_k)^2] = 2 s_w^2 + 2 s_c^2 (1 - exp(-L / tau)) + r L,
 
@@ -29,7 +31,9 @@ with correlated data. The correlated share is taken as significant (and the filt
 correlated-error states switched on with the identified sigmas and time) when its horizontal
 sigma is at least SIGNIFICANT_Z jackknife sigmas and SIGNIFICANT_FRACTION of the white share,
 and its correlation time at least MIN_TAU_FIXES fix intervals (faster than that it is white
-noise to a filter), and when a white share is left at all (a receiver that smooths its fixes
+noise to a filter) but below half the longest stretch of fixes (a log that short cannot tell
+a slow error from one episode), when the median-based twin of the structure function shows
+the share too, and when a white share is left at all (a receiver that smooths its fixes
 has errors correlated at every lag, which one Gauss-Markov process does not describe: then the
 model is reported, not applied).
 
@@ -102,14 +106,23 @@ def _lags(n_max: int) -> np.ndarray:
     return np.unique(np.round(np.geomspace(1, max(n_max, 1), N_LAGS)).astype(int))
 
 
+#: median of a chi-square variable of one degree of freedom: median(d^2) / this is the
+#: variance of a Gaussian difference d, robust to the minority of pairs an episode spoils
+MEDIAN_CHI2_1 = 0.45493642311957
+
+
 def structure_function(t, q, stretch, lags, n_blocks=N_BLOCKS):
-    """Per lag (in fixes): sums of squared differences of ``q`` per block (n_blocks, lags, 3),
-    their counts (n_blocks, lags) and the mean time lag (lags,) s, over pairs within one
-    stretch; the block is the one of the pair's first fix."""
+    """Per lag (in fixes), over pairs within one stretch: the structure function of ``q``
+    (lags, 3) m^2 (mean of the squared differences), its robust twin (their median, scaled to a
+    variance: one multipath episode barely moves it), the mean without each block's pairs
+    (n_blocks, lags, 3; NaN where a block holds all of a lag's pairs), the pair counts (lags,)
+    and the mean time lag (lags,) s. The block is the one of the pair's first fix."""
     block = np.minimum(((t - t[0]) / max(t[-1] - t[0], 1e-9) * n_blocks).astype(int),
                        n_blocks - 1)
-    sums = np.zeros((n_blocks, len(lags), 3))
-    counts = np.zeros((n_blocks, len(lags)))
+    d_all = np.full((len(lags), 3), np.nan)
+    d_med = np.full((len(lags), 3), np.nan)
+    d_jack = np.full((n_blocks, len(lags), 3), np.nan)
+    counts = np.zeros(len(lags))
     tau = np.full(len(lags), np.nan)
     for i, lag in enumerate(lags):
         ok = stretch[lag:] == stretch[:-lag]
@@ -117,11 +130,15 @@ def structure_function(t, q, stretch, lags, n_blocks=N_BLOCKS):
             continue
         d2 = (q[lag:] - q[:-lag])[ok] ** 2
         b = block[:-lag][ok]
-        counts[:, i] = np.bincount(b, minlength=n_blocks)
-        for j in range(3):
-            sums[:, i, j] = np.bincount(b, weights=d2[:, j], minlength=n_blocks)
+        counts[i] = len(d2)
+        d_all[i] = np.mean(d2, axis=0)
+        d_med[i] = np.median(d2, axis=0) / MEDIAN_CHI2_1
+        for k in range(n_blocks):
+            rest = b != k
+            if rest.any():
+                d_jack[k, i] = np.mean(d2[rest], axis=0)
         tau[i] = float(np.mean((t[lag:] - t[:-lag])[ok]))
-    return sums, counts, tau
+    return d_all, d_med, d_jack, counts, tau
 
 
 def velocity_random_walk(t, vel, stretch) -> np.ndarray:
@@ -192,15 +209,15 @@ def identify(time_s, lla, vel_ned, reported_sigma_ned=None) -> dict:
     longest = float(max(np.ptp(t[stretch == s]) for s in np.unique(stretch)))
     max_lag_s = min(MAX_LAG_FRACTION * longest, MAX_LAG_S)
     lags = _lags(int(max_lag_s / fix_dt))
-    sums, counts, lag_s = structure_function(t, q, stretch, lags)
-    keep = np.isfinite(lag_s) & (counts.sum(axis=0) > 10)
-    lags, sums, counts, lag_s = lags[keep], sums[:, keep], counts[:, keep], lag_s[keep]
+    d_all, d_med, d_jack, counts, lag_s = structure_function(t, q, stretch, lags)
+    keep = np.isfinite(lag_s) & (counts > 10)
+    lags, d_all, d_med, d_jack, counts, lag_s = (lags[keep], d_all[keep], d_med[keep],
+                                                 d_jack[:, keep], counts[keep], lag_s[keep])
     if len(lags) < 6:
         return {"identified": False, "note": "the fixes have too few gap-free stretches long "
                 "enough for the error model"}
     # about the number of independent pairs at each lag
-    weight = counts.sum(axis=0) / (lags + 1.0)
-    d_all = sums.sum(axis=0) / counts.sum(axis=0)[:, None]
+    weight = counts / (lags + 1.0)
     lo = np.array([math.log(1e-3)] * 6 + [math.log(1e-9)] * 3 + [math.log(2 * fix_dt)])
     hi = np.array([math.log(1e3)] * 6 + [math.log(100.0)] * 3
                   + [math.log(max(0.5 * longest, 4 * fix_dt))])
@@ -222,14 +239,10 @@ def identify(time_s, lla, vel_ned, reported_sigma_ned=None) -> dict:
     theta_w, cost_w = _fit(d_all, weight, lag_s,
                            np.concatenate([theta[0:3], lo_w[3:6], theta[6:10]]), lo_w, hi_w)
     # delete-one-block jackknife
-    tot_s, tot_c = sums.sum(axis=0), counts.sum(axis=0)
     jack = []
-    for k in range(sums.shape[0]):
-        c = tot_c - counts[k]
-        if np.any(c <= 0):
-            continue
-        d_k = (tot_s - sums[k]) / c[:, None]
-        jack.append(_fit(d_k, weight, lag_s, theta, lo, hi)[0])
+    for k in range(d_jack.shape[0]):
+        if np.all(np.isfinite(d_jack[k])):
+            jack.append(_fit(d_jack[k], weight, lag_s, theta, lo, hi)[0])
     jack = np.array(jack)
     m = len(jack)
     sig = (np.sqrt((m - 1) / m * np.sum((jack - jack.mean(axis=0)) ** 2, axis=0))
@@ -249,11 +262,18 @@ def identify(time_s, lla, vel_ned, reported_sigma_ned=None) -> dict:
     sc_h_jack = (float(np.std(np.sqrt(np.mean(np.exp(2 * jack[:, 3:5]), axis=1)))
                  * math.sqrt(m - 1)) if m > 2 else float("nan"))
     at_bound = theta[9] >= hi[9] - 1e-3
+    # the same share in the robust structure function: an episode of a minority of the fixes
+    # (multipath) inflates the mean one only
+    theta_r, _ = _fit(d_med, weight, lag_s, theta, lo, hi)
+    sc_h_robust = float(np.sqrt(np.mean(np.exp(2 * theta_r[3:5]))))
+    sw_h_robust = float(np.sqrt(np.mean(np.exp(2 * theta_r[0:2]))))
     # a white share at its lower bound: the receiver smooths its fixes, its errors are
     # correlated at every lag, and white + one Gauss-Markov process does not describe them
     white_at_bound = bool(np.any(theta[0:2] <= lo[0:2] + 1e-3))
     significant = bool(sc_h >= SIGNIFICANT_Z * sc_h_jack and sc_h >= SIGNIFICANT_FRACTION * sw_h
-                       and tau >= MIN_TAU_FIXES * fix_dt and not white_at_bound)
+                       and tau >= MIN_TAU_FIXES * fix_dt and not white_at_bound
+                       and sc_h_robust >= SIGNIFICANT_FRACTION * sw_h_robust
+                       and not at_bound)
     rep = {"identified": True, "method": "structure function of position minus integrated "
            "velocity, jackknife uncertainties",
            "fixes": int(len(t)), "span_s": float(t[-1] - t[0]),
@@ -265,6 +285,7 @@ def identify(time_s, lla, vel_ned, reported_sigma_ned=None) -> dict:
            "correlation_time_s": tau, "correlation_time_sigma_factor": float(math.exp(sig[9])),
            "correlation_time_at_bound": bool(at_bound),
            "white_at_bound": white_at_bound,
+           "correlated_horizontal_robust_m": sc_h_robust,
            "velocity_random_walk_m2_s": r.tolist(),
            "position_velocity_offset_s": offset,
            "fit_cost": cost, "white_only_fit_cost": cost_w,
@@ -285,6 +306,10 @@ def significance_text(rep: dict) -> str:
         return rep.get("note", "not identified")
     sc, sj, sw = rep["correlated_horizontal_m"], rep["correlated_horizontal_sigma_m"], \
         float(np.sqrt(np.mean(np.square(rep["white_sigma_m"][:2]))))
+    if rep.get("correlation_time_at_bound") and not rep.get("white_at_bound"):
+        return (f"correlation time at the longest this log can show "
+                f"({rep['correlation_time_s']:.0f} s, half its longest stretch): a slow error "
+                "cannot be told from one episode or a drift here; not applied")
     if rep.get("white_at_bound"):
         return (f"no fix-to-fix noise left (white sigma {sw:.3f} m) but errors correlated at "
                 "every lag: the receiver smooths its positions, and white noise plus one "
@@ -383,8 +408,10 @@ def configure(gnss, config, outages=()):
 
 #: floors under the identified rest noise: the ZUPT in m/s, the ZARU in rad/s (a resting
 #: vehicle is never quite still, and a sigma far below the filter's own velocity or bias
-#: uncertainty would only make the updates numerically harsh)
-MIN_ZUPT_SIGMA_M_S = 5e-4
+#: uncertainty makes the updates harsh: with a ZUPT floor of 0.0005 or 0.001 m/s a filter given
+#: too optimistic an IMU preset ended a baro outage 3.5-4.4 m off in height instead of 0.9-1.1 m,
+#: tests/test_baro_reacquire.py; so a sway-free log's ZUPT NIS stays below its band)
+MIN_ZUPT_SIGMA_M_S = 2e-3
 MIN_ZARU_SIGMA_RAD_S = 2e-5
 #: the ZUPT's sway estimate ignores accelerometer content slower than this, s
 SWAY_HIGH_PASS_S = 2.0
