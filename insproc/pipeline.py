@@ -229,16 +229,20 @@ def aiding_setup(log: Log, config: Config, layout: error_model.StateLayout,
     periods = []
     if a.zupt or a.zaru or a.nhc:
         periods = detect_stationary(log.imu, log.gnss, min_duration_s=a.stationary_min_duration_s)
-    setup = aiding_measurements(log, config, layout, periods, outages)
-    if a.identify_rest_noise and log.imu is not None:
-        from .estimation.gnss_error_model import identify_rest_noise
+    return aiding_measurements(log, config, layout, periods, outages)
 
-        meas, rest = identify_rest_noise(setup.measurements, log.imu, 1.0 / a.zupt_rate_hz,
-                                         config.fixed_noise)
-        if rest:
-            setup.summary["rest_noise"] = rest
-        setup = dataclasses.replace(setup, measurements=meas)
-    return setup
+
+def rest_noise(aiding, imu, config: Config):
+    """The aiding setup with the ZUPT/ZARU sigmas identified from the rest periods
+    (:func:`insproc.estimation.gnss_error_model.identify_rest_noise`, report in its summary)."""
+    a = config.aiding
+    if not a.identify_rest_noise or imu is None:
+        return aiding
+    meas, rest = gnss_error_model.identify_rest_noise(aiding.measurements, imu,
+                                                      1.0 / a.zupt_rate_hz, config.fixed_noise)
+    if rest:
+        aiding.summary["rest_noise"] = rest
+    return dataclasses.replace(aiding, measurements=meas)
 
 
 def initial_state(alignment, gnss: GnssData, config: Config,
@@ -415,6 +419,9 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
         config, layout, init, noise_report = identify_noise_model(
             t_imu, dt, dtheta, dvel, init, layout, aiding, gnss, config, options, latency,
             (lever_index, delay_index, error_index), alignment, imu)
+    # after the noise identification, whose passes keep the configured ZUPT/ZARU noise (its IMU
+    # figures would otherwise be fitted to the lowered one)
+    aiding = rest_noise(aiding, log.imu, config)
     forward, smoothed, innovations, stats = run_filter(latency, config.filter.smooth, "forward",
                                                        init)
     backoff = []
