@@ -7,8 +7,12 @@ import numpy as np
 import pytest
 
 from insproc.diagnostics import mounting_checks
-from insproc.estimation.observability import (format_installation, installation_report,
-                                              motion_excitation, state_report)
+from insproc.estimation.observability import (
+    format_installation,
+    installation_report,
+    motion_excitation,
+    state_report,
+)
 
 DEG = np.pi / 180.0
 
