@@ -308,7 +308,7 @@ def solve(log_path, outdir, force, no_smooth, rate, preset, config_path, lever_a
     from .pipeline import SolveOptions, require_streams
     from .pipeline import solve as run_solve
     from .readers import read_log
-    from .startup import announce_compilation
+    from .startup import announce_compilation, ensure_kernels
     from .writers.atomic import prepare_output_dir
     from .writers.export import parse_formats
     from .writers.run import write_run
@@ -368,9 +368,11 @@ def solve(log_path, outdir, force, no_smooth, rate, preset, config_path, lever_a
     align_window = _parse_window(window) if window else None
     progress = _Progress(not quiet)
     say = progress.say
+    cold = announce_compilation(say)  # before the reader compiles its part
     log = read_log(log_path, read_options(**read_kw))
-    require_streams(log)  # a log solve cannot use is one line, before anything else is said
-    announce_compilation(say)
+    require_streams(log)  # a log solve cannot use is one line, before the long compile
+    if cold:
+        ensure_kernels(say, announce=False)  # every reader's and the solve's kernels, at once
     if align_imu is not None and read_kw.get("imu") is None:
         log = imu_named(log, align_imu)  # the IMU the alignment was computed on
         say(f"using IMU {align_imu}, the one {align_path} was aligned on")
@@ -582,7 +584,10 @@ def diagnose_cmd(run, as_json, html_path, strict):
     from .jsonable import to_json
 
     if html_path:
+        from .extras import require
         from .writers.atomic import prepare_output_file
+
+        require("matplotlib", "diagnose --html")
         prepare_output_file(html_path)  # before the work, not after it
     d, result, reference, truth = diagnose_run(run)
     if html_path:
@@ -628,7 +633,10 @@ def batch_cmd(inputs, runs_dir, jobs, scheduler, timeout, memory_limit, retries,
     input SHA-256, insproc version and options). Exit status 1 when a log failed.
     """
     from .batch import OK, run_batch
+    from .extras import require
 
+    require("matplotlib", "insproc batch (a report.html per log)", "batch")
+    require("pyarrow", "insproc batch (fleet.parquet)", "batch")
     rows = run_batch(inputs, runs_dir, solve_params, jobs=jobs, scheduler=scheduler,
                      timeout_s=timeout, memory_limit=memory_limit, retries=retries, force=force,
                      quiet=quiet)
@@ -683,15 +691,18 @@ def align_command(log_path, as_json, output, preset, config_path, heading_source
     from .config import load_config
     from .estimation.align import format_alignment
     from .readers import read_log
-    from .startup import announce_compilation
+    from .startup import announce_compilation, ensure_kernels
     from .writers.atomic import atomic_file, prepare_output_file
 
     win = _parse_window(window) if window else None
     if output:
         prepare_output_file(output)  # before the work, not after it
     cfg = load_config(config_path, preset)
+    say = lambda text: click.echo(text, err=True)  # noqa: E731
+    cold = announce_compilation(say)  # before the reader compiles its part
     log = read_log(log_path, read_options(**read_kw))
-    announce_compilation(lambda text: click.echo(text, err=True))
+    if cold:
+        ensure_kernels(say, announce=False)
     # the IMU `solve` would choose (several IMUs, none named): align and solve agree
     al = align(log, config=cfg, heading_source=heading_source, initial_yaw_deg=initial_yaw,
                initial_yaw_sigma_deg=initial_yaw_sigma, window=win,

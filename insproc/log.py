@@ -17,6 +17,25 @@ from dataclasses import dataclass, field
 import numpy as np
 
 
+def _one_layout(stream) -> None:
+    """Make every array field of ``stream`` C-contiguous and writable, floating ones float64.
+
+    Readers hand over column slices of wider tables (strided), Fortran-ordered frames and
+    float32 columns; each layout and dtype is a separate compilation of every numba kernel the
+    arrays reach (tens of seconds per reader on the first run). One layout for all readers
+    compiles each kernel once (see :mod:`insproc.startup`). Arrays already in that layout are
+    kept as they are (no copy).
+    """
+    for name, value in vars(stream).items():
+        if isinstance(value, np.ndarray) and value.dtype.kind in "fiub":
+            dtype = np.float64 if value.dtype.kind == "f" else None
+            fixed = np.ascontiguousarray(value, dtype=dtype)
+            if not fixed.flags.writeable:  # numba types read-only arrays apart, too
+                fixed = fixed.copy()
+            if fixed is not value:
+                setattr(stream, name, fixed)
+
+
 def _check_time(name: str, time_s: np.ndarray, n: int) -> None:
     if time_s.ndim != 1 or time_s.shape[0] != n:
         raise ValueError(f"{name}: time_s must have shape ({n},), got {time_s.shape}")
@@ -43,6 +62,7 @@ class ImuData:
     name: str = "imu"
 
     def __post_init__(self) -> None:
+        _one_layout(self)
         n = len(self.time_s)
         _check_time(self.name, self.time_s, n)
         if self.gyro.shape != (n, 3) or self.accel.shape != (n, 3):
@@ -109,6 +129,7 @@ class GnssData:
     name: str = "gnss"
 
     def __post_init__(self) -> None:
+        _one_layout(self)
         n = len(self.time_s)
         _check_time(self.name, self.time_s, n)
         if self.lla.shape != (n, 3):
@@ -138,6 +159,9 @@ class BaroData:
     pressure_pa: np.ndarray | None = None
     name: str = "baro"
 
+    def __post_init__(self) -> None:
+        _one_layout(self)
+
     def __len__(self) -> int:
         return len(self.time_s)
 
@@ -152,6 +176,9 @@ class MagData:
     calibrated: bool = False
     name: str = "mag"
 
+    def __post_init__(self) -> None:
+        _one_layout(self)
+
     def __len__(self) -> int:
         return len(self.time_s)
 
@@ -163,6 +190,9 @@ class OdometryData:
     time_s: np.ndarray
     vel_body: np.ndarray
     name: str = "odometry"
+
+    def __post_init__(self) -> None:
+        _one_layout(self)
 
     def __len__(self) -> int:
         return len(self.time_s)
@@ -181,6 +211,9 @@ class Trajectory:
     vel_ned: np.ndarray | None = None
     euler: np.ndarray | None = None
     name: str = "reference"
+
+    def __post_init__(self) -> None:
+        _one_layout(self)
 
     def __len__(self) -> int:
         return len(self.time_s)

@@ -53,6 +53,10 @@ def parse_formats(text: str | list | tuple | None) -> list[str]:
                                "(comma-separated, e.g. kml,gpx)")
         if item not in out:
             out.append(item)
+    if "parquet" in out:  # before a long solve, not after it
+        from ..extras import require
+
+        require("pyarrow", "parquet export")
     return out
 
 
@@ -186,10 +190,6 @@ def write_exports(sols: list[NavSolution], timebase: TimeBase, folder: str | Pat
     written = []
     for fmt in formats:
         if fmt == "parquet":
-            try:
-                import pyarrow  # noqa: F401
-            except ImportError:
-                raise InsprocError("parquet export needs pyarrow: pip install pyarrow") from None
             for sol in sols:
                 stem = "solution" if sol is sols[0] else f"solution_{sol.label}"
                 path = folder / f"{stem}.parquet"
