@@ -23,8 +23,9 @@ import time
 from pathlib import Path
 
 #: cold-cache warm-up time (every kernel of every reader and of a solve, and the short solve
-#: that compiles them), measured on the project's 2-core machine: see the README's "First run"
-COLD_COMPILE_ESTIMATE = "about 1-3 minutes"
+#: that compiles them): 81 s of CPU on the project's 2-core machine (one core compiles), 6.5 min
+#: of wall time when ten other jobs shared it; see the README's set-up notes
+COLD_COMPILE_ESTIMATE = "about 1.5-3 minutes"
 #: the file in the cache folder that says the warm-up finished (its text: seconds it took)
 WARM_STAMP = "warm-up-complete"
 _LOCK = ".warm-up.lock"
@@ -66,8 +67,8 @@ def announce_compilation(say, folder: str | Path | None = None) -> bool:
     if _warming or not cache_is_cold(folder):
         return False
     say(f"first run of this insproc version: compiling its numerical kernels (numba) for "
-        f"every log format at once, {COLD_COMPILE_ESTIMATE} on a 2-core machine; they are "
-        f"cached in {folder}, so later runs of any log start at once")
+        f"every log format at once, {COLD_COMPILE_ESTIMATE} (more on a busy machine); they "
+        f"are cached in {folder}, so later runs of any log start at once")
     return True
 
 
