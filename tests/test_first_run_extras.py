@@ -211,3 +211,27 @@ def test_output_checks_can_fail(checked_runs, tmp_path):
     assert "not strictly increasing" in check_gpx(bad)
     (bad / "solution.csv").write_text("# solution\n" + (bad / "solution.csv").read_text())
     assert check_pandas(bad).startswith("FAIL")
+
+
+def test_truth_without_heights_still_overlays_the_ros2_map(tmp_path):
+    # ArduPilot SITL's SIMSTATE has no altitude: the truth's NavSatFix carries NaN altitude
+    # (as the message definition allows) instead of being left out
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    from insproc.writers.run import write_run
+
+    result = make_run(duration=10.0)
+    truth = make_reference(result, offset_ned=(0.0, 0.0, 0.0))
+    truth.lla[:, 2] = np.nan
+    write_run(result, Log(source="x.tlog", format="test", truth=truth), tmp_path / "r",
+              mcap_flavor="ros2")
+    fixes = []
+    with open(tmp_path / "r" / "solution.mcap", "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for _, _, _, msg in reader.iter_decoded_messages(topics=["/truth/fix"]):
+            fixes.append(msg)
+    assert len(fixes) == len(truth)
+    assert all(np.isnan(m.altitude) for m in fixes)
+    np.testing.assert_allclose([m.latitude for m in fixes], np.degrees(truth.lla[:, 0]))
+    assert check_ros2_tf(tmp_path / "r").startswith("ok ")  # the tree holds without it

@@ -578,7 +578,9 @@ def _ros2_reference(msgs, ref: Trajectory, origin, prefix: str = "reference"):
     if ref.lla is None:
         return
     frame = ROS_BODY_FRAMES[prefix]
-    ok = _finite_rows(ref.lla)
+    # NavSatFix takes a NaN altitude ("quiet NaN if no altitude is available"): a truth with
+    # no heights (ArduPilot's SIMSTATE) still overlays the map
+    ok = _finite_rows(ref.lla[:, :2])
     _ros2_add(msgs, f"/{prefix}/fix", "sensor_msgs/msg/NavSatFix", NAVSATFIX_MSG,
               navsatfix_cdr(ref.time_s[ok], ref.lla[ok], None, frame, msgs.offset_ns))
     if ref.euler is not None:
