@@ -18,6 +18,7 @@ the same kernels into the same folder at the same time.
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import tempfile
 import time
 from pathlib import Path
@@ -26,7 +27,8 @@ from pathlib import Path
 #: that compiles them): 81 s of CPU on the project's 2-core machine (one core compiles), 6.5 min
 #: of wall time when ten other jobs shared it; see the README's set-up notes
 COLD_COMPILE_ESTIMATE = "about 1.5-3 minutes"
-#: the file in the cache folder that says the warm-up finished (its text: seconds it took)
+#: the file in the cache folder that says the warm-up finished (its text: seconds it took);
+#: one per installed copy of the package, since numba files its cache by source path
 WARM_STAMP = "warm-up-complete"
 _LOCK = ".warm-up.lock"
 
@@ -55,9 +57,15 @@ def compiled_variant_count(folder: str | Path | None = None) -> int:
     return sum(1 for _ in folder.rglob("*.nbc"))
 
 
+def stamp_path(folder: str | Path | None = None) -> Path:
+    """The warm-up stamp of this copy of the package in the cache folder ``folder``."""
+    where = hashlib.sha1(str(Path(__file__).resolve().parent).encode()).hexdigest()[:8]
+    return _folder(folder) / f"{WARM_STAMP}-{where}"
+
+
 def cache_is_cold(folder: str | Path | None = None) -> bool:
     """True until :func:`warm_kernels` has completed for this version of the sources."""
-    return not (_folder(folder) / WARM_STAMP).is_file()
+    return not stamp_path(folder).is_file()
 
 
 def announce_compilation(say, folder: str | Path | None = None) -> bool:
@@ -127,7 +135,7 @@ def warm_kernels(folder: str | Path | None = None) -> float | None:
         finally:
             _warming = False
         seconds = time.perf_counter() - t0
-        (folder / WARM_STAMP).write_text(f"{seconds:.1f}\n")
+        stamp_path(folder).write_text(f"{seconds:.1f}\n")
         return seconds
 
 

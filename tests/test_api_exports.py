@@ -218,7 +218,7 @@ def test_solve_says_what_it_does_and_uses_the_aligned_imu(tmp_path):
 
 
 def test_first_run_message_only_on_a_cold_cache(tmp_path):
-    from insproc.startup import COLD_COMPILE_ESTIMATE, WARM_STAMP, announce_compilation
+    from insproc.startup import COLD_COMPILE_ESTIMATE, announce_compilation, stamp_path
 
     said = []
     assert announce_compilation(said.append, tmp_path)
@@ -228,6 +228,6 @@ def test_first_run_message_only_on_a_cold_cache(tmp_path):
     (tmp_path / "nav_x" / "strapdown.f-1.py311.nbi").write_bytes(b"")
     said.clear()
     assert announce_compilation(said.append, tmp_path) and said
-    (tmp_path / WARM_STAMP).write_text("60.0\n")
+    stamp_path(tmp_path).write_text("60.0\n")
     said.clear()
     assert not announce_compilation(said.append, tmp_path) and not said

@@ -87,7 +87,7 @@ def test_warm_up_says_so_first_runs_once_and_leaves_a_stamp(tmp_path, fake_warm_
     assert len(fake_warm_up) == 2  # readers, then the solve
     assert startup.COLD_COMPILE_ESTIMATE in said[0] and "every log format" in said[0]
     assert said[1].startswith("kernels compiled in ")
-    assert (tmp_path / startup.WARM_STAMP).is_file() and not startup.cache_is_cold(tmp_path)
+    assert startup.stamp_path(tmp_path).is_file() and not startup.cache_is_cold(tmp_path)
     said.clear()
     assert not startup.ensure_kernels(said.append, tmp_path) and not said
     assert startup.warm_kernels(tmp_path) is None and len(fake_warm_up) == 2
