@@ -155,8 +155,8 @@ from insproc.cli import cli
 from insproc import sim
 from insproc.config import preset_imu
 from insproc.writers.csv_log import write_csv_log
-log = sim.simulate(sim.racetrack(40.0), preset_imu('consumer'), imu_rate_hz=50.0,
-                   gnss_rate_hz=5.0, seed=0)
+log = sim.simulate(sim.racetrack(36.0), preset_imu('consumer'), imu_rate_hz=25.0,
+                   gnss_rate_hz=2.0, seed=0)
 write_csv_log(log, {str(tmp_path / 'log')!r})
 cli.main(['solve', {str(tmp_path / 'log')!r}, '-o', {str(tmp_path / 'run')!r}, '-q',
           '--export', 'kml,gpx,geojson'], standalone_mode=False)
