@@ -252,8 +252,9 @@ class _Progress:
 @click.option("--mounting", default=None, metavar="R,P,Y|auto|off",
               help="IMU mounting on the vehicle, roll,pitch,yaw degrees of the IMU frame in "
                    "the vehicle frame (applied after --imu-rotation), for NHC/odometry; "
-                   "'auto' (default with those) estimates yaw and pitch from a first pass "
-                   "without them, 'off' takes the IMU axes as the vehicle's")
+                   "'auto' (default with those, and with ZUPT on a pedestrian) estimates "
+                   "yaw and pitch (roll when it exceeds what the road explains) from a first "
+                   "pass without them, 'off' takes the IMU axes as the vehicle's")
 @click.option("--mag-calibration", type=click.Choice(["auto", "off"]), default=None,
               help="fit hard-iron offsets (and soft-iron scale) of a magnetometer whose "
                    "offsets the log does not say are applied; default auto")
@@ -308,7 +309,7 @@ def solve(log_path, outdir, force, no_smooth, rate, preset, config_path, lever_a
     from .pipeline import SolveOptions, require_streams
     from .pipeline import solve as run_solve
     from .readers import read_log
-    from .startup import announce_compilation
+    from .startup import announce_compilation, ensure_kernels
     from .writers.atomic import prepare_output_dir
     from .writers.export import parse_formats
     from .writers.run import write_run
@@ -368,11 +369,13 @@ def solve(log_path, outdir, force, no_smooth, rate, preset, config_path, lever_a
     align_window = _parse_window(window) if window else None
     progress = _Progress(not quiet)
     say = progress.say
+    cold = announce_compilation(say)  # before the reader compiles its part
     t_read = time.perf_counter()
     log = read_log(log_path, read_options(**read_kw))
     t_read = time.perf_counter() - t_read
-    require_streams(log)  # a log solve cannot use is one line, before anything else is said
-    announce_compilation(say)
+    require_streams(log)  # a log solve cannot use is one line, before the long compile
+    if cold:
+        ensure_kernels(say, announce=False)  # every reader's and the solve's kernels, at once
     if align_imu is not None and read_kw.get("imu") is None:
         log = imu_named(log, align_imu)  # the IMU the alignment was computed on
         say(f"using IMU {align_imu}, the one {align_path} was aligned on")
@@ -442,18 +445,10 @@ def format_solve_summary(result, outdir, files, wall_s) -> str:
         note = summary_note(st["gnss_quality"])
         if note:
             lines.append(note)
-    gs = st.get("gnss_states", {})
-    rows = gs.get("lever_arm", []) + ([gs["latency"]] if "latency" in gs else [])
-    for row in rows:
-        lines.append(f"{row['name']:>16}: {row['value']:+.3f} +/- {row['sigma']:.3f} {row['unit']}"
-                     f" (prior 1-sigma {row['prior_sigma']:.3f}): {row['verdict']}")
-    if any(r["verdict"] != "observable" for r in rows):
-        lines.append("                  (the motion did not show those: their values are "
-                     "about the prior's; measure them and pass --lever-arm / --gnss-latency)")
     from .estimation.mag_calibration import format_calibration
-    from .estimation.mounting import format_mounting
+    from .estimation.observability import format_installation
 
-    lines += format_mounting(st.get("mounting") or {})
+    lines += format_installation(st.get("installation") or {})
     lines += format_calibration(st.get("mag_calibration") or {})
     boosts = st.get("reacquisition_boosts") or []
     if boosts:
@@ -465,6 +460,10 @@ def format_solve_summary(result, outdir, files, wall_s) -> str:
         from .estimation.tuning import format_report
 
         lines += format_report(st["noise_model"])
+    from .estimation import gnss_error_model
+
+    lines += gnss_error_model.format_report(st.get("gnss_error_model") or {})
+    lines += gnss_error_model.format_rest_noise((st.get("aiding") or {}).get("rest_noise"))
     lines += format_outage_drift(st.get("outage_drift", []))
     stages = st.get("stage_wall_s") or {}
     if stages:
@@ -591,7 +590,10 @@ def diagnose_cmd(run, as_json, html_path, strict):
     from .jsonable import to_json
 
     if html_path:
+        from .extras import require
         from .writers.atomic import prepare_output_file
+
+        require("matplotlib", "diagnose --html")
         prepare_output_file(html_path)  # before the work, not after it
     d, result, reference, truth = diagnose_run(run)
     if html_path:
@@ -637,7 +639,10 @@ def batch_cmd(inputs, runs_dir, jobs, scheduler, timeout, memory_limit, retries,
     input SHA-256, insproc version and options). Exit status 1 when a log failed.
     """
     from .batch import OK, run_batch
+    from .extras import require
 
+    require("matplotlib", "insproc batch (a report.html per log)", "batch")
+    require("pyarrow", "insproc batch (fleet.parquet)", "batch")
     rows = run_batch(inputs, runs_dir, solve_params, jobs=jobs, scheduler=scheduler,
                      timeout_s=timeout, memory_limit=memory_limit, retries=retries, force=force,
                      quiet=quiet)
@@ -692,15 +697,18 @@ def align_command(log_path, as_json, output, preset, config_path, heading_source
     from .config import load_config
     from .estimation.align import format_alignment
     from .readers import read_log
-    from .startup import announce_compilation
+    from .startup import announce_compilation, ensure_kernels
     from .writers.atomic import atomic_file, prepare_output_file
 
     win = _parse_window(window) if window else None
     if output:
         prepare_output_file(output)  # before the work, not after it
     cfg = load_config(config_path, preset)
+    say = lambda text: click.echo(text, err=True)  # noqa: E731
+    cold = announce_compilation(say)  # before the reader compiles its part
     log = read_log(log_path, read_options(**read_kw))
-    announce_compilation(lambda text: click.echo(text, err=True))
+    if cold:
+        ensure_kernels(say, announce=False)
     # the IMU `solve` would choose (several IMUs, none named): align and solve agree
     al = align(log, config=cfg, heading_source=heading_source, initial_yaw_deg=initial_yaw,
                initial_yaw_sigma_deg=initial_yaw_sigma, window=win,

@@ -16,7 +16,7 @@ import numpy as np
 
 from .config import Config
 from .errors import InsprocError, LogFormatError
-from .estimation import constraint_check, error_model
+from .estimation import constraint_check, error_model, gnss_error_model
 from .estimation.ekf import MAX_NOISE_BOOST, InitialState, reacquisition_boosts, run_forward
 from .estimation.gnss_quality import assess as assess_gnss_quality
 from .estimation.gnss_quality import assessed
@@ -123,7 +123,8 @@ def gnss_measurements(gnss: GnssData, config: Config, outages: list[tuple[float,
     t_fix = gnss.time_s - g.latency_s
     pos_sigma = quality.pos_sigma_ned[ok] * g.pos_sigma_scale
     if error_index >= 0:
-        pos_sigma = pos_sigma * np.sqrt(1.0 - g.correlated_fraction)
+        pos_sigma = pos_sigma * (np.sqrt(1.0 - g.correlated_fraction)
+                                 if g.white_sigma_factor is None else g.white_sigma_factor)
     out: list[Measurement] = [GnssPosition(t_fix[ok], gnss.lla[ok], pos_sigma, g.lever_arm_m,
                                            lever_index, delay_index, error_index)]
     if g.use_velocity and gnss.vel_ned is not None:
@@ -170,7 +171,9 @@ def gnss_states(config: Config, layout: error_model.StateLayout, gnss: GnssData,
                                "correlation_time_s positive")
         quality = assessed(gnss, g, quality)
         typical = np.nanmedian(quality.pos_sigma_ned[quality.usable], axis=0) * g.pos_sigma_scale
-        for name, sigma in zip(ERROR_STATES, typical * np.sqrt(g.correlated_fraction)):
+        sigmas = (typical * np.sqrt(g.correlated_fraction) if g.correlated_sigma_m is None
+                  else np.asarray(g.correlated_sigma_m, float))
+        for name, sigma in zip(ERROR_STATES, sigmas):
             aux.append(error_model.AuxState(name, float(sigma), g.correlation_time_s,
                                             2.0 * float(sigma) ** 2 / g.correlation_time_s, "m"))
     new = error_model.StateLayout(scale_factors=layout.scale_factors, aux=aux)
@@ -247,6 +250,19 @@ def aiding_setup(log: Log, config: Config, layout: error_model.StateLayout,
     if a.zupt or a.zaru or a.nhc:
         periods = detect_stationary(log.imu, log.gnss, min_duration_s=a.stationary_min_duration_s)
     return aiding_measurements(log, config, layout, periods, outages)
+
+
+def rest_noise(aiding, imu, config: Config):
+    """The aiding setup with the ZUPT/ZARU sigmas identified from the rest periods
+    (:func:`insproc.estimation.gnss_error_model.identify_rest_noise`, report in its summary)."""
+    a = config.aiding
+    if not a.identify_rest_noise or imu is None:
+        return aiding
+    meas, rest = gnss_error_model.identify_rest_noise(aiding.measurements, imu,
+                                                      1.0 / a.zupt_rate_hz, config.fixed_noise)
+    if rest:
+        aiding.summary["rest_noise"] = rest
+    return dataclasses.replace(aiding, measurements=meas)
 
 
 def initial_state(alignment, gnss: GnssData, config: Config,
@@ -338,6 +354,7 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
             log, imu_choice = choose_imu(log, config, options)
         imu = log.imu
     warnings = list(log.warnings)
+    given_gnss = config.gnss
     config = latency_from_log(log, lever_arm_from_log(log, config, warnings), warnings)
     with clock("mounting"):
         log, config, mounting_report = vehicle_mounting(log, config, options, warnings)
@@ -367,6 +384,7 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
     with clock("aiding_setup"):
         aiding = aiding_setup(log, config, layout, options.gnss_outages)
     warnings += aiding.warnings
+    config, gnss_error_report = gnss_error_model.configure(gnss, config, options.gnss_outages)
     quality = assess_gnss_quality(gnss, config.gnss)  # once: every pass below shares it
     layout, lever_index, delay_index, error_index = gnss_states(config, aiding.layout, gnss,
                                                                 quality)
@@ -438,6 +456,9 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
             config, layout, init, noise_report = identify_noise_model(
                 t_imu, dt, dtheta, dvel, init, layout, aiding, gnss, config, options, latency,
                 (lever_index, delay_index, error_index), alignment, imu, quality)
+    # after the noise identification, whose passes keep the configured ZUPT/ZARU noise (its IMU
+    # figures would otherwise be fitted to the lowered one)
+    aiding = rest_noise(aiding, log.imu, config)
     forward, smoothed, innovations, stats = run_filter(latency, config.filter.smooth, "forward",
                                                        init)
     backoff = []
@@ -472,9 +493,15 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
         stats["mag_calibration"] = mag_report
     if noise_report is not None:
         stats["noise_model"] = noise_report
+    if gnss_error_report is not None:
+        gnss_error_report["receiver_episodes"] = gnss_error_model.receiver_episodes(
+            innovations.get("gnss_pos"), gnss)
+        stats["gnss_error_model"] = gnss_error_report
     gnss_report = gnss_state_report(forward, layout, init, config, latency)
     if gnss_report:
         stats["gnss_states"] = gnss_report
+    stats["installation"] = installation(mounting_report, gnss_report, latency_report, config,
+                                         given_gnss, latency, smoothed or forward)
     if options.gnss_outages:
         lever = np.array([r["value"] for r in gnss_report["lever_arm"]]) \
             if "lever_arm" in gnss_report else config.gnss.lever_arm_m
@@ -509,9 +536,27 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
     return result
 
 
+def installation(mounting_report, gnss_report, latency_report, config: Config, given_gnss,
+                 latency_s: float, solution) -> dict:
+    """The run's installation report (:func:`insproc.estimation.observability.
+    installation_report`); ``given_gnss``: the GNSS settings before the log's parameters were
+    taken, to say where the lever arm and latency came from."""
+    from .estimation import observability
+
+    def source(given_flag: bool, flag_now: bool) -> str:
+        return "given" if not given_flag else ("log parameters" if not flag_now else "default")
+    g = config.gnss
+    return observability.installation_report(
+        mounting_report, gnss_report, latency_report, g.lever_arm_m,
+        source(given_gnss.lever_arm_from_log, g.lever_arm_from_log), latency_s,
+        source(given_gnss.latency_from_log, g.latency_from_log),
+        observability.motion_excitation(solution))
+
+
 def vehicle_mounting(log: Log, config: Config, options: SolveOptions, warnings: list[str]):
     """The log and configuration with the IMU turned into the vehicle frame when a vehicle
-    constraint (NHC, odometry) is used, and the mounting report (None when not used).
+    constraint (NHC, odometry, ZUPT on a walker) is used, and the mounting report (None when
+    not used).
 
     ``[aiding] mounting`` "auto" runs the log once without the constraints (forward and
     smoother) and takes the mounting from it (:mod:`insproc.estimation.mounting`); a given
@@ -521,7 +566,9 @@ def vehicle_mounting(log: Log, config: Config, options: SolveOptions, warnings: 
 
     a = config.aiding
     uses_odometry = a.odometry and log.odometry is not None and len(log.odometry) > 0
-    if not (a.nhc or uses_odometry) or a.mounting == "off" or a.mount_pitch or a.mount_yaw:
+    walker = a.zupt and a.vehicle == "pedestrian"
+    if not (a.nhc or uses_odometry or walker) or a.mounting == "off" or a.mount_pitch \
+            or a.mount_yaw:
         return log, config, None
     if a.mounting != "auto":
         rpy = np.asarray(a.mounting, float)
@@ -532,29 +579,34 @@ def vehicle_mounting(log: Log, config: Config, options: SolveOptions, warnings: 
         gnss = dataclasses.replace(config.gnss, estimate_latency=False)
         first = solve(log, dataclasses.replace(config, aiding=off, filter=flt, gnss=gnss),
                       dataclasses.replace(options, choose_imu=False, progress=None))
-        report = mounting.estimate_mounting(first.best, a.nhc_lever_arm_m,
-                                            max(mounting.MIN_SPEED_M_S, a.nhc_min_speed_m_s))
+        report = mounting.estimate_mounting(
+            first.best, a.nhc_lever_arm_m, max(mounting.MIN_SPEED_M_S, a.nhc_min_speed_m_s),
+            average_s=mounting.WALKER_AVERAGE_S if walker and not a.nhc else 0.0)
         report["source"] = "auto"
         report["first_pass_gnss_rejected"] = constraint_check.gnss_rejected_share(
             first.innovations)
-        rpy = mounting.applicable_mounting(report)
+        rpy = mounting.applicable_mounting(report, constraints=a.nhc or uses_odometry)
         if rpy is None:
             reason = report.get("note") or ", ".join(
                 f"{n} {r['value_deg']:+.1f} +/- {r['sigma_deg']:.1f} deg" for n, r in
                 report["axes"].items() if n != "roll") + ": too uncertain to apply"
-            warnings.append(f"IMU mounting on the vehicle not estimated ({reason}); NHC/"
-                            "odometry act on the IMU axes: give --mounting R,P,Y if the IMU "
-                            "is not aligned with the vehicle")
+            acts = ("NHC/odometry act on the IMU axes" if a.nhc or uses_odometry
+                    else "the solution's attitude is the IMU's")
+            warnings.append(f"IMU mounting on the vehicle not estimated ({reason}); {acts}: "
+                            "give --mounting R,P,Y if the IMU is not aligned with the vehicle")
             report["applied_deg"] = None
             return log, config, report
         report["applied_deg"] = np.degrees(rpy).tolist()
-        pitch, yaw = report["axes"]["pitch"], report["axes"]["yaw"]
-        if max(abs(rpy[1]), abs(rpy[2])) > mounting.LARGE_ANGLE:
+        if not np.any(rpy):
+            return log, config, report  # a walker whose angles are all within their noise
+        if np.max(np.abs(rpy)) > mounting.LARGE_ANGLE:
+            angles = " and ".join(
+                f"{report['axes'][n]['value_deg']:+.1f} +/- {report['axes'][n]['sigma_deg']:.1f} "
+                f"deg in {n}" for i, n in ((2, "yaw"), (1, "pitch"), (0, "roll")) if rpy[i])
             warnings.append(
-                f"the IMU is mounted {yaw['value_deg']:+.1f} +/- {yaw['sigma_deg']:.1f} deg in "
-                f"yaw and {pitch['value_deg']:+.1f} +/- {pitch['sigma_deg']:.1f} deg in pitch "
-                "off the vehicle's axes (from a first pass without NHC/odometry); applied, so "
-                "the solution's attitude is the vehicle's (--mounting R,P,Y or off overrides)")
+                f"the IMU is mounted {angles} off the vehicle's axes (from a first pass without "
+                "NHC/odometry); applied, so the solution's attitude is the vehicle's "
+                "(--mounting R,P,Y or off overrides)")
     log, config = mounting.apply_mounting(log, config, rpy)
     return log, config, report
 
@@ -571,7 +623,8 @@ def magnetometer_calibration(log: Log, config: Config, warnings: list[str]):
     if (not a.mag_heading or a.mag_calibration == "off" or mag is None or mag.calibrated
             or len(mag) < 10):
         return log, None
-    report, calibrated = mag_calibration.calibrate_log(log, warnings)
+    report, calibrated = mag_calibration.calibrate_log(
+        log, warnings, ground_vehicle=a.nhc or a.vehicle in WHEELED_VEHICLES + ("pedestrian",))
     if calibrated is not None:
         log = dataclasses.replace(log, mag=calibrated)
     return log, report
@@ -629,8 +682,11 @@ def identify_noise_model(t_imu, dt, dtheta, dvel, init, layout, aiding, gnss, co
             cfg.filter, max_propagation_step_s=max(cfg.filter.max_propagation_step_s,
                                                    tc.covariance_step_s)))
         g = dataclasses.replace(cfg.gnss, latency_s=latency_s)
+        # INS and GNSS only: the vehicle constraints and the other aiding keep their configured
+        # noise in the final run, and one that is wrong (a false rest, a crooked mounting) must
+        # not be "explained" by the IMU noise model (see tuning.SCORED_RECORDS)
         meas = gnss_measurements(gnss_q, dataclasses.replace(cfg, gnss=g), options.gnss_outages,
-                                 *indices, quality_q) + aiding.measurements
+                                 *indices, quality_q)
         return _filter_and_smooth(t_q, dt_q, dth_q, dv_q, start, meas, lay, cfg, out_q, False,
                                   None)[2]
 
