@@ -407,6 +407,18 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
         config, layout, init, noise_report = identify_noise_model(
             t_imu, dt, dtheta, dvel, init, layout, aiding, gnss, config, options, latency,
             (lever_index, delay_index, error_index), alignment, imu, quality)
+        if options.alignment is None:
+            # the alignment ran with the preset: redo it, and the start, with the identified
+            # model (see :func:`realigned`)
+            alignment, aligned, joined = realigned(
+                log, config, options, init, aligned, gnss, layout, quality, warnings,
+                lambda start, new_alignment, wl_warnings: whole_log_start(
+                    t_imu, dt, dtheta, dvel, start, new_alignment, gnss, config, options,
+                    layout, gnss_measurements(gnss, config, options.gnss_outages, lever_index,
+                                              delay_index, error_index, quality)
+                    + aiding.measurements, wl_warnings, quality), delay_index)
+            init = joined.start
+            output_times = np.arange(init.time_s, t_imu[-1] + 1e-9, 1.0 / rate)
     forward, smoothed, innovations, stats = run_filter(latency, config.filter.smooth, "forward",
                                                        init)
     backoff = []
@@ -554,6 +566,35 @@ def _with_error_states(config: Config, layout, init, aiding, gnss, quality=None)
         P0[i, :] = P0[:, i] = 0.0
         P0[i, i] = new.aux[i - new.n_imu].sigma0 ** 2
     return new, dataclasses.replace(init, P0=P0)
+
+
+def realigned(log, config, options, init, aligned, gnss, layout, quality, warnings,
+              start_from, delay_index=-1):
+    """The alignment redone with the identified IMU model ``config.imu``, its filter state
+    (auxiliary states as in ``aligned``; a GNSS delay state keeps the start ``init`` gave it)
+    and the whole-log start from it (``start_from(state, alignment, warnings)``, see
+    :func:`whole_log_start`). The first alignment ran with the preset, whose sigmas decide how
+    it levels, whether it gyrocompasses and which gyro bias it takes: with the consumer preset
+    on a navigation-grade IMU it aligned in motion, took the horizontal Earth rate (10 deg/h)
+    as gyro bias and levelled to 0.18 deg at a 1.5 deg sigma; the filter, given the identified
+    small process noise, never recovered from that start (smoothed roll and pitch 9 arcsec off
+    at a 2 arcsec sigma, 26-34 % of epochs inside 2 sigma)."""
+    from .estimation.align import align
+
+    new = align(log, config.imu, heading_source=options.heading_source,
+                initial_yaw=options.initial_yaw, initial_yaw_sigma=options.initial_yaw_sigma,
+                window=options.align_window,
+                ground_vehicle=config.aiding.nhc or config.aiding.vehicle in WHEELED_VEHICLES)
+    fresh = initial_state(new, gnss, config, layout, quality)
+    fresh.aux = aligned.aux.copy()
+    if delay_index >= 0:
+        k = delay_index - layout.n_imu
+        fresh.aux[k] = init.aux[k]
+        fresh.P0[delay_index, delay_index] = init.P0[delay_index, delay_index]
+    extra: list[str] = []
+    joined = start_from(fresh, new, extra)
+    warnings += [w for w in list(getattr(new, "warnings", [])) + extra if w not in warnings]
+    return new, fresh, joined
 
 
 def identify_noise_model(t_imu, dt, dtheta, dvel, init, layout, aiding, gnss, config, options,

@@ -98,8 +98,26 @@ def test_two_sigma_fractions_are_honest(log, runs):
         assert f_tuned == pytest.approx(f_true, abs=0.03), (label, axis)
 
 
-#: attitude components whose 2-sigma fraction is above 99.5 % with the true model too
-FILTER_BOUND = (("forward", 2), ("smoothed", 1))
+#: attitude components whose 2-sigma fraction is above 99.5 % with the true model too (the
+#: smoothed yaw: 100 % with the true model; the tuned run reached it once it started from an
+#: alignment redone with the identified model instead of the preset's)
+FILTER_BOUND = (("forward", 2), ("smoothed", 1), ("smoothed", 2))
+
+
+def test_navigation_grade_starts_from_an_alignment_with_the_identified_model():
+    # aligned with the default (consumer) preset, a navigation-grade IMU was levelled in motion
+    # to 0.18 deg with the horizontal Earth rate taken as gyro bias; the filter, given the
+    # identified small process noise, held roll and pitch 9 arcsec off at a 2 arcsec sigma
+    # (26-34 % of the smoothed epochs inside 2 sigma); redone with the identified model the
+    # alignment gyrocompasses at rest and the fractions are those of the true model (94-98 %)
+    from tests.tuning_grid import GRADES
+
+    nav_log = simulate(GRADES["navigation"])
+    tuned = solve(nav_log, load_config(None, None), SolveOptions(gnss_outages=OUTAGES, tune=True))
+    for label in ("forward", "smoothed"):
+        frac = _within_2_sigma(nav_log, getattr(tuned, label))["att"]
+        assert np.all(frac[:2] >= 0.85), (label, frac)
+    assert tuned.alignment["stationary"], tuned.alignment
 
 
 def test_loglik_penalizes_a_model_that_rejects_what_it_cannot_explain():
