@@ -427,7 +427,7 @@ def test_cli_align(tmp_path):
     runner = CliRunner()
     res = runner.invoke(cli, ["align", str(tmp_path), "--preset", "tactical", "--json"])
     assert res.exit_code == 0, res.output
-    d = json.loads(res.output)
+    d = json.loads(res.stdout)
     assert d["heading_source"] == "gyrocompass"
     assert abs(d["roll_deg"] - 2.0) < 3 * d["sigma_roll_deg"]
     out = tmp_path / "al.json"

@@ -158,7 +158,7 @@ def test_align_cli_lists_every_candidate(tmp_path):
     runner = CliRunner()
     res = runner.invoke(cli, ["align", str(tmp_path / "log"), "--json"])
     assert res.exit_code == 0, res.output
-    d = json.loads(res.output)
+    d = json.loads(res.stdout)
     cands = d["candidates"]
     assert len(cands) >= 2 and sum(c["chosen"] for c in cands) == 1
     for c in cands:

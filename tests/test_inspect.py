@@ -115,7 +115,7 @@ def test_cli_info_prints_text_and_json(clean_folder):
 
     result = run_info(clean_folder, "--json")
     assert result.exit_code == 0
-    summary = json.loads(result.output)
+    summary = json.loads(result.stdout)
     assert summary["streams"]["imu"]["rate_hz"] == pytest.approx(400.0)
     assert summary["format"] == "insproc CSV"
 
@@ -129,7 +129,7 @@ def test_cli_info_unit_and_rotation_options(tmp_path):
 
     result = run_info(folder, "--json", "--accel-unit", "mg", "--imu-rotation", "-90,0,0")
     assert result.exit_code == 0
-    fixed = json.loads(result.output)
+    fixed = json.loads(result.stdout)
     assert fixed["warnings"] == []
     quiet = fixed["streams"]["imu"]["quietest_window"]
     assert quiet["mean_specific_force_m_s2"] == pytest.approx([0, 0, -9.81], abs=0.05)
@@ -179,7 +179,7 @@ def test_messy_csv_counts_are_shown(tmp_path):
 
     result = run_info(folder, "--json")
     assert result.exit_code == 0, result.output
-    summary = json.loads(result.output)
+    summary = json.loads(result.stdout)
     dropped = summary["dropped"]
     assert dropped[f"{folder / 'imu.csv'}: non-finite time"] == 3
     assert dropped[f"{folder / 'imu.csv'}: duplicated time stamp"] == 4

@@ -32,7 +32,8 @@ OUTAGE = (60.0, 30.0)  #: start, duration s
 RUNS = 60
 Q_FACTORS = (0.5, 1.0, 2.0)
 #: the white-noise densities of Q (the bias correlation times stay as they are)
-PSD = [si.NOISE_VRW2, si.NOISE_ARW2, si.NOISE_BA_PSD, si.NOISE_BG_PSD]
+PSD = [first + axis for first in (si.NOISE_VRW2, si.NOISE_ARW2, si.NOISE_BA_PSD, si.NOISE_BG_PSD)
+       for axis in range(3)]  # each density has one entry per body axis
 BLOCKS = {"position": si.POS, "velocity": si.VEL, "attitude": si.ATT,
           "accel bias": si.BA, "gyro bias": si.BG}
 

@@ -98,7 +98,7 @@ def test_cli_diagnose(tmp_path):
     r = runner.invoke(cli, ["diagnose", str(tmp_path / "run"), "--json", "--html",
                             str(tmp_path / "rep.html")])
     assert r.exit_code == 0, r.output
-    d = json.loads(r.output)
+    d = json.loads(r.stdout)
     assert d["verdict"] == "fail"
     assert d["reference"]["name"] == "EKF3"
     assert (tmp_path / "rep.html").stat().st_size > 10000
