@@ -331,6 +331,9 @@ class Config:
     #: noise parameters the user set in the TOML file ("imu.gyro_arw", "gnss.pos_sigma_scale",
     #: ...): noise identification keeps them fixed
     fixed_noise: list = field(default_factory=list)
+    #: no vehicle profile was given (option or file): solve may take one the log shows
+    #: (:mod:`insproc.log_hints`)
+    vehicle_auto: bool = False
 
     def as_dict(self) -> dict:
         """Plain-JSON view (for summary.json)."""
@@ -619,6 +622,7 @@ def load_config(path: str | Path | None = None, preset: str | None = None,
         raise InsprocError(f"{path}: [aiding] vehicle = {profile!r}: must be one of "
                            f"{', '.join(VEHICLE_PROFILES)}")
     cfg.aiding = aiding_profile(profile)
+    cfg.vehicle_auto = vehicle is None and "aiding" not in data
     aiding.pop("vehicle", None)
     if "mounting" in aiding:
         cfg.aiding.mounting = parse_mounting(aiding.pop("mounting"), f"{path}: [aiding] mounting")

@@ -306,9 +306,14 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
     from .estimation import backward
     from .estimation.align import align
 
+    from .log_hints import take_log_hints
+
     options = options or SolveOptions()
     wall0 = time.perf_counter()
     imu, gnss = require_streams(log)
+    # a rotated mounting and the vehicle profile the log shows (when strong and not given)
+    log, config, log_hints = take_log_hints(log, config)
+    imu = log.imu
     options = dataclasses.replace(options, gnss_outages=expand_outages(
         options.gnss_outages, float(imu.time_s[0]), float(imu.time_s[-1])))
     imu_choice = None
@@ -430,6 +435,8 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
                                                            "forward", init)
     if backoff:
         stats["constraint_backoff"] = backoff
+    if log_hints:
+        stats["log_hints"] = log_hints
     if mounting_report is not None:
         stats["mounting"] = mounting_report
     if mag_report is not None:

@@ -58,6 +58,14 @@ def read_log(path: str | Path, options: ReadOptions | None = None) -> Log:
     derive_utc_offset(log)
     if options.imu_rotation_deg is not None:
         apply_imu_rotation(log, options.imu_rotation_deg)
+    elif log.imu is not None:
+        from .mounting import rotation_hint
+
+        # the reader reports (and leaves the samples alone); solve may take a strong hint
+        # (insproc.log_hints)
+        hint = rotation_hint(log.imu)
+        if hint is not None:
+            log.metadata["imu_rotation_hint"] = hint
     from ..sanity import apply_imu_units, check_log, drop_bad_records
 
     if options.accel_unit is not None or options.gyro_unit is not None:

@@ -62,3 +62,58 @@ def check_gravity_axis(imu: ImuData, native_frame: str = "FRD",
             "level); "
             f"the IMU is mounted rotated: use --imu-rotation {rpy[0]:g},{rpy[1]:g},{rpy[2]:g} "
             "(roll,pitch,yaw deg; heading of the mounting is not determined by gravity)")
+
+
+#: a rotation hint is strong enough for ``solve`` to take it (see :func:`rotation_hint`) when the
+#: typical specific force is this far (deg) from body -Z ...
+STRONG_HINT_TILT_DEG = 60.0
+#: ... its magnitude within this fraction of standard gravity ...
+STRONG_HINT_GRAVITY_TOLERANCE = 0.1
+#: ... and at least this share of the 1 s means of the specific force lie within
+#: :data:`STRONG_HINT_SPREAD_DEG` of its direction
+STRONG_HINT_SHARE = 0.9
+STRONG_HINT_SPREAD_DEG = 20.0
+_G0 = 9.80665
+
+
+def rotation_hint(imu: ImuData) -> dict | None:
+    """The ``--imu-rotation`` (roll, pitch, yaw deg) that brings gravity onto body -Z, with the
+    evidence for it, or ``None`` when the IMU looks level (or there is nothing to judge by).
+
+    ``strong`` is True when the evidence leaves no reasonable doubt that the sensor is mounted
+    rotated by a multiple of 90 deg: the typical specific force is at least
+    :data:`STRONG_HINT_TILT_DEG` off body -Z, has the magnitude of gravity (so the units are
+    right and it is gravity, not motion), holds its direction through the log (1 s means), and
+    the rotation is axis-aligned. Vehicles are near level most of the time; a vehicle that
+    really flies or drives tilted that far that long is not a log insproc must guess about."""
+    if len(imu) < 10:
+        return None
+    axis, f, tilt = gravity_axis(imu)
+    norm = float(np.linalg.norm(f))
+    if tilt < ROTATED_MOUNT_TILT_DEG or not 2.0 < norm < 50.0:
+        return None
+    rpy = rotation_to_level(f)
+    _, accel = imu.rates()
+    t = imu.time_s
+    finite = np.all(np.isfinite(accel), axis=1) & np.isfinite(t)
+    share = 0.0
+    if finite.sum() >= 10:
+        # 1 s means: vibration and short manoeuvres average out, long tilts do not
+        block = np.floor((t[finite] - t[finite][0]) / 1.0).astype(np.int64)
+        counts = np.bincount(block)
+        sums = np.column_stack([np.bincount(block, accel[finite, i]) for i in range(3)])
+        means = sums[counts > 0] / counts[counts > 0, None]
+        unit = means / np.maximum(np.linalg.norm(means, axis=1, keepdims=True), 1e-9)
+        cosang = unit @ (f / norm)
+        share = float(np.mean(cosang >= np.cos(np.radians(STRONG_HINT_SPREAD_DEG))))
+    axis_aligned = all(float(a) % 90.0 == 0.0 for a in rpy)
+    strong = bool(tilt >= STRONG_HINT_TILT_DEG
+                  and abs(norm - _G0) <= STRONG_HINT_GRAVITY_TOLERANCE * _G0
+                  and share >= STRONG_HINT_SHARE and axis_aligned)
+    return {"rpy_deg": [float(a) for a in rpy], "gravity_axis_frd": axis,
+            "tilt_deg": tilt, "specific_force_m_s2": float(norm),
+            "share_within_spread": share, "axis_aligned": axis_aligned, "strong": strong,
+            "evidence": (f"median specific force {np.round(f, 2).tolist()} m/s^2 (FRD), "
+                         f"{tilt:.0f} deg from body -Z, |f| {norm:.2f} m/s^2; "
+                         f"{100 * share:.0f} % of its 1 s means within "
+                         f"{STRONG_HINT_SPREAD_DEG:g} deg of that direction")}
