@@ -74,6 +74,14 @@ STRONG_HINT_GRAVITY_TOLERANCE = 0.1
 STRONG_HINT_SHARE = 0.9
 STRONG_HINT_SPREAD_DEG = 20.0
 _G0 = 9.80665
+#: the specific force at rest (unit, sensor axes in FRD) of each axis-aligned mounting, and the
+#: ``--imu-rotation`` (roll, pitch, yaw deg) that brings it onto body -Z; the heading of the
+#: mounting is not shown by gravity and taken as zero
+_AXIS_MOUNTINGS = (((0.0, -1.0, 0.0), (90.0, 0.0, 0.0)), ((0.0, 1.0, 0.0), (-90.0, 0.0, 0.0)),
+                   ((1.0, 0.0, 0.0), (0.0, 90.0, 0.0)), ((-1.0, 0.0, 0.0), (0.0, -90.0, 0.0)),
+                   ((0.0, 0.0, 1.0), (180.0, 0.0, 0.0)))
+#: the typical specific force counts as on a sensor axis within this angle, deg
+AXIS_ALIGNED_DEG = 10.0
 
 
 def rotation_hint(imu: ImuData) -> dict | None:
@@ -92,7 +100,11 @@ def rotation_hint(imu: ImuData) -> dict | None:
     norm = float(np.linalg.norm(f))
     if tilt < ROTATED_MOUNT_TILT_DEG or not 2.0 < norm < 50.0:
         return None
-    rpy = rotation_to_level(f)
+    unit_f = f / norm
+    rpy, axis_aligned = rotation_to_level(f), False
+    for up, mount in _AXIS_MOUNTINGS:
+        if np.degrees(np.arccos(np.clip(unit_f @ np.array(up), -1.0, 1.0))) <= AXIS_ALIGNED_DEG:
+            rpy, axis_aligned = mount, True
     _, accel = imu.rates()
     t = imu.time_s
     finite = np.all(np.isfinite(accel), axis=1) & np.isfinite(t)
@@ -106,7 +118,6 @@ def rotation_hint(imu: ImuData) -> dict | None:
         unit = means / np.maximum(np.linalg.norm(means, axis=1, keepdims=True), 1e-9)
         cosang = unit @ (f / norm)
         share = float(np.mean(cosang >= np.cos(np.radians(STRONG_HINT_SPREAD_DEG))))
-    axis_aligned = all(float(a) % 90.0 == 0.0 for a in rpy)
     strong = bool(tilt >= STRONG_HINT_TILT_DEG
                   and abs(norm - _G0) <= STRONG_HINT_GRAVITY_TOLERANCE * _G0
                   and share >= STRONG_HINT_SHARE and axis_aligned)
