@@ -282,6 +282,7 @@ def whole_log_start(t_imu, dt, dtheta, dvel, aligned: InitialState, alignment, g
 
     span = backward.imu_gnss_span(
         t_imu, gnss.time_s[assess_gnss_quality(gnss, config.gnss).usable])
+    start_s = backward.navigation_start(t_imu, span)
     if not options.whole_log:
         return backward.WholeLogStart(aligned, [], backward.forward_only_report(aligned.time_s),
                                       span=span)
@@ -295,7 +296,13 @@ def whole_log_start(t_imu, dt, dtheta, dvel, aligned: InitialState, alignment, g
 
     joined = backward.whole_log_start(t_imu, dt, dtheta, dvel, aligned,
                                       float(alignment.euler_sigma[2]), measurements, layout,
-                                      span, run_reversed)
+                                      span, run_reversed, start_s=start_s)
+    imu_only = backward.imu_only_report(float(t_imu[0]), span, float(joined.start.time_s))
+    if imu_only:
+        joined.report["imu_only"] = imu_only
+        if "not_covered" not in joined.report and imu_only.get("not_navigated_s"):
+            warnings.append("not navigated: {:.1f}-{:.1f} s ({})".format(
+                *imu_only["not_navigated_s"], imu_only["reason"]))
     if "not_covered" in joined.report:
         warnings.append(f"no solution over {joined.report['not_covered']}")
     return joined
@@ -353,6 +360,10 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
     if not rate > 0:
         raise InsprocError(f"output rate must be positive, got {rate}")
     span = float(t_imu[-1] - t_imu[0])
+    if rate > imu.rate_hz and span * imu.rate_hz <= 2 * len(t_imu) + 10:
+        # a slow IMU (telemetry logs carry it at a few Hz): no output epochs between its samples
+        warnings.append(f"output rate lowered from {rate:g} Hz to the IMU's {imu.rate_hz:.3g} Hz")
+        rate = float(imu.rate_hz)
     if span * rate > 2 * len(t_imu) + 10:
         # a clock that jumps far ahead (a damaged time stamp run) would ask for more output
         # epochs than there are IMU samples: refuse before allocating them

@@ -57,9 +57,14 @@ VALUE_SIGN = {"gnss_pos": 1.0, "gnss_vel": -1.0, "baro": 1.0, "zupt": 1.0, "zaru
               "nhc": 1.0, "odometry": -1.0, "mag_heading": 1.0, "alignment_heading": 1.0}
 #: auxiliary states that change sign under time reversal (an extra delay of the fixes)
 ODD_AUX_STATES = ("gnss_delay",)
-#: the backward pass runs when the alignment epoch is this much later than the start of the
-#: IMU+GNSS span, s
-MIN_BACKWARD_S = 2.0
+#: the backward pass runs when the alignment epoch is this much later than where the solution
+#: should start, s (a fraction of a second of the log is not worth a pass)
+MIN_BACKWARD_S = 0.2
+#: IMU data before the first GNSS fix is navigated backwards, IMU only (with ZUPT/ZARU where
+#: the vehicle rests), for at most this long, s: the RTS smoother then gives it the sigma that
+#: grows from the first fix back in time. Longer than this, a consumer IMU's free-inertial
+#: error (tens of metres after 10-20 s, growing with the cube of time) says nothing useful.
+MAX_IMU_ONLY_S = 10.0
 #: the backward pass's start covariance is inflated by this factor in sigma (see module doc)
 START_INFLATION = 3.0
 #: the alignment heading is re-applied at the alignment epoch only when it is this good, rad
@@ -147,6 +152,30 @@ def imu_gnss_span(t_imu: np.ndarray, gnss_times: np.ndarray) -> tuple[float, flo
             min(float(t_imu[-1]), float(np.max(gnss_times))))
 
 
+def navigation_start(t_imu: np.ndarray, span: tuple[float, float]) -> float:
+    """Where the solution should start: the start of the IMU+GNSS span, or up to
+    :data:`MAX_IMU_ONLY_S` earlier when the IMU starts before the first GNSS fix."""
+    t_imu0, s0 = float(t_imu[0]), float(span[0])
+    if not t_imu0 < s0 - MIN_BACKWARD_S:
+        return s0
+    return max(t_imu0, s0 - MAX_IMU_ONLY_S)
+
+
+def imu_only_report(t_imu0: float, span: tuple[float, float], start_s: float) -> dict:
+    """``stats.coverage.imu_only``: the IMU data before the first GNSS fix, the part of it the
+    solution (starting at ``start_s``) covers, and the part it does not with the reason; empty
+    when the IMU does not start before the first fix."""
+    s0 = float(span[0])
+    if not t_imu0 < s0 - MIN_BACKWARD_S:
+        return {}
+    report = {"span_s": [float(t_imu0), s0], "navigated_s": [min(float(start_s), s0), s0]}
+    if start_s > t_imu0 + MIN_BACKWARD_S:
+        report["not_navigated_s"] = [float(t_imu0), min(float(start_s), s0)]
+        report["reason"] = (f"IMU only, more than {MAX_IMU_ONLY_S:g} s before the first GNSS "
+                            "fix (and not at rest there): free-inertial drift is unbounded")
+    return report
+
+
 def coverage_report(span, sol_times, join: dict) -> dict:
     """``stats.coverage``: the IMU+GNSS span, the solution's span, the covered fraction, and
     ``join`` (the report of :func:`whole_log_start`: alignment epoch, method, backward span)."""
@@ -166,6 +195,15 @@ def format_coverage(cov: dict) -> list[str]:
     a, b = cov["solution_span_s"]
     lines = [f"coverage: solution {a:.1f}-{b:.1f} s, {100 * cov['fraction_covered']:.1f} % of "
              f"the IMU+GNSS span {s0:.1f}-{s1:.1f} s"]
+    imu_only = cov.get("imu_only")
+    if imu_only:
+        a0, a1 = imu_only["navigated_s"]
+        if a1 > a0:
+            lines.append(f"          IMU only before the first GNSS fix: {a0:.1f}-{a1:.1f} s "
+                         "navigated (its sigma grows back in time from the fix)")
+        if imu_only.get("not_navigated_s"):
+            b0, b1 = imu_only["not_navigated_s"]
+            lines.append(f"          not navigated: {b0:.1f}-{b1:.1f} s ({imu_only['reason']})")
     back = cov.get("backward")
     if back:
         lines.append(f"          aligned at t={cov['alignment_time_s']:.1f} s; backward pass "
@@ -246,7 +284,8 @@ def forward_only_report(t_align: float) -> dict:
 
 def whole_log_start(t_imu, dt, dtheta, dvel, init: InitialState, yaw_sigma: float,
                     measurements: list, layout: StateLayout, span: tuple[float, float],
-                    run_filter, earth_rate: float = OMEGA_IE) -> WholeLogStart:
+                    run_filter, earth_rate: float = OMEGA_IE,
+                    start_s: float | None = None) -> WholeLogStart:
     """Where the whole-log forward filter starts.
 
     ``init``: the alignment state (at ``init.time_s``) with its 1-sigma yaw ``yaw_sigma``
@@ -254,12 +293,14 @@ def whole_log_start(t_imu, dt, dtheta, dvel, init: InitialState, yaw_sigma: floa
     forward run; ``run_filter(t, dt, dtheta, dvel, init, measurements, output_times,
     earth_rate)`` runs the forward filter (no smoother) and returns its NavSolution.
 
-    When the alignment epoch is within :data:`MIN_BACKWARD_S` of the span's start, the start
+    ``start_s``: where the solution should start (:func:`navigation_start`; default the
+    span's start). When the alignment epoch is within :data:`MIN_BACKWARD_S` of it, the start
     is ``init``. Otherwise the backward pass runs from ``init`` to the span's start (see the
     module docstring); if it cannot (a measurement without a reversal rule, a diverging
     filter), the start stays ``init`` and the report says which stretch is not covered and why.
     """
-    t_a, t_first = float(init.time_s), float(span[0])
+    t_a = float(init.time_s)
+    t_first = float(span[0] if start_s is None else start_s)
     report = forward_only_report(t_a)
     if not t_a > t_first + MIN_BACKWARD_S:
         return WholeLogStart(init, [], report, span=span)
