@@ -2,6 +2,7 @@
 against the same data solved from the true initial state.
 
     python benchmarks/startup_coverage.py [--scenario NAME ...] [--seeds 0,1,2,3]
+    python benchmarks/startup_coverage.py --backward-check
 
 For each start-up scenario of ``insproc simulate`` (consumer IMU, 200 Hz IMU, 10 Hz GNSS, the
 scenario's own vibration, as ``insproc simulate --scenario NAME`` writes it) the log goes
@@ -141,6 +142,47 @@ def run_case(name: str, seed: int, workdir: Path) -> list[dict]:
     return rows
 
 
+def backward_check() -> None:
+    """The backward part on its own (issue 10): the simulated drive of
+    ``tests/backward_scenario.py`` (industrial IMU, 1 m GNSS, rest only at the end) aligned on
+    its final rest only, so its first half is processed backwards from there; its first half
+    against the truth and against the run started from the true state at the first fix."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    import backward_scenario as bsc
+
+    from insproc.pipeline import SolveOptions, solve
+
+    log = bsc.drive()
+    cfg = bsc.config()
+    t_end = float(log.imu.time_s[-1])
+    win = (t_end - bsc.END_REST_S + 2.0, t_end - 1.0)
+    end_opts = dict(align_window=win, initial_yaw=bsc.yaw_at(log, win[0]),
+                    initial_yaw_sigma=math.radians(1.0))
+    runs = {"aligned at the end only": solve(log, cfg, SolveOptions(**end_opts)),
+            "true state at the start": solve(log, cfg, SolveOptions(
+                alignment=bsc.true_alignment(log, float(log.gnss.time_s[0])))),
+            "end only, no backward pass": solve(log, cfg, SolveOptions(**end_opts,
+                                                                       whole_log=False))}
+    mid = 0.5 * (log.imu.time_s[0] + log.imu.time_s[-1])
+    print("backward part: drive aligned on its final rest; first half (smoothed) against truth")
+    print(f"{'run':28s} {'cover':>6s} {'pos m':>6s} {'vel m/s':>8s} {'lvl deg':>8s} "
+          f"{'yaw deg':>8s} {'2-sigma %':>9s}")
+    for name, res in runs.items():
+        sol = res.smoothed
+        first = sol.time_s < mid
+        cover = res.stats["coverage"]["fraction_covered"]
+        if not first.any():
+            print(f"{name:28s} {100 * cover:5.1f}%  (no solution in the first half)")
+            continue
+        e_pos, e_vel, e_att = bsc.errors(log, sol, first)
+        inside = np.concatenate([np.abs(e_pos) < 2 * sol.pos_sigma_ned[first],
+                                 np.abs(e_vel) < 2 * sol.vel_sigma_ned[first],
+                                 np.abs(e_att) < 2 * sol.euler_sigma[first]], axis=1)
+        print(f"{name:28s} {100 * cover:5.1f}% {bsc.rms(e_pos):6.3f} {bsc.rms(e_vel):8.4f} "
+              f"{np.degrees(bsc.rms(e_att[:, :2])):8.3f} {np.degrees(bsc.rms(e_att[:, 2:])):8.3f} "
+              f"{100 * inside.mean():9.1f}")
+
+
 def print_table(rows: list[dict]) -> None:
     head = (f"{'scenario':15s} {'seed':>4s} {'run':9s} {'cover':>6s} {'align':>6s} {'hor m':>6s} "
             f"{'ver m':>6s} {'vel':>6s} {'lvl deg':>7s} {'yaw deg':>7s}  "
@@ -161,7 +203,12 @@ def main(argv=None) -> int:
     ap.add_argument("--scenario", action="append", choices=sorted(sim.STARTUP_SCENARIOS),
                     help="scenario to run (repeatable; default: all six)")
     ap.add_argument("--seeds", default="0,1,2,3", help="simulation seeds, comma-separated")
+    ap.add_argument("--backward-check", action="store_true",
+                    help="only the backward-part check (a drive aligned at its end only)")
     args = ap.parse_args(argv)
+    if args.backward_check:
+        backward_check()
+        return 0
     names = args.scenario or list(sim.STARTUP_SCENARIOS)
     seeds = [int(s) for s in args.seeds.split(",")]
     rows, pools = [], []
