@@ -58,8 +58,11 @@ VALUE_SIGN = {"gnss_pos": 1.0, "gnss_vel": -1.0, "baro": 1.0, "zupt": 1.0, "zaru
 #: auxiliary states that change sign under time reversal (an extra delay of the fixes)
 ODD_AUX_STATES = ("gnss_delay",)
 #: the backward pass runs when the alignment epoch is this much later than where the solution
-#: should start, s (a fraction of a second of the log is not worth a pass)
-MIN_BACKWARD_S = 0.2
+#: should start, s. Not shorter: its start inflation (START_INFLATION) assumes that the data it
+#: shares with the forward run carries real information; over a fraction of a second at rest it
+#: would only throw away most of the alignment's (a heading sigma at rest then shrank from 9 to
+#: 6.9 deg over 300 s, tests/test_heading_at_rest.py)
+MIN_BACKWARD_S = 2.0
 #: IMU data before the first GNSS fix is navigated backwards, IMU only (with ZUPT/ZARU where
 #: the vehicle rests), for at most this long, s: the RTS smoother then gives it the sigma that
 #: grows from the first fix back in time. Longer than this, a consumer IMU's free-inertial
@@ -267,8 +270,16 @@ def _start_from_backward(sol: NavSolution, layout: StateLayout, prior: InitialSt
     for i, a in enumerate(layout.aux):
         aux[i] = sol.extra[a.name][k, 0]
         sig[layout.n_imu + i] = sol.extra_sigma[a.name][k, 0]
+    back_yaw = sig[8]
     sig *= START_INFLATION
     prior_sig = np.sqrt(np.diagonal(prior.P0))
+    # the yaw: where the backward pass learnt little about it (its sigma near the alignment's),
+    # inflating it would start the filter with a wider heading than the alignment gave, and an
+    # EKF with tens of degrees of heading error at low dynamics settles on a wrong heading
+    # (the slow rover: 22 deg start sigma ended 40 deg off). Then the start takes the
+    # alignment's sigma and carries the alignment's heading information itself (it is not
+    # re-applied, see whole_log_start)
+    sig[8] = min(sig[8], max(back_yaw, prior_sig[8]))
     sig[9:layout.n_imu] = np.minimum(sig[9:layout.n_imu], prior_sig[9:layout.n_imu])
     sig[layout.n_imu:] = prior_sig[layout.n_imu:]
     return InitialState(time_s=t0, lla=sol.lla[k].copy(), vel_ned=sol.vel_ned[k].copy(),
@@ -330,7 +341,9 @@ def whole_log_start(t_imu, dt, dtheta, dvel, init: InitialState, yaw_sigma: floa
     back = forward_time_solution(sol, layout, origin)
     start = _start_from_backward(back, layout, init, t_imu)
     extra = []
-    if yaw_sigma <= MAX_REAPPLIED_YAW_SIGMA:
+    # a start whose yaw sigma was capped at the alignment's carries the alignment's heading
+    yaw_capped = np.sqrt(start.P0[8, 8]) < 0.999 * START_INFLATION * float(back.euler_sigma[0, 2])
+    if yaw_sigma <= MAX_REAPPLIED_YAW_SIGMA and not yaw_capped:
         extra.append(AlignmentHeading(t_a, init.quat, yaw_sigma))
     report.update(
         method="backward pass from the alignment epoch to the start, then the forward filter "

@@ -20,6 +20,12 @@ GYRO_REST_STD = (1e-5, 0.05)
 ACCEL_REST_STD = (1e-4, 0.5)
 #: GNSS speed below which the vehicle may be at rest, m/s
 STATIONARY_MAX_SPEED = 0.3
+#: the GNSS velocity is averaged over this many seconds either side of each epoch before it is
+#: compared with its at-rest threshold: single fixes are noisy (a 0.3 m/s rover looks at rest
+#: against a receiver's 3-sigma of 1 m/s), their mean over a few seconds is not
+GNSS_SPEED_HALF_WINDOW_S = 2.0
+#: floor of the at-rest threshold on that mean, m/s
+STATIONARY_MAX_MEAN_SPEED = 0.15
 #: how far (rad/s per axis) the at-rest gyro reading may wander over a log: several sigma of a
 #: consumer MEMS bias drift
 GYRO_BIAS_WANDER = 0.5 * DEG
@@ -106,16 +112,27 @@ def centred_sum(x: np.ndarray, half: int) -> np.ndarray:
 
 
 def _gnss_speed_ratio(gnss: GnssData | None, t: np.ndarray) -> np.ndarray | None:
-    """GNSS speed over its at-rest threshold (0.3 m/s or 3 sigma) at times ``t``; NaN outside
-    the GNSS span, None without GNSS velocity."""
+    """GNSS speed over its at-rest threshold at times ``t``: the larger of the single fix's
+    (0.3 m/s or 3 sigma) and that of the mean velocity over +-GNSS_SPEED_HALF_WINDOW_S (0.15 m/s
+    or 3 sigma of the mean); NaN outside the GNSS span, None without GNSS velocity."""
     gv = gnss_velocity(gnss) if gnss is not None else None
     if gv is None:
         return None
     t_g, v_g, s_g = gv
     speed = np.linalg.norm(v_g, axis=1)
     thr = np.maximum(STATIONARY_MAX_SPEED, 3.0 * np.linalg.norm(s_g, axis=1))
+    # the mean velocity over a few seconds, against 3 sigma of that mean (white noise: the
+    # single-fix sigma over sqrt(n); velocities differenced from positions average down faster)
+    lo = np.searchsorted(t_g, t_g - GNSS_SPEED_HALF_WINDOW_S)
+    hi = np.searchsorted(t_g, t_g + GNSS_SPEED_HALF_WINDOW_S, side="right")
+    csum = np.vstack([np.zeros((1, 3)), np.cumsum(v_g, axis=0)])
+    n = (hi - lo).astype(float)
+    mean_speed = np.linalg.norm((csum[hi] - csum[lo]) / n[:, None], axis=1)
+    mean_thr = np.maximum(STATIONARY_MAX_MEAN_SPEED,
+                          3.0 * np.linalg.norm(s_g, axis=1) / np.sqrt(n))
+    ratio_g = np.maximum(speed / thr, mean_speed / mean_thr)
     inside = (t >= t_g[0]) & (t <= t_g[-1])
-    return np.where(inside, np.interp(t, t_g, speed / thr), np.nan)
+    return np.where(inside, np.interp(t, t_g, ratio_g), np.nan)
 
 
 def detect_stationary(imu: ImuData, gnss: GnssData | None = None,
