@@ -113,8 +113,8 @@ def centred_sum(x: np.ndarray, half: int) -> np.ndarray:
 
 def _gnss_speed_ratio(gnss: GnssData | None, t: np.ndarray) -> np.ndarray | None:
     """GNSS speed over its at-rest threshold at times ``t``: the larger of the single fix's
-    (0.3 m/s or 3 sigma) and that of the mean velocity over +-GNSS_SPEED_HALF_WINDOW_S (0.15 m/s
-    or 3 sigma of the mean); NaN outside the GNSS span, None without GNSS velocity."""
+    (0.3 m/s or 3 sigma) and that of the mean velocity over GNSS_SPEED_HALF_WINDOW_S before and
+    after it (0.15 m/s or 3 sigma of the mean, the smaller of the two sides); NaN outside the GNSS span, None without GNSS velocity."""
     gv = gnss_velocity(gnss) if gnss is not None else None
     if gv is None:
         return None
@@ -122,15 +122,20 @@ def _gnss_speed_ratio(gnss: GnssData | None, t: np.ndarray) -> np.ndarray | None
     speed = np.linalg.norm(v_g, axis=1)
     thr = np.maximum(STATIONARY_MAX_SPEED, 3.0 * np.linalg.norm(s_g, axis=1))
     # the mean velocity over a few seconds, against 3 sigma of that mean (white noise: the
-    # single-fix sigma over sqrt(n); velocities differenced from positions average down faster)
-    lo = np.searchsorted(t_g, t_g - GNSS_SPEED_HALF_WINDOW_S)
-    hi = np.searchsorted(t_g, t_g + GNSS_SPEED_HALF_WINDOW_S, side="right")
+    # single-fix sigma over sqrt(n); velocities differenced from positions average down
+    # faster); over the seconds before and after each fix, the smaller of the two, so that
+    # the mean does not carry motion across the edge of a rest
     csum = np.vstack([np.zeros((1, 3)), np.cumsum(v_g, axis=0)])
-    n = (hi - lo).astype(float)
-    mean_speed = np.linalg.norm((csum[hi] - csum[lo]) / n[:, None], axis=1)
-    mean_thr = np.maximum(STATIONARY_MAX_MEAN_SPEED,
-                          3.0 * np.linalg.norm(s_g, axis=1) / np.sqrt(n))
-    ratio_g = np.maximum(speed / thr, mean_speed / mean_thr)
+    idx = np.arange(len(t_g))
+    sig_g = np.linalg.norm(s_g, axis=1)
+    mean_ratio = np.full(len(t_g), np.inf)
+    for lo, hi in ((np.searchsorted(t_g, t_g - GNSS_SPEED_HALF_WINDOW_S), idx + 1),
+                   (idx, np.searchsorted(t_g, t_g + GNSS_SPEED_HALF_WINDOW_S, side="right"))):
+        n = (hi - lo).astype(float)
+        mean_speed = np.linalg.norm((csum[hi] - csum[lo]) / n[:, None], axis=1)
+        mean_thr = np.maximum(STATIONARY_MAX_MEAN_SPEED, 3.0 * sig_g / np.sqrt(n))
+        mean_ratio = np.minimum(mean_ratio, mean_speed / mean_thr)
+    ratio_g = np.maximum(speed / thr, mean_ratio)
     inside = (t >= t_g[0]) & (t <= t_g[-1])
     return np.where(inside, np.interp(t, t_g, ratio_g), np.nan)
 
