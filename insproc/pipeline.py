@@ -331,7 +331,6 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
     """Align, run the forward filter and (unless configured off) the smoother on ``log``."""
     from .estimation import backward
     from .estimation.align import align
-
     from .log_hints import take_log_hints
 
     options = options or SolveOptions()

@@ -114,7 +114,8 @@ def centred_sum(x: np.ndarray, half: int) -> np.ndarray:
 def _gnss_speed_ratio(gnss: GnssData | None, t: np.ndarray) -> np.ndarray | None:
     """GNSS speed over its at-rest threshold at times ``t``: the larger of the single fix's
     (0.3 m/s or 3 sigma) and that of the mean velocity over GNSS_SPEED_HALF_WINDOW_S before and
-    after it (0.15 m/s or 3 sigma of the mean, the smaller of the two sides); NaN outside the GNSS span, None without GNSS velocity."""
+    after it (0.15 m/s or 3 sigma of the mean, the smaller of the two sides); NaN outside the
+    GNSS span, None without GNSS velocity."""
     gv = gnss_velocity(gnss) if gnss is not None else None
     if gv is None:
         return None
