@@ -318,6 +318,7 @@ def whole_log_start(t_imu, dt, dtheta, dvel, aligned: InitialState, alignment, g
 
     span = backward.imu_gnss_span(
         t_imu, gnss.time_s[assessed(gnss, config.gnss, quality).usable])
+    start_s = backward.navigation_start(t_imu, span)
     if not options.whole_log:
         return backward.WholeLogStart(aligned, [], backward.forward_only_report(aligned.time_s),
                                       span=span)
@@ -331,7 +332,13 @@ def whole_log_start(t_imu, dt, dtheta, dvel, aligned: InitialState, alignment, g
 
     joined = backward.whole_log_start(t_imu, dt, dtheta, dvel, aligned,
                                       float(alignment.euler_sigma[2]), measurements, layout,
-                                      span, run_reversed)
+                                      span, run_reversed, start_s=start_s)
+    imu_only = backward.imu_only_report(float(t_imu[0]), span, float(joined.start.time_s))
+    if imu_only:
+        joined.report["imu_only"] = imu_only
+        if "not_covered" not in joined.report and imu_only.get("not_navigated_s"):
+            warnings.append("not navigated: {:.1f}-{:.1f} s ({})".format(
+                *imu_only["not_navigated_s"], imu_only["reason"]))
     if "not_covered" in joined.report:
         warnings.append(f"no solution over {joined.report['not_covered']}")
     return joined
@@ -341,11 +348,15 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
     """Align, run the forward filter and (unless configured off) the smoother on ``log``."""
     from .estimation import backward
     from .estimation.align import align
+    from .log_hints import take_log_hints
 
     options = options or SolveOptions()
     wall0 = time.perf_counter()
     clock = StageClock()
     imu, gnss = require_streams(log)
+    # a rotated mounting and the vehicle profile the log shows (when strong and not given)
+    log, config, log_hints = take_log_hints(log, config)
+    imu = log.imu
     options = dataclasses.replace(options, gnss_outages=expand_outages(
         options.gnss_outages, float(imu.time_s[0]), float(imu.time_s[-1])))
     imu_choice = None
@@ -395,6 +406,10 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
     if not rate > 0:
         raise InsprocError(f"output rate must be positive, got {rate}")
     span = float(t_imu[-1] - t_imu[0])
+    if rate > imu.rate_hz and span * imu.rate_hz <= 2 * len(t_imu) + 10:
+        # a slow IMU (telemetry logs carry it at a few Hz): no output epochs between its samples
+        warnings.append(f"output rate lowered from {rate:g} Hz to the IMU's {imu.rate_hz:.3g} Hz")
+        rate = float(imu.rate_hz)
     if span * rate > 2 * len(t_imu) + 10:
         # a clock that jumps far ahead (a damaged time stamp run) would ask for more output
         # epochs than there are IMU samples: refuse before allocating them
@@ -456,6 +471,19 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
             config, layout, init, noise_report = identify_noise_model(
                 t_imu, dt, dtheta, dvel, init, layout, aiding, gnss, config, options, latency,
                 (lever_index, delay_index, error_index), alignment, imu, quality)
+        if options.alignment is None:
+            # the alignment ran with the preset: redo it, and the start, with the identified
+            # model (see :func:`realigned`)
+            with clock("realignment"):
+                alignment, aligned, joined = realigned(
+                    log, config, options, init, aligned, gnss, layout, quality, warnings,
+                    lambda start, new_alignment, wl_warnings: whole_log_start(
+                        t_imu, dt, dtheta, dvel, start, new_alignment, gnss, config, options,
+                        layout, gnss_measurements(gnss, config, options.gnss_outages, lever_index,
+                                                  delay_index, error_index, quality)
+                        + aiding.measurements, wl_warnings, quality), delay_index)
+            init = joined.start
+            output_times = np.arange(init.time_s, t_imu[-1] + 1e-9, 1.0 / rate)
     # after the noise identification, whose passes keep the configured ZUPT/ZARU noise (its IMU
     # figures would otherwise be fitted to the lowered one)
     aiding = rest_noise(aiding, log.imu, config)
@@ -487,6 +515,8 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
                                                            "forward", init)
     if backoff:
         stats["constraint_backoff"] = backoff
+    if log_hints:
+        stats["log_hints"] = log_hints
     if mounting_report is not None:
         stats["mounting"] = mounting_report
     if mag_report is not None:
@@ -642,6 +672,35 @@ def _with_error_states(config: Config, layout, init, aiding, gnss, quality=None)
         P0[i, :] = P0[:, i] = 0.0
         P0[i, i] = new.aux[i - new.n_imu].sigma0 ** 2
     return new, dataclasses.replace(init, P0=P0)
+
+
+def realigned(log, config, options, init, aligned, gnss, layout, quality, warnings,
+              start_from, delay_index=-1):
+    """The alignment redone with the identified IMU model ``config.imu``, its filter state
+    (auxiliary states as in ``aligned``; a GNSS delay state keeps the start ``init`` gave it)
+    and the whole-log start from it (``start_from(state, alignment, warnings)``, see
+    :func:`whole_log_start`). The first alignment ran with the preset, whose sigmas decide how
+    it levels, whether it gyrocompasses and which gyro bias it takes: with the consumer preset
+    on a navigation-grade IMU it aligned in motion, took the horizontal Earth rate (10 deg/h)
+    as gyro bias and levelled to 0.18 deg at a 1.5 deg sigma; the filter, given the identified
+    small process noise, never recovered from that start (smoothed roll and pitch 9 arcsec off
+    at a 2 arcsec sigma, 26-34 % of epochs inside 2 sigma)."""
+    from .estimation.align import align
+
+    new = align(log, config.imu, heading_source=options.heading_source,
+                initial_yaw=options.initial_yaw, initial_yaw_sigma=options.initial_yaw_sigma,
+                window=options.align_window,
+                ground_vehicle=config.aiding.nhc or config.aiding.vehicle in WHEELED_VEHICLES)
+    fresh = initial_state(new, gnss, config, layout, quality)
+    fresh.aux = aligned.aux.copy()
+    if delay_index >= 0:
+        k = delay_index - layout.n_imu
+        fresh.aux[k] = init.aux[k]
+        fresh.P0[delay_index, delay_index] = init.P0[delay_index, delay_index]
+    extra: list[str] = []
+    joined = start_from(fresh, new, extra)
+    warnings += [w for w in list(getattr(new, "warnings", [])) + extra if w not in warnings]
+    return new, fresh, joined
 
 
 def identify_noise_model(t_imu, dt, dtheta, dvel, init, layout, aiding, gnss, config, options,
