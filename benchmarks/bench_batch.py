@@ -83,32 +83,41 @@ def fleet(workdir: Path, n_logs: int, minutes: float, workers: list[int]) -> Non
 
 
 class StageMeter:
-    """Wall time and peak RSS per named stage; RSS sampled by a thread every 20 ms."""
+    """Wall time and resident memory per named stage, sampled by a thread every 20 ms: the
+    resident set at the stage's start and its peak, and the peak of its anonymous part (the
+    resident set less the file-backed pages of memmaps, which the kernel can write back and
+    reclaim)."""
 
     def __init__(self):
         self.stage, self.t_stage = None, time.perf_counter()
         self.rows: dict[str, list[float]] = {}
+        self.peak_anon = 0.0
         self._stop = threading.Event()
         self._page = os.sysconf("SC_PAGE_SIZE")
         self._thread = threading.Thread(target=self._sample, daemon=True)
         self._thread.start()
 
-    def _rss(self) -> float:
+    def _rss(self) -> tuple[float, float]:
+        """(resident, resident anonymous) in MB."""
         with open("/proc/self/statm") as fh:
-            return int(fh.read().split()[1]) * self._page / 2**20
+            fields = fh.read().split()
+        resident, shared = int(fields[1]), int(fields[2])
+        return resident * self._page / 2**20, (resident - shared) * self._page / 2**20
 
     def _sample(self):
         while not self._stop.wait(0.02):
             if self.stage is not None:
                 row = self.rows[self.stage]
-                row[1] = max(row[1], self._rss())
+                rss, anon = self._rss()
+                row[1], row[3] = max(row[1], rss), max(row[3], anon)
 
     def enter(self, stage: str) -> None:
         now = time.perf_counter()
         if self.stage is not None:
             self.rows[self.stage][0] += now - self.t_stage
         self.stage, self.t_stage = stage, now
-        self.rows.setdefault(stage, [0.0, self._rss()])
+        rss, anon = self._rss()
+        self.rows.setdefault(stage, [0.0, rss, rss, anon])
 
     def progress(self, stage: str, fraction: float) -> None:
         if stage != self.stage:
@@ -118,7 +127,8 @@ class StageMeter:
         self.enter("done")
         self._stop.set()
         self.rows.pop("done")
-        return {k: {"wall_s": round(v[0], 2), "peak_rss_mb": round(v[1])}
+        return {k: {"wall_s": round(v[0], 2), "peak_rss_mb": round(v[1]),
+                    "start_rss_mb": round(v[2]), "peak_anon_mb": round(v[3])}
                 for k, v in self.rows.items()}
 
 
@@ -154,7 +164,8 @@ def one_long(log_dir: str, out_dir: str) -> None:
     # the forward stage holds every forward pass and the smoother: their own timers
     inner = {k: round(run.stats.get(k) or 0.0, 2) for k in ("forward_wall_s", "smoother_wall_s")}
     print(json.dumps({"imu_samples": n, "stages": stages, "inside_forward": inner,
-                      "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+                      "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+                      "peak_anon_mb": max(v["peak_anon_mb"] for v in stages.values())}))
 
 
 def long_logs(workdir: Path, hours: list[float]) -> None:
@@ -167,12 +178,13 @@ def long_logs(workdir: Path, hours: list[float]) -> None:
                              capture_output=True, text=True).stdout
         wall = time.perf_counter() - t0
         res = json.loads(out.strip().splitlines()[-1])
-        stages = ", ".join(f"{k} {v['wall_s']:.1f} s / {v['peak_rss_mb']} MB"
+        stages = ", ".join(f"{k} {v['wall_s']:.1f} s / {v['start_rss_mb']}->{v['peak_rss_mb']} MB"
                            for k, v in res["stages"].items())
         inner = res["inside_forward"]
         print(f"  {h:g} h ({res['imu_samples']} IMU samples): {wall:.1f} s in all "
               f"({res['imu_samples'] / wall / 1e3:.1f} k samples/s), peak RSS "
-              f"{res['peak_rss_mb']:.0f} MB; per stage (wall / peak RSS): {stages} "
+              f"{res['peak_rss_mb']:.0f} MB (anonymous {res['peak_anon_mb']:.0f} MB, the rest "
+              f"memmapped file pages); per stage (wall / RSS at start->peak): {stages} "
               f"(forward: last forward pass {inner['forward_wall_s']:.1f} s, smoother "
               f"{inner['smoother_wall_s']:.1f} s)", flush=True)
 

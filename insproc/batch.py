@@ -22,9 +22,16 @@ scheduler every log is one task whose worker runs the same supervisor (:func:`pr
 so isolation, timeout, memory limit and retries are the same on a cluster. Cluster workers need
 insproc installed, and the logs and ``RUNS/`` on a filesystem shared with this machine.
 
+Compiled kernels: numba compiles a kernel at its first call and saves it in the kernel cache
+folder. Children compiling into one fresh folder at once race (one loads a callee that another
+has just saved, then cannot save its own caller: "no compiled object yet for Library"), so the
+first compile is serialised: see :func:`warm_kernel_cache`.
+
 Test hook: the environment variable ``INSPROC_BATCH_FAULT`` (``KIND:NAME[,KIND:NAME...]``,
-KIND ``crash`` / ``crash-once`` / ``hang``) makes the child for the run NAME kill itself with
-SIGKILL (every attempt, or only the first) or hang, so the tests can check recovery.
+KIND ``crash`` / ``crash-once`` / ``hang`` / ``kill-worker`` / ``kill-worker-once``) makes the
+child for the run NAME kill itself with SIGKILL (every attempt, or only the first), hang, or
+kill the process that supervises it (a Dask worker: every time, or only the first time for
+that log in this runs folder), so the tests can check recovery.
 """
 
 from __future__ import annotations
@@ -58,6 +65,9 @@ LOCK_FILE = ".batch.lock"
 FAULT_ENV = "INSPROC_BATCH_FAULT"
 #: how often a supervisor looks at its child (exit, timeout, memory), s
 POLL_S = 0.1
+#: in the kernel cache folder: what the warm-up compiled (JSON), and the lock it holds
+WARM_MARKER = ".insproc-batch-warm.json"
+WARM_LOCK = ".insproc-batch-warm.lock"
 
 #: statuses of a log; the deterministic failures are not retried when the batch is rerun
 OK, ERROR, DIVERGED, TIMEOUT, OUT_OF_MEMORY, CRASHED = (
@@ -229,6 +239,8 @@ class BatchSettings:
     memory_limit_bytes: int | None = None
     retries: int = 1  #: extra attempts after the child process died (not after an error)
     force: bool = False  #: solve again even when the run is up to date
+    #: children call :func:`warm_kernel_cache` first (when logs run in parallel)
+    warm_in_child: bool = True
 
 
 @dataclass
@@ -377,7 +389,8 @@ def _run_child(job: LogJob, stage: Path, attempt: int):
     result_file = stage / "result.json"
     result_file.unlink(missing_ok=True)
     job_file.write_text(json.dumps({"source": job.source, "name": job.name,
-                                    "run_dir": str(stage / "run"), "attempt": attempt,
+                                    "run_dir": str(stage / "run"), "runs_dir": st.runs_dir,
+                                    "attempt": attempt, "warm": st.warm_in_child,
                                     "solve_params": st.solve_params}))
     cmd, env = _child_command(job_file)
     log_path = stage / "child.log"
@@ -446,7 +459,10 @@ def child_main(job_file: str) -> int:
     job_path = Path(job_file)
     job = json.loads(job_path.read_text())
     src = job["source"]
-    _fault_hook(job["name"], job["attempt"])
+    _fault_hook(job["name"], job["attempt"], job.get("runs_dir", ""))
+    if job.get("warm", True):
+        with contextlib.suppress(OSError):  # a read-only cache folder: compile as we go
+            warm_kernel_cache([src])  # at once when warm; else waits, or compiles first
     try:
         facts = solve_and_diagnose(src, Path(job["run_dir"]), job["name"], job["solve_params"])
         result = {"status": OK, "facts": facts}
@@ -475,7 +491,7 @@ def _one_line(exc: BaseException) -> str:
     return text or type(exc).__name__
 
 
-def _fault_hook(name: str, attempt: int) -> None:
+def _fault_hook(name: str, attempt: int, runs_dir: str) -> None:
     for item in filter(None, os.environ.get(FAULT_ENV, "").split(",")):
         kind, _, target = item.partition(":")
         if target != name:
@@ -484,6 +500,111 @@ def _fault_hook(name: str, attempt: int) -> None:
             os.kill(os.getpid(), signal.SIGKILL)
         if kind == "hang":
             time.sleep(1e6)
+        if kind in ("kill-worker", "kill-worker-once"):
+            # the supervisor (a Dask worker process) dies; the first time only, for -once: a
+            # retry runs in a new worker process, so the mark is a file
+            mark = Path(runs_dir) / STATE_DIR / f"{name}.worker-killed"
+            if kind == "kill-worker" or not mark.exists():
+                mark.parent.mkdir(parents=True, exist_ok=True)
+                mark.touch()
+                os.kill(os.getppid(), signal.SIGKILL)
+                os._exit(1)
+
+
+# ---- the kernel cache, warmed once before children compile in parallel ---------------------
+
+def _log_format(path: str) -> str | None:
+    from .readers.detect import detect_format
+
+    try:
+        return detect_format(Path(path))
+    except (InsprocError, OSError):
+        return None
+
+
+def warm_kernel_cache(logs: Iterable[str] = (), folder: str | Path | None = None,
+                      say: Callable[[str], None] | None = None) -> bool:
+    """Compile, in this process, the kernels that solving and diagnosing ``logs`` needs, unless
+    the kernel cache folder (``folder``, default the package's) already holds them; return
+    whether this call compiled anything.
+
+    The first process to find the folder without them takes an exclusive lock on it, solves and
+    diagnoses a short simulated drive (the kernels of alignment, filter, smoother, diagnostics
+    and writers) and reads each of ``logs`` whose format no warm-up has read yet (the readers'
+    decoders); it lists what it did in :data:`WARM_MARKER`. Every other process waits on the
+    lock, then finds the list and compiles nothing: no two processes compile into one fresh
+    folder at the same moment. A failure of the warm-up is listed too, and not retried (the
+    logs then compile as they run, as without a warm-up)."""
+    if folder is None:
+        from . import KERNEL_CACHE_DIR as folder
+    folder = Path(folder)
+    wanted = {f"read {f}" for f in map(_log_format, logs) if f is not None}
+    wanted.add("solve")
+
+    def done() -> dict:
+        try:
+            return json.loads((folder / WARM_MARKER).read_text())
+        except (OSError, ValueError):
+            return {}
+
+    if wanted <= set(done()):
+        return False
+    folder.mkdir(parents=True, exist_ok=True)
+    with open(folder / WARM_LOCK, "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # another process may be compiling: wait for it
+        record = done()
+        todo = sorted(wanted - set(record))
+        if not todo:
+            return False
+        if say is not None:
+            from .startup import COLD_COMPILE_ESTIMATE
+
+            say(f"compiling insproc's numerical kernels once before the logs run in parallel "
+                f"({COLD_COMPILE_ESTIMATE} on a 2-core machine; cached in {folder})")
+        sources = {f"read {_log_format(p)}": p for p in logs}
+        for item in todo:
+            t0 = time.perf_counter()
+            try:
+                if item == "solve":
+                    _solve_simulated_drive()
+                else:
+                    from .readers import read_log
+
+                    read_log(sources[item])
+                outcome = "ok"
+            except Exception as exc:  # a broken log still compiled what its reading reached
+                outcome = f"failed: {_one_line(exc)}"
+            record[item] = {"outcome": outcome, "wall_s": round(time.perf_counter() - t0, 1)}
+        from .writers.atomic import atomic_file
+
+        with atomic_file(folder / WARM_MARKER) as tmp:
+            tmp.write_text(json.dumps(record, indent=1) + "\n")
+    return True
+
+
+def _solve_simulated_drive() -> None:
+    """Solve and diagnose a 40 s simulated drive, with the default options, in a temporary
+    folder (removed)."""
+    from . import sim
+    from .config import preset_imu
+    from .writers.csv_log import write_csv_log
+
+    with tempfile.TemporaryDirectory(prefix="insproc-warm-") as tmp:
+        log = sim.simulate(sim.racetrack(40.0), preset_imu("consumer"), imu_rate_hz=100.0,
+                           gnss_rate_hz=5.0, seed=1)
+        write_csv_log(log, Path(tmp) / "drive", force=True, truth_stride=10)
+        solve_and_diagnose(str(Path(tmp) / "drive"), Path(tmp) / "run", "warm-up", {})
+
+
+def _warm_in_child(logs: list[str], quiet: bool) -> None:
+    """:func:`warm_kernel_cache` in a child process (this one stays small), before a local
+    batch starts its children; its failure is not the batch's."""
+    code = ("import sys, json; from insproc.batch import warm_kernel_cache; "
+            "warm_kernel_cache(json.loads(sys.argv[1]), say=None if sys.argv[2] == 'q' else "
+            "lambda t: print(t, file=sys.stderr, flush=True))")
+    _, env = _child_command(Path("-"))
+    subprocess.run([sys.executable, "-c", code, json.dumps(logs), "q" if quiet else "v"],
+                   env=env, stdin=subprocess.DEVNULL, check=False)
 
 
 def solve_and_diagnose(source: str, run_dir: Path, name: str, solve_params: dict) -> dict:
@@ -662,6 +783,13 @@ def run_batch(inputs: Iterable[str], runs_dir: str | Path, solve_params: dict | 
         shutil.rmtree(runs / STAGING_DIR, ignore_errors=True)  # left by a killed batch
         if scheduler is None:
             n = jobs or os.cpu_count() or 1
+            settings.warm_in_child = n > 1 and len(job_list) > 1
+            if settings.warm_in_child:
+                # the smallest log of each format, so its reader compiles here too
+                by_format: dict = {}
+                for p in sorted(logs, key=_input_size):
+                    by_format.setdefault(_log_format(str(p)), str(p.resolve()))
+                _warm_in_child([v for k, v in by_format.items() if k is not None], quiet)
             report.start(f"{min(n, len(job_list))} at a time on this machine")
             results = _run_local(job_list, n)
         else:
@@ -678,9 +806,21 @@ def run_batch(inputs: Iterable[str], runs_dir: str | Path, solve_params: dict | 
             rows = sort_rows(rows)
             if rows:
                 write_fleet(rows, runs)
+            if len(rows) == len(job_list):
+                # every log has its row: what is left is from supervisors that died (a killed
+                # Dask worker's attempt), nothing is still being written
+                shutil.rmtree(runs / STAGING_DIR, ignore_errors=True)
             with contextlib.suppress(OSError):
                 (runs / STAGING_DIR).rmdir()  # empty unless a log is still being written
     return rows
+
+
+def _input_size(path: Path) -> int:
+    try:
+        return sum(f.stat().st_size for f in path.iterdir()) if path.is_dir() \
+            else path.stat().st_size
+    except OSError:
+        return 0
 
 
 def _run_local(job_list: list[LogJob], n: int) -> Iterator[dict]:

@@ -16,17 +16,17 @@ import numpy as np
 from .config import Config
 from .errors import InsprocError, LogFormatError
 from .estimation import constraint_check, error_model
-from .estimation.ekf import MAX_NOISE_BOOST, InitialState, reacquisition_boosts, run_forward
+from .estimation.ekf import MAX_NOISE_BOOST, EpochRows, InitialState, reacquisition_boosts, run_forward
 from .estimation.gnss_quality import assess as assess_gnss_quality
 from .estimation.latency import estimate_gnss_latency
 from .estimation.measurements import GnssPosition, GnssVelocity, Measurement
 from .estimation.output import solution_from_states
 from .estimation.policies import FilterPolicies
 from .estimation.smoother import smooth
+from .estimation.spill import imu_increments_for_filter
 from .log import GnssData, ImuData, Log
 from .nav.attitude import quat_from_euler
 from .nav.earth import OMEGA_IE
-from .nav.strapdown import imu_increments
 from .outage_drift import expand_outages, outage_drift
 from .solution import RunResult
 
@@ -326,7 +326,7 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
             options.alignment, np.radians(mounting_report["applied_deg"])))
     log, mag_report = magnetometer_calibration(log, config, warnings)
     imu = log.imu
-    t_imu, dt, dtheta, dvel = imu_increments(imu)
+    t_imu, dt, dtheta, dvel = imu_increments_for_filter(imu)  # a long log's on disk
 
     alignment = options.alignment
     if alignment is None:
@@ -693,13 +693,14 @@ def _filter_and_smooth(t_imu, dt, dtheta, dvel, init, measurements, layout, conf
         sel = np.flatnonzero(run.is_output)
         st = run.store
         times = run.epoch_time_s[sel]
+        # the covariances are read from the store a block at a time, not copied whole
         forward = solution_from_states("forward", times, np.asarray(st.nav[sel]),
                                        np.asarray(st.corr[sel]), np.asarray(st.aux[sel]),
-                                       np.asarray(st.p_post[sel]), layout)
+                                       EpochRows(st.p_post, sel), layout)
         smoothed = None
         if smooth_too:
             t_s = time.perf_counter()
-            nav, corr, aux, P = smooth(run)
+            nav, corr, aux, P = smooth(run, covariance_rows=True)
             smoothed = solution_from_states("smoothed", times, nav, corr, aux, P, layout)
             run.stats["smoother_wall_s"] = time.perf_counter() - t_s
     finally:

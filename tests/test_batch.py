@@ -216,3 +216,90 @@ def test_options_key_follows_file_contents(tmp_path):
     cfg.write_text("[filter]\noutput_rate_hz = 20\n")
     assert batch.solve_options_key({"config_path": str(cfg), "rate": None})[1] != k1
     assert batch.parse_size("1.5GB") == int(1.5 * 2**30) and batch.parse_size("800M") == 800 << 20
+
+
+def test_killed_dask_worker_process_log_is_retried_or_recorded(fleet_dir, tmp_path,
+                                                               monkeypatch):
+    """A log whose solver kills the Dask worker process running it (SIGKILL to the worker's
+    pid): the scheduler gives the task to a new worker, where it runs to its own result; a log
+    that kills every worker it lands on is a row with its error once Dask gives up on it; the
+    other logs solve and the batch finishes with a fleet table."""
+    distributed = pytest.importorskip("distributed")
+    import dask
+
+    monkeypatch.setenv(batch.FAULT_ENV, "kill-worker-once:garbage,kill-worker:plane-4.2-no-imu")
+    logs = [str(fleet_dir / "garbage.bin"), str(fleet_dir / "plane-4.2-no-imu.bin"),
+            str(fleet_dir / "drives" / "sim-drive")]
+    runs = tmp_path / "runs"
+    # one task per worker thread (no task queued behind the killer, blamed for its deaths);
+    # a task is given up after its second worker death
+    with dask.config.set({"distributed.scheduler.allowed-failures": 1,
+                          "distributed.scheduler.worker-saturation": 1.0}), \
+            distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                     dashboard_address=":0") as cluster:
+        rows = {r["run"]: r for r in batch.run_batch(logs, runs, {}, quiet=True,
+                                                     scheduler=cluster.scheduler_address)}
+    assert (runs / ".batch" / "garbage.worker-killed").is_file()  # its first worker died
+    retried = rows["garbage"]
+    assert retried["status"] == "error" and "not a log format" in retried["error"]
+    dead = rows["plane-4.2-no-imu"]
+    assert dead["status"] == "crashed" and "Dask worker" in dead["error"], dead["error"]
+    assert "\n" not in dead["error"]
+    assert rows["sim-drive"]["status"] == "ok", rows["sim-drive"]["error"]
+    assert len(pd.read_csv(runs / "fleet.csv")) == 3
+    assert not (runs / ".staging").exists()  # the dead workers' attempts are cleared too
+    assert sorted(p.name for p in runs.iterdir() if not p.name.startswith(".")) == sorted(
+        ["fleet.parquet", "fleet.csv", "index.html", "sim-drive"])
+
+
+def test_cold_kernel_cache_parallel_children_all_solve(tmp_path, monkeypatch):
+    """A batch of 2 jobs started on an empty kernel cache folder: the kernels are compiled once
+    before the children start (numba's cache, written by two processes at once, raced: "no
+    compiled object yet for Library"), and every log solves."""
+    cache = tmp_path / "kernels"
+    monkeypatch.setenv("INSPROC_CACHE_DIR", str(cache))
+    for seed in (1, 2, 3):
+        log = sim.simulate(sim.racetrack(30.0), preset_imu("consumer"), imu_rate_hz=50.0,
+                           gnss_rate_hz=5.0, seed=seed)
+        write_csv_log(log, tmp_path / "logs" / f"drive-{seed}", force=True, truth_stride=10)
+    rows = batch.run_batch([str(tmp_path / "logs")], tmp_path / "runs", {}, jobs=2, quiet=True)
+    assert [r["status"] for r in rows] == ["ok"] * 3, [r["error"] for r in rows]
+    markers = list(cache.rglob(batch.WARM_MARKER))
+    assert len(markers) == 1  # one source version, warmed once
+    done = json.loads(markers[0].read_text())
+    assert done["solve"]["outcome"] == "ok" and done["read csv-folder"]["outcome"] == "ok"
+    assert any(markers[0].parent.rglob("*.nbi"))  # the compiled kernels are there
+    # a warm folder: nothing to compile, so the call returns at once
+    assert not batch.warm_kernel_cache([str(tmp_path / "logs" / "drive-1")],
+                                       folder=markers[0].parent)
+
+
+def test_warm_up_runs_once_under_the_lock(tmp_path, monkeypatch):
+    """Two processes that find one cache folder cold: the second waits for the first's lock
+    and then compiles nothing (the first's list says it is done)."""
+    calls = []
+    monkeypatch.setattr(batch, "_solve_simulated_drive", lambda: calls.append("solve"))
+    assert batch.warm_kernel_cache([], folder=tmp_path)
+    assert not batch.warm_kernel_cache([], folder=tmp_path)
+    assert calls == ["solve"]
+    import fcntl
+    import subprocess
+    import sys
+
+    # a holder of the lock keeps a second process waiting until it lets go
+    (tmp_path / "b").mkdir()
+    with open(tmp_path / "b" / batch.WARM_LOCK, "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        code = ("import sys; from insproc import batch; batch._solve_simulated_drive = "
+                "lambda: None; print('ready', flush=True); "
+                "print(batch.warm_kernel_cache([], folder=sys.argv[1]))")
+        proc = subprocess.Popen([sys.executable, "-c", code, str(tmp_path / "b")],
+                                stdout=subprocess.PIPE, text=True,
+                                cwd=Path(__file__).resolve().parents[1])
+        assert proc.stdout.readline().strip() == "ready"
+        time.sleep(1.0)
+        assert proc.poll() is None  # waiting on the lock
+        assert not (tmp_path / "b" / batch.WARM_MARKER).exists()
+        fcntl.flock(lock, fcntl.LOCK_UN)
+    assert proc.communicate(timeout=120)[0].strip() == "True"
+    assert json.loads((tmp_path / "b" / batch.WARM_MARKER).read_text())["solve"]["outcome"] == "ok"

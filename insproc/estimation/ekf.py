@@ -34,6 +34,7 @@ from .kalman import chi2_gate
 from .kalman import update as kalman_update
 from .measurements import N_PARAMS, N_STATE_REFS, Measurement, check_registered, residual_kernel
 from .policies import FilterPolicies
+from .spill import release_pages
 from .state_index import (
     ERR_POS,
     ERR_VEL,
@@ -45,8 +46,10 @@ from .state_index import (
     NAV_LAT,
 )
 
-#: above this many bytes the epoch store goes to disk
-MEMMAP_THRESHOLD_BYTES = 1.5e9
+#: above this many bytes the epoch store goes to disk (about 1.2 h of a 400 Hz log with 10 Hz
+#: GNSS and output); its pages are handed back as the passes go (:func:`release_pages`), so a
+#: long log's store costs disk and page cache, not the process's memory
+MEMMAP_THRESHOLD_BYTES = 2**29
 #: a measurement accepted this recently vouches for the state (see _reacquire_wait), s
 VOUCH_RECENT_S = 1.0
 #: ... for rejections that began within this long of the last accepted update, s
@@ -66,6 +69,23 @@ class InitialState:
     P0: np.ndarray  #: initial error covariance (layout.size square)
     imu_corr: np.ndarray = field(default_factory=lambda: np.zeros(IMU_CORR_SIZE))
     aux: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+
+class EpochRows:
+    """Rows ``index`` of one epoch-store array, read a block at a time by slicing (``rows[a:b]``
+    is an array): what :func:`.output.solution_from_states` needs of the covariances without a
+    copy of every epoch's matrix. Valid while the store is open."""
+
+    def __init__(self, array: np.ndarray, index: np.ndarray):
+        self.array, self.index = array, index
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def __getitem__(self, rows: slice) -> np.ndarray:
+        block = np.asarray(self.array[self.index[rows]])
+        release_pages(self.array)
+        return block
 
 
 class EpochStore:
@@ -108,6 +128,11 @@ class EpochStore:
     @property
     def closed(self) -> bool:
         return getattr(self, "p_post", None) is None
+
+    def release(self) -> None:
+        """Hand the pages of an on-disk store back (see :func:`release_pages`)."""
+        if self.on_disk and not self.closed:
+            release_pages(*(getattr(self, name) for name in self.ARRAYS))
 
     def close(self) -> None:
         """Release the arrays and remove the disk files (safe to call more than once)."""
@@ -495,6 +520,8 @@ def run_forward(t_imu, dt, dtheta, dvel, init: InitialState, measurements: list[
         for k0 in range(0, n_ep, chunk):
             k1 = min(n_ep, k0 + chunk)
             bad = _forward_epochs(k0, k1, imu, sched, meas, src, state, cfg, arrays, rec)
+            store.release()
+            release_pages(dt, dtheta, dvel)
             if bad >= 0:
                 raise FilterDivergedError(
                     f"covariance stopped being positive definite at t={t_imu[epochs[bad]]:.3f} s "

@@ -17,16 +17,20 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .ekf import ForwardRun
+from .ekf import EpochRows, ForwardRun
 from .error_model import feedback
+
+#: epochs smoothed per kernel call; an on-disk store's pages are handed back after each
+SMOOTH_BLOCK = 8192
 
 
 @njit(cache=True)
 def rts_backward(p_prior, p_post, phi, dx, xs):
     """Backward pass in place: ``p_post`` becomes the smoothed covariance, ``xs`` (N, n) the
-    smoothed error estimate relative to the forward posterior nominal state."""
+    smoothed error estimate relative to the forward posterior nominal state. The last row of
+    each is the start of the pass (already smoothed: zero error at the run's last epoch), so a
+    long run can be smoothed in consecutive blocks, from the end, that share one epoch."""
     n_ep = p_post.shape[0]
-    xs[n_ep - 1, :] = 0.0
     for k in range(n_ep - 2, -1, -1):
         p_pred = p_prior[k + 1]
         ct = np.linalg.solve(p_pred, phi[k + 1] @ p_post[k])
@@ -36,16 +40,24 @@ def rts_backward(p_prior, p_post, phi, dx, xs):
         p_post[k] = 0.5 * (ps + ps.T)
 
 
-def smooth(run: ForwardRun):
+def smooth(run: ForwardRun, covariance_rows: bool = False):
     """Smoothed nominal states and covariances at the output epochs of ``run``.
 
     Overwrites the store's posterior covariances with smoothed ones (the forward solution must
-    have been extracted before). Returns ``(nav, corr, aux, P)`` at the output epochs.
+    have been extracted before). Returns ``(nav, corr, aux, P)`` at the output epochs; with
+    ``covariance_rows`` P is an :class:`.ekf.EpochRows` over the store (no copy of every
+    matrix; valid until the run is closed).
     """
     st = run.store
-    xs = np.zeros(st.dx.shape)
-    rts_backward(np.asarray(st.p_prior), np.asarray(st.p_post), np.asarray(st.phi),
-                 np.asarray(st.dx), xs)
+    xs = np.zeros(st.dx.shape)  # zero at the last epoch: the smoother starts there
+    end = len(xs) - 1  # the last epoch of a block: already smoothed
+    while end > 0:
+        start = max(end - SMOOTH_BLOCK, 0)
+        rts_backward(np.asarray(st.p_prior[start:end + 1]), np.asarray(st.p_post[start:end + 1]),
+                     np.asarray(st.phi[start:end + 1]), np.asarray(st.dx[start:end + 1]),
+                     xs[start:end + 1])
+        st.release()
+        end = start
     sel = np.flatnonzero(run.is_output)
     nav = np.array(st.nav[sel])
     corr = np.array(st.corr[sel])
@@ -53,4 +65,6 @@ def smooth(run: ForwardRun):
     lay = run.layout.kernel()
     for row, k in enumerate(sel):
         feedback(nav[row], corr[row], aux[row], xs[k], lay)
+    if covariance_rows:
+        return nav, corr, aux, EpochRows(st.p_post, sel)
     return nav, corr, aux, np.array(st.p_post[sel])

@@ -42,18 +42,36 @@ class StationaryPeriod:
         return self.end_s - self.start_s
 
 
+#: rows summed at a time by window_stats (its memory does not grow with the log)
+WINDOW_STATS_BLOCK = 1 << 18
+
+
 def window_stats(x: np.ndarray, win: int, hop: int) -> tuple[np.ndarray, np.ndarray]:
     """Mean and variance (per axis) of the windows of ``win`` consecutive rows of ``x`` that
     start every ``hop`` rows.
 
-    Cumulative sums of the data minus a median (which keeps the sums well conditioned).
+    Cumulative sums of the data minus a median (which keeps the sums well conditioned), taken
+    a block of rows at a time, each block's sums continuing from the last (the same additions
+    in the same order as one cumulative sum of the whole log, without its copies), and read at
+    the window ends only.
     """
-    x = x - np.median(x[::hop], axis=0)
-    starts = np.arange(0, len(x) - win + 1, hop)
-    c1 = np.concatenate([np.zeros((1, x.shape[1])), np.cumsum(x, axis=0)])
-    c2 = np.concatenate([np.zeros((1, x.shape[1])), np.cumsum(x * x, axis=0)])
-    s1 = c1[starts + win] - c1[starts]
-    s2 = c2[starts + win] - c2[starts]
+    med = np.median(x[::hop], axis=0)
+    n, k = x.shape
+    starts = np.arange(0, n - win + 1, hop)
+    ends = np.unique(np.concatenate([starts, starts + win]))  # indices into the sums
+    c1, c2 = np.empty((len(ends), k)), np.empty((len(ends), k))
+    carry1, carry2 = np.zeros((1, k)), np.zeros((1, k))
+    for a in range(0, n, WINDOW_STATS_BLOCK):
+        b = min(a + WINDOW_STATS_BLOCK, n)
+        d = x[a:b] - med
+        s1 = np.cumsum(np.concatenate([carry1, d]), axis=0)  # s1[j]: sum of rows < a + j
+        s2 = np.cumsum(np.concatenate([carry2, d * d]), axis=0)
+        i0, i1 = np.searchsorted(ends, a), np.searchsorted(ends, b, side="right")
+        c1[i0:i1], c2[i0:i1] = s1[ends[i0:i1] - a], s2[ends[i0:i1] - a]
+        carry1, carry2 = s1[-1:], s2[-1:]
+    lo, hi = np.searchsorted(ends, starts), np.searchsorted(ends, starts + win)
+    s1 = c1[hi] - c1[lo]
+    s2 = c2[hi] - c2[lo]
     mean = s1 / win
     var = np.maximum(s2 / win - mean * mean, 0.0) * win / max(win - 1, 1)
     return mean, var

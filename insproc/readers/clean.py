@@ -13,22 +13,31 @@ def clean_time(rows: np.ndarray, log: Log, what: str, time_col: int = 0) -> np.n
     ``rows`` is a 2-D array with time in column ``time_col``. Returns the kept rows, sorted by
     time only when the file was merely out of order (each reversal is reported).
     """
-    t = rows[:, time_col]
+    keep = kept_rows(rows[:, time_col], log, what)
+    return rows if keep is None else rows[keep]
+
+
+def kept_rows(t: np.ndarray, log: Log, what: str) -> np.ndarray | None:
+    """The row indices :func:`clean_time` keeps for the times ``t``, in their new order, or
+    None when every row stays where it is (the usual case: no copy of the data is needed)."""
+    keep = None
     finite = np.isfinite(t)
     if not finite.all():
         log.note_dropped(f"{what}: non-finite time", int((~finite).sum()))
-        rows, t = rows[finite], t[finite]
+        keep = np.flatnonzero(finite)
+        t = t[keep]
     if len(t) < 2:
-        return rows
+        return keep
     d = np.diff(t)
     backwards = int((d < 0).sum())
     if backwards:
         log.warnings.append(f"{what}: time goes backwards {backwards} time(s); records sorted")
         order = np.argsort(t, kind="stable")
-        rows, t = rows[order], t[order]
+        keep = order if keep is None else keep[order]
+        t = t[order]
         d = np.diff(t)
     dup = np.concatenate([[False], d == 0])
     if dup.any():
         log.note_dropped(f"{what}: duplicated time stamp", int(dup.sum()))
-        rows = rows[~dup]
-    return rows
+        keep = np.flatnonzero(~dup) if keep is None else keep[~dup]
+    return keep

@@ -12,7 +12,8 @@ roll_deg, pitch_deg, yaw_deg`` (any subset of the groups).
 
 from __future__ import annotations
 
-import io
+import codecs
+import re
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +21,7 @@ import pandas as pd
 
 from ..errors import LogFormatError
 from ..log import BaroData, GnssData, ImuData, Log, MagData, OdometryData, Trajectory
-from .clean import clean_time
+from .clean import clean_time, kept_rows
 
 RATE_COLS = ["gyro_x_rad_s", "gyro_y_rad_s", "gyro_z_rad_s",
              "accel_x_m_s2", "accel_y_m_s2", "accel_z_m_s2"]
@@ -33,47 +34,132 @@ VEL_SIGMA_COLS = ["sigma_vn_m_s", "sigma_ve_m_s", "sigma_vd_m_s"]
 EULER_COLS = ["roll_deg", "pitch_deg", "yaw_deg"]
 
 
-def _load(path: Path, required: list[str], log: Log | None = None) -> pd.DataFrame:
-    """The table in ``path`` with every column numeric. Damaged lines (too many fields,
-    undecodable bytes, text in a numeric column) are not fatal: the line is skipped or the cell
-    becomes NaN, and each is counted in ``log.dropped``; the checks after reading drop rows
-    that lack a needed value."""
+#: rows parsed at a time: the file is never held whole, as bytes or as text
+CHUNK_ROWS = 1 << 20
+#: lines that hold no record: blank, or a comment (``#``)
+_NO_RECORD = re.compile(r"^[^\S\n]*(?:#.*)?$", re.MULTILINE)
+#: line breaks other than ``\n`` that str.splitlines also splits at
+_OTHER_BREAKS = re.compile("[\r\x0b\x0c\x1c-\x1e\x85\u2028\u2029]")
+
+
+class _CsvText:
+    """The text of a CSV file for pandas, decoded block by block as pandas reads it: bytes that
+    are not UTF-8 become U+FFFD (then a non-numeric cell), NUL bytes are dropped, and the lines
+    that hold a record (not blank, not a comment) are counted in :attr:`records`."""
+
+    def __init__(self, fh):
+        self._fh = fh
+        self._decoder = codecs.getincrementaldecoder("utf-8")("replace")
+        self._tail = ""  # the line the last block ended inside
+        self.records = 0
+
+    def read(self, size: int = -1) -> str:
+        size = size if size and size > 0 else 1 << 22
+        while True:
+            raw = self._fh.read(size)
+            text = self._decoder.decode(raw, final=not raw).replace("\x00", "")
+            self._count(text, final=not raw)
+            if text or not raw:  # a block of NUL bytes alone is not the end of the file
+                return text
+
+    def _count(self, text: str, final: bool) -> None:
+        text = self._tail + text
+        if final:
+            part, self._tail = text, ""
+            if not part:
+                return
+        else:
+            cut = text.rfind("\n")
+            if cut < 0:
+                self._tail = text
+                return
+            part, self._tail = text[:cut], text[cut + 1:]
+        if _OTHER_BREAKS.search(part):
+            self.records += sum(1 for ln in part.splitlines()
+                                if ln.strip() and not ln.lstrip().startswith("#"))
+        else:
+            self.records += part.count("\n") + 1 - len(_NO_RECORD.findall(part))
+
+
+def _load_chunks(path: Path, required: list[str], log: Log | None = None, pick=None):
+    """The column names of the table in ``path`` and its rows as float64 arrays, one per block
+    of :data:`CHUNK_ROWS` lines (columns ``pick(names)`` when given, else all), every column
+    numeric. Damaged lines (too many fields, undecodable bytes, text in a numeric column) are
+    not fatal: the line is skipped or the cell becomes NaN, and each is counted in
+    ``log.dropped``; the checks after reading drop rows that lack a needed value."""
     from .files import require_regular_file
 
     require_regular_file(path, "CSV file")
-    raw = path.read_bytes()
-    if not raw.strip():
-        raise LogFormatError(f"{path}: file is empty; it needs a header row and data")
-    # bytes that are not UTF-8 become U+FFFD (then a non-numeric cell), NUL bytes are dropped
-    text = raw.decode("utf-8", "replace").replace("\x00", "")
-    try:
-        df = pd.read_csv(io.StringIO(text), skipinitialspace=True, comment="#",
-                         on_bad_lines="skip")
-    except pd.errors.EmptyDataError:
-        raise LogFormatError(f"{path}: file is empty; it needs a header row and data") from None
-    except pd.errors.ParserError as exc:
-        raise LogFormatError(f"{path}: not a readable CSV ({str(exc).splitlines()[0]})") from None
-    df.columns = [str(c).strip() for c in df.columns]
-    missing = [c for c in required if c not in df.columns]
-    if missing:
-        raise LogFormatError(f"{path}: missing column(s) {', '.join(missing)}; "
-                             f"found {', '.join(df.columns[:12])}")
-    if len(df) == 0:
+    chunks: list[np.ndarray] = []
+    n_rows = coerced = 0
+    names = None
+    with open(path, "rb") as fh:
+        text = _CsvText(fh)
+        try:
+            reader = pd.read_csv(text, skipinitialspace=True, comment="#", on_bad_lines="skip",
+                                 chunksize=CHUNK_ROWS)
+            for df in reader:
+                if names is None:
+                    names = [str(c).strip() for c in df.columns]
+                    missing = [c for c in required if c not in names]
+                    if missing:
+                        raise LogFormatError(f"{path}: missing column(s) {', '.join(missing)}; "
+                                             f"found {', '.join(names[:12])}")
+                    chosen = pick(names) if pick is not None else names
+                    index = [names.index(c) for c in chosen]
+                df.columns = names
+                n_rows += len(df)
+                block = np.empty((len(df), len(index)))
+                for j, i in enumerate(index):
+                    col = df.iloc[:, i]
+                    # pandas 3 reads text columns as the "str" dtype, not object: test for
+                    # numbers instead
+                    if not pd.api.types.is_numeric_dtype(col) or pd.api.types.is_bool_dtype(col):
+                        was_empty = col.isna()
+                        col = pd.to_numeric(col, errors="coerce")
+                        coerced += int((col.isna() & ~was_empty).sum())
+                    block[:, j] = col.to_numpy(dtype=float)
+                chunks.append(block)
+                del df
+        except pd.errors.EmptyDataError:
+            raise LogFormatError(f"{path}: file is empty; it needs a header row and data") from None
+        except pd.errors.ParserError as exc:
+            raise LogFormatError(f"{path}: not a readable CSV ({str(exc).splitlines()[0]})") \
+                from None
+    if names is None:  # a header and no rows: pandas yields no chunk
         raise LogFormatError(f"{path}: no data rows")
-    lines = sum(1 for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#"))
-    skipped = lines - 1 - len(df)
-    coerced = 0
-    for c in df.columns:
-        # pandas 3 reads text columns as the "str" dtype, not object: test for numbers instead
-        if not pd.api.types.is_numeric_dtype(df[c]) or pd.api.types.is_bool_dtype(df[c]):
-            was_empty = df[c].isna()
-            df[c] = pd.to_numeric(df[c], errors="coerce")
-            coerced += int((df[c].isna() & ~was_empty).sum())
+    if n_rows == 0:
+        raise LogFormatError(f"{path}: no data rows")
     if log is not None:
         log.note_dropped(f"{path.name}: malformed lines skipped (wrong number of fields)",
-                         max(skipped, 0))
+                         max(text.records - 1 - n_rows, 0))
         log.note_dropped(f"{path.name}: cells that are not numbers (read as missing)", coerced)
-    return df.astype(float)
+    return [names[i] for i in index], chunks
+
+
+def _load(path: Path, required: list[str], log: Log | None = None) -> pd.DataFrame:
+    """The table in ``path`` with every column numeric (see :func:`_load_chunks`)."""
+    names, chunks = _load_chunks(path, required, log)
+    return pd.DataFrame(np.concatenate(chunks) if len(chunks) > 1 else chunks[0],
+                        columns=names)
+
+
+def _gather(chunks: list[np.ndarray], groups: list[int]) -> list[np.ndarray]:
+    """The columns of the row blocks ``chunks`` as contiguous arrays, ``groups`` columns each
+    (1: shape (N,), k: (N, k)); every block is freed once copied, so the rows are held about
+    once, not twice."""
+    n = sum(len(c) for c in chunks)
+    out = [np.empty(n) if k == 1 else np.empty((n, k)) for k in groups]
+    row = 0
+    while chunks:
+        block = chunks.pop(0)
+        col = 0
+        for arr, k in zip(out, groups):
+            arr[row:row + len(block)] = block[:, col] if k == 1 else block[:, col:col + k]
+            col += k
+        row += len(block)
+        del block
+    return out
 
 
 def _timed(df: pd.DataFrame, log: Log, path: Path) -> pd.DataFrame:
@@ -101,18 +187,21 @@ def read_csv_folder(path: Path, options=None) -> Log:
     log.assumptions.append("CSV columns are in the units their names state, body FRD, NED, "
                            "WGS84 ellipsoidal height, one clock")
 
-    df = _load(imu_path, ["time_s"], log)
-    if all(c in df.columns for c in RATE_COLS):
-        cols, inc = RATE_COLS, False
-    elif all(c in df.columns for c in INC_COLS):
-        cols, inc = INC_COLS, True
-    else:
+    def imu_columns(names):
+        for cols in (RATE_COLS, INC_COLS):
+            if all(c in names for c in cols):
+                return ["time_s", *cols]
         raise LogFormatError(
             f"{imu_path}: needs columns {', '.join(RATE_COLS)} (rates) or "
             f"{', '.join(INC_COLS)} (increments)")
-    data = df[["time_s", *cols]].to_numpy(dtype=float)
-    data = clean_time(data, log, str(imu_path))
-    log.imu = ImuData(data[:, 0], data[:, 1:4].copy(), data[:, 4:7].copy(), increments=inc)
+
+    names, chunks = _load_chunks(imu_path, ["time_s"], log, pick=imu_columns)
+    inc = names[1] == INC_COLS[0]
+    t, gyro, accel = _gather(chunks, [1, 3, 3])
+    keep = kept_rows(t, log, str(imu_path))
+    if keep is not None:  # damaged or out of order: the kept rows, one array at a time
+        t, gyro, accel = t[keep], gyro[keep], accel[keep]
+    log.imu = ImuData(t, gyro, accel, increments=inc)
 
     gnss_path = folder / "gnss.csv"
     if gnss_path.exists():

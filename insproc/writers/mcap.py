@@ -34,6 +34,7 @@ the log ties its clock to UTC (:mod:`insproc.writers.timebase`), else the log's 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from concurrent.futures import ThreadPoolExecutor
@@ -48,7 +49,7 @@ from ..nav.attitude import rotation_from_euler
 from ..nav.earth import lla_to_ned
 from ..solution import InnovationRecord, NavSolution, RunResult
 from .frames import FRD_TO_FLU, cov_ned_to_enu, local_enu, quat_xyzw_flu_enu, stamp
-from .mcap_container import ChannelMessages, write_mcap
+from .mcap_container import ChannelMessages, McapStream
 from .textfmt import BOOLEAN, INTEGER, Column, columns, render_json
 from .timebase import TimeBase
 
@@ -204,42 +205,93 @@ def write_solution_mcap(result: RunResult, path: str | Path, flavor: str = "foxg
         raise ValueError(f"mcap flavor must be 'foxglove' or 'ros2', not {flavor!r}")
     timebase = timebase or TimeBase()
     origin = _origin(result)
-    msgs = _Messages(timebase.offset_ns)
     sols = [s for s in (result.smoothed, result.forward) if s is not None]
     others = [(p, t) for p, t in (("reference", reference), ("truth", truth))
               if t is not None and len(t)]
+    series = [*sols, *result.innovations.values(), *(t for _, t in others),
+              *([gnss] if gnss is not None else [])]
+    times = [s.time_s for s in series if len(s.time_s)]
+    t0 = min((float(t.min()) for t in times), default=0.0)
+    t1 = max((float(t.max()) for t in times), default=0.0)
+    # a long log is written a window of log time at a time: its messages are never all held
+    edges = np.arange(t0, t1, MCAP_WINDOW_S)[1:] if t1 - t0 > MCAP_WINDOW_S else np.zeros(0)
+    counts: dict[str, int] = {}
+    with open(path, "wb") as fh:
+        stream = McapStream(
+            fh, profile="ros2" if flavor == "ros2" else "", library=f"insproc {__version__}",
+            compression=_compression(), metadata={"insproc": {
+                "version": __version__, "flavor": flavor,
+                "map_frame": f"{MAP_FRAME} (local ENU)",
+                "map_origin_lat_deg": repr(math.degrees(origin[0])),
+                "map_origin_lon_deg": repr(math.degrees(origin[1])),
+                "map_origin_alt_m": repr(float(origin[2])),
+                "log_time": timebase.as_dict()["mcap_log_time"],
+                "log_clock": timebase.log_clock,
+                "utc_offset_s": repr(timebase.utc_offset_s),
+                "utc_offset_source": timebase.source}})
+        for lo, hi in zip([-np.inf, *edges], [*edges, np.inf]):
+            whole = not len(edges)
+            part = (lambda x: x) if whole else (lambda x: _rows_between(x, lo, hi))  # noqa: E731
+            msgs = _Messages(timebase.offset_ns)
+            _window_messages(msgs, flavor, origin, [part(s) for s in sols],
+                             {k: part(r) for k, r in result.innovations.items()},
+                             [(p, part(t)) for p, t in others],
+                             None if gnss is None else part(gnss))
+            stream.add(msgs.channels())
+            for topic, n in msgs.counts.items():
+                counts[topic] = counts.get(topic, 0) + n
+            del msgs
+        stream.finish()
+    return counts
+
+
+#: log time (s) whose messages solution.mcap renders at a time (longer logs go in windows)
+MCAP_WINDOW_S = 1800.0
+
+
+def _rows_between(series, lo: float, hi: float):
+    """``series`` (a dataclass of per-row arrays with ``time_s``) cut to ``lo <= time < hi``:
+    every array (and dict of arrays) with a row per time stamp is cut, the rest kept."""
+    n = len(series.time_s)
+    keep = (series.time_s >= lo) & (series.time_s < hi)
+
+    def cut(value):
+        if isinstance(value, np.ndarray) and value.ndim and len(value) == n:
+            return value[keep]
+        if isinstance(value, dict):
+            return {k: cut(v) for k, v in value.items()}
+        return value
+
+    return dataclasses.replace(series, **{f.name: cut(getattr(series, f.name))
+                                          for f in dataclasses.fields(series)})
+
+
+def _window_messages(msgs, flavor: str, origin, sols, innovations: dict, others, gnss) -> None:
+    """The messages of every channel, from solutions, innovation records, other trajectories
+    and raw fixes (all of one time window, or whole)."""
+    others = [(p, t) for p, t in others if len(t)]
     if flavor == "foxglove":
         for sol in sols:
-            _json_solution(msgs, sol, origin)
-        for rec in result.innovations.values():
+            if len(sol.time_s):
+                _json_solution(msgs, sol, origin)
+        for rec in innovations.values():
             _json_innovations(msgs, rec)
         for prefix, traj in others:
             _json_reference(msgs, traj, origin, prefix)
-        if gnss is not None:
+        if gnss is not None and len(gnss):
             _json_gnss(msgs, gnss)
     else:
-        _ros2_tf(msgs, sols, others, origin)
+        sols = [s for s in sols if len(s.time_s)]
+        if sols:
+            _ros2_tf(msgs, sols, others, origin)
         for sol in sols:
             _ros2_solution(msgs, sol, origin, best=sol is sols[0])
         for prefix, traj in others:
             _ros2_reference(msgs, traj, origin, prefix)
-        if gnss is not None:
+        if gnss is not None and len(gnss):
             _ros2_gnss(msgs, gnss)
-        for rec in result.innovations.values():
+        for rec in innovations.values():
             _ros2_innovations(msgs, rec)
-    write_mcap(path, msgs.channels(), profile="ros2" if flavor == "ros2" else "",
-               library=f"insproc {__version__}", compression=_compression(),
-               metadata={"insproc": {
-                   "version": __version__, "flavor": flavor,
-                   "map_frame": f"{MAP_FRAME} (local ENU)",
-                   "map_origin_lat_deg": repr(math.degrees(origin[0])),
-                   "map_origin_lon_deg": repr(math.degrees(origin[1])),
-                   "map_origin_alt_m": repr(float(origin[2])),
-                   "log_time": timebase.as_dict()["mcap_log_time"],
-                   "log_clock": timebase.log_clock,
-                   "utc_offset_s": repr(timebase.utc_offset_s),
-                   "utc_offset_source": timebase.source}})
-    return msgs.counts
 
 
 def _origin(result: RunResult) -> np.ndarray:

@@ -1,4 +1,5 @@
-"""An MCAP file from whole channels at once: indexed, chunked, compressed, time ordered.
+"""An MCAP file from whole channels (or from one time window of them after another): indexed,
+chunked, compressed, time ordered.
 
 The mcap library's ``Writer`` builds every message record in Python (tens of microseconds
 each); here the messages of all channels are merged by log time with one sort, message
@@ -164,56 +165,97 @@ def write_mcap(path: str | Path, channels: list[ChannelMessages], profile: str =
     time order (ties in channel order) in chunks of about ``chunk_size`` uncompressed bytes.
 
     ``compression``: ``"zstd"``, ``"lz4"`` or ``""`` (none). Message sequence numbers count
-    per channel from 0.
+    per channel from 0. (One window of :class:`McapStream`.)
     """
-    metadata = metadata or {}
-    schema_ids: dict[tuple, int] = {}
-    schemas, channel_records = [], []
-    for cid, ch in enumerate(channels, start=1):
-        if ch.schema not in schema_ids:
-            schema_ids[ch.schema] = len(schema_ids) + 1
-            name, encoding, data = ch.schema
-            schemas.append(Schema(id=schema_ids[ch.schema], name=name, encoding=encoding,
-                                  data=data))
-        channel_records.append(Channel(id=cid, topic=ch.topic,
-                                       message_encoding=ch.message_encoding,
-                                       schema_id=schema_ids[ch.schema],
-                                       metadata=dict(ch.metadata)))
-
-    counts = np.array([len(ch) for ch in channels], dtype=np.int64)
-    channel = np.repeat(np.arange(len(channels)), counts)
-    log_time = np.concatenate([np.asarray(ch.log_time_ns, dtype=np.int64) for ch in channels]
-                              + [np.zeros(0, np.int64)])
-    if np.any(log_time < 0):
-        raise ValueError("MCAP log times are unsigned: negative log_time_ns")
-    sequence = np.concatenate([np.arange(n, dtype=np.int64) for n in counts]
-                              + [np.zeros(0, np.int64)])
-    starts = np.concatenate([np.asarray(ch.offsets[:-1], dtype=np.int64) for ch in channels]
-                            + [np.zeros(0, np.int64)])
-    lengths = np.concatenate([np.diff(np.asarray(ch.offsets, dtype=np.int64))
-                              for ch in channels] + [np.zeros(0, np.int64)])
-    payloads = List([np.ascontiguousarray(ch.data, dtype=np.uint8) for ch in channels]
-                    or [np.zeros(0, np.uint8)])
-    channel_ids = np.arange(1, len(channels) + 1, dtype=np.int64)
-
-    order = np.argsort(log_time, kind="stable")
-    record_end = np.cumsum(_MESSAGE_HEADER + lengths[order])
-    window = (record_end - (_MESSAGE_HEADER + lengths[order])) // max(int(chunk_size), 1)
-    bounds = np.flatnonzero(np.diff(window)) + 1
-    compress = _compressor(compression)
-
     with open(path, "wb") as fh:
-        out = _File(fh)
-        out.write(MCAP0_MAGIC)
-        out.record(Header(profile=profile, library=library))
-        metadata_indexes = []
-        for name, values in metadata.items():
-            offset, length = out.record(Metadata(name=name, metadata=dict(values)))
-            metadata_indexes.append(MetadataIndex(offset=offset, length=length, name=name))
-        for rec in schemas + channel_records:
-            out.record(rec)
+        stream = McapStream(fh, profile, library, metadata, compression, chunk_size)
+        stream.add(channels)
+        stream.finish()
 
-        chunk_indexes: list[ChunkIndex] = []
+
+class McapStream:
+    """An MCAP file written one time window after another (:meth:`add`, then :meth:`finish`),
+    so that a long log's messages need not all be in memory at once: each window's messages
+    are merged in log time order and chunked as :func:`write_mcap` does (windows in time
+    order give a file in time order; chunk indexes carry each chunk's time range anyway). A channel is known by its topic; it is declared (its schema
+    and channel records) before the first window that has it, and its sequence numbers go on
+    from window to window. With one window the file is the one :func:`write_mcap` writes."""
+
+    def __init__(self, fh, profile: str = "", library: str = "",
+                 metadata: dict[str, dict[str, str]] | None = None, compression: str = "zstd",
+                 chunk_size: int = DEFAULT_CHUNK_SIZE):
+        self.metadata = metadata or {}
+        self.compression, self.chunk_size = compression, chunk_size
+        self.compress = _compressor(compression)
+        self.out = _File(fh)
+        self.schema_ids: dict[tuple, int] = {}
+        self.schemas: list[Schema] = []
+        self.channel_records: list[Channel] = []
+        self.channel_ids: dict[str, int] = {}
+        self.message_counts: dict[int, int] = {}
+        self.chunk_indexes: list[ChunkIndex] = []
+        self.time_range: tuple[int, int] | None = None
+        self.out.write(MCAP0_MAGIC)
+        self.out.record(Header(profile=profile, library=library))
+        self.metadata_indexes = []
+        for name, values in self.metadata.items():
+            offset, length = self.out.record(Metadata(name=name, metadata=dict(values)))
+            self.metadata_indexes.append(MetadataIndex(offset=offset, length=length, name=name))
+
+    def _declare(self, channels: list[ChannelMessages]) -> None:
+        """Schema and channel records of the channels not seen before (schemas first)."""
+        new_schemas, new_channels = [], []
+        for ch in channels:
+            if ch.topic in self.channel_ids:
+                continue
+            if ch.schema not in self.schema_ids:
+                self.schema_ids[ch.schema] = len(self.schema_ids) + 1
+                name, encoding, data = ch.schema
+                new_schemas.append(Schema(id=self.schema_ids[ch.schema], name=name,
+                                          encoding=encoding, data=data))
+            cid = self.channel_ids[ch.topic] = len(self.channel_ids) + 1
+            self.message_counts[cid] = 0
+            new_channels.append(Channel(id=cid, topic=ch.topic,
+                                        message_encoding=ch.message_encoding,
+                                        schema_id=self.schema_ids[ch.schema],
+                                        metadata=dict(ch.metadata)))
+        for rec in new_schemas + new_channels:
+            self.out.record(rec)
+        self.schemas += new_schemas
+        self.channel_records += new_channels
+
+    def add(self, channels: list[ChannelMessages]) -> None:
+        """Write the messages of one time window (every one later than those written before)."""
+        self._declare(channels)
+        out, compression = self.out, self.compression
+        counts = np.array([len(ch) for ch in channels], dtype=np.int64)
+        channel = np.repeat(np.arange(len(channels)), counts)
+        log_time = np.concatenate([np.asarray(ch.log_time_ns, dtype=np.int64)
+                                   for ch in channels] + [np.zeros(0, np.int64)])
+        if np.any(log_time < 0):
+            raise ValueError("MCAP log times are unsigned: negative log_time_ns")
+        channel_ids = np.array([self.channel_ids[ch.topic] for ch in channels], dtype=np.int64)
+        sequence = np.concatenate([np.arange(n, dtype=np.int64) + self.message_counts[cid]
+                                   for n, cid in zip(counts, channel_ids)]
+                                  + [np.zeros(0, np.int64)])
+        for n, cid in zip(counts.tolist(), channel_ids.tolist()):
+            self.message_counts[cid] += n
+        if len(log_time):
+            lo, hi = int(log_time.min()), int(log_time.max())
+            if self.time_range is not None:
+                lo, hi = min(lo, self.time_range[0]), max(hi, self.time_range[1])
+            self.time_range = (lo, hi)
+        starts = np.concatenate([np.asarray(ch.offsets[:-1], dtype=np.int64) for ch in channels]
+                                + [np.zeros(0, np.int64)])
+        lengths = np.concatenate([np.diff(np.asarray(ch.offsets, dtype=np.int64))
+                                  for ch in channels] + [np.zeros(0, np.int64)])
+        payloads = List([np.ascontiguousarray(ch.data, dtype=np.uint8) for ch in channels]
+                        or [np.zeros(0, np.uint8)])
+
+        order = np.argsort(log_time, kind="stable")
+        record_end = np.cumsum(_MESSAGE_HEADER + lengths[order])
+        window = (record_end - (_MESSAGE_HEADER + lengths[order])) // max(int(self.chunk_size), 1)
+        bounds = np.flatnonzero(np.diff(window)) + 1
 
         def write_chunk(sel, record_offsets, packing):
             packed, size, crc = packing.result()
@@ -227,7 +269,7 @@ def write_mcap(path: str | Path, channels: list[ChannelMessages], profile: str =
             for cid, rec in _message_index_records(channel_ids[channel[sel]], t,
                                                    record_offsets):
                 index_offsets[cid] = out.write(rec)
-            chunk_indexes.append(ChunkIndex(
+            self.chunk_indexes.append(ChunkIndex(
                 message_start_time=chunk.message_start_time,
                 message_end_time=chunk.message_end_time, chunk_start_offset=chunk_start,
                 chunk_length=chunk_length, message_index_offsets=index_offsets,
@@ -240,27 +282,29 @@ def write_mcap(path: str | Path, channels: list[ChannelMessages], profile: str =
             for sel in np.split(order, bounds) if len(order) else []:
                 records, record_offsets = _message_records(sel, channel, channel_ids, sequence,
                                                            log_time, starts, lengths, payloads)
-                packing = pool.submit(_pack, records, compress)
+                packing = pool.submit(_pack, records, self.compress)
                 if pending is not None:
                     write_chunk(*pending)
                 pending = (sel, record_offsets, packing)
             if pending is not None:
                 write_chunk(*pending)
-        out.record(DataEnd(data_section_crc=out.crc))
 
+    def finish(self) -> None:
+        """Data end, the summary section and the footer."""
+        out = self.out
+        out.record(DataEnd(data_section_crc=out.crc))
         summary_start = out.offset
         out.crc = 0  # the summary CRC covers the summary section on, through the footer fields
+        first, last = self.time_range or (0, 0)
         statistics = Statistics(
-            message_count=len(log_time), schema_count=len(schemas),
-            channel_count=len(channels), attachment_count=0, metadata_count=len(metadata),
-            chunk_count=len(chunk_indexes),
-            message_start_time=int(log_time.min()) if len(log_time) else 0,
-            message_end_time=int(log_time.max()) if len(log_time) else 0,
-            channel_message_counts={int(cid): int(n) for cid, n in zip(channel_ids, counts)
-                                    if n})
-        groups = [(Opcode.SCHEMA, schemas), (Opcode.CHANNEL, channel_records),
-                  (Opcode.STATISTICS, [statistics]), (Opcode.CHUNK_INDEX, chunk_indexes),
-                  (Opcode.METADATA_INDEX, metadata_indexes)]
+            message_count=sum(self.message_counts.values()), schema_count=len(self.schemas),
+            channel_count=len(self.channel_records), attachment_count=0,
+            metadata_count=len(self.metadata), chunk_count=len(self.chunk_indexes),
+            message_start_time=first, message_end_time=last,
+            channel_message_counts={cid: n for cid, n in self.message_counts.items() if n})
+        groups = [(Opcode.SCHEMA, self.schemas), (Opcode.CHANNEL, self.channel_records),
+                  (Opcode.STATISTICS, [statistics]), (Opcode.CHUNK_INDEX, self.chunk_indexes),
+                  (Opcode.METADATA_INDEX, self.metadata_indexes)]
         offsets = []
         for opcode, records in groups:
             if records:

@@ -1,0 +1,117 @@
+"""The long-log path holds each thing about once and gives the same numbers as before: the CSV
+reader parses block by block, the window statistics and the IMU increments are computed a
+block at a time, the epoch store's covariances are read a block at a time, and solution.mcap
+is written one time window after another. Each is checked against the whole-array result."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from insproc.estimation import spill, stationary
+from insproc.log import ImuData, Log
+from insproc.nav.strapdown import imu_increments
+from insproc.readers import csv as csv_reader
+from insproc.writers import mcap as mcap_writer
+
+from .synthetic import make_reference, make_run
+
+
+def _window_stats_whole(x, win, hop):
+    """The former one-shot version: cumulative sums of the whole array."""
+    x = x - np.median(x[::hop], axis=0)
+    starts = np.arange(0, len(x) - win + 1, hop)
+    c1 = np.concatenate([np.zeros((1, x.shape[1])), np.cumsum(x, axis=0)])
+    c2 = np.concatenate([np.zeros((1, x.shape[1])), np.cumsum(x * x, axis=0)])
+    s1, s2 = c1[starts + win] - c1[starts], c2[starts + win] - c2[starts]
+    mean = s1 / win
+    return mean, np.maximum(s2 / win - mean * mean, 0.0) * win / max(win - 1, 1)
+
+
+@pytest.mark.parametrize("n, win, hop", [(1000, 50, 12), (5003, 200, 50), (40, 5, 1)])
+def test_window_stats_in_blocks_equals_one_cumulative_sum(monkeypatch, n, win, hop):
+    monkeypatch.setattr(stationary, "WINDOW_STATS_BLOCK", 337)  # many blocks, odd boundaries
+    x = np.random.default_rng(n).normal(size=(n, 3)) * 0.01 + [0.1, 2.0, -9.8]
+    for got, want in zip(stationary.window_stats(x, win, hop), _window_stats_whole(x, win, hop)):
+        assert np.array_equal(got, want)  # the same additions in the same order: bit-equal
+
+
+def test_imu_increments_on_disk_equal_those_in_memory(monkeypatch):
+    rng = np.random.default_rng(3)
+    t = np.cumsum(rng.uniform(0.0024, 0.0026, 5000))
+    imu = ImuData(t, rng.normal(size=(5000, 3)), rng.normal(size=(5000, 3)) + [0, 0, -9.8])
+    monkeypatch.setattr(spill, "SPILL_THRESHOLD_BYTES", 1000)
+    monkeypatch.setattr(spill, "BLOCK", 777)
+    got = spill.imu_increments_for_filter(imu)
+    assert isinstance(got[2], np.memmap)  # on disk, in an unlinked file
+    for a, b in zip(got, imu_increments(imu)):
+        assert np.array_equal(np.asarray(a), b)
+    spill.release_pages(*got[1:])  # handing the pages back keeps the data
+    assert np.array_equal(np.asarray(got[3]), imu_increments(imu)[3])
+
+
+def test_csv_reader_in_blocks_counts_damage_as_before(tmp_path, monkeypatch):
+    monkeypatch.setattr(csv_reader, "CHUNK_ROWS", 7)  # blocks far smaller than the file
+    rows = ["time_s,gyro_x_rad_s,gyro_y_rad_s,gyro_z_rad_s,accel_x_m_s2,accel_y_m_s2,accel_z_m_s2"]
+    for k in range(60):
+        rows.append(f"{k * 0.01:.2f},0.001,0.002,0.003,0.1,0.2,-9.8")
+    rows[10] = "0.09,0.001,0.002,0.003,0.1,0.2,-9.8,99,98"  # too many fields: skipped
+    rows[20] = "0.19,abc,0.002,0.003,0.1,0.2,-9.8"  # text in a number: NaN
+    rows[30] = "# a comment line"
+    rows.insert(40, "   ")
+    rows[45] = rows[44]  # a duplicated time stamp
+    raw = ("\n".join(rows) + "\n").encode().replace(b"0.1,0.2", b"0.1,0.2\x00", 1)
+    (tmp_path / "imu.csv").write_bytes(raw + b"0.60,\xff\xfe,0,0,0,0,-9.8\n")
+    log = Log(source="x", format="csv")
+    names, chunks = csv_reader._load_chunks(tmp_path / "imu.csv", ["time_s"], log)
+    assert len(chunks) > 5 and names[0] == "time_s"
+    data = np.concatenate(chunks)
+    assert len(data) == 60 - 2 + 1  # 61 lines less the skipped and the comment, plus the last
+    assert log.dropped["imu.csv: malformed lines skipped (wrong number of fields)"] == 1
+    assert log.dropped["imu.csv: cells that are not numbers (read as missing)"] == 2
+    whole = Log(source="x", format="csv")
+    full = csv_reader.read_csv_folder(tmp_path)
+    monkeypatch.setattr(csv_reader, "CHUNK_ROWS", 1 << 20)
+    one_block = csv_reader.read_csv_folder(tmp_path)
+    assert whole is not None and np.array_equal(full.imu.time_s, one_block.imu.time_s)
+    assert np.array_equal(full.imu.gyro, one_block.imu.gyro, equal_nan=True)
+    assert full.dropped == one_block.dropped and full.imu.gyro.flags.c_contiguous
+    assert "imu.csv: duplicated time stamp" in str(full.dropped)
+
+
+def _messages(path):
+    with open(path, "rb") as fh:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        msgs = [(c.topic, m.log_time, m.sequence, bytes(m.data))
+                for _, c, m in reader.iter_messages(log_time_order=True)]
+    return msgs, summary
+
+
+@pytest.mark.parametrize("flavor", ["foxglove", "ros2"])
+def test_mcap_in_time_windows_holds_the_same_messages(tmp_path, monkeypatch, flavor):
+    result = make_run(duration=95.0)
+    ref = make_reference(result)
+    whole = tmp_path / "whole.mcap"
+    counts = mcap_writer.write_solution_mcap(result, whole, flavor, ref)
+    monkeypatch.setattr(mcap_writer, "MCAP_WINDOW_S", 20.0)  # 5 windows
+    parts = tmp_path / "windows.mcap"
+    assert mcap_writer.write_solution_mcap(result, parts, flavor, ref) == counts
+    (a, sa), (b, sb) = _messages(whole), _messages(parts)
+    assert len(a) == sum(counts.values()) > 1000
+    # every message: its topic, time and bytes (the sequence numbers of /tf, which joins the
+    # solution's frames and the onboard ones, follow time within each window, not the order
+    # the two were joined in: compared as numbering each channel 0..n-1)
+    assert sorted(m[:2] + m[3:] for m in a) == sorted(m[:2] + m[3:] for m in b)
+    for msgs in (a, b):
+        for topic in {m[0] for m in msgs}:
+            seq = sorted(m[2] for m in msgs if m[0] == topic)
+            assert seq == list(range(len(seq))), topic
+    same_seq = [m for m in a if m[0] != "/tf"]
+    assert sorted(same_seq) == sorted(m for m in b if m[0] != "/tf")
+    assert [m[1] for m in b] == sorted(m[1] for m in b)
+    assert sa.statistics.message_count == sb.statistics.message_count
+    assert sa.statistics.channel_message_counts == sb.statistics.channel_message_counts
+    assert len(sb.chunk_indexes) >= 5 and {c.topic for c in sa.channels.values()} == {
+        c.topic for c in sb.channels.values()}
