@@ -228,8 +228,6 @@ def test_killed_dask_worker_process_log_is_retried_or_recorded(fleet_dir, tmp_pa
     import dask
 
     monkeypatch.setenv(batch.FAULT_ENV, "kill-worker-once:garbage,kill-worker:plane-4.2-no-imu")
-    logs = [str(fleet_dir / "garbage.bin"), str(fleet_dir / "plane-4.2-no-imu.bin"),
-            str(fleet_dir / "drives" / "sim-drive")]
     runs = tmp_path / "runs"
     # one task per worker thread (no task queued behind the killer, blamed for its deaths);
     # a task is given up after its second worker death
@@ -237,16 +235,22 @@ def test_killed_dask_worker_process_log_is_retried_or_recorded(fleet_dir, tmp_pa
                           "distributed.scheduler.worker-saturation": 1.0}), \
             distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                                      dashboard_address=":0") as cluster:
-        rows = {r["run"]: r for r in batch.run_batch(logs, runs, {}, quiet=True,
-                                                     scheduler=cluster.scheduler_address)}
+        first = batch.run_batch([str(fleet_dir / "garbage.bin"),
+                                 str(fleet_dir / "drives" / "sim-drive")], runs, {}, quiet=True,
+                                scheduler=cluster.scheduler_address)
+        # the log that kills every worker it lands on, on its own (two deaths at once would
+        # count against a log that merely shared the moment)
+        second = batch.run_batch([str(fleet_dir / "plane-4.2-no-imu.bin")], runs, {},
+                                 quiet=True, scheduler=cluster.scheduler_address)
+    rows = {r["run"]: r for r in first + second}
     assert (runs / ".batch" / "garbage.worker-killed").is_file()  # its first worker died
     retried = rows["garbage"]
-    assert retried["status"] == "error" and "not a log format" in retried["error"]
+    assert retried["status"] == "error" and "not a log format" in retried["error"], retried
     dead = rows["plane-4.2-no-imu"]
     assert dead["status"] == "crashed" and "Dask worker" in dead["error"], dead["error"]
     assert "\n" not in dead["error"]
     assert rows["sim-drive"]["status"] == "ok", rows["sim-drive"]["error"]
-    assert len(pd.read_csv(runs / "fleet.csv")) == 3
+    assert len(pd.read_csv(runs / "fleet.csv")) == 1  # the last batch's table
     assert not (runs / ".staging").exists()  # the dead workers' attempts are cleared too
     assert sorted(p.name for p in runs.iterdir() if not p.name.startswith(".")) == sorted(
         ["fleet.parquet", "fleet.csv", "index.html", "sim-drive"])

@@ -31,7 +31,7 @@ def _window_stats_whole(x, win, hop):
 
 @pytest.mark.parametrize("n, win, hop", [(1000, 50, 12), (5003, 200, 50), (40, 5, 1)])
 def test_window_stats_in_blocks_equals_one_cumulative_sum(monkeypatch, n, win, hop):
-    monkeypatch.setattr(stationary, "WINDOW_STATS_BLOCK", 337)  # many blocks, odd boundaries
+    monkeypatch.setattr(stationary, "CUMSUM_BLOCK", 337)  # many blocks, odd boundaries
     x = np.random.default_rng(n).normal(size=(n, 3)) * 0.01 + [0.1, 2.0, -9.8]
     for got, want in zip(stationary.window_stats(x, win, hop), _window_stats_whole(x, win, hop)):
         assert np.array_equal(got, want)  # the same additions in the same order: bit-equal

@@ -47,6 +47,7 @@ from .aiding_residuals import (  # noqa: F401  (the aiding measurement types, re
 )
 from .error_model import AuxState, StateLayout
 from .measurement_registry import Measurement
+from .stationary import cumulative_sums_at
 
 #: ISA troposphere: sea-level pressure (Pa) and temperature (K), lapse rate (K/m), and the
 #: exponent R L / (g0 M) with R = 8.314462618 J/(mol K), g0 = 9.80665, M = 0.0289644 kg/mol
@@ -103,11 +104,11 @@ def measured_inclination(imu: ImuData, time_s: np.ndarray, field_b: np.ndarray, 
     is more than 10 % off), so the vehicle is not accelerating much.
     Elsewhere the dip is NaN."""
     _, accel = imu.rates()
-    csum = np.vstack([np.zeros(3), np.cumsum(accel, axis=0)])
     lo = np.searchsorted(imu.time_s, time_s - 0.5 * MAG_LEVEL_WINDOW_S)
     hi = np.searchsorted(imu.time_s, time_s + 0.5 * MAG_LEVEL_WINDOW_S)
     count = hi - lo
-    f = (csum[hi] - csum[lo]) / np.maximum(count, 1)[:, None]
+    csum = cumulative_sums_at(lambda a, b: accel[a:b], len(accel), np.concatenate([lo, hi]))
+    f = (csum[len(lo):] - csum[:len(lo)]) / np.maximum(count, 1)[:, None]
     f_norm = np.linalg.norm(f, axis=1)
     # an accelerometer bias or scale error (tens of mg on consumer parts) moves the resting
     # magnitude off g; the log's median magnitude is the resting one unless the vehicle
@@ -253,12 +254,12 @@ def stationary_updates(imu: ImuData, periods, cfg: AidingConfig, gyro_arw: float
     if cfg.zaru:
         # mean raw gyro over [t - step/2, t + step/2] from cumulative sums of the samples
         gyro, _ = imu.rates()
-        csum = np.vstack([np.zeros(3), np.cumsum(gyro, axis=0)])
         lo = np.searchsorted(imu.time_s, t - 0.5 * step)
         hi = np.maximum(np.searchsorted(imu.time_s, t + 0.5 * step), lo + 1)
         hi = np.minimum(hi, len(imu.time_s))
         lo = np.minimum(lo, hi - 1)
-        mean_rate = (csum[hi] - csum[lo]) / (hi - lo)[:, None]
+        csum = cumulative_sums_at(lambda a, b: gyro[a:b], len(gyro), np.concatenate([lo, hi]))
+        mean_rate = (csum[len(lo):] - csum[:len(lo)]) / (hi - lo)[:, None]
         sigma = np.sqrt(cfg.zaru_sigma_rad_s**2 + gyro_arw**2 / step)
         out.append(ZeroAngularRate(t, mean_rate, np.full((len(t), 3), sigma)))
     return out

@@ -11,6 +11,7 @@ import math
 import numpy as np
 
 from ..nav.attitude import rotation_from_euler
+from .stationary import cumulative_sums_at
 
 #: how well normal gravity (Somigliana, with height) matches the local gravity, m/s^2
 GRAVITY_MODEL_SIGMA = 1e-3
@@ -70,10 +71,14 @@ def quasi_static_level(imu, gnss_vel, t: float, accel_bias_sigma: float, g: floa
     hi = int(np.searchsorted(ts, t + QUASI_STATIC_SEARCH_S))
     lo, hi = max(0, min(lo, len(ts) - n)), max(min(hi, len(ts)), lo + n)
     starts = np.arange(lo, hi - n + 1, max(1, n // 4))
-    c_g = np.vstack([np.zeros((1, 3)), np.cumsum(gyro * imu.sample_intervals()[:, None], axis=0)])
-    c_f = np.vstack([np.zeros((1, 3)), np.cumsum(accel, axis=0)])
-    turned = np.linalg.norm(c_g[starts + n] - c_g[starts], axis=1)
-    f_mean = (c_f[starts + n] - c_f[starts]) / n
+    # cumulative sums read at the stretch ends only (a long log's are never held whole)
+    dt = imu.sample_intervals()
+    ends = np.concatenate([starts, starts + n])
+    c_g = cumulative_sums_at(lambda a, b: gyro[a:b] * dt[a:b, None], len(ts), ends)
+    c_f = cumulative_sums_at(lambda a, b: accel[a:b], len(ts), ends)
+    m = len(starts)
+    turned = np.linalg.norm(c_g[m:] - c_g[:m], axis=1)
+    f_mean = (c_f[m:] - c_f[:m]) / n
     if gnss_vel is not None:
         tg, vg, _ = gnss_vel
         v0 = np.stack([np.interp(ts[starts], tg, vg[:, k]) for k in range(3)], axis=1)

@@ -42,36 +42,51 @@ class StationaryPeriod:
         return self.end_s - self.start_s
 
 
-#: rows summed at a time by window_stats (its memory does not grow with the log)
-WINDOW_STATS_BLOCK = 1 << 18
+#: rows summed at a time by cumulative_sums_at (its memory does not grow with the log)
+CUMSUM_BLOCK = 1 << 18
+
+
+def cumulative_sums_at(rows, n: int, positions: np.ndarray) -> np.ndarray:
+    """``c[positions]`` of the cumulative sums ``c[j]`` of the first ``j`` of ``n`` rows
+    (``c[0] = 0``), where ``rows(a, b)`` gives rows ``a..b-1`` as an (b - a, k) array.
+
+    Taken a block of rows at a time, each block's sums continuing from the last: the same
+    additions in the same order as ``np.cumsum`` over all the rows (so the same numbers), with
+    neither the rows nor their sums of a long log in memory at once."""
+    ends, back = np.unique(np.asarray(positions, np.int64), return_inverse=True)
+    out, carry = None, None
+    for a in range(0, max(n, 1), CUMSUM_BLOCK):
+        b = min(a + CUMSUM_BLOCK, n)
+        block = rows(a, b)
+        if out is None:
+            out, carry = np.zeros((len(ends), block.shape[1])), np.zeros((1, block.shape[1]))
+        sums = np.cumsum(np.concatenate([carry, block]), axis=0)  # sums[j]: rows < a + j
+        i0, i1 = np.searchsorted(ends, a), np.searchsorted(ends, b, side="right")
+        out[i0:i1] = sums[ends[i0:i1] - a]
+        carry = sums[-1:]
+    return out[back.ravel()]
 
 
 def window_stats(x: np.ndarray, win: int, hop: int) -> tuple[np.ndarray, np.ndarray]:
     """Mean and variance (per axis) of the windows of ``win`` consecutive rows of ``x`` that
     start every ``hop`` rows.
 
-    Cumulative sums of the data minus a median (which keeps the sums well conditioned), taken
-    a block of rows at a time, each block's sums continuing from the last (the same additions
-    in the same order as one cumulative sum of the whole log, without its copies), and read at
-    the window ends only.
+    Cumulative sums of the data minus a median (which keeps the sums well conditioned), read
+    at the window ends (:func:`cumulative_sums_at`).
     """
     med = np.median(x[::hop], axis=0)
-    n, k = x.shape
-    starts = np.arange(0, n - win + 1, hop)
-    ends = np.unique(np.concatenate([starts, starts + win]))  # indices into the sums
-    c1, c2 = np.empty((len(ends), k)), np.empty((len(ends), k))
-    carry1, carry2 = np.zeros((1, k)), np.zeros((1, k))
-    for a in range(0, n, WINDOW_STATS_BLOCK):
-        b = min(a + WINDOW_STATS_BLOCK, n)
+    starts = np.arange(0, len(x) - win + 1, hop)
+
+    def squares(a, b):
         d = x[a:b] - med
-        s1 = np.cumsum(np.concatenate([carry1, d]), axis=0)  # s1[j]: sum of rows < a + j
-        s2 = np.cumsum(np.concatenate([carry2, d * d]), axis=0)
-        i0, i1 = np.searchsorted(ends, a), np.searchsorted(ends, b, side="right")
-        c1[i0:i1], c2[i0:i1] = s1[ends[i0:i1] - a], s2[ends[i0:i1] - a]
-        carry1, carry2 = s1[-1:], s2[-1:]
-    lo, hi = np.searchsorted(ends, starts), np.searchsorted(ends, starts + win)
-    s1 = c1[hi] - c1[lo]
-    s2 = c2[hi] - c2[lo]
+        return d * d
+
+    ends = np.concatenate([starts, starts + win])
+    c1 = cumulative_sums_at(lambda a, b: x[a:b] - med, len(x), ends)
+    c2 = cumulative_sums_at(squares, len(x), ends)
+    m = len(starts)
+    s1 = c1[m:] - c1[:m]
+    s2 = c2[m:] - c2[:m]
     mean = s1 / win
     var = np.maximum(s2 / win - mean * mean, 0.0) * win / max(win - 1, 1)
     return mean, var

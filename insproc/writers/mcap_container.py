@@ -177,9 +177,10 @@ class McapStream:
     """An MCAP file written one time window after another (:meth:`add`, then :meth:`finish`),
     so that a long log's messages need not all be in memory at once: each window's messages
     are merged in log time order and chunked as :func:`write_mcap` does (windows in time
-    order give a file in time order; chunk indexes carry each chunk's time range anyway). A channel is known by its topic; it is declared (its schema
-    and channel records) before the first window that has it, and its sequence numbers go on
-    from window to window. With one window the file is the one :func:`write_mcap` writes."""
+    order give a file in time order; chunk indexes carry each chunk's time range anyway).
+    A channel is known by its topic; it is declared (its schema and channel records) before
+    the first window that has it, and its sequence numbers go on from window to window. With
+    one window the file is the one :func:`write_mcap` writes."""
 
     def __init__(self, fh, profile: str = "", library: str = "",
                  metadata: dict[str, dict[str, str]] | None = None, compression: str = "zstd",
