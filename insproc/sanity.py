@@ -188,6 +188,19 @@ class QuietWindow:
         return float(np.linalg.norm(self.mean_accel))
 
 
+#: rows whose norms are taken at a time (row_norms)
+NORM_BLOCK = 1 << 18
+
+
+def row_norms(x: np.ndarray) -> np.ndarray:
+    """``np.linalg.norm(x, axis=1)``, the same numbers, a block of rows at a time: the squares of
+    a long log's samples are never all in memory."""
+    out = np.empty(len(x))
+    for a in range(0, len(x), NORM_BLOCK):
+        out[a:a + NORM_BLOCK] = np.linalg.norm(x[a:a + NORM_BLOCK], axis=1)
+    return out
+
+
 def quietest_window(imu: ImuData, window_s: float = QUIET_WINDOW_S) -> QuietWindow | None:
     """The window of about ``window_s`` seconds with the stillest accelerometer, or ``None``
     when the stream has no finite window. Works on rates (increments are divided by their
@@ -215,7 +228,7 @@ def quietest_window(imu: ImuData, window_s: float = QUIET_WINDOW_S) -> QuietWind
         return None
     # A steady turn at constant speed is as still for the accelerometer as rest is; among the
     # still windows, rest is the one where the gyro reads least.
-    gyro_norm = np.linalg.norm(gyro[:m], axis=1).reshape(k, per_window).mean(axis=1)
+    gyro_norm = row_norms(gyro[:m]).reshape(k, per_window).mean(axis=1)
     still = np.flatnonzero(score < REST_SCORE)
     if len(still):
         best = int(still[np.argmin(gyro_norm[still])])
@@ -532,8 +545,8 @@ def _rows_outside(stream) -> tuple[np.ndarray, str]:
         if isinstance(stream, ImuData):
             gyro, accel = stream.rates()
             bad |= ~np.all(np.isfinite(stream.gyro) & np.isfinite(stream.accel), axis=1)
-            bad |= np.linalg.norm(gyro, axis=1) > MAX_RATE_RAD_S
-            bad |= np.linalg.norm(accel, axis=1) > MAX_ACCEL_M_S2
+            bad |= row_norms(gyro) > MAX_RATE_RAD_S
+            bad |= row_norms(accel) > MAX_ACCEL_M_S2
             return bad, (f"NaN/inf or beyond {MAX_ACCEL_M_S2:g} m/s^2, "
                          f"{MAX_RATE_RAD_S:g} rad/s")
         lla = getattr(stream, "lla", None)
