@@ -2,7 +2,7 @@
 
     python benchmarks/bench_batch.py                   # both parts, defaults below
     python benchmarks/bench_batch.py --logs 4 --minutes 10 --workers 1,2   # fleet part only
-    python benchmarks/bench_batch.py --logs 0 --long-hours 1,2             # long-log part only
+    python benchmarks/bench_batch.py --logs 0 --long-hours 1,3,10          # long-log part only
 
 Fleet part: simulates ``--logs`` racetrack logs of ``--minutes`` each (200 Hz IMU, 10 Hz GNSS,
 different seeds; kept in ``--workdir`` for the next run), then solves and diagnoses the folder
@@ -13,8 +13,9 @@ and of the batch process, and the per-log cost that a cluster estimate needs.
 Long-log part: simulates one log of each of ``--long-hours`` hours at 400 Hz (10 Hz GNSS) and
 runs the whole path in a fresh process per log, as `insproc batch` does: reading, alignment
 and set-up, forward filter, smoother, writing the run folder, diagnose (report included),
-printing the wall time and the peak resident memory of each stage (memory sampled every
-20 ms), so growth with the log's length shows stage by stage.
+printing the wall time, the resident memory at the start of each stage and its peak (sampled
+every 20 ms), and the peak of its anonymous part (without the page cache of memmapped files),
+so growth with the log's length shows stage by stage.
 
 numba kernels are compiled (once per source version) by an untimed warm-up solve first.
 """
