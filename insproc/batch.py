@@ -593,7 +593,8 @@ def _solve_simulated_drive() -> None:
         log = sim.simulate(sim.racetrack(40.0), preset_imu("consumer"), imu_rate_hz=100.0,
                            gnss_rate_hz=5.0, seed=1)
         write_csv_log(log, Path(tmp) / "drive", force=True, truth_stride=10)
-        solve_and_diagnose(str(Path(tmp) / "drive"), Path(tmp) / "run", "warm-up", {})
+        params, _ = solve_options_key(solve_params_with_defaults({}))
+        solve_and_diagnose(str(Path(tmp) / "drive"), Path(tmp) / "run", "warm-up", params)
 
 
 def _warm_in_child(logs: list[str], quiet: bool) -> None:

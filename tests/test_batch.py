@@ -262,8 +262,8 @@ def test_cold_kernel_cache_parallel_children_all_solve(tmp_path, monkeypatch):
     compiled object yet for Library"), and every log solves."""
     cache = tmp_path / "kernels"
     monkeypatch.setenv("INSPROC_CACHE_DIR", str(cache))
-    for seed in (1, 2, 3):
-        log = sim.simulate(sim.racetrack(30.0), preset_imu("consumer"), imu_rate_hz=50.0,
+    for seed in (1, 2, 3):  # as the fleet's simulated drive, which aligns on its motion
+        log = sim.simulate(sim.racetrack(60.0), preset_imu("consumer"), imu_rate_hz=100.0,
                            gnss_rate_hz=5.0, seed=seed)
         write_csv_log(log, tmp_path / "logs" / f"drive-{seed}", force=True, truth_stride=10)
     rows = batch.run_batch([str(tmp_path / "logs")], tmp_path / "runs", {}, jobs=2, quiet=True)

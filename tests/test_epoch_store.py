@@ -116,7 +116,7 @@ def test_pipeline_failures_leave_no_store(tmp_temp, monkeypatch, two_imu_log):
 
     monkeypatch.setattr(ekf, "_forward_epochs", real)
 
-    def interrupted(run):
+    def interrupted(run, *args, **kwargs):  # smooth(run, covariance_rows=True)
         assert len(os.listdir(tmp_temp)) == 1
         raise KeyboardInterrupt
 
