@@ -48,18 +48,51 @@ class StationaryPeriod:
         return self.end_s - self.start_s
 
 
+#: rows summed at a time by cumulative_sums_at (its memory does not grow with the log)
+CUMSUM_BLOCK = 1 << 18
+
+
+def cumulative_sums_at(rows, n: int, positions: np.ndarray) -> np.ndarray:
+    """``c[positions]`` of the cumulative sums ``c[j]`` of the first ``j`` of ``n`` rows
+    (``c[0] = 0``), where ``rows(a, b)`` gives rows ``a..b-1`` as an (b - a, k) array.
+
+    Taken a block of rows at a time, each block's sums continuing from the last: the same
+    additions in the same order as ``np.cumsum`` over all the rows (so the same numbers), with
+    neither the rows nor their sums of a long log in memory at once."""
+    ends, back = np.unique(np.asarray(positions, np.int64), return_inverse=True)
+    out, carry = None, None
+    for a in range(0, max(n, 1), CUMSUM_BLOCK):
+        b = min(a + CUMSUM_BLOCK, n)
+        block = rows(a, b)
+        if out is None:
+            out, carry = np.zeros((len(ends), block.shape[1])), np.zeros((1, block.shape[1]))
+        sums = np.cumsum(np.concatenate([carry, block]), axis=0)  # sums[j]: rows < a + j
+        i0, i1 = np.searchsorted(ends, a), np.searchsorted(ends, b, side="right")
+        out[i0:i1] = sums[ends[i0:i1] - a]
+        carry = sums[-1:]
+    return out[back.ravel()]
+
+
 def window_stats(x: np.ndarray, win: int, hop: int) -> tuple[np.ndarray, np.ndarray]:
     """Mean and variance (per axis) of the windows of ``win`` consecutive rows of ``x`` that
     start every ``hop`` rows.
 
-    Cumulative sums of the data minus a median (which keeps the sums well conditioned).
+    Cumulative sums of the data minus a median (which keeps the sums well conditioned), read
+    at the window ends (:func:`cumulative_sums_at`).
     """
-    x = x - np.median(x[::hop], axis=0)
+    med = np.median(x[::hop], axis=0)
     starts = np.arange(0, len(x) - win + 1, hop)
-    c1 = np.concatenate([np.zeros((1, x.shape[1])), np.cumsum(x, axis=0)])
-    c2 = np.concatenate([np.zeros((1, x.shape[1])), np.cumsum(x * x, axis=0)])
-    s1 = c1[starts + win] - c1[starts]
-    s2 = c2[starts + win] - c2[starts]
+
+    def squares(a, b):
+        d = x[a:b] - med
+        return d * d
+
+    ends = np.concatenate([starts, starts + win])
+    c1 = cumulative_sums_at(lambda a, b: x[a:b] - med, len(x), ends)
+    c2 = cumulative_sums_at(squares, len(x), ends)
+    m = len(starts)
+    s1 = c1[m:] - c1[:m]
+    s2 = c2[m:] - c2[:m]
     mean = s1 / win
     var = np.maximum(s2 / win - mean * mean, 0.0) * win / max(win - 1, 1)
     return mean, var
