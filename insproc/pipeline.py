@@ -481,7 +481,8 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
                         t_imu, dt, dtheta, dvel, start, new_alignment, gnss, config, options,
                         layout, gnss_measurements(gnss, config, options.gnss_outages, lever_index,
                                                   delay_index, error_index, quality)
-                        + aiding.measurements, wl_warnings, quality), delay_index)
+                        + aiding.measurements, wl_warnings, quality), delay_index,
+                    first=alignment)
             init = joined.start
             output_times = np.arange(init.time_s, t_imu[-1] + 1e-9, 1.0 / rate)
     # after the noise identification, whose passes keep the configured ZUPT/ZARU noise (its IMU
@@ -675,7 +676,7 @@ def _with_error_states(config: Config, layout, init, aiding, gnss, quality=None)
 
 
 def realigned(log, config, options, init, aligned, gnss, layout, quality, warnings,
-              start_from, delay_index=-1):
+              start_from, delay_index=-1, first=None):
     """The alignment redone with the identified IMU model ``config.imu``, its filter state
     (auxiliary states as in ``aligned``; a GNSS delay state keeps the start ``init`` gave it)
     and the whole-log start from it (``start_from(state, alignment, warnings)``, see
@@ -684,13 +685,19 @@ def realigned(log, config, options, init, aligned, gnss, layout, quality, warnin
     on a navigation-grade IMU it aligned in motion, took the horizontal Earth rate (10 deg/h)
     as gyro bias and levelled to 0.18 deg at a 1.5 deg sigma; the filter, given the identified
     small process noise, never recovered from that start (smoothed roll and pitch 9 arcsec off
-    at a 2 arcsec sigma, 26-34 % of epochs inside 2 sigma)."""
+    at a 2 arcsec sigma, 26-34 % of epochs inside 2 sigma).
+
+    ``first``: the first alignment. One made in motion keeps its epoch and heading when the
+    redone one takes the same heading source and is no better than a near-tie in yaw sigma
+    (see :func:`keeps_first_alignment`); the start is still rebuilt with the identified model."""
     from .estimation.align import align
 
     new = align(log, config.imu, heading_source=options.heading_source,
                 initial_yaw=options.initial_yaw, initial_yaw_sigma=options.initial_yaw_sigma,
                 window=options.align_window,
                 ground_vehicle=config.aiding.nhc or config.aiding.vehicle in WHEELED_VEHICLES)
+    if first is not None and keeps_first_alignment(first, new):
+        new = first
     fresh = initial_state(new, gnss, config, layout, quality)
     fresh.aux = aligned.aux.copy()
     if delay_index >= 0:
@@ -701,6 +708,25 @@ def realigned(log, config, options, init, aligned, gnss, layout, quality, warnin
     joined = start_from(fresh, new, extra)
     warnings += [w for w in list(getattr(new, "warnings", [])) + extra if w not in warnings]
     return new, fresh, joined
+
+
+def keeps_first_alignment(first, new) -> bool:
+    """Whether realignment keeps the ``first`` alignment over the ``new`` one: both made in
+    motion from the same heading source, the new yaw sigma within the alignment's own near-tie
+    tolerance of the first (``align.CHOICE_SIGMA_FACTOR`` / ``CHOICE_SIGMA_MARGIN``). Without a
+    rest the identified model neither levels nor gyrocompasses differently; it only moves the
+    candidates' sigmas by a little (the gyro bias sigma that turns a course back to its
+    epoch), and that was enough to move the alignment to another epoch of a never-at-rest
+    slow rover, whose whole-log run then settled 12-27 deg off in yaw at a 7-12 deg sigma
+    (12 % of epochs inside 2 sigma, against 100 % from the first alignment)."""
+    from .estimation.align import CHOICE_SIGMA_FACTOR, CHOICE_SIGMA_MARGIN
+
+    if getattr(first, "stationary", True) or getattr(new, "stationary", True):
+        return False
+    if getattr(first, "heading_source", None) != getattr(new, "heading_source", None):
+        return False
+    s_first, s_new = float(first.euler_sigma[2]), float(new.euler_sigma[2])
+    return s_first <= max(s_new * CHOICE_SIGMA_FACTOR, s_new + CHOICE_SIGMA_MARGIN)
 
 
 def identify_noise_model(t_imu, dt, dtheta, dvel, init, layout, aiding, gnss, config, options,

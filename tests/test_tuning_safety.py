@@ -160,3 +160,18 @@ def test_slow_rover_tuned_holds_its_yaw_honestly():
     assert yaw[True][0] < 1.2 * yaw[False][0] + 0.1, yaw
     assert yaw[True][1] > 0.85, yaw
     assert "noise_model" in runs[True].stats
+
+
+def test_realignment_keeps_an_in_motion_alignment_it_only_ties():
+    """Redone without a rest, same heading source, a near-tie in yaw sigma: the first
+    alignment (epoch and heading) stays; a rest alignment or a clearly better heading is taken."""
+    from insproc.pipeline import keeps_first_alignment
+
+    def al(sigma_deg, stationary=False, source="course"):
+        return SimpleNamespace(stationary=stationary, heading_source=source,
+                               euler_sigma=np.radians([1.0, 1.0, sigma_deg]))
+
+    assert keeps_first_alignment(al(10.66), al(10.56))
+    assert not keeps_first_alignment(al(10.66), al(3.0))
+    assert not keeps_first_alignment(al(10.66), al(10.56, source="magnetometer"))
+    assert not keeps_first_alignment(al(0.5, stationary=True), al(0.5, stationary=True))
