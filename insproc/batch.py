@@ -583,18 +583,12 @@ def warm_kernel_cache(logs: Iterable[str] = (), folder: str | Path | None = None
 
 
 def _solve_simulated_drive() -> None:
-    """Solve and diagnose a 40 s simulated drive, with the default options, in a temporary
-    folder (removed)."""
-    from . import sim
-    from .config import preset_imu
-    from .writers.csv_log import write_csv_log
+    """The first run's warm-up (:func:`insproc.startup.warm_kernels`: every reader's kernels and
+    a whole solve of a short simulated drive), so that a batch and a single ``solve`` share one
+    warm-up and one stamp instead of compiling twice."""
+    from .startup import warm_kernels
 
-    with tempfile.TemporaryDirectory(prefix="insproc-warm-") as tmp:
-        log = sim.simulate(sim.racetrack(40.0), preset_imu("consumer"), imu_rate_hz=100.0,
-                           gnss_rate_hz=5.0, seed=1)
-        write_csv_log(log, Path(tmp) / "drive", force=True, truth_stride=10)
-        params, _ = solve_options_key(solve_params_with_defaults({}))
-        solve_and_diagnose(str(Path(tmp) / "drive"), Path(tmp) / "run", "warm-up", params)
+    warm_kernels()
 
 
 def _warm_in_child(logs: list[str], quiet: bool) -> None:
