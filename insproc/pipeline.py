@@ -421,12 +421,17 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
     # whole-log coverage: the filter starts at the start of the IMU+GNSS span, from a backward
     # pass when the alignment epoch is later; ``aligned`` keeps the alignment's state
     aligned = init
+
+    def carried_to_log_start(start, at_alignment, into_warnings):
+        # with the config and layout in force when called (the tuned ones after tuning)
+        return whole_log_start(t_imu, dt, dtheta, dvel, start, at_alignment, gnss, config,
+                               options, layout, gnss_measurements(
+                                   gnss, config, options.gnss_outages, lever_index,
+                                   delay_index, error_index, quality) + aiding.measurements,
+                               into_warnings, quality)
+
     with clock("backward"):
-        joined = whole_log_start(t_imu, dt, dtheta, dvel, aligned, alignment, gnss, config,
-                                 options, layout, gnss_measurements(
-                                     gnss, config, options.gnss_outages, lever_index,
-                                     delay_index, error_index, quality) + aiding.measurements,
-                                 warnings, quality)
+        joined = carried_to_log_start(aligned, alignment, warnings)
     init = joined.start
     output_times = np.arange(init.time_s, t_imu[-1] + 1e-9, 1.0 / rate)
 
@@ -477,12 +482,7 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
             with clock("realignment"):
                 alignment, aligned, joined = realigned(
                     log, config, options, init, aligned, gnss, layout, quality, warnings,
-                    lambda start, new_alignment, wl_warnings: whole_log_start(
-                        t_imu, dt, dtheta, dvel, start, new_alignment, gnss, config, options,
-                        layout, gnss_measurements(gnss, config, options.gnss_outages, lever_index,
-                                                  delay_index, error_index, quality)
-                        + aiding.measurements, wl_warnings, quality), delay_index,
-                    first=alignment)
+                    carried_to_log_start, delay_index, first=alignment)
             init = joined.start
             output_times = np.arange(init.time_s, t_imu[-1] + 1e-9, 1.0 / rate)
     # after the noise identification, whose passes keep the configured ZUPT/ZARU noise (its IMU
