@@ -31,6 +31,13 @@ may not hold, is applied again at the alignment epoch as a measurement
 (:class:`AlignmentHeading`); its innovation is the check that the whole-log run agrees with
 the alignment.
 
+The inflation is gap-aware. It pays for data used twice, so it is only due when the backward
+pass used data: when the alignment epoch is less than :data:`MIN_BACKWARD_S` after the start
+(a rest period detected a fraction of a second into the log, an IMU gap before it), the pass
+is a prediction only, IMU mechanization and covariance growth with no measurement, and its
+state starts the forward filter as it is (inflation 1): nothing of the alignment is thrown
+away, and the forward run still uses every measurement once.
+
 Nothing here calls the filter kernels directly: the caller passes the pipeline's run function.
 """
 
@@ -57,11 +64,12 @@ VALUE_SIGN = {"gnss_pos": 1.0, "gnss_vel": -1.0, "baro": 1.0, "zupt": 1.0, "zaru
               "nhc": 1.0, "odometry": -1.0, "mag_heading": 1.0, "alignment_heading": 1.0}
 #: auxiliary states that change sign under time reversal (an extra delay of the fixes)
 ODD_AUX_STATES = ("gnss_delay",)
-#: the backward pass runs when the alignment epoch is this much later than where the solution
-#: should start, s. Not shorter: its start inflation (START_INFLATION) assumes that the data it
-#: shares with the forward run carries real information; over a fraction of a second at rest it
-#: would only throw away most of the alignment's (a heading sigma at rest then shrank from 9 to
-#: 6.9 deg over 300 s, tests/test_heading_at_rest.py)
+#: the backward pass uses the measurements when the alignment epoch is this much later than
+#: where the solution should start, s; closer, it is a prediction only (see the module doc).
+#: Not shorter: its start inflation (START_INFLATION) assumes that the data it shares with the
+#: forward run carries real information; over a fraction of a second at rest it would only
+#: throw away most of the alignment's (a heading sigma at rest then shrank from 10 to 1.9 deg
+#: over 300 s, tests/test_heading_at_rest.py). Free-inertial growth over this long is small.
 MIN_BACKWARD_S = 2.0
 #: IMU data before the first GNSS fix is navigated backwards, IMU only (with ZUPT/ZARU where
 #: the vehicle rests), for at most this long, s: the RTS smoother then gives it the sigma that
@@ -209,7 +217,8 @@ def format_coverage(cov: dict) -> list[str]:
             lines.append(f"          not navigated: {b0:.1f}-{b1:.1f} s ({imu_only['reason']})")
     back = cov.get("backward")
     if back:
-        lines.append(f"          aligned at t={cov['alignment_time_s']:.1f} s; backward pass "
+        what = "pass" if back.get("measurements", True) else "prediction (IMU only)"
+        lines.append(f"          aligned at t={cov['alignment_time_s']:.1f} s; backward {what} "
                      f"{back['span_s'][1]:.1f} -> {back['span_s'][0]:.1f} s started the "
                      "forward filter + smoother over the whole log")
     elif cov.get("not_covered"):
@@ -244,9 +253,10 @@ class WholeLogStart:
 
 
 def _start_from_backward(sol: NavSolution, layout: StateLayout, prior: InitialState,
-                         t_imu: np.ndarray) -> InitialState:
+                         t_imu: np.ndarray, inflation: float = START_INFLATION) -> InitialState:
     """Initial state at the backward solution's first row (forward time), with its sigmas
-    inflated by START_INFLATION, IMU sensor error sigmas never above the prior's; aux states
+    inflated by ``inflation`` (START_INFLATION, or 1 after a prediction-only pass), IMU sensor
+    error sigmas never above the prior's; aux states
     (constants such as a lever arm, or slow biases) start at the backward estimate with the
     prior's sigma, so that the whole-log run estimates them afresh and reports their
     observability against the prior."""
@@ -271,7 +281,7 @@ def _start_from_backward(sol: NavSolution, layout: StateLayout, prior: InitialSt
         aux[i] = sol.extra[a.name][k, 0]
         sig[layout.n_imu + i] = sol.extra_sigma[a.name][k, 0]
     back_yaw = sig[8]
-    sig *= START_INFLATION
+    sig *= inflation
     prior_sig = np.sqrt(np.diagonal(prior.P0))
     # the yaw: where the backward pass learnt little about it (its sigma near the alignment's),
     # inflating it would start the filter with a wider heading than the alignment gave, and an
@@ -305,22 +315,25 @@ def whole_log_start(t_imu, dt, dtheta, dvel, init: InitialState, yaw_sigma: floa
     earth_rate)`` runs the forward filter (no smoother) and returns its NavSolution.
 
     ``start_s``: where the solution should start (:func:`navigation_start`; default the
-    span's start). When the alignment epoch is within :data:`MIN_BACKWARD_S` of it, the start
-    is ``init``. Otherwise the backward pass runs from ``init`` to the span's start (see the
-    module docstring); if it cannot (a measurement without a reversal rule, a diverging
-    filter), the start stays ``init`` and the report says which stretch is not covered and why.
+    span's start). When the alignment epoch is that start, the start is ``init``. Otherwise
+    the backward pass runs from ``init`` to the span's start (see the module docstring), on
+    the IMU alone (a prediction) when the alignment epoch is within :data:`MIN_BACKWARD_S` of
+    it; if it cannot (a measurement without a reversal rule, a diverging filter), the start
+    stays ``init`` and the report says which stretch is not covered and why.
     """
     t_a = float(init.time_s)
     t_first = float(span[0] if start_s is None else start_s)
     report = forward_only_report(t_a)
-    if not t_a > t_first + MIN_BACKWARD_S:
-        return WholeLogStart(init, [], report, span=span)
     origin = t_a + t_first  # maps [t_first, t_a] onto itself
     keep = ((t_imu - dt) >= t_first - 1e-9) & ((t_imu - dt) <= t_a + 1.0)
+    if not (t_a > t_first and np.count_nonzero(keep & (t_imu <= t_a)) >= 1):
+        return WholeLogStart(init, [], report, span=span)
+    predict_only = not t_a > t_first + MIN_BACKWARD_S
+    inflation = 1.0 if predict_only else START_INFLATION
     rev = reverse_imu(t_imu[keep], dt[keep], dtheta[keep], dvel[keep], origin)
     try:
         rev_meas = []
-        for m in measurements:
+        for m in [] if predict_only else measurements:
             inside = (m.time_s >= t_first - 1.0) & (m.time_s <= t_a + 1.0)
             if inside.any():
                 part = copy.copy(m)
@@ -339,23 +352,30 @@ def whole_log_start(t_imu, dt, dtheta, dvel, init: InitialState, yaw_sigma: floa
         report["not_covered"] = f"{t_first:.1f}-{t_a:.1f} s: the backward pass failed ({why})"
         return WholeLogStart(init, [], report, span=span)
     back = forward_time_solution(sol, layout, origin)
-    start = _start_from_backward(back, layout, init, t_imu)
+    start = _start_from_backward(back, layout, init, t_imu, inflation)
     extra = []
-    # a start whose yaw sigma was capped at the alignment's carries the alignment's heading
-    yaw_capped = np.sqrt(start.P0[8, 8]) < 0.999 * START_INFLATION * float(back.euler_sigma[0, 2])
-    if yaw_sigma <= MAX_REAPPLIED_YAW_SIGMA and not yaw_capped:
+    # a start whose yaw sigma was capped at the alignment's carries the alignment's heading,
+    # and so does one that was not inflated
+    yaw_capped = np.sqrt(start.P0[8, 8]) < 0.999 * inflation * float(back.euler_sigma[0, 2])
+    if yaw_sigma <= MAX_REAPPLIED_YAW_SIGMA and not (yaw_capped or predict_only):
         extra.append(AlignmentHeading(t_a, init.quat, yaw_sigma))
+    how = ("backward prediction (IMU only: the alignment epoch is within "
+           f"{MIN_BACKWARD_S:g} s of the start) from the alignment epoch to the start, then the "
+           "forward filter and smoother over the whole log from its state there (covariance "
+           "not inflated: no measurement was used twice)" if predict_only else
+           "backward pass from the alignment epoch to the start, then the forward filter "
+           "and smoother over the whole log from the backward pass's state there "
+           f"(covariance inflated x{START_INFLATION:g} in sigma"
+           + ("; the alignment heading re-applied at its epoch)" if extra else ")"))
     report.update(
-        method="backward pass from the alignment epoch to the start, then the forward filter "
-               "and smoother over the whole log from the backward pass's state there "
-               f"(covariance inflated x{START_INFLATION:g} in sigma"
-               + ("; the alignment heading re-applied at its epoch)" if extra else ")"),
+        method=how,
         backward={"span_s": [float(back.time_s[0]), t_a],
                   "start_sigma": {
                       "position_ned_m": back.pos_sigma_ned[0].tolist(),
                       "velocity_ned_m_s": back.vel_sigma_ned[0].tolist(),
                       "attitude_deg": np.degrees(back.euler_sigma[0]).tolist()},
-                  "inflation": START_INFLATION, "wall_s": wall})
+                  "inflation": inflation, "measurements": not predict_only,
+                  "wall_s": wall})
     return WholeLogStart(start, extra, report, back, span=span)
 
 

@@ -277,6 +277,13 @@ def detect_stationary(imu: ImuData, gnss: GnssData | None = None,
         t0, t1 = float(centre_t[a]), float(centre_t[b - 1])
         if t1 - t0 < min_duration_s:
             continue
+        # a window is tested on all its samples: a still first (last) window means the log
+        # starts (ends) at rest, not half a window later (earlier); issue 10: a solution that
+        # starts at its first sample should find the rest it starts in
+        if a == 0:
+            t0 = float(imu.time_s[0])
+        if b == len(still):  # the last window ends within a hop of the last sample
+            t1 = float(imu.time_s[-1])
         conf = float(np.clip(1.0 - np.mean(ratio[a:b]) ** 2, 0.0, 1.0))
         periods.append(StationaryPeriod(t0, t1, conf if have_gnss else 0.8 * conf))
     return periods
