@@ -101,12 +101,19 @@ def align(log, *, config=None, preset: str | None = None, vehicle: str | None = 
     With several IMUs, the one ``solve`` would pick is used (``choose=False``: the log's
     primary IMU); the alignment's ``imu`` attribute and its JSON (``to_json_dict``, with
     :func:`alignment_json`) name it, so that ``solve --align FILE`` uses the same one.
+    What ``solve`` takes from the log when the user said nothing (a strong rotation hint, the
+    vehicle profile: :func:`insproc.log_hints.take_log_hints`) is taken here too, so that
+    align and solve agree on the same log; ``log_hints`` and the warnings say what was taken.
     """
     from .estimation.align import align as _align
+    from .log_hints import take_log_hints
     from .pipeline import WHEELED_VEHICLES
 
     log = _log(log)
     cfg = _config(config, preset, vehicle)
+    given = set(log.warnings)
+    log, cfg, hints = take_log_hints(log, cfg)
+    hint_warnings = [w for w in log.warnings if w not in given]
     log, choice = choose_imu(log, cfg, user_chose=not choose)
     al = _align(log, cfg.imu, heading_source=heading_source,
                 initial_yaw=None if initial_yaw_deg is None else math.radians(initial_yaw_deg),
@@ -116,12 +123,16 @@ def align(log, *, config=None, preset: str | None = None, vehicle: str | None = 
                 ground_vehicle=cfg.aiding.nhc or cfg.aiding.vehicle in WHEELED_VEHICLES)
     al.imu = log.imu.name if log.imu is not None else None
     al.imu_choice = choice
+    al.log_hints = hints
+    al.warnings = list(dict.fromkeys(hint_warnings + list(al.warnings)))
     return al
 
 
 def alignment_json(al) -> dict:
     """The alignment's JSON dict with the IMU it was computed on (``imu``, ``imu_choice``)."""
     d = al.to_json_dict()
+    if getattr(al, "log_hints", None):
+        d["log_hints"] = al.log_hints
     if getattr(al, "imu", None):
         d["imu"] = al.imu
         if getattr(al, "imu_choice", None):

@@ -126,3 +126,35 @@ def test_other_axis_aligned_mountings_are_strong(rpy):
     back = rotation_from_euler(np.radians(hint["rpy_deg"])).as_matrix()
     f = np.median(mounted.rates()[1], axis=0) @ back.T  # v_body = C v_sensor
     assert f[2] < -9.0
+
+
+def test_align_takes_the_hint_solve_takes_and_agrees_with_it(tmp_path):
+    """`insproc align` and `insproc solve` on the same rotated-IMU log, no option: the same
+    rotation and vehicle profile taken, the same alignment (before, align ran on the raw axes:
+    roll 90 deg, another epoch and heading)."""
+    from insproc.api import align, alignment_json
+
+    folder, sim = mounted_rotated(tmp_path, (90.0, 0.0, 0.0))
+    al = align(folder)
+    assert al.log_hints["imu_rotation"]["applied"] and al.log_hints["vehicle"]["vehicle"] == "rover"
+    assert any("assumed --imu-rotation 90,0,0" in w for w in al.warnings)
+    assert alignment_json(al)["log_hints"]["imu_rotation"]["rpy_deg"] == [90.0, 0.0, 0.0]
+    k = int(np.searchsorted(sim.truth_t, al.time_s))
+    assert abs(wrap_angle(al.euler[0] - sim.log.truth.euler[k, 0])) < 2.0 * DEG  # not 90 off
+    result = solve(read_log(folder), load_config(None, None, None), SolveOptions())
+    solved = result.alignment
+    assert solved["time_s"] == pytest.approx(al.time_s, abs=1e-9)
+    assert solved["heading_source"] == al.heading_source
+    # solve aligns after turning the IMU into the vehicle frame by the mounting it estimates
+    # (as `solve --align FILE` turns a given alignment): the same level, so turned; the yaw
+    # (here the GNSS course, a vehicle heading) within the mounting's yaw
+    from insproc.estimation.mounting import turn_alignment
+
+    applied = np.radians(result.stats.get("mounting", {}).get("applied_deg") or [0, 0, 0])
+    turned = turn_alignment(al, applied)
+    for i, name in enumerate(("roll", "pitch")):
+        assert solved[f"{name}_deg"] == pytest.approx(np.degrees(turned.euler[i]), abs=1e-6)
+    assert abs(wrap_angle(np.radians(solved["yaw_deg"]) - al.euler[2])) <= abs(applied[2]) + 1e-8
+    for i, name in enumerate(("roll", "pitch", "yaw")):
+        assert solved[f"sigma_{name}_deg"] == pytest.approx(np.degrees(al.euler_sigma[i]),
+                                                            abs=1e-6)
