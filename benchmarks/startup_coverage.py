@@ -17,6 +17,14 @@ Printed per scenario and run: coverage of the IMU+GNSS span, RMS of the smoothed
 epochs where each component's error lies within 2 sigma (n, e, d, vn, ve, vd, roll, pitch,
 yaw; about 95 % is consistent, the issue asks 85-99.5 %), then the same pooled over the seeds.
 
+``--true-yaw-sigma DEG`` widens the true start's yaw sigma. With 0.5 deg the true start
+holds a heading the data may not: the pedestrian's in-motion heading needs about 35 s of
+walking, and the default run starts there with about 5 deg. With that sigma (4.77 deg) the
+true start gives the default run's figures (seed 1: yaw RMS 2.26 vs 2.35 deg, the first 10 s
+4.65 vs 5.01 deg at the same 2.3 deg sigma), so the gap to the 0.5 deg run is information,
+not the start-up path; the over-confident stretches (seed 1 the first 10 s, seed 0 after
+57 s) are the filter's in-motion heading on a walker.
+
 One realisation says little about consistency: its errors wander slowly, so the fraction of
 its epochs within 2 sigma is a handful of independent samples. Seed 0 of the pedestrian
 (72 % of yaw within 2 sigma) and of the hovering copter (58 %) are such draws: the run from
@@ -47,6 +55,15 @@ COMPONENTS = ("n", "e", "d", "vn", "ve", "vd", "roll", "pitch", "yaw")
 TRUE_LEVEL_SIGMA = math.radians(0.1)
 TRUE_YAW_SIGMA = math.radians(0.5)
 TRUE_VEL_SIGMA = 0.05
+#: noise identification in both runs (--tune; default the CLI's default)
+TUNE = False
+
+
+def cli_tune_default() -> str:
+    """The default of ``insproc solve --tune`` in this tree."""
+    from insproc.cli import solve as solve_cmd
+
+    return str(next((p.default for p in solve_cmd.params if p.name == "tune"), "off"))
 
 
 def simulated_log(name: str, seed: int, workdir: Path):
@@ -130,8 +147,9 @@ def run_case(name: str, seed: int, workdir: Path) -> list[dict]:
 
     log, truth = simulated_log(name, seed, workdir)
     rows = []
-    for label, options in (("default", SolveOptions()),
-                           ("true init", SolveOptions(alignment=true_alignment(log, truth)))):
+    for label, options in (("default", SolveOptions(tune=TUNE)),
+                           ("true init", SolveOptions(alignment=true_alignment(log, truth),
+                                                      tune=TUNE))):
         wall = time.perf_counter()
         result = solve(log, load_config(None, None, None), options)
         cov = result.stats["coverage"]
@@ -203,9 +221,20 @@ def main(argv=None) -> int:
     ap.add_argument("--scenario", action="append", choices=sorted(sim.STARTUP_SCENARIOS),
                     help="scenario to run (repeatable; default: all six)")
     ap.add_argument("--seeds", default="0,1,2,3", help="simulation seeds, comma-separated")
+    ap.add_argument("--true-yaw-sigma", type=float, default=math.degrees(TRUE_YAW_SIGMA),
+                    metavar="DEG", help="yaw sigma of the true-initial-state run (default "
+                    "%(default)g deg; the default run's start sigma, about 5 deg on the "
+                    "pedestrian, compares like with like)")
+    ap.add_argument("--tune", choices=("on", "off"), default=None,
+                    help="noise identification in both runs (default: the CLI's default)")
     ap.add_argument("--backward-check", action="store_true",
                     help="only the backward-part check (a drive aligned at its end only)")
     args = ap.parse_args(argv)
+    global TRUE_YAW_SIGMA, TUNE
+    TRUE_YAW_SIGMA = math.radians(args.true_yaw_sigma)
+    TUNE = (args.tune or cli_tune_default()) == "on"
+    print(f"--tune {'on' if TUNE else 'off'}; true-initial-state yaw sigma "
+          f"{args.true_yaw_sigma:g} deg")
     if args.backward_check:
         backward_check()
         return 0
