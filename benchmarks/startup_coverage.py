@@ -217,6 +217,7 @@ def print_table(rows: list[dict]) -> None:
 
 
 def main(argv=None) -> int:
+    global TRUE_YAW_SIGMA, TUNE
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--scenario", action="append", choices=sorted(sim.STARTUP_SCENARIOS),
                     help="scenario to run (repeatable; default: all six)")
@@ -230,7 +231,6 @@ def main(argv=None) -> int:
     ap.add_argument("--backward-check", action="store_true",
                     help="only the backward-part check (a drive aligned at its end only)")
     args = ap.parse_args(argv)
-    global TRUE_YAW_SIGMA, TUNE
     TRUE_YAW_SIGMA = math.radians(args.true_yaw_sigma)
     TUNE = (args.tune or cli_tune_default()) == "on"
     print(f"--tune {'on' if TUNE else 'off'}; true-initial-state yaw sigma "

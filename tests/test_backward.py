@@ -255,3 +255,33 @@ def test_a_log_moving_from_its_first_sample_is_covered_from_its_first_fix():
                      np.degrees(sc.rms(e_att[:, 2:])))
     for e, s, floor in zip(out["after"], out["reference"], (0.3, 0.02, 0.03, 0.1)):
         assert e < 1.5 * max(s, floor), out
+
+
+def test_an_alignment_just_after_the_start_is_carried_back_by_the_imu_alone():
+    """An alignment epoch within MIN_BACKWARD_S of the span's start (here a window given 0.8 s
+    in; on real logs an IMU gap or a short motion before the rest) is carried back by an
+    IMU-only prediction with its covariance not inflated: the solution covers the span, the
+    start keeps the alignment's sigmas (grown by 0.8 s of free inertial navigation only), and
+    its errors lie inside them. Before, such a start was left uncovered (VTOL: 0.24 s of 6.2 s),
+    and a lower MIN_BACKWARD_S with the measurement pass inflated the start 3x."""
+    from insproc.config import IMU_PRESETS, load_config
+
+    log = sim.simulate(sim.stationary(60.0), IMU_PRESETS["industrial"], imu_rate_hz=100.0,
+                       gnss_rate_hz=5.0, seed=1)
+    true_yaw = log.truth.euler[0, 2]
+    given = dict(initial_yaw=true_yaw + np.radians(2.0), initial_yaw_sigma=np.radians(5.0))
+    res = solve(log, load_config(None, "industrial"),
+                SolveOptions(align_window=(0.8, 50.0), **given))
+    cov = res.stats["coverage"]
+    assert cov["alignment_time_s"] == pytest.approx(0.8, abs=0.02)
+    assert cov["fraction_covered"] > 0.998 and cov["solution_span_s"][0] < 0.05
+    back = cov["backward"]
+    assert back["inflation"] == 1.0 and not back["measurements"] and "prediction" in cov["method"]
+    assert cov["alignment_check"]["agrees"]
+    f = res.forward
+    sigma0 = np.degrees(f.euler_sigma[0])
+    assert sigma0[2] == pytest.approx(5.0, rel=0.01)  # the alignment's, not 3x
+    level = res.alignment["sigma_roll_deg"]
+    assert max(sigma0[:2]) < 1.2 * level
+    err = np.angle(np.exp(1j * (f.euler[0] - log.truth.euler[0])))
+    assert np.all(np.abs(err) < 3.0 * f.euler_sigma[0]), (np.degrees(err), sigma0)

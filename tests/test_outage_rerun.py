@@ -36,5 +36,7 @@ def test_rerun_lets_the_smoother_close_an_outage_the_filter_was_overconfident_ab
     assert plain["smoothed"]["horizontal_max_m"] > 0.5 * plain["forward"]["horizontal_max_m"]
     assert boosted["smoothed"]["horizontal_max_m"] < 0.15 * plain["smoothed"]["horizontal_max_m"]
     assert boosted["smoothed"]["horizontal_end_m"] < 2.0
-    (boost,) = stats["reacquisition_boosts"]
+    # the outage's boost; this over-confident run may also re-acquire once more after a few
+    # seconds of rejected fixes elsewhere (started at the log's first sample: 231-236 s)
+    (boost,) = [b for b in stats["reacquisition_boosts"] if b["start_s"] < 140.0]
     assert boost["start_s"] < 100.0 < 140.0 <= boost["end_s"] + 0.5 and boost["noise_factor"] > 10

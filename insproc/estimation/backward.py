@@ -341,6 +341,10 @@ def whole_log_start(t_imu, dt, dtheta, dvel, init: InitialState, yaw_sigma: floa
                                                         m.sigma[inside])
                 rev_meas.append(reverse_measurement(part, origin))
         tau0, tau1 = origin - t_a, origin - t_first
+        # the last output at the last reversed increment: one stamped after it is never
+        # reached, and the pass would then end at the coarse output before it (up to
+        # 1/BACKWARD_OUTPUT_RATE_HZ short of the start: the Husky lost 0.8 s)
+        tau1 = min(tau1, float(rev[0][-1]))
         out_t = np.unique(np.concatenate([
             np.arange(tau0, tau1, 1.0 / BACKWARD_OUTPUT_RATE_HZ), [tau1]]))
         wall0 = time.perf_counter()
