@@ -433,11 +433,14 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
     with clock("backward"):
         joined = carried_to_log_start(aligned, alignment, warnings)
     init = joined.start
-    # a start before the first IMU increment (a rest period from the first raw sample, whose
-    # increment comes with the next one) has no output epoch before that increment: the grid
-    # starts there, not a fraction of an interval after it (VTOL: 0.04 s of a 6.2 s span)
-    output_times = np.arange(max(float(init.time_s), float(t_imu[0])), t_imu[-1] + 1e-9,
-                             1.0 / rate)
+
+    def output_grid(start):
+        # a start before the first IMU increment (a rest period from the first raw sample,
+        # whose increment comes with the next one) has no output epoch before that increment:
+        # the grid starts there, not a fraction of an interval after it (VTOL: 0.04 s of 6.2 s)
+        return np.arange(max(float(start.time_s), float(t_imu[0])), t_imu[-1] + 1e-9, 1.0 / rate)
+
+    output_times = output_grid(init)
 
     def run_filter(latency_s: float, smooth_too: bool, stage_name: str, start=init):
         g = dataclasses.replace(config.gnss, latency_s=latency_s)
@@ -488,7 +491,7 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
                     log, config, options, init, aligned, gnss, layout, quality, warnings,
                     carried_to_log_start, delay_index, first=alignment)
             init = joined.start
-            output_times = np.arange(init.time_s, t_imu[-1] + 1e-9, 1.0 / rate)
+            output_times = output_grid(init)
     # after the noise identification, whose passes keep the configured ZUPT/ZARU noise (its IMU
     # figures would otherwise be fitted to the lowered one)
     aiding = rest_noise(aiding, log.imu, config)
