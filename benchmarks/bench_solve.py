@@ -6,8 +6,9 @@
 Simulates each log (not timed), writes it as an insproc CSV folder, then runs `insproc solve`
 (reading, alignment, forward filter, smoother, writing CSV/MCAP) in a fresh process, as a user
 would, once per ``--tune`` setting (and ``--repeat`` times), and prints for each run the wall
-and CPU time, IMU samples per second, the peak resident memory of that process, the time of each
-stage (``stage_wall_s`` of summary.json) and the accuracy of the smoothed and forward solutions
+and CPU time, IMU samples per second, the peak resident memory of that process, the wall and CPU
+time of each stage (``stage_wall_s`` and ``stage_cpu_s`` of summary.json; on a loaded machine the
+CPU times are the ones to compare) and the accuracy of the smoothed and forward solutions
 against the simulated truth; with ``--repeat`` > 1 the best and the median wall time. A first,
 untimed run on a short log warms numba's on-disk cache, so compile time is excluded (it is paid
 once per installation). The budgets (issues 11 and 12: the 1-hour log under 8 s without noise
@@ -119,9 +120,11 @@ def main() -> None:
                       f"peak memory {max(r['peak_mb'] for r in runs):.0f} MB{verdict}")
                 stats = json.loads((out_dir / "summary.json").read_text())["stats"]
                 stages = stats.get("stage_wall_s") or {}
+                cpu = stats.get("stage_cpu_s") or {}
                 if stages:
-                    print("    stages (s, last run): " + ", ".join(
-                        f"{k} {v:.2f}" for k, v in stages.items() if v >= 0.005))
+                    print("    stages (s wall / s CPU, last run): " + ", ".join(
+                        f"{k} {v:.2f}" + (f"/{cpu[k]:.2f}" if k in cpu else "")
+                        for k, v in stages.items() if v >= 0.005))
                 nm = stats.get("noise_model")
                 if nm:
                     print(f"    of which noise identification: {nm['wall_s']:.1f} s "

@@ -370,9 +370,9 @@ def solve(log_path, outdir, force, no_smooth, rate, preset, config_path, lever_a
     progress = _Progress(not quiet)
     say = progress.say
     cold = announce_compilation(say)  # before the reader compiles its part
-    t_read = time.perf_counter()
+    t_read, cpu_read = time.perf_counter(), time.process_time()
     log = read_log(log_path, read_options(**read_kw))
-    t_read = time.perf_counter() - t_read
+    t_read, cpu_read = time.perf_counter() - t_read, time.process_time() - cpu_read
     require_streams(log)  # a log solve cannot use is one line, before the long compile
     if cold:
         ensure_kernels(say, announce=False)  # every reader's and the solve's kernels, at once
@@ -393,6 +393,7 @@ def solve(log_path, outdir, force, no_smooth, rate, preset, config_path, lever_a
     result.stats["total_wall_s"] = time.perf_counter() - wall0
     # the stages in the order they run; write_run adds "write" (the files before summary.json)
     result.stats["stage_wall_s"] = {"read": t_read, **result.stats.get("stage_wall_s", {})}
+    result.stats["stage_cpu_s"] = {"read": cpu_read, **result.stats.get("stage_cpu_s", {})}
     files = write_run(result, log, outdir, force=force, mcap_flavor=mcap_flavor,
                       config_dict=config.as_dict(), input_path=log_path, export=export)
     if not quiet:

@@ -30,6 +30,10 @@ def test_stage_times_in_summary_json_and_text(tmp_path):
     inner = sum(v for k, v in stages.items() if k not in ("read", "write"))
     assert inner == pytest.approx(stats["wall_s"], rel=1e-9)
     assert stats["noise_model"]["wall_s"] <= stages["tuning"]
+    # the CPU time of the same stages (the figure to compare on a loaded machine)
+    cpu = stats["stage_cpu_s"]
+    assert list(cpu) == list(stages), (cpu, stages)
+    assert all(v >= 0.0 for k, v in cpu.items() if k != "other"), cpu
     line = next(ln for ln in result.output.splitlines() if ln.startswith("time per stage: "))
     assert "read " in line and "tuning " in line and "forward " in line and "write " in line
 

@@ -60,7 +60,7 @@ def write_run(result: RunResult, log: Log | None, outdir: str | Path, force: boo
     outdir = Path(outdir)
     names = []
     timebase = TimeBase.from_log(log)
-    wall0 = time.perf_counter()
+    wall0, cpu0 = time.perf_counter(), time.process_time()
     with output_dir(outdir, force) as tmp:
         write_solution_csv(result.best, tmp / "solution.csv", timebase)
         names.append("solution.csv")
@@ -87,6 +87,8 @@ def write_run(result: RunResult, log: Log | None, outdir: str | Path, force: boo
             names += [p.name for p in write_exports(sols, timebase, tmp, export, label)]
         if "stage_wall_s" in result.stats:  # the files so far: summary.json cannot time itself
             result.stats["stage_wall_s"]["write"] = time.perf_counter() - wall0
+            if "stage_cpu_s" in result.stats:
+                result.stats["stage_cpu_s"]["write"] = time.process_time() - cpu0
         summary = run_summary_dict(result, log, config_dict, input_path, mcap_flavor, counts)
         summary["trajectories"] = trajectories
         summary["files"] = names + [SUMMARY]
