@@ -40,12 +40,34 @@ CHUNK_ROWS = 1 << 20
 _NO_RECORD = re.compile(r"^[^\S\n]*(?:#.*)?$", re.MULTILINE)
 #: line breaks other than ``\n`` that str.splitlines also splits at
 _OTHER_BREAKS = re.compile("[\r\x0b\x0c\x1c-\x1e\x85\u2028\u2029]")
+#: ASCII bytes that, first on a line, make it hold no record or may (white space, ``#``, an
+#: empty line's newline), and the line breaks other than newline
+_LINE_START_SUSPECT = np.zeros(256, dtype=bool)
+_LINE_START_SUSPECT[[0x09, 0x0A, 0x0B, 0x0C, 0x0D, 0x1C, 0x1D, 0x1E, 0x1F, 0x20, 0x23]] = True
+_ASCII_OTHER_BREAKS = (b"\r", b"\x0b", b"\x0c", b"\x1c", b"\x1d", b"\x1e")
+
+
+def _plain_records(part: bytes) -> int:
+    """The number of lines of the ASCII ``part`` when each of them holds a record (none is
+    blank, commented or starts with white space, no line break but newline), else -1 (then
+    they are counted one by one). Whole-block numpy: a block of a long log is megabytes."""
+    a = np.frombuffer(part, dtype=np.uint8)
+    newlines = np.flatnonzero(a == 0x0A)
+    if not len(a) or a[-1] == 0x0A or _LINE_START_SUSPECT[a[0]] \
+            or _LINE_START_SUSPECT[a[newlines + 1]].any() \
+            or any(c in part for c in _ASCII_OTHER_BREAKS):
+        return -1
+    return len(newlines) + 1
 
 
 class _CsvText:
     """The text of a CSV file for pandas, decoded block by block as pandas reads it: bytes that
     are not UTF-8 become U+FFFD (then a non-numeric cell), NUL bytes are dropped, and the lines
-    that hold a record (not blank, not a comment) are counted in :attr:`records`."""
+    that hold a record (not blank, not a comment) are counted in :attr:`records`.
+
+    A block of ASCII bytes without NUL (nearly every block of a real file) is handed over as
+    bytes: it is its own UTF-8 text, and pandas's parser takes bytes as they are (it encodes
+    text to UTF-8 first), so the parser sees the same bytes either way."""
 
     def __init__(self, fh):
         self._fh = fh
@@ -53,14 +75,36 @@ class _CsvText:
         self._tail = ""  # the line the last block ended inside
         self.records = 0
 
-    def read(self, size: int = -1) -> str:
+    def read(self, size: int = -1) -> str | bytes:
         size = size if size and size > 0 else 1 << 22
         while True:
             raw = self._fh.read(size)
+            if raw and raw.isascii() and b"\x00" not in raw and not self._decoder.getstate()[0]:
+                self._count_ascii(raw)
+                return raw
             text = self._decoder.decode(raw, final=not raw).replace("\x00", "")
             self._count(text, final=not raw)
             if text or not raw:  # a block of NUL bytes alone is not the end of the file
                 return text
+
+    def _count_ascii(self, raw: bytes) -> None:
+        """:meth:`_count` of a block of ASCII bytes, fast when every line is a record."""
+        if not self._tail.isascii():
+            self._count(raw.decode("ascii"), final=False)
+            return
+        data = self._tail.encode("ascii") + raw
+        cut = data.rfind(b"\n")
+        if cut < 0:
+            self._tail = data.decode("ascii")
+            return
+        part, self._tail = data[:cut], data[cut + 1:].decode("ascii")
+        n = _plain_records(part)
+        if n >= 0:
+            self.records += n
+        else:
+            self._tail, tail = "", self._tail
+            self._count(part.decode("ascii"), final=True)
+            self._tail = tail
 
     def _count(self, text: str, final: bool) -> None:
         text = self._tail + text
