@@ -21,7 +21,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.stats import chi2
+from .chisquare import chi2
 
 from .estimation import observability
 from .log import Trajectory

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit
-from scipy.stats import chi2
+from ..chisquare import chi2
 
 
 @njit(cache=True)

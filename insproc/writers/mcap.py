@@ -41,7 +41,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
-from scipy.stats import chi2
+from ..chisquare import chi2
 
 from .. import __version__
 from ..log import GnssData, Trajectory
