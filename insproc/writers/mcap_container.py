@@ -41,7 +41,6 @@ from mcap.records import (
 )
 from mcap.writer import MCAP0_MAGIC
 from numba import njit
-from numba.typed import List
 
 #: opcode, record length, channel id, sequence, log time, publish time
 _MESSAGE_HEADER = 1 + 8 + 2 + 4 + 8 + 8
@@ -88,10 +87,10 @@ def _put_le(buf, pos, value, nbytes):
 
 
 @njit(cache=True, nogil=True)
-def _message_records(order, channel, channel_ids, sequence, log_time, starts, lengths,
-                     payloads):
+def _message_headers(order, channel, channel_ids, sequence, log_time, lengths):
     """Message records of the messages ``order`` (indices into the per-message arrays), one
-    after the other; returns the bytes and each record's offset in them."""
+    after the other, with their payloads left for :func:`_copy_payloads`; returns the bytes
+    and each record's offset in them."""
     total = 0
     for i in order:
         total += _MESSAGE_HEADER + lengths[i]
@@ -107,9 +106,33 @@ def _message_records(order, channel, channel_ids, sequence, log_time, starts, le
         pos = _put_le(out, pos, sequence[i], 4)
         pos = _put_le(out, pos, log_time[i], 8)
         pos = _put_le(out, pos, log_time[i], 8)
-        n = lengths[i]
-        out[pos:pos + n] = payloads[channel[i]][starts[i]:starts[i] + n]
-        pos += n
+        pos += lengths[i]
+    return out, record_offsets
+
+
+@njit(cache=True, nogil=True)
+def _copy_payloads(out, at, starts, lengths, payload):
+    """Payload bytes ``payload[starts[j]:starts[j] + lengths[j]]`` of one channel's messages
+    into ``out`` at ``at[j]``."""
+    for j in range(len(at)):
+        out[at[j]:at[j] + lengths[j]] = payload[starts[j]:starts[j] + lengths[j]]
+
+
+def _message_records(order, channel, channel_ids, sequence, log_time, starts, lengths,
+                     payloads):
+    """Message records of the messages ``order`` (indices into the per-message arrays), one
+    after the other; returns the bytes and each record's offset in them. The payloads are
+    copied one channel at a time: a list of the channels' buffers handed to one kernel would
+    be a numba typed list, whose methods numba compiles afresh in every process (0.4-0.8 s
+    of CPU per solve)."""
+    out, record_offsets = _message_headers(order, channel, channel_ids, sequence, log_time,
+                                           lengths)
+    on_channel = channel[order]
+    for c in np.unique(on_channel).tolist():
+        j = np.flatnonzero(on_channel == c)
+        msgs = order[j]
+        _copy_payloads(out, record_offsets[j] + _MESSAGE_HEADER, starts[msgs], lengths[msgs],
+                       payloads[c])
     return out, record_offsets
 
 
@@ -250,8 +273,7 @@ class McapStream:
                                 + [np.zeros(0, np.int64)])
         lengths = np.concatenate([np.diff(np.asarray(ch.offsets, dtype=np.int64))
                                   for ch in channels] + [np.zeros(0, np.int64)])
-        payloads = List([np.ascontiguousarray(ch.data, dtype=np.uint8) for ch in channels]
-                        or [np.zeros(0, np.uint8)])
+        payloads = [np.ascontiguousarray(ch.data, dtype=np.uint8) for ch in channels]
 
         order = np.argsort(log_time, kind="stable")
         record_end = np.cumsum(_MESSAGE_HEADER + lengths[order])
