@@ -107,11 +107,8 @@ def kernel_sources(package_dir: Path) -> list[Path]:
     return sorted(seen)
 
 
-def source_digest(package_dir: Path) -> str:
-    """Hash (hex, 16 characters) of :func:`kernel_sources`, names and bytes.
-
-    The numba and Python versions are part of it, since their caches are not interchangeable.
-    """
+def _versions_hash():
+    """A sha256 object fed with the numba and Python versions."""
     h = hashlib.sha256()
     try:
         import importlib.metadata as md
@@ -119,12 +116,63 @@ def source_digest(package_dir: Path) -> str:
     except Exception:  # numba not installed as a distribution: its version is unknown here
         h.update(b"numba-unknown")
     h.update(sys.version.encode())
+    return h
+
+
+def source_digest(package_dir: Path) -> str:
+    """Hash (hex, 16 characters) of :func:`kernel_sources`, names and bytes.
+
+    The numba and Python versions are part of it, since their caches are not interchangeable.
+    """
+    h = _versions_hash()
     for path in kernel_sources(package_dir):
         h.update(path.relative_to(package_dir).as_posix().encode())
         h.update(b"\0")
         h.update(path.read_bytes())
         h.update(b"\0")
     return h.hexdigest()[:16]
+
+
+#: memo files of :func:`remembered_digest` kept in the cache root (most recently used)
+KEEP_DIGEST_MEMOS = 50
+_MEMO_PREFIX = ".digest-"
+
+
+def remembered_digest(package_dir: Path, root: Path) -> str:
+    """:func:`source_digest` of ``package_dir``, remembered in ``root`` under a hash of every
+    source file of the package (names and bytes) and the versions.
+
+    Finding the kernel files and walking their imports (``ast``) costs 0.2-0.4 s of CPU at
+    every start; hashing every file's bytes costs a few milliseconds. The digest is a function
+    of those bytes and versions alone, so a memo under their hash cannot go stale: any edit
+    anywhere in the package gives another key, and the digest is worked out afresh."""
+    h = _versions_hash()
+    for path in sorted(package_dir.rglob("*.py")):
+        h.update(path.relative_to(package_dir).as_posix().encode())
+        h.update(b"\0")
+        h.update(path.read_bytes())
+        h.update(b"\0")
+    memo = root / (_MEMO_PREFIX + h.hexdigest()[:32])
+    try:
+        digest = memo.read_text().strip()
+        if re.fullmatch(r"[0-9a-f]{16}", digest):
+            os.utime(memo)
+            return digest
+    except OSError:
+        pass
+    digest = source_digest(package_dir)
+    try:  # best effort: written whole or not at all (another process may read it now)
+        fd, tmp = tempfile.mkstemp(dir=root, prefix=".tmp-digest-")
+        with os.fdopen(fd, "w") as fh:
+            fh.write(digest + "\n")
+        os.replace(tmp, memo)
+        memos = sorted(root.glob(_MEMO_PREFIX + "*"), key=lambda p: p.stat().st_mtime,
+                       reverse=True)
+        for old in memos[KEEP_DIGEST_MEMOS:]:
+            old.unlink(missing_ok=True)
+    except OSError:
+        pass
+    return digest
 
 
 def cache_root() -> Path:
@@ -175,7 +223,8 @@ def use_source_keyed_cache(package_dir: Path) -> Path:
     its ``config.CACHE_DIR`` is set as well. Kernels decorated after this call cache there;
     numba then keys each entry by its file as usual.
     """
-    folder = _writable_root() / source_digest(package_dir)
+    root = _writable_root()
+    folder = root / remembered_digest(package_dir, root)
     folder.mkdir(parents=True, exist_ok=True)
     os.utime(folder)  # most recently used: pruning keeps it
     _prune(folder.parent, folder)

@@ -146,3 +146,32 @@ def test_old_versions_are_pruned(tmp_path, monkeypatch):
     left = sorted(p.name for p in tmp_path.iterdir() if p.is_dir() and p != current)
     assert "old0" not in left and f"old{kernel_cache.KEEP_OTHER_VERSIONS + 2}" in left
     assert "in-use-elsewhere" in left and all(f"new{i}" in left for i in range(3))
+
+
+def test_remembered_digest_is_the_digest_and_follows_edits(tmp_path):
+    """The memo of the digest (it saves walking the imports at every start) gives what
+    source_digest gives, before and after edits anywhere, and after a revert."""
+    pkg = tmp_path / "p"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "k.py").write_text("from numba import njit\nfrom .c import X\n\n@njit(cache=True)\n"
+                              "def f():\n    return X\n")
+    (pkg / "c.py").write_text("X = 1\n")
+    (pkg / "cli.py").write_text("print('hello')\n")
+    root = tmp_path / "cache"
+    root.mkdir()
+    first = kernel_cache.source_digest(pkg)
+    assert kernel_cache.remembered_digest(pkg, root) == first
+    assert kernel_cache.remembered_digest(pkg, root) == first  # from the memo
+    assert len(list(root.glob(".digest-*"))) == 1
+    (pkg / "c.py").write_text("X = 2\n")  # what a kernel imports
+    assert kernel_cache.remembered_digest(pkg, root) == kernel_cache.source_digest(pkg) != first
+    (pkg / "c.py").write_text("X = 1\n")
+    assert kernel_cache.remembered_digest(pkg, root) == first
+    (pkg / "cli.py").write_text("print('bye')\n")  # a new memo key, the same digest
+    assert kernel_cache.remembered_digest(pkg, root) == first
+    assert len(list(root.glob(".digest-*"))) == 3
+    (root / next(p.name for p in root.glob(".digest-*"))).write_text("damaged")
+    for p in root.glob(".digest-*"):
+        p.write_text("not a digest\n")
+    assert kernel_cache.remembered_digest(pkg, root) == first  # a bad memo is not trusted
