@@ -23,6 +23,8 @@ import hashlib
 import json
 import math
 import time
+import zipfile
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -58,26 +60,32 @@ def write_run(result: RunResult, log: Log | None, outdir: str | Path, force: boo
     reference = log.reference if log is not None else None
     truth = log.truth if log is not None else None
     outdir = Path(outdir)
-    names = []
     timebase = TimeBase.from_log(log)
     wall0, cpu0 = time.perf_counter(), time.process_time()
-    with output_dir(outdir, force) as tmp:
+    hashed = Path(input_path) if input_path is not None else None
+    trajectories = {name: traj.name for name, traj in (("reference", reference), ("truth", truth))
+                    if traj is not None and len(traj)}
+    names = (["solution.csv"] + (["solution_forward.csv"] if result.smoothed is not None else [])
+             + ["innovations.npz"] + [f"{name}.csv" for name in trajectories])
+
+    def tables(tmp: Path) -> None:
         write_solution_csv(result.best, tmp / "solution.csv", timebase)
-        names.append("solution.csv")
         if result.smoothed is not None:
             write_solution_csv(result.forward, tmp / "solution_forward.csv", timebase)
-            names.append("solution_forward.csv")
         write_innovations(result.innovations, tmp / "innovations.npz")
-        names.append("innovations.npz")
-        trajectories = {}
         for name, traj in (("reference", reference), ("truth", truth)):
-            if traj is not None and len(traj):
+            if name in trajectories:
                 write_trajectory_csv(traj, tmp / f"{name}.csv", timebase)
-                names.append(f"{name}.csv")
-                trajectories[name] = traj.name
+
+    # the input's hash and the tables on a second thread while this one writes solution.mcap:
+    # their kernels, zlib and hashlib release the GIL, so on two cores they overlap
+    with output_dir(outdir, force) as tmp, ThreadPoolExecutor(max_workers=1) as side:
+        input_hash = side.submit(sha256_file, hashed) if hashed and hashed.exists() else None
+        tables_done = side.submit(tables, tmp)
         counts = write_solution_mcap(result, tmp / "solution.mcap", mcap_flavor, reference,
                                      gnss=log.gnss if log is not None else None, truth=truth,
                                      timebase=timebase)
+        tables_done.result()
         names.append("solution.mcap")
         if export:
             from .export import write_exports
@@ -89,7 +97,8 @@ def write_run(result: RunResult, log: Log | None, outdir: str | Path, force: boo
             result.stats["stage_wall_s"]["write"] = time.perf_counter() - wall0
             if "stage_cpu_s" in result.stats:
                 result.stats["stage_cpu_s"]["write"] = time.process_time() - cpu0
-        summary = run_summary_dict(result, log, config_dict, input_path, mcap_flavor, counts)
+        summary = run_summary_dict(result, log, config_dict, input_path, mcap_flavor, counts,
+                                   input_hash.result() if input_hash is not None else None)
         summary["trajectories"] = trajectories
         summary["files"] = names + [SUMMARY]
         (tmp / SUMMARY).write_text(json.dumps(to_json(summary), indent=2, allow_nan=False) + "\n")
@@ -135,22 +144,26 @@ def final_sigmas(sol: NavSolution) -> dict:
 
 
 def run_summary_dict(result: RunResult, log: Log | None, config_dict, input_path, mcap_flavor,
-                     mcap_counts) -> dict:
-    """The content of summary.json as a dict (with the clocks: ``time``)."""
-    summary = run_summary(result, log, config_dict, input_path, mcap_flavor, mcap_counts)
+                     mcap_counts, input_sha256: str | None = None) -> dict:
+    """The content of summary.json as a dict (with the clocks: ``time``); ``input_sha256``:
+    the input's hash when already computed."""
+    summary = run_summary(result, log, config_dict, input_path, mcap_flavor, mcap_counts,
+                          input_sha256)
     summary["time"] = TimeBase.from_log(log).as_dict(summary["solution"]["start_s"])
     return summary
 
 
 def run_summary(result: RunResult, log: Log | None, config_dict, input_path, mcap_flavor,
-                mcap_counts) -> dict:
-    """The content of summary.json as a dict."""
+                mcap_counts, input_sha256: str | None = None) -> dict:
+    """The content of summary.json as a dict; ``input_sha256``: the input's hash when already
+    computed."""
     best = result.best
     input_info = None
     if input_path is not None:
         p = Path(input_path)
+        digest = input_sha256 or (sha256_file(p) if p.exists() else None)
         input_info = {"path": str(p.resolve()) if p.exists() else str(p),
-                      "sha256": sha256_file(p) if p.exists() else None,
+                      "sha256": digest if p.exists() else None,
                       "format": log.format if log is not None else None}
     return {
         "insproc_version": __version__,
@@ -187,8 +200,14 @@ def write_innovations(innovations: dict[str, InnovationRecord], path: Path) -> N
         arrays[f"{name}/nis"] = np.asarray(rec.nis, dtype=float)
         arrays[f"{name}/accepted"] = np.asarray(rec.accepted, dtype=bool)
     arrays["meta"] = np.array(json.dumps(meta))
-    with open(path, "wb") as f:
-        np.savez_compressed(f, **arrays)
+    # np.savez_compressed's layout (a zip of .npy files), at zlib level 1 rather than 6: the
+    # float columns hardly compress either way (5.71 vs 5.69 MB for the 1 h benchmark), and
+    # level 1 takes half the time
+    with open(path, "wb") as f, zipfile.ZipFile(f, "w", compression=zipfile.ZIP_DEFLATED,
+                                                 compresslevel=1) as zf:
+        for key, value in arrays.items():
+            with zf.open(key + ".npy", "w", force_zip64=True) as member:
+                np.lib.format.write_array(member, np.asanyarray(value), allow_pickle=False)
 
 
 def read_innovations(path: str | Path) -> dict[str, InnovationRecord]:
