@@ -376,7 +376,7 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
         options = dataclasses.replace(options, alignment=turn_alignment(
             options.alignment, np.radians(mounting_report["applied_deg"])))
     with clock("mag_calibration"):
-        log, mag_report = magnetometer_calibration(log, config, warnings)
+        log, mag_report = magnetometer_calibration(log, config, warnings, options)
     imu = log.imu
     with clock("imu_increments"):
         t_imu, dt, dtheta, dvel = imu_increments_for_filter(imu)  # a long log's on disk
@@ -642,11 +642,14 @@ def vehicle_mounting(log: Log, config: Config, options: SolveOptions, warnings: 
     return log, config, report
 
 
-def magnetometer_calibration(log: Log, config: Config, warnings: list[str]):
+def magnetometer_calibration(log: Log, config: Config, warnings: list[str],
+                             options: SolveOptions):
     """The log with its magnetometer calibrated (hard iron, soft-iron scale where the motion
     shows it) when magnetic heading aiding is on and the log does not say the offsets are
     applied, and the calibration report (None when nothing was tried); see
-    :mod:`insproc.estimation.mag_calibration`."""
+    :mod:`insproc.estimation.mag_calibration`. When the fits to the samples alone are refused,
+    a first pass without the magnetometer (forward and smoother, the same GNSS) gives the
+    attitude for the attitude-referenced fit."""
     from .estimation import mag_calibration
 
     a = config.aiding
@@ -655,7 +658,17 @@ def magnetometer_calibration(log: Log, config: Config, warnings: list[str]):
             or len(mag) < 10):
         return log, None
     report, calibrated = mag_calibration.calibrate_log(
-        log, warnings, ground_vehicle=a.nhc or a.vehicle in WHEELED_VEHICLES + ("pedestrian",))
+        log, warnings, ground_vehicle=a.nhc or a.vehicle in WHEELED_VEHICLES + ("pedestrian",),
+        attitude_fit_follows=True)
+    if calibrated is None and mag_calibration.needs_attitude_fit(report):
+        first = solve(log, dataclasses.replace(
+            config, aiding=dataclasses.replace(a, mag_heading=False, mounting="off"),
+            filter=dataclasses.replace(config.filter, smooth=True, reacquire_rerun=False)),
+            dataclasses.replace(options, choose_imu=False, progress=None, tune=False))
+        report, calibrated = mag_calibration.calibrate_log_from_attitude(
+            log, first.best, warnings, report)
+    elif calibrated is None:
+        warnings.append(f"magnetometer calibration from the log refused: {report['note']}")
     if calibrated is not None:
         log = dataclasses.replace(log, mag=calibrated)
     return log, report

@@ -746,10 +746,31 @@ def copter_hover(duration_s: float = 150.0, lat: float = DEFAULT_LLA[0],
     return b.build(duration_s, name="copter-hover")
 
 
+def multirotor_yawing(duration_s: float = 300.0, lat: float = DEFAULT_LLA[0],
+                      lon: float = DEFAULT_LLA[1], h: float = DEFAULT_LLA[2],
+                      yaw0: float = 40.0 * DEG, speed: float = 5.0) -> CourseTrajectory:
+    """A multicopter with a magnetometer on a survey: hovering, translating in several
+    directions without turning its nose, and turning its nose in yaw while it hovers between
+    legs (a different angle each time, so over a few minutes the nose points all round)."""
+    b = CourseBuilder(_lla(lat, lon, h), course0=yaw0, yaw_offset=0.0)
+    b.wait(15.0)
+    turns = [np.pi / 2, -np.pi / 2, 3.0 * np.pi / 4, np.pi]
+    yaws = [np.pi / 2, -np.pi / 4, 2.0 * np.pi / 3, -np.pi / 2, np.pi / 3]
+    k = 0
+    while b.t < duration_s:
+        b.accelerate(speed, 4.0).straight(8.0).accelerate(0.0, 4.0).wait(4.0)
+        b.new_direction(turns[k % len(turns)], 6.0)
+        b.set_attitude("yaw_offset", b._level["yaw_offset"] + yaws[k % len(yaws)], 8.0)
+        b.wait(6.0)
+        k += 1
+    return b.build(duration_s, name="multirotor-yawing")
+
+
 SCENARIOS = {"stationary": stationary, "racetrack": racetrack, "coning": coning,
              "sideways": sideways, "moving-start": moving_start, "end-rest": end_rest,
              "idle-vibration": idle_vibration, "slow-rover": slow_rover,
-             "pedestrian": pedestrian, "copter-hover": copter_hover}
+             "pedestrian": pedestrian, "copter-hover": copter_hover,
+             "multirotor-yawing": multirotor_yawing}
 #: the start-up cases, with the duration each is built for, s
 STARTUP_SCENARIOS = {"moving-start": 120.0, "end-rest": 160.0, "idle-vibration": 150.0,
                      "slow-rover": 240.0, "pedestrian": 150.0, "copter-hover": 150.0}
@@ -758,6 +779,7 @@ SCENARIO_OPTIONS = {"idle-vibration": {"vibration": Vibration()},
                     "copter-hover": {"vibration": Vibration(
                         gyro_amp_rad_s=(1.0 * DEG, 1.0 * DEG, 0.5 * DEG),
                         accel_amp_m_s2=(0.5, 0.5, 0.8), band_hz=(30.0, 45.0))}}
+SCENARIO_OPTIONS["multirotor-yawing"] = SCENARIO_OPTIONS["copter-hover"]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -1143,13 +1165,21 @@ def simulate_baro(kin: Kinematics, rate_hz: float, rng: np.random.Generator,
 
 
 def simulate_mag(kin: Kinematics, rate_hz: float, rng: np.random.Generator,
-                 field_ned_t=DEFAULT_MAG_NED_T, sigma_t: float = 0.3e-6) -> MagData:
-    """Magnetometer: a constant NED field (tesla) rotated into the body frame, plus noise."""
+                 field_ned_t=DEFAULT_MAG_NED_T, sigma_t: float = 0.3e-6, hard_iron_t=None,
+                 soft_iron=None) -> MagData:
+    """Magnetometer: a constant NED field (tesla) rotated into the body frame, distorted by
+    the vehicle's iron when given (``soft_iron`` 3x3 times the field, plus ``hard_iron_t``
+    body, tesla; the log then says the offsets are not applied), plus noise."""
     tr = kin.trajectory
     t = _sample_times(tr.t_start, tr.t_end, rate_hz, 0.0)
     c = tr.attitude(t)[0]
     field_b = np.einsum("nji,j->ni", c, np.asarray(field_ned_t, dtype=float))
-    return MagData(t, field_b + rng.normal(0.0, sigma_t, field_b.shape), calibrated=True)
+    if soft_iron is not None:
+        field_b = field_b @ np.asarray(soft_iron, float).T
+    if hard_iron_t is not None:
+        field_b = field_b + np.asarray(hard_iron_t, float)
+    return MagData(t, field_b + rng.normal(0.0, sigma_t, field_b.shape),
+                   calibrated=hard_iron_t is None and soft_iron is None)
 
 
 def simulate(trajectory: TrajectoryModel, imu_model: ImuModel | None = None,

@@ -1,0 +1,125 @@
+"""Attitude-referenced magnetometer calibration (issue 11): a multirotor that hovers,
+translates and turns in yaw at small tilts, with hard-iron offsets not applied, gets them
+from a first GNSS-aided pass's attitude; a vehicle that never yaws much, or a hard iron that
+changes during the log, is refused with a clear warning."""
+
+import dataclasses
+import datetime as dt
+import types
+
+import numpy as np
+import pytest
+
+from insproc import sim
+from insproc.config import IMU_PRESETS, load_config
+from insproc.estimation import mag_calibration as mc
+from insproc.estimation.align import magnetic_model
+from insproc.nav.attitude import wrap_angle
+from insproc.pipeline import SolveOptions, solve
+
+DEG = np.pi / 180.0
+HARD_IRON = np.array([30e-6, -22e-6, 15e-6])  #: tesla, body
+OUTAGES = [(45.0, 30.0), (125.0, 30.0), (205.0, 30.0)]  #: each starts while hovering
+WHEN = dt.datetime(2026, 6, 1, tzinfo=dt.timezone.utc)
+
+
+def _log(traj, seed=5, hard_iron=HARD_IRON):
+    log = sim.simulate(traj, IMU_PRESETS["consumer"], imu_rate_hz=100.0, gnss_rate_hz=5.0,
+                       baro_rate_hz=10.0, seed=seed)
+    log.metadata["start_utc"] = WHEN
+    field, *_ = magnetic_model(log.gnss.lla[0], WHEN)
+    log.mag = sim.simulate_mag(sim.Kinematics(traj), 10.0, np.random.default_rng(seed),
+                               field_ned_t=field, hard_iron_t=hard_iron)
+    return log, field
+
+
+def _truth_attitude(log, sigma_deg=(0.2, 0.2, 0.4)):
+    """The true attitude as a first pass would give it (with its sigmas)."""
+    tr = log.truth
+    return types.SimpleNamespace(time_s=tr.time_s, euler=tr.euler,
+                                 euler_sigma=np.tile(np.radians(sigma_deg), (len(tr), 1)))
+
+
+def _run(log):
+    result = solve(log, load_config(None, "consumer", "multirotor"),
+                   SolveOptions(gnss_outages=OUTAGES))
+    fwd = result.forward
+    k = np.clip(np.searchsorted(log.truth.time_s, fwd.time_s), 0, len(log.truth) - 1)
+    yaw = np.degrees(wrap_angle(fwd.euler[:, 2] - log.truth.euler[k, 2]))
+    drift = [o["forward"]["horizontal_max_m"] for o in result.stats["outage_drift"]]
+    return result, float(np.sqrt(np.mean(np.square(drift)))), float(np.sqrt(np.mean(yaw**2)))
+
+
+@pytest.fixture(scope="module")
+def multirotor():
+    return _log(sim.multirotor_yawing(300.0))
+
+
+def test_multirotor_hard_iron_from_the_first_pass_attitude(multirotor):
+    log, field = multirotor
+    # the fits to the samples alone refuse it: yaw turns at small tilts, not a ground vehicle
+    assert not mc.calibrate(log.mag.field_t, float(np.linalg.norm(field)))["accepted"]
+    after, drift, yaw = _run(log)
+    rep = after.stats["mag_calibration"]
+    assert rep["accepted"] and rep["attitude_referenced"], rep
+    err = np.asarray(rep["offsets_uT"]) - HARD_IRON * 1e6
+    # horizontal within 0.3 uT (about 0.8 deg of heading), vertical within 1.5 uT (the
+    # model's down field, 0.5 uT 1-sigma, is its reference)
+    assert np.all(np.abs(err[:2]) < 0.3) and abs(err[2]) < 1.5, rep
+    assert np.all(np.abs(err) < 5.0 * np.asarray(rep["offsets_sigma_uT"]) + 0.05), rep
+    assert rep["yaw_span_deg"] > 180.0 and rep["soft_iron"] == "none"
+    assert after.stats["updates"]["mag_heading"]["used"] > 500
+    assert any("attitude-referenced fit" in w for w in after.warnings)
+    # against the run given the true calibration, and the run before (magnetometer off)
+    true_cal = dataclasses.replace(log, mag=dataclasses.replace(
+        log.mag, field_t=log.mag.field_t - HARD_IRON, calibrated=True))
+    _, drift_true, yaw_true = _run(true_cal)
+    cfg = load_config(None, "consumer", "multirotor")
+    cfg.aiding.mag_calibration = "off"
+    before = solve(log, cfg, SolveOptions(gnss_outages=OUTAGES))
+    assert "mag_heading" not in before.stats["updates"]
+    k = np.clip(np.searchsorted(log.truth.time_s, before.forward.time_s), 0, len(log.truth) - 1)
+    yaw_before = np.sqrt(np.mean(np.degrees(wrap_angle(
+        before.forward.euler[:, 2] - log.truth.euler[k, 2])) ** 2))
+    assert drift <= 1.1 * drift_true, (drift, drift_true)
+    # measured: 0.70 deg against 0.60 with the true calibration, 1.37 before
+    assert yaw <= 1.25 * yaw_true and yaw < 0.7 * yaw_before, (yaw, yaw_true, yaw_before)
+
+
+def test_attitude_fit_refuses_a_vehicle_that_never_yaws_much():
+    """Translating in several directions with the nose kept where it was."""
+    b = sim.CourseBuilder(sim.DEFAULT_LLA, course0=40.0 * DEG)
+    b.wait(15.0)
+    for k in range(6):
+        b.accelerate(5.0, 4.0).straight(8.0).accelerate(0.0, 4.0).wait(4.0)
+        b.new_direction((np.pi / 2, -np.pi / 2, 3.0 * np.pi / 4)[k % 3], 6.0).wait(6.0)
+    log, field = _log(b.build(name="no-yaw"))
+    rep = mc.calibrate_from_attitude(log.mag.time_s, log.mag.field_t, _truth_attitude(log),
+                                     field)
+    assert not rep["accepted"] and rep["yaw_span_deg"] < 90.0
+    assert "turned through only" in rep["note"] and "calibrate the compass" in rep["note"]
+    # end to end: refused with the reason, and the magnetometer stays off
+    result = solve(log, load_config(None, "consumer", "multirotor"), SolveOptions())
+    assert not result.stats["mag_calibration"]["accepted"]
+    assert "mag_heading" not in result.stats["updates"]
+    assert any("refused" in w and "turned through only" in w for w in result.warnings)
+
+
+def test_attitude_fit_refuses_a_time_varying_disturbance_and_wrong_scale(multirotor):
+    log, field = multirotor
+    att = _truth_attitude(log)
+    good = mc.calibrate_from_attitude(log.mag.time_s, log.mag.field_t, att, field)
+    assert good["accepted"], good
+    assert np.all(np.abs(np.asarray(good["offsets_uT"]) - HARD_IRON * 1e6) < 0.2)
+    # a hard iron that grows by 6 uT over the flight (a payload's current)
+    t = log.mag.time_s
+    ramp = np.outer((t - t[0]) / (t[-1] - t[0]), [6e-6, 0.0, 0.0])
+    rep = mc.calibrate_from_attitude(t, log.mag.field_t + ramp, att, field)
+    assert not rep["accepted"] and "changes during the log" in rep["note"], rep
+    # a field that switches with the motors (4 uT square wave every 20 s)
+    step = np.outer(np.floor((t - t[0]) / 20.0) % 2, [0.0, 4e-6, -4e-6])
+    rep = mc.calibrate_from_attitude(t, log.mag.field_t + step, att, field)
+    assert not rep["accepted"], rep
+    # wrongly scaled (1.4x): the field does not follow the attitude
+    rep = mc.calibrate_from_attitude(t, 1.4 * log.mag.field_t, att, field)
+    assert not rep["accepted"], rep
