@@ -70,6 +70,8 @@ def test_multirotor_hard_iron_from_the_first_pass_attitude(multirotor):
     assert rep["yaw_span_deg"] > 180.0 and rep["soft_iron"] == "none"
     assert after.stats["updates"]["mag_heading"]["used"] > 500
     assert any("attitude-referenced fit" in w for w in after.warnings)
+    line = mc.format_calibration(rep)[0]
+    assert "attitude-referenced hard iron" in line and "World Magnetic Model" in line
     # against the run given the true calibration, and the run before (magnetometer off)
     true_cal = dataclasses.replace(log, mag=dataclasses.replace(
         log.mag, field_t=log.mag.field_t - HARD_IRON, calibrated=True))

@@ -368,6 +368,18 @@ def format_calibration(report: dict) -> list[str]:
                 f"{report['strength_uT']:.1f} uT (World Magnetic Model "
                 f"{report['model_horizontal_uT']:.1f}), headings seen all round but "
                 f"{report['heading_gap_deg']:.0f} deg"]
+    if report.get("attitude_referenced"):
+        lines = [f"    magnetometer: attitude-referenced hard iron x/y/z {b[0]:+.2f}/{b[1]:+.2f}/"
+                 f"{b[2]:+.2f} +/- {s[0]:.2f}/{s[1]:.2f}/{s[2]:.2f} uT (against a first pass's "
+                 f"attitude over {report['yaw_span_deg']:.0f} deg of yaw, {report['samples']} "
+                 f"samples), field {report['strength_uT']:.1f} uT at "
+                 f"{report['inclination_deg']:.1f} deg (World Magnetic Model "
+                 f"{report['model_strength_uT']:.1f} at {report['model_inclination_deg']:.1f}), "
+                 f"residual {report['residual_rms_uT']:.2f} uT RMS"]
+        if report["soft_iron"] != "none":
+            lines.append(f"                  soft iron ({report['soft_iron']}): up to "
+                         f"{report['soft_iron_max']:.1%} off the identity")
+        return lines
     lines = [f"    magnetometer: hard iron x/y/z {b[0]:+.2f}/{b[1]:+.2f}/{b[2]:+.2f} +/- "
              f"{s[0]:.2f}/{s[1]:.2f}/{s[2]:.2f} uT, field {report['strength_uT']:.1f} uT "
              f"(World Magnetic Model {report['model_strength_uT']:.1f})"]
@@ -748,7 +760,9 @@ def calibrate_log_from_attitude(log: Log, attitude, warnings: list[str],
     from .align import log_date, magnetic_model
 
     lla0 = log.gnss.lla[np.flatnonzero(log.gnss.usable())[0]]
-    field_ned, _, _, model = magnetic_model(lla0, log_date(log, warnings))
+    said: list[str] = []  # calibrate_log has said what the date is
+    field_ned, _, _, model = magnetic_model(lla0, log_date(log, said))
+    warnings += [w for w in said if w not in warnings]
     report = calibrate_from_attitude(log.mag.time_s, log.mag.field_t, attitude, field_ned)
     report["model"] = model
     if earlier is not None:
