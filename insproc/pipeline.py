@@ -649,7 +649,7 @@ def magnetometer_calibration(log: Log, config: Config, warnings: list[str],
     applied, and the calibration report (None when nothing was tried); see
     :mod:`insproc.estimation.mag_calibration`. When the fits to the samples alone are refused,
     a first pass without the magnetometer (forward and smoother, the same GNSS) gives the
-    attitude for the attitude-referenced fit."""
+    attitude for the attitude-referenced fit, and a second with its calibration refines it."""
     from .estimation import mag_calibration
 
     a = config.aiding
@@ -661,12 +661,14 @@ def magnetometer_calibration(log: Log, config: Config, warnings: list[str],
         log, warnings, ground_vehicle=a.nhc or a.vehicle in WHEELED_VEHICLES + ("pedestrian",),
         attitude_fit_follows=True)
     if calibrated is None and mag_calibration.needs_attitude_fit(report):
-        first = solve(log, dataclasses.replace(
-            config, aiding=dataclasses.replace(a, mag_heading=False, mounting="off"),
-            filter=dataclasses.replace(config.filter, smooth=True, reacquire_rerun=False)),
-            dataclasses.replace(options, choose_imu=False, progress=None, tune=False))
+        def attitude_pass(with_mag):  # forward and smoother, ``with_mag`` aiding (or none)
+            return solve(dataclasses.replace(log, mag=with_mag), dataclasses.replace(
+                config, aiding=dataclasses.replace(a, mag_heading=with_mag is not None,
+                                                   mounting="off"),
+                filter=dataclasses.replace(config.filter, smooth=True, reacquire_rerun=False)),
+                dataclasses.replace(options, choose_imu=False, progress=None, tune=False)).best
         report, calibrated = mag_calibration.calibrate_log_from_attitude(
-            log, first.best, warnings, report)
+            log, attitude_pass, warnings, report)
     elif calibrated is None:
         warnings.append(f"magnetometer calibration from the log refused: {report['note']}")
     if calibrated is not None:

@@ -40,14 +40,20 @@ def _truth_attitude(log, sigma_deg=(0.2, 0.2, 0.4)):
                                  euler_sigma=np.tile(np.radians(sigma_deg), (len(tr), 1)))
 
 
-def _run(log):
-    result = solve(log, load_config(None, "consumer", "multirotor"),
-                   SolveOptions(gnss_outages=OUTAGES))
-    fwd = result.forward
-    k = np.clip(np.searchsorted(log.truth.time_s, fwd.time_s), 0, len(log.truth) - 1)
-    yaw = np.degrees(wrap_angle(fwd.euler[:, 2] - log.truth.euler[k, 2]))
+def _yaw_rms(log, sol):
+    k = np.clip(np.searchsorted(log.truth.time_s, sol.time_s), 0, len(log.truth) - 1)
+    return float(np.sqrt(np.mean(np.degrees(wrap_angle(sol.euler[:, 2]
+                                                       - log.truth.euler[k, 2])) ** 2)))
+
+
+def _run(log, calibration="auto"):
+    """Outage drift RMS of the forward filter (m), forward and smoothed yaw RMS (deg)."""
+    cfg = load_config(None, "consumer", "multirotor")
+    cfg.aiding.mag_calibration = calibration
+    result = solve(log, cfg, SolveOptions(gnss_outages=OUTAGES))
     drift = [o["forward"]["horizontal_max_m"] for o in result.stats["outage_drift"]]
-    return result, float(np.sqrt(np.mean(np.square(drift)))), float(np.sqrt(np.mean(yaw**2)))
+    return result, (float(np.sqrt(np.mean(np.square(drift)))), _yaw_rms(log, result.forward),
+                    _yaw_rms(log, result.smoothed))
 
 
 @pytest.fixture(scope="module")
@@ -59,13 +65,14 @@ def test_multirotor_hard_iron_from_the_first_pass_attitude(multirotor):
     log, field = multirotor
     # the fits to the samples alone refuse it: yaw turns at small tilts, not a ground vehicle
     assert not mc.calibrate(log.mag.field_t, float(np.linalg.norm(field)))["accepted"]
-    after, drift, yaw = _run(log)
+    after, got = _run(log)
     rep = after.stats["mag_calibration"]
     assert rep["accepted"] and rep["attitude_referenced"], rep
     err = np.asarray(rep["offsets_uT"]) - HARD_IRON * 1e6
-    # horizontal within 0.3 uT (about 0.8 deg of heading), vertical within 1.5 uT (the
+    # horizontal within 0.15 uT (about 0.4 deg of heading), vertical within 1.5 uT (the
     # model's down field, 0.5 uT 1-sigma, is its reference)
-    assert np.all(np.abs(err[:2]) < 0.3) and abs(err[2]) < 1.5, rep
+    assert np.all(np.abs(err[:2]) < 0.15) and abs(err[2]) < 1.5, rep
+    assert rep["passes"] == 2  # refined against the pass with the first fit's calibration
     assert np.all(np.abs(err) < 5.0 * np.asarray(rep["offsets_sigma_uT"]) + 0.05), rep
     assert rep["yaw_span_deg"] > 180.0 and rep["soft_iron"] == "none"
     assert after.stats["updates"]["mag_heading"]["used"] > 500
@@ -75,18 +82,14 @@ def test_multirotor_hard_iron_from_the_first_pass_attitude(multirotor):
     # against the run given the true calibration, and the run before (magnetometer off)
     true_cal = dataclasses.replace(log, mag=dataclasses.replace(
         log.mag, field_t=log.mag.field_t - HARD_IRON, calibrated=True))
-    _, drift_true, yaw_true = _run(true_cal)
-    cfg = load_config(None, "consumer", "multirotor")
-    cfg.aiding.mag_calibration = "off"
-    before = solve(log, cfg, SolveOptions(gnss_outages=OUTAGES))
+    _, want = _run(true_cal)
+    before, was = _run(log, "off")
     assert "mag_heading" not in before.stats["updates"]
-    k = np.clip(np.searchsorted(log.truth.time_s, before.forward.time_s), 0, len(log.truth) - 1)
-    yaw_before = np.sqrt(np.mean(np.degrees(wrap_angle(
-        before.forward.euler[:, 2] - log.truth.euler[k, 2])) ** 2))
-    assert drift <= 1.1 * drift_true, (drift, drift_true)
-    # measured: 0.70 deg against 0.60 with the true calibration, 1.37 before
-    assert yaw <= 1.25 * yaw_true and yaw < 0.7 * yaw_before, (yaw, yaw_true, yaw_before)
-
+    # measured (drift m, forward yaw deg, smoothed yaw deg): 55.5/0.64/0.20 against
+    # 55.8/0.60/0.18 with the true calibration and 63.8/1.37/0.71 before
+    assert got[0] <= 1.1 * want[0] and got[1] <= 1.1 * want[1], (got, want)
+    assert got[2] <= 1.15 * want[2], (got, want)
+    assert got[1] < 0.6 * was[1] and got[2] < 0.6 * was[2], (got, was)
 
 def test_attitude_fit_refuses_a_vehicle_that_never_yaws_much():
     """Translating in several directions with the nose kept where it was."""
