@@ -74,7 +74,7 @@ def test_multirotor_hard_iron_from_the_first_pass_attitude(multirotor):
     assert np.all(np.abs(err[:2]) < 0.15) and abs(err[2]) < 1.5, rep
     assert rep["passes"] == 2  # refined against the pass with the first fit's calibration
     assert np.all(np.abs(err) < 5.0 * np.asarray(rep["offsets_sigma_uT"]) + 0.05), rep
-    assert rep["yaw_span_deg"] > 180.0 and rep["soft_iron"] == "none"
+    assert rep["yaw_span_deg"] > 180.0 and rep["soft_iron"] == "none", rep["soft_iron_matrix"]
     assert after.stats["updates"]["mag_heading"]["used"] > 500
     assert any("attitude-referenced fit" in w for w in after.warnings)
     line = mc.format_calibration(rep)[0]
@@ -128,3 +128,26 @@ def test_attitude_fit_refuses_a_time_varying_disturbance_and_wrong_scale(multiro
     # wrongly scaled (1.4x): the field does not follow the attitude
     rep = mc.calibrate_from_attitude(t, 1.4 * log.mag.field_t, att, field)
     assert not rep["accepted"], rep
+
+
+def test_attitude_fit_finds_the_horizontal_soft_iron(multirotor):
+    """Soft iron on top of the hard iron: its anisotropy in the body's x-y plane is what turns
+    in yaw at small tilts show; fitted and applied, the calibrated field is the true one
+    rotated into the body (up to the vertical, which the offset takes up)."""
+    log, field = multirotor
+    soft = np.array([[1.04, 0.01, 0.0], [0.01, 0.97, 0.0], [0.0, 0.0, 0.99]])
+    m = (log.mag.field_t - HARD_IRON) @ soft.T + HARD_IRON
+    rep = mc.calibrate_from_attitude(log.mag.time_s, m, _truth_attitude(log), field)
+    assert rep["accepted"] and rep["soft_iron"] == "horizontal", rep
+    e = np.asarray(rep["soft_iron_matrix"])
+    assert e[0, 0] - e[1, 1] == pytest.approx(0.07, abs=0.003)
+    assert e[0, 1] == pytest.approx(0.01, abs=0.002)
+    err = np.asarray(rep["offsets_uT"]) - HARD_IRON * 1e6
+    assert np.all(np.abs(err[:2]) < 0.1), rep
+    fixed = mc.apply_calibration(dataclasses.replace(log.mag, field_t=m), rep)
+    truth = log.mag.field_t - HARD_IRON
+    assert np.sqrt(np.mean((fixed.field_t - truth)[:, :2] ** 2)) < 0.6e-6
+    # without the soft-iron terms the same samples leave offsets and residuals off
+    plain = mc.calibrate_from_attitude(log.mag.time_s, log.mag.field_t, _truth_attitude(log),
+                                       field)
+    assert plain["soft_iron"] == "none"

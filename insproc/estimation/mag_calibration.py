@@ -440,8 +440,10 @@ SPLIT_FLOOR_T = 1.0e-6
 #: soft-iron terms are kept when each is determined to this 1-sigma and one is significant
 SOFT_IRON_MAX_SIGMA = 0.01
 SOFT_IRON_SIGNIFICANCE = 4.0
-#: soft-iron terms beyond this are not a magnetometer's distortion but a failed fit
+#: soft-iron terms beyond this are not a magnetometer's distortion but a failed fit; below
+#: this one, not worth fitting (0.5 %: 0.3 deg of heading at most)
 MAX_SOFT_IRON = 0.2
+MIN_SOFT_IRON = 0.005
 #: the full (symmetric) soft-iron matrix is fitted only where roll and pitch spread (1-sigma
 #: over the used samples, deg) at least this much
 MIN_TILT_SPREAD_FULL_DEG = 10.0
@@ -451,19 +453,20 @@ _HELD_T = 1e-11  #: the prior 1-sigma that holds the down field at the model's i
 
 
 def _soft_iron_basis(kind: str) -> np.ndarray:
-    """(k, 3, 3) trace-free basis of the soft-iron term ``E``: "none", "scale" (diagonal) or
-    "full" (symmetric)."""
-    d = [np.diag([1.0, 0.0, -1.0]), np.diag([0.0, 1.0, -1.0])]
-    if kind == "none":
-        return np.zeros((0, 3, 3))
-    if kind == "scale":
-        return np.array(d)
-    off = []
-    for i, j in ((0, 1), (0, 2), (1, 2)):
+    """(k, 3, 3) trace-free symmetric basis of the soft-iron term ``E``: "none";
+    "horizontal" (the anisotropy in the body's x-y plane: what turns in yaw at small tilts
+    show; its isotropic part is the horizontal field's strength, and its action on the
+    vertical field a constant the vertical offset takes up); "full" (five terms)."""
+    def sym(i, j):
         e = np.zeros((3, 3))
         e[i, j] = e[j, i] = 1.0
-        off.append(e)
-    return np.array(d + off)
+        return e
+    if kind == "none":
+        return np.zeros((0, 3, 3))
+    if kind == "horizontal":
+        return np.array([np.diag([1.0, -1.0, 0.0]), sym(0, 1)])
+    return np.array([np.diag([1.0, -1.0, 0.0]), np.diag([1.0, 1.0, -2.0]) / 3.0, sym(0, 1),
+                     sym(0, 2), sym(1, 2)])
 
 
 def _attitude_lsq(m, c_bn, sigma, field0, basis, iterations: int = 4):
@@ -528,7 +531,8 @@ def calibrate_from_attitude(time_s, field_t, attitude, model_field_ned_t,
     World Magnetic Model field ``model_field_ned_t`` (NED, tesla). A report dict as
     :func:`calibrate`'s with ``attitude_referenced`` set: offsets with 1-sigmas (from the
     time-correlation-inflated residuals and from the first pass's attitude sigmas), the soft
-    iron ("none", "scale" or "full") where the motion determines it, the fitted field's
+    iron ("none", "horizontal" or "full", see :func:`_soft_iron_basis`) where the motion
+    determines it, the fitted field's
     strength and inclination against the model's, the yaw span, the halves' offsets; accepted
     on the checks in the module's constants, else ``note`` says why."""
     from scipy.spatial.transform import Rotation, Slerp
@@ -617,50 +621,56 @@ def calibrate_from_attitude(time_s, field_t, attitude, model_field_ned_t,
     # vertical field, which a vehicle that stays level never turns into the horizontal
     tilt_spread = float(np.degrees(np.min(np.std(rot.as_euler("ZYX")[keep, 1:], axis=0))))
     report["tilt_spread_deg"] = tilt_spread
-    kinds = ("none", "scale", "full") if tilt_spread >= MIN_TILT_SPREAD_FULL_DEG \
-        else ("none", "scale")
+    kinds = ("none", "horizontal", "full") if tilt_spread >= MIN_TILT_SPREAD_FULL_DEG \
+        else ("none", "horizontal")
+    ck, w = c_bn[keep], 1.0 / s[keep]
+    block = np.floor((t[keep] - t[keep][0]) / ATTITUDE_ERROR_CORRELATION_S).astype(int)
+
+    def covariances(fit, basis):
+        """(total, attitude part, inflation) of a fit's parameters: the weighted fit's
+        covariance scaled by the residuals' reduced chi-square and their time correlation,
+        plus what the first pass's attitude errors (independent from one block of
+        ATTITUDE_ERROR_CORRELATION_S to the next, constant within one: a constant error over
+        the whole log is only a rotated field, which the fit takes up) and the model's down
+        field (held in the fit) move them by."""
+        x, cov, r, design = fit
+        dof = max(3 * int(keep.sum()) - len(x), 1)
+        chi2 = float(np.sum((r / s[keep, None]) ** 2) / dof)
+        inflation = _residual_inflation(r)
+        f = x[3:6]
+        e_mat = np.eye(3) + np.einsum("i,ijk->jk", x[6:], basis)
+        # d m_k / d phi (a small NED rotation error of the first pass's attitude): C_k [F x]
+        fx = np.array([[0.0, -f[2], f[1]], [f[2], 0.0, -f[0]], [-f[1], f[0], 0.0]])
+        dm_dphi = np.einsum("ij,njk,kl->nil", e_mat, ck, fx)
+        gain = cov @ design.T  # (p, 3N): parameter change per weighted residual
+        per_sample = np.einsum("pnj,njk->npk", gain.reshape(len(x), -1, 3),
+                               dm_dphi * w[:, None, None])  # (N, p, 3)
+        sens = np.zeros((block[-1] + 1, len(x), 3))
+        np.add.at(sens, block, per_sample * sig[keep][:, None, :])
+        cov_att = np.einsum("bpk,bqk->pq", sens, sens)
+        sens_down = gain @ design[:, 5]
+        total = cov * max(chi2, 1.0) * inflation + cov_att \
+            + FIELD_DOWN_SIGMA_T ** 2 * np.outer(sens_down, sens_down)
+        return total, cov_att, inflation
+
     for kind in kinds:
         fits[kind] = _attitude_lsq(m[keep], c_bn[keep], s[keep], model, _soft_iron_basis(kind))
     chosen = "none"
     for kind in kinds[1:]:
-        x, cov, r, _ = fits[kind]
-        dof = max(3 * int(keep.sum()) - len(x), 1)
-        scale = max(float(np.sum((r / s[keep, None]) ** 2) / dof), 1.0) * _residual_inflation(r)
-        p, ps = x[6:], np.sqrt(np.clip(np.diagonal(cov)[6:] * scale, 0.0, None))
+        x, _, r, _ = fits[kind]
+        p = x[6:]
+        ps = np.sqrt(np.clip(np.diagonal(covariances(fits[kind], _soft_iron_basis(kind))[0])
+                             [6:], 0.0, None))
         if (np.all(ps <= SOFT_IRON_MAX_SIGMA) and np.all(np.abs(p) <= MAX_SOFT_IRON)
+                and np.max(np.abs(p)) >= MIN_SOFT_IRON
                 and np.any(np.abs(p) > SOFT_IRON_SIGNIFICANCE * ps)
                 and np.sqrt(np.mean(r ** 2)) < np.sqrt(np.mean(fits[chosen][2] ** 2))):
             chosen = kind
     x, cov, r, design = fits[chosen]
     basis = _soft_iron_basis(chosen)
-    # sigmas: the weighted fit's covariance scaled by the residuals' reduced chi-square and
-    # their time correlation, plus what a constant attitude error (the first pass's median
-    # sigmas) would move the offsets by
-    dof = max(3 * int(keep.sum()) - len(x), 1)
-    chi2 = float(np.sum((r / s[keep, None]) ** 2) / dof)
-    inflation = _residual_inflation(r)
-    cov_fit = cov * max(chi2, 1.0) * inflation
+    cov_total, cov_att, inflation = covariances(fits[chosen], basis)
     f_fit = x[3:6]
     e_mat = np.eye(3) + np.einsum("i,ijk->jk", x[6:], basis)
-    ck = c_bn[keep]
-    w = 1.0 / s[keep]
-    # d m_k / d phi (a small NED rotation error of the first pass's attitude): C_k [F x]
-    fx = np.array([[0.0, -f_fit[2], f_fit[1]], [f_fit[2], 0.0, -f_fit[0]],
-                   [-f_fit[1], f_fit[0], 0.0]])
-    dm_dphi = np.einsum("ij,njk,kl->nil", e_mat, ck, fx)
-    gain = cov @ design.T  # (p, 3N): parameter change per weighted residual
-    # the first pass's attitude errors: independent from one block of
-    # ATTITUDE_ERROR_CORRELATION_S to the next, constant within one (a constant error over
-    # the whole log is only a rotated field, which the fit takes up)
-    per_sample = np.einsum("pnj,njk->npk", gain.reshape(len(x), -1, 3),
-                           dm_dphi * w[:, None, None])  # (N, p, 3)
-    block = np.floor((t[keep] - t[keep][0]) / ATTITUDE_ERROR_CORRELATION_S).astype(int)
-    sens = np.zeros((block[-1] + 1, len(x), 3))
-    np.add.at(sens, block, per_sample * sig[keep][:, None, :])
-    cov_att = np.einsum("bpk,bqk->pq", sens, sens)
-    # the down field held at the model's: what its uncertainty moves the parameters by
-    sens_down = gain @ design[:, 5]
-    cov_total = cov_fit + cov_att + FIELD_DOWN_SIGMA_T ** 2 * np.outer(sens_down, sens_down)
     sigma = np.sqrt(np.clip(np.diagonal(cov_total), 0.0, None))
     b, b_sig = x[:3], sigma[:3]
     strength = float(np.linalg.norm(f_fit))
@@ -687,11 +697,7 @@ def calibrate_from_attitude(time_s, field_t, attitude, model_field_ned_t,
         cov_e = cov_total[6:, 6:]
         e_sig = np.sqrt(np.clip([np.einsum("i,ij,j->", bb, cov_e, bb) for bb in
                                  basis.reshape(len(basis), 9).T], 0.0, None)).reshape(3, 3)
-        if chosen == "scale":
-            scale_k = 1.0 / np.diagonal(e_mat)
-            scale_sig = scale_k ** 2 * np.diagonal(e_sig)
-        else:
-            correction = np.linalg.inv(e_mat)
+        correction = np.linalg.inv(e_mat)
         report["soft_iron_sigma"] = e_sig.tolist()
     report.update({
         "soft_iron": chosen,
