@@ -662,7 +662,7 @@ def magnetometer_calibration(log: Log, config: Config, warnings: list[str],
         attitude_fit_follows=True)
     if calibrated is None and mag_calibration.needs_attitude_fit(report):
         def attitude_pass(with_mag):  # forward and smoother, ``with_mag`` aiding (or none)
-            return solve(dataclasses.replace(log, mag=with_mag), dataclasses.replace(
+            return solve(dataclasses.replace(log, mag=with_mag or log.mag), dataclasses.replace(
                 config, aiding=dataclasses.replace(a, mag_heading=with_mag is not None,
                                                    mounting="off"),
                 filter=dataclasses.replace(config.filter, smooth=True, reacquire_rerun=False)),

@@ -151,3 +151,25 @@ def test_attitude_fit_finds_the_horizontal_soft_iron(multirotor):
     plain = mc.calibrate_from_attitude(log.mag.time_s, log.mag.field_t, _truth_attitude(log),
                                        field)
     assert plain["soft_iron"] == "none"
+
+
+def test_a_failed_first_pass_refuses_the_calibration_not_the_run(multirotor):
+    from insproc.errors import InsprocError
+
+    log, _ = multirotor
+
+    def failing(mag):
+        raise InsprocError("no heading")
+    warnings = []
+    rep, cal = mc.calibrate_log_from_attitude(log, failing, warnings)
+    assert cal is None and not rep["accepted"] and "first pass" in rep["note"]
+    assert any("refused" in w and "no heading" in w for w in warnings)
+    # the second pass failing keeps the first fit
+    truth = _truth_attitude(log)
+
+    def second_fails(mag):
+        if mag is not None:
+            raise InsprocError("diverged")
+        return truth
+    rep, cal = mc.calibrate_log_from_attitude(log, second_fails, [])
+    assert rep["accepted"] and rep["passes"] == 1 and "second pass" in rep["refinement_note"]

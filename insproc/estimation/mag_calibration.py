@@ -764,7 +764,8 @@ def calibrate_log_from_attitude(log: Log, attitude_pass, warnings: list[str],
     refused report of :func:`calibrate_log` (its note is kept as ``sample_fit_note``).
 
     ``attitude_pass(mag)``: the attitude (a :class:`insproc.solution.NavSolution`) of a
-    GNSS-aided pass with ``mag`` aiding the heading, or without a magnetometer for None. The
+    GNSS-aided pass with ``mag`` aiding the heading, or without magnetic heading aiding for
+    None (an :class:`insproc.errors.InsprocError` it raises refuses the calibration). The
     fit against the pass without it is refined once against a pass with the fitted
     calibration: in hover the GNSS alone holds the yaw poorly, most of all just after the
     turns in yaw, and those errors follow the heading into the offsets (on a simulated
@@ -776,13 +777,25 @@ def calibrate_log_from_attitude(log: Log, attitude_pass, warnings: list[str],
     said: list[str] = []  # calibrate_log has said what the date is
     field_ned, _, _, model = magnetic_model(lla0, log_date(log, said))
     warnings += [w for w in said if w not in warnings]
-    report = calibrate_from_attitude(log.mag.time_s, log.mag.field_t, attitude_pass(None),
-                                     field_ned)
+    from ..errors import InsprocError
+
+    try:
+        first = attitude_pass(None)
+    except InsprocError as exc:
+        first, failed = None, str(exc)
+    if first is None:
+        report = {"accepted": False, "attitude_referenced": True, "samples": 0,
+                  "note": f"the first pass (GNSS, no magnetometer) failed: {failed}"}
+    else:
+        report = calibrate_from_attitude(log.mag.time_s, log.mag.field_t, first, field_ned)
     report["passes"] = 1
     if report["accepted"]:
-        refined = calibrate_from_attitude(log.mag.time_s, log.mag.field_t,
-                                          attitude_pass(apply_calibration(log.mag, report)),
-                                          field_ned)
+        try:
+            second = attitude_pass(apply_calibration(log.mag, report))
+            refined = calibrate_from_attitude(log.mag.time_s, log.mag.field_t, second,
+                                              field_ned)
+        except InsprocError as exc:
+            refined = {"accepted": False, "note": f"the second pass failed: {exc}"}
         if refined["accepted"]:
             refined.update(passes=2, first_pass_offsets_uT=report["offsets_uT"])
             report = refined
