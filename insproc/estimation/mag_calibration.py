@@ -472,9 +472,10 @@ def _soft_iron_basis(kind: str) -> np.ndarray:
 def _attitude_lsq(m, c_bn, sigma, field0, basis, iterations: int = 4):
     """Weighted Gauss-Newton fit of ``m_k = (I + E) C_k F + b`` (``m`` (N, 3) tesla body,
     ``c_bn`` (N, 3, 3), ``sigma`` (N,) per-axis 1-sigma of each sample) with the prior
-    ``F ~ field0`` (north and east 1-sigma :data:`ATTITUDE_FIELD_PRIOR_T`; down held). Returns (x, cov, residuals, design):
-    ``x`` = b (3), F (3), soft-iron coefficients; ``cov`` its covariance from the weights;
-    residuals (N, 3) at the solution; ``design`` (3N, p) the last Jacobian."""
+    ``F ~ field0`` (north and east 1-sigma :data:`ATTITUDE_FIELD_PRIOR_T`; down held).
+    Returns (x, cov, residuals, design): ``x`` = b (3), F (3), soft-iron coefficients;
+    ``cov`` its covariance from the weights; residuals (N, 3) at the solution; ``design``
+    (3N, p) the last Jacobian."""
     n, k = len(m), len(basis)
     x = np.concatenate([np.zeros(3), field0, np.zeros(k)])
     w = 1.0 / sigma
