@@ -21,8 +21,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from .chisquare import chi2
 
+from .chisquare import chi2
 from .estimation import observability
 from .log import Trajectory
 from .nav.attitude import wrap_angle

@@ -41,9 +41,9 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
-from ..chisquare import chi2
 
 from .. import __version__
+from ..chisquare import chi2
 from ..log import GnssData, Trajectory
 from ..nav.attitude import rotation_from_euler
 from ..nav.earth import lla_to_ned

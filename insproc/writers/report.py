@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
-from ..chisquare import chi2
 
 from .. import __version__
+from ..chisquare import chi2
 from ..diagnostics import (
     DEG_H,
     autocorrelation,
