@@ -63,18 +63,25 @@ class SolveOptions:
 
 class StageClock(dict):
     """Wall time of each stage of a run, s (``stats["stage_wall_s"]``): ``with clock("x"):``
-    adds the block's time to stage ``x``; :meth:`add` adds a time measured elsewhere."""
+    adds the block's time to stage ``x``; :meth:`add` adds a time measured elsewhere.
+    :attr:`cpu` holds the process's CPU time (user + sys, all threads) of the same stages
+    (``stats["stage_cpu_s"]``): on a loaded machine it is the figure that compares."""
 
-    def add(self, stage: str, seconds: float) -> None:
+    def __init__(self):
+        super().__init__()
+        self.cpu: dict[str, float] = {}
+
+    def add(self, stage: str, seconds: float, cpu_seconds: float = 0.0) -> None:
         self[stage] = self.get(stage, 0.0) + float(seconds)
+        self.cpu[stage] = self.cpu.get(stage, 0.0) + float(cpu_seconds)
 
     @contextmanager
     def __call__(self, stage: str):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         try:
             yield
         finally:
-            self.add(stage, time.perf_counter() - t0)
+            self.add(stage, time.perf_counter() - t0, time.process_time() - c0)
 
 
 #: shortest stretch with both IMU and GNSS that solve navigates, s (alignment alone needs more)
@@ -351,7 +358,7 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
     from .log_hints import take_log_hints
 
     options = options or SolveOptions()
-    wall0 = time.perf_counter()
+    wall0, cpu0 = time.perf_counter(), time.process_time()
     clock = StageClock()
     imu, gnss = require_streams(log)
     # a rotated mounting and the vehicle profile the log shows (when strong and not given)
@@ -376,7 +383,7 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
         options = dataclasses.replace(options, alignment=turn_alignment(
             options.alignment, np.radians(mounting_report["applied_deg"])))
     with clock("mag_calibration"):
-        log, mag_report = magnetometer_calibration(log, config, warnings)
+        log, mag_report = magnetometer_calibration(log, config, warnings, options)
     imu = log.imu
     with clock("imu_increments"):
         t_imu, dt, dtheta, dvel = imu_increments_for_filter(imu)  # a long log's on disk
@@ -569,8 +576,10 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
         check_solution(result, gnss)  # a physically impossible solution is never a success
     stats["wall_s"] = time.perf_counter() - wall0
     # what is not in a stage above: setting up, GNSS screening, reports
-    clock.add("other", stats["wall_s"] - sum(clock.values()))
+    clock.add("other", stats["wall_s"] - sum(clock.values()),
+              time.process_time() - cpu0 - sum(clock.cpu.values()))
     stats["stage_wall_s"] = dict(clock)
+    stats["stage_cpu_s"] = dict(clock.cpu)
     return result
 
 
@@ -649,11 +658,14 @@ def vehicle_mounting(log: Log, config: Config, options: SolveOptions, warnings: 
     return log, config, report
 
 
-def magnetometer_calibration(log: Log, config: Config, warnings: list[str]):
+def magnetometer_calibration(log: Log, config: Config, warnings: list[str],
+                             options: SolveOptions):
     """The log with its magnetometer calibrated (hard iron, soft-iron scale where the motion
     shows it) when magnetic heading aiding is on and the log does not say the offsets are
     applied, and the calibration report (None when nothing was tried); see
-    :mod:`insproc.estimation.mag_calibration`."""
+    :mod:`insproc.estimation.mag_calibration`. When the fits to the samples alone are refused,
+    a first pass without the magnetometer (forward and smoother, the same GNSS) gives the
+    attitude for the attitude-referenced fit, and a second with its calibration refines it."""
     from .estimation import mag_calibration
 
     a = config.aiding
@@ -662,7 +674,19 @@ def magnetometer_calibration(log: Log, config: Config, warnings: list[str]):
             or len(mag) < 10):
         return log, None
     report, calibrated = mag_calibration.calibrate_log(
-        log, warnings, ground_vehicle=a.nhc or a.vehicle in WHEELED_VEHICLES + ("pedestrian",))
+        log, warnings, ground_vehicle=a.nhc or a.vehicle in WHEELED_VEHICLES + ("pedestrian",),
+        attitude_fit_follows=True)
+    if calibrated is None and mag_calibration.needs_attitude_fit(report):
+        def attitude_pass(with_mag):  # forward and smoother, ``with_mag`` aiding (or none)
+            return solve(dataclasses.replace(log, mag=with_mag or log.mag), dataclasses.replace(
+                config, aiding=dataclasses.replace(a, mag_heading=with_mag is not None,
+                                                   mounting="off"),
+                filter=dataclasses.replace(config.filter, smooth=True, reacquire_rerun=False)),
+                dataclasses.replace(options, choose_imu=False, progress=None, tune=False)).best
+        report, calibrated = mag_calibration.calibrate_log_from_attitude(
+            log, attitude_pass, warnings, report)
+    elif calibrated is None:
+        warnings.append(f"magnetometer calibration from the log refused: {report['note']}")
     if calibrated is not None:
         log = dataclasses.replace(log, mag=calibrated)
     return log, report
