@@ -60,6 +60,8 @@ class ImuData:
     accel: np.ndarray
     increments: bool = False
     name: str = "imu"
+    #: (time_s, its median interval): see :meth:`median_interval`
+    _median_interval: tuple | None = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         _one_layout(self)
@@ -76,28 +78,56 @@ class ImuData:
         """Median sample rate in Hz."""
         if len(self.time_s) < 2:
             return 0.0
-        return float(1.0 / np.median(np.diff(self.time_s)))
+        return float(1.0 / self.median_interval())
 
-    def rates(self) -> tuple[np.ndarray, np.ndarray]:
-        """Angular rate (rad/s) and specific force (m/s^2) at each sample.
+    def median_interval(self) -> np.float64:
+        """Median interval between samples, s (NaN with fewer than two samples).
+
+        Kept once per ``time_s`` array (a long log's median is a pass over all of it, and
+        every windowed :meth:`rates` that starts at the first sample needs it); a new
+        ``time_s`` assigned to the stream is seen and its median taken afresh."""
+        cached = self._median_interval
+        if cached is None or cached[0] is not self.time_s:
+            t = self.time_s
+            value = np.median(np.diff(t)) if len(t) > 1 else np.float64(np.nan)
+            cached = self._median_interval = (t, value)
+        return cached[1]
+
+    def rates(self, rows: slice = slice(None)) -> tuple[np.ndarray, np.ndarray]:
+        """Angular rate (rad/s) and specific force (m/s^2) at each sample of ``rows`` (a
+        slice with a positive step; all samples by default).
 
         Increments are divided by their own interval; the first increment uses the median
-        interval, since the interval before the first sample is unknown.
+        interval, since the interval before the first sample is unknown. The rows of a slice
+        are those rows of the whole stream's rates, the same numbers: a long log's windows and
+        blocks need not convert the whole log (two (N, 3) arrays) to read a few rows.
         """
         if not self.increments:
-            return self.gyro, self.accel
-        dt = self.sample_intervals()
-        return self.gyro / dt[:, None], self.accel / dt[:, None]
+            if rows == slice(None):
+                return self.gyro, self.accel
+            return self.gyro[rows], self.accel[rows]
+        dt = self.sample_intervals(rows)[:, None]
+        return self.gyro[rows] / dt, self.accel[rows] / dt
 
-    def sample_intervals(self) -> np.ndarray:
-        """Interval in seconds that ends at each sample; the first uses the median interval."""
-        dt = np.empty(len(self.time_s))
-        if len(self.time_s) > 1:
-            dt[1:] = np.diff(self.time_s)
-            dt[0] = np.median(dt[1:])
-        else:
-            dt[:] = 0.0
-        return dt
+    def sample_intervals(self, rows: slice = slice(None)) -> np.ndarray:
+        """Interval in seconds that ends at each sample of ``rows`` (a slice with a positive
+        step; all samples by default); the first sample's is the median interval."""
+        t = self.time_s
+        start, stop, step = rows.indices(len(t))
+        if step < 1:
+            raise ValueError("sample_intervals: the slice step must be positive")
+        n = len(range(start, stop, step))
+        if len(t) < 2:
+            return np.zeros(n)
+        if n == 0:
+            return np.empty(0)
+        if start == 0:
+            # the interval before the first sample is unknown: the median one
+            dt = np.empty(n)
+            dt[0] = self.median_interval()
+            dt[1:] = t[step:stop:step] - t[step - 1:stop - 1:step]
+            return dt
+        return t[start:stop:step] - t[start - 1:stop - 1:step]
 
 
 @dataclass

@@ -115,3 +115,76 @@ def test_mcap_in_time_windows_holds_the_same_messages(tmp_path, monkeypatch, fla
     assert sa.statistics.channel_message_counts == sb.statistics.channel_message_counts
     assert len(sb.chunk_indexes) >= 5 and {c.topic for c in sa.channels.values()} == {
         c.topic for c in sb.channels.values()}
+
+
+def _imu(n=5000, increments=True, seed=5):
+    rng = np.random.default_rng(seed)
+    t = np.cumsum(rng.uniform(0.0024, 0.0026, n))
+    scale = 0.0025 if increments else 1.0
+    return ImuData(t, rng.normal(size=(n, 3)) * scale,
+                   (rng.normal(size=(n, 3)) + [0, 0, -9.8]) * scale, increments=increments)
+
+
+@pytest.mark.parametrize("increments", [True, False])
+def test_rates_of_a_slice_are_those_rows_of_the_whole(increments):
+    imu = _imu(increments=increments)
+    gyro, accel = imu.rates()
+    dt = imu.sample_intervals()
+    for rows in (slice(0, 10), slice(1, 777), slice(4990, 6000), slice(None, None, 7),
+                 slice(3, 4000, 13), slice(0, 0), slice(100, 50)):
+        g, a = imu.rates(rows)
+        assert np.array_equal(g, gyro[rows]) and np.array_equal(a, accel[rows]), rows
+        assert np.array_equal(imu.sample_intervals(rows), dt[rows]), rows
+    assert dt[0] == np.median(np.diff(imu.time_s)) == imu.median_interval()
+    # a new clock assigned to the stream is seen (the median is kept per time array)
+    imu.time_s = imu.time_s * 2.0
+    assert imu.median_interval() == np.median(np.diff(imu.time_s))
+    assert imu.rate_hz == pytest.approx(0.5 / 0.0025, rel=0.01)
+
+
+def test_whole_log_statistics_in_blocks_equal_the_one_shot_ones(monkeypatch):
+    from insproc.estimation import align, heading
+
+    monkeypatch.setattr(align, "RATE_BLOCK", 333)
+    monkeypatch.setattr(stationary, "CUMSUM_BLOCK", 257)
+    imu = _imu(n=4000)
+    gyro, accel = imu.rates()
+    assert align._gyro_rate_percentile(imu, 99) == np.percentile(
+        np.linalg.norm(gyro, axis=1), 99)
+    assert np.array_equal(align._median_specific_force(imu), np.median(accel, axis=0))
+    rates_imu = _imu(n=4001, increments=False)
+    before = rates_imu.accel.copy()
+    assert np.array_equal(align._median_specific_force(rates_imu),
+                          np.median(rates_imu.accel, axis=0))
+    assert np.array_equal(rates_imu.accel, before)  # the log's own array is left alone
+    # the turn integral read around a few times equals the whole log's, interpolated
+    t = imu.time_s
+    whole = np.concatenate([[0.0], np.cumsum(0.5 * (gyro[1:, 2] + gyro[:-1, 2]) * np.diff(t))])
+    times = np.array([t[0] - 1.0, t[0], t[5] + 1e-4, t[2000], 0.5 * (t[3000] + t[3001]),
+                      t[-1], t[-1] + 3.0])
+    got = heading.turn_at(imu, times, lambda g: g[:, 2])
+    assert np.array_equal(got, np.interp(times, t, whole))
+
+
+def test_cumulative_sums_stop_at_the_last_position():
+    asked = []
+
+    def rows(a, b):
+        asked.append(b)
+        return np.ones((b - a, 1))
+
+    got = stationary.cumulative_sums_at(rows, 10 * stationary.CUMSUM_BLOCK, np.array([3, 7]))
+    assert got[:, 0].tolist() == [3.0, 7.0] and max(asked) == 7
+
+
+def test_window_stats_of_two_streams_in_one_pass_equal_one_at_a_time(monkeypatch):
+    monkeypatch.setattr(stationary, "CUMSUM_BLOCK", 301)
+    imu = _imu(n=3000)
+    gyro, accel = imu.rates()
+    win, hop = 40, 10
+    med = np.concatenate([np.median(gyro[::hop], axis=0), np.median(accel[::hop], axis=0)])
+    mean, var = stationary.window_stats_rows(lambda a, b: np.hstack(imu.rates(slice(a, b))),
+                                             len(imu), win, hop, med)
+    for cols, x in ((slice(0, 3), gyro), (slice(3, 6), accel)):
+        one_mean, one_var = stationary.window_stats(x, win, hop)
+        assert np.array_equal(mean[:, cols], one_mean) and np.array_equal(var[:, cols], one_var)

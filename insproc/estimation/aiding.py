@@ -103,11 +103,12 @@ def measured_inclination(imu: ImuData, time_s: np.ndarray, field_b: np.ndarray, 
     :data:`MAG_LEVEL_TOLERANCE` of the resting one (the log's median, or ``g`` m/s^2 when that
     is more than 10 % off), so the vehicle is not accelerating much.
     Elsewhere the dip is NaN."""
-    _, accel = imu.rates()
     lo = np.searchsorted(imu.time_s, time_s - 0.5 * MAG_LEVEL_WINDOW_S)
     hi = np.searchsorted(imu.time_s, time_s + 0.5 * MAG_LEVEL_WINDOW_S)
     count = hi - lo
-    csum = cumulative_sums_at(lambda a, b: accel[a:b], len(accel), np.concatenate([lo, hi]))
+    # the rates a block at a time (a long log's are never all in memory)
+    csum = cumulative_sums_at(lambda a, b: imu.rates(slice(a, b))[1], len(imu),
+                              np.concatenate([lo, hi]))
     f = (csum[len(lo):] - csum[:len(lo)]) / np.maximum(count, 1)[:, None]
     f_norm = np.linalg.norm(f, axis=1)
     # an accelerometer bias or scale error (tens of mg on consumer parts) moves the resting
@@ -253,12 +254,12 @@ def stationary_updates(imu: ImuData, periods, cfg: AidingConfig, gyro_arw: float
         out.append(ZeroVelocity(t, np.full((len(t), 3), cfg.zupt_sigma_m_s)))
     if cfg.zaru:
         # mean raw gyro over [t - step/2, t + step/2] from cumulative sums of the samples
-        gyro, _ = imu.rates()
         lo = np.searchsorted(imu.time_s, t - 0.5 * step)
         hi = np.maximum(np.searchsorted(imu.time_s, t + 0.5 * step), lo + 1)
         hi = np.minimum(hi, len(imu.time_s))
         lo = np.minimum(lo, hi - 1)
-        csum = cumulative_sums_at(lambda a, b: gyro[a:b], len(gyro), np.concatenate([lo, hi]))
+        csum = cumulative_sums_at(lambda a, b: imu.rates(slice(a, b))[0], len(imu),
+                                  np.concatenate([lo, hi]))
         mean_rate = (csum[len(lo):] - csum[:len(lo)]) / (hi - lo)[:, None]
         sigma = np.sqrt(cfg.zaru_sigma_rad_s**2 + gyro_arw**2 / step)
         out.append(ZeroAngularRate(t, mean_rate, np.full((len(t), 3), sigma)))

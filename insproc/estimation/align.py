@@ -40,6 +40,7 @@ from .heading import (
     heading_mag,
     log_date,
     magnetic_model,
+    turn_at,
 )
 from .imu_noise import allan_deviation, compare_noise, fit_allan, noise_figures
 from .levelling import (
@@ -204,7 +205,32 @@ def _position_near(gnss: GnssData | None, t: float) -> np.ndarray | None:
     return np.median(gnss.lla[near if near.any() else ok], axis=0)
 
 
-def _check_units(gyro: np.ndarray, f_norm: float, roll: float, pitch: float,
+#: IMU rows converted to rates at a time where a statistic of the whole log is taken
+RATE_BLOCK = 1 << 18
+
+
+def _gyro_rate_percentile(imu: ImuData, q: float) -> float:
+    """``np.percentile(np.linalg.norm(imu.rates()[0], axis=1), q)``, the same number, with
+    the rates converted a block at a time: one float per sample in memory, not the rates."""
+    n = len(imu)
+    norms = np.empty(n)
+    for a in range(0, n, RATE_BLOCK):
+        norms[a:a + RATE_BLOCK] = np.linalg.norm(imu.rates(slice(a, a + RATE_BLOCK))[0], axis=1)
+    return float(np.percentile(norms, q, overwrite_input=True))
+
+
+def _median_specific_force(imu: ImuData) -> np.ndarray:
+    """``np.median(imu.rates()[1], axis=0)``, the same numbers, one axis at a time: one float
+    per sample in memory besides the intervals, not the rates."""
+    dt = imu.sample_intervals() if imu.increments else None
+    out = np.empty(3)
+    for k in range(3):
+        col = imu.accel[:, k] / dt if dt is not None else imu.accel[:, k].copy()
+        out[k] = np.median(col, overwrite_input=True)
+    return out
+
+
+def _check_units(imu: ImuData, f_norm: float, roll: float, pitch: float,
                  warnings: list[str]) -> None:
     """Warn about specific force in g or mg, gyro rates in deg/s, and gravity off the z axis."""
     if f_norm > 500.0:
@@ -213,7 +239,7 @@ def _check_units(gyro: np.ndarray, f_norm: float, roll: float, pitch: float,
     elif f_norm < 2.0:
         warnings.append(f"specific force magnitude at rest is {f_norm:.2f}: the accelerometer "
                         "looks like g, not m/s^2; fix the reader's scaling or convert the log")
-    if np.percentile(np.linalg.norm(gyro, axis=1), 99) > 20.0:
+    if _gyro_rate_percentile(imu, 99) > 20.0:
         warnings.append("gyro rates above 20 rad/s in 1 % of samples: they look like deg/s, "
                         "not rad/s; fix the reader's scaling or convert the log")
     if abs(roll) > 30.0 * DEG or abs(pitch) > 30.0 * DEG:
@@ -256,11 +282,12 @@ def _check_first_motion(imu: ImuData, gnss: GnssData | None, t0: float, yaw: flo
         return
     t1 = t_g[fast[0]]
     course = math.atan2(v_g[fast[0], 1], v_g[fast[0], 0])
-    gyro, _ = imu.rates()
-    sel = (imu.time_s > t0) & (imu.time_s <= t1)
-    dt = imu.sample_intervals()[sel]
+    sel = slice(int(np.searchsorted(imu.time_s, t0, side="right")),
+                int(np.searchsorted(imu.time_s, t1, side="right")))  # t0 < time <= t1
+    gyro, _ = imu.rates(sel)
+    dt = imu.sample_intervals(sel)
     # yaw change about the body z axis: a rough propagation, good enough for a sanity check
-    dyaw = float(np.sum((gyro[sel, 2] - gyro_bias[2]) * dt))
+    dyaw = float(np.sum((gyro[:, 2] - gyro_bias[2]) * dt))
     predicted = wrap_angle(yaw + dyaw)
     diff = float(wrap_angle(course - predicted))
     if abs(diff) > 60.0 * DEG:
@@ -433,10 +460,12 @@ def _rest_alignments(log, imu_model, win, periods, heading_source, initial_yaw,
     """The alignments levelled on the rest period ``win``: one per heading source that works
     there (or the user's heading). Unavailable sources go into ``reasons``."""
     imu = log.imu
-    gyro, accel = imu.rates()
     dt_nom = 1.0 / imu.rate_hz
     warnings = list(warnings_in)
-    sel = (imu.time_s >= win[0]) & (imu.time_s <= win[1])
+    sel = slice(int(np.searchsorted(imu.time_s, win[0])),
+                int(np.searchsorted(imu.time_s, win[1], side="right")))  # inside the window
+    w_w, f_w = imu.rates(sel)  # the window's rates only
+    t_w = imu.time_s[sel]
     lla = _position_near(log.gnss, win[1])
     if lla is None:
         warnings.append("no GNSS position: gravity and Earth rate evaluated at 45 deg latitude, "
@@ -446,11 +475,10 @@ def _rest_alignments(log, imu_model, win, periods, heading_source, initial_yaw,
     w_ie_n = np.asarray(earth.earth_rate_ned(lat))
 
     # units and mounting, from the whole log (a window may be missing because of them)
-    f_med = np.median(accel[sel], axis=0)
-    _check_units(gyro, np.linalg.norm(f_med), *level_from_specific_force(f_med), warnings)
+    f_med = np.median(f_w, axis=0)
+    _check_units(imu, np.linalg.norm(f_med), *level_from_specific_force(f_med), warnings)
 
-    f_w, w_w = accel[sel], gyro[sel]
-    duration = float(imu.time_s[sel][-1] - imu.time_s[sel][0]) + dt_nom
+    duration = float(t_w[-1] - t_w[0]) + dt_nom
     f_mean, w_mean = f_w.mean(axis=0), w_w.mean(axis=0)
     f_norm = float(np.linalg.norm(f_mean))
     roll, pitch = level_from_specific_force(f_mean)
@@ -506,7 +534,7 @@ def _rest_alignments(log, imu_model, win, periods, heading_source, initial_yaw,
         if motion is None:
             euler = np.array([roll, pitch, yaw])
             euler_sigma = np.array([tilt_sigma, tilt_sigma, yaw_sigma])
-            t_al, stationary, vel = float(imu.time_s[sel][-1]), True, np.zeros(3)
+            t_al, stationary, vel = float(t_w[-1]), True, np.zeros(3)
             _check_first_motion(imu, log.gnss, t_al, yaw, gyro_bias, warns)
             span = win
         else:
@@ -598,7 +626,6 @@ def _moving_alignments(log, imu_model, periods, heading_source, ground_vehicle, 
     over ground, and the magnetometer or dual antenna on a quasi-static stretch near the
     start (levelled without a rest)."""
     imu = log.imu
-    gyro, accel = imu.rates()
     t0 = float(imu.time_s[0])
     lla = _position_near(log.gnss, t0)
     lat, height = _latitude(lla)
@@ -606,8 +633,8 @@ def _moving_alignments(log, imu_model, periods, heading_source, ground_vehicle, 
     gv = gnss_velocity(log.gnss) if log.gnss is not None else None
     warnings = list(warnings)
     if not periods:
-        f_med = np.median(accel, axis=0)
-        _check_units(gyro, np.linalg.norm(f_med), *level_from_specific_force(f_med), warnings)
+        f_med = _median_specific_force(imu)
+        _check_units(imu, np.linalg.norm(f_med), *level_from_specific_force(f_med), warnings)
 
     def level(t):
         r, p, s, _ = quasi_static_level(imu, gv, t, imu_model.accel_bias_sigma, g)
@@ -665,16 +692,13 @@ def _drop_contradicted(imu: ImuData, cands: list[Alignment], ground_vehicle: boo
             and c.euler_sigma[2] < CONTRADICTION_MAX_SIGMA]
     if not good:
         return cands
-    gyro, _ = imu.rates()
-    turn = np.concatenate([[0.0], np.cumsum(0.5 * (gyro[1:, 2] + gyro[:-1, 2])
-                                            * np.diff(imu.time_s))])
     keep = []
     for c in cands:
         if c.heading_source == "course":
             bad = False
             for m in good:
-                d_turn = float(np.interp(m.time_s, imu.time_s, turn)
-                               - np.interp(c.time_s, imu.time_s, turn))
+                turn = turn_at(imu, [m.time_s, c.time_s], lambda gyro: gyro[:, 2])
+                d_turn = float(turn[0] - turn[1])
                 diff = float(wrap_angle(c.euler[2] + d_turn - m.euler[2]))
                 drift = float(np.max(m.gyro_bias_sigma)) * abs(m.time_s - c.time_s)
                 if abs(diff) > 3.0 * math.hypot(c.euler_sigma[2], m.euler_sigma[2]) + drift:
@@ -693,11 +717,9 @@ def _user_heading_without_rest(log, imu_model, initial_yaw, initial_yaw_sigma, p
     gv = gnss_velocity(log.gnss) if log.gnss is not None else None
     lla = _position_near(log.gnss, float(imu.time_s[0]))
     lat, height = _latitude(lla)
-    _, accel = imu.rates()
-    f_med = np.median(accel, axis=0)
+    f_med = _median_specific_force(imu)
     warnings = list(warnings)
-    _check_units(imu.rates()[0], np.linalg.norm(f_med), *level_from_specific_force(f_med),
-                 warnings)
+    _check_units(imu, np.linalg.norm(f_med), *level_from_specific_force(f_med), warnings)
     roll, pitch, tilt, stretch = quasi_static_level(imu, gv, float(imu.time_s[0]),
                                                     imu_model.accel_bias_sigma,
                                                     float(earth.gravity(lat, height)))

@@ -191,14 +191,42 @@ COURSE_MAX_SEARCH_S = 600.0
 GNSS_VEL_CORRELATION_S = 1.0
 
 
-def _yaw_change(imu: ImuData, roll: float, pitch: float, gyro_bias: np.ndarray,
-                w_ie_down: float) -> np.ndarray:
-    """Heading change (rad) since the first sample, from the gyros: the ZYX yaw rate
-    ``(sin(roll) w_y + cos(roll) w_z) / cos(pitch)`` at a constant tilt, Earth rate removed."""
-    gyro, _ = imu.rates()
-    w = gyro - gyro_bias
-    rate = (math.sin(roll) * w[:, 1] + math.cos(roll) * w[:, 2]) / math.cos(pitch) + w_ie_down
-    return np.concatenate([[0.0], np.cumsum(0.5 * (rate[1:] + rate[:-1]) * np.diff(imu.time_s))])
+def turn_at(imu: ImuData, times, rate) -> np.ndarray:
+    """The integral since the first sample of a turn rate, interpolated at ``times`` (s):
+    ``np.interp(times, imu.time_s, c)`` with ``c`` the trapezoidal integral (``c[0] = 0``)
+    of ``rate(gyro)``, which maps the gyro rates (k, 3) of some samples to their turn rates
+    (k,), rad/s.
+
+    The same numbers as integrating the whole log first: the cumulative sums are taken a
+    block at a time (:func:`.stationary.cumulative_sums_at`) and read at the two samples
+    around each time only, so a long log's rates and integral are never held whole."""
+    from .stationary import cumulative_sums_at
+
+    t = imu.time_s
+    n = len(t)
+    times = np.asarray(times, dtype=float)
+    j = np.clip(np.searchsorted(t, times, side="right") - 1, 0, n - 1)
+    around = np.unique(np.concatenate([j, np.minimum(j + 1, n - 1)]))
+
+    def trapezoids(a, b):  # the terms a..b-1 take samples a..b
+        w = rate(imu.rates(slice(a, b + 1))[0])
+        return (0.5 * (w[1:] + w[:-1]) * np.diff(t[a:b + 1]))[:, None]
+
+    c = cumulative_sums_at(trapezoids, n - 1, around)[:, 0]
+    return np.interp(times, t[around], c)
+
+
+def _yaw_change_at(imu: ImuData, times, roll: float, pitch: float, gyro_bias: np.ndarray,
+                   w_ie_down: float) -> np.ndarray:
+    """Heading change (rad) since the first sample at ``times``, from the gyros: the ZYX yaw
+    rate ``(sin(roll) w_y + cos(roll) w_z) / cos(pitch)`` at a constant tilt, Earth rate
+    removed."""
+    def yaw_rate(gyro):
+        w = gyro - gyro_bias
+        return (math.sin(roll) * w[:, 1] + math.cos(roll) * w[:, 2]) / math.cos(pitch) \
+            + w_ie_down
+
+    return turn_at(imu, times, yaw_rate)
 
 
 def course_alignment(imu: ImuData, gnss: GnssData | None, odometry, t_start: float,
@@ -235,7 +263,7 @@ def course_alignment(imu: ImuData, gnss: GnssData | None, odometry, t_start: flo
         raise Unavailable(f"too few GNSS fixes after t={t_start:.1f} s for a course heading")
     roll0, pitch0, _ = level(float(t_g[0]))
     w_ie_down = -earth.OMEGA_IE * math.sin(lat)
-    turn = np.interp(t_g, imu.time_s, _yaw_change(imu, roll0, pitch0, gyro_bias, w_ie_down))
+    turn = _yaw_change_at(imu, t_g, roll0, pitch0, gyro_bias, w_ie_down)
     dt_g = np.gradient(t_g) if len(t_g) > 1 else np.ones(1)
     differenced = gnss.vel_ned is None or not np.isfinite(gnss.vel_ned).all()
     crab = COURSE_CRAB_SIGMA if ground_vehicle else COURSE_CRAB_SIGMA_INFERRED

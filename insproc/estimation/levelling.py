@@ -61,7 +61,6 @@ def quasi_static_level(imu, gnss_vel, t: float, accel_bias_sigma: float, g: floa
     bias; without GNSS an acceleration of 1 m/s^2 is assumed possible. ``g``: local gravity.
     Returns ``(roll, pitch, tilt_sigma, (start_s, end_s))``.
     """
-    gyro, accel = imu.rates()
     ts = imu.time_s
     rate = imu.rate_hz
     n = max(5, int(round(QUASI_STATIC_SPAN_S * rate)))
@@ -71,14 +70,18 @@ def quasi_static_level(imu, gnss_vel, t: float, accel_bias_sigma: float, g: floa
     hi = int(np.searchsorted(ts, t + QUASI_STATIC_SEARCH_S))
     lo, hi = max(0, min(lo, len(ts) - n)), max(min(hi, len(ts)), lo + n)
     starts = np.arange(lo, hi - n + 1, max(1, n // 4))
-    # cumulative sums read at the stretch ends only (a long log's are never held whole)
-    dt = imu.sample_intervals()
+    # cumulative sums of the turn and the specific force read at the stretch ends only, the
+    # rates converted a block at a time (a long log's are never held whole)
     ends = np.concatenate([starts, starts + n])
-    c_g = cumulative_sums_at(lambda a, b: gyro[a:b] * dt[a:b, None], len(ts), ends)
-    c_f = cumulative_sums_at(lambda a, b: accel[a:b], len(ts), ends)
+
+    def rows(a, b):
+        gyro, accel = imu.rates(slice(a, b))
+        return np.hstack([gyro * imu.sample_intervals(slice(a, b))[:, None], accel])
+
+    c = cumulative_sums_at(rows, len(ts), ends)
     m = len(starts)
-    turned = np.linalg.norm(c_g[m:] - c_g[:m], axis=1)
-    f_mean = (c_f[m:] - c_f[:m]) / n
+    turned = np.linalg.norm(c[m:, :3] - c[:m, :3], axis=1)
+    f_mean = (c[m:, 3:] - c[:m, 3:]) / n
     if gnss_vel is not None:
         tg, vg, _ = gnss_vel
         v0 = np.stack([np.interp(ts[starts], tg, vg[:, k]) for k in range(3)], axis=1)

@@ -58,8 +58,10 @@ def cumulative_sums_at(rows, n: int, positions: np.ndarray) -> np.ndarray:
 
     Taken a block of rows at a time, each block's sums continuing from the last: the same
     additions in the same order as ``np.cumsum`` over all the rows (so the same numbers), with
-    neither the rows nor their sums of a long log in memory at once."""
+    neither the rows nor their sums of a long log in memory at once. Rows after the last
+    position are not asked for (its sum does not include them)."""
     ends, back = np.unique(np.asarray(positions, np.int64), return_inverse=True)
+    n = min(n, int(ends[-1])) if len(ends) else n
     out, carry = None, None
     for a in range(0, max(n, 1), CUMSUM_BLOCK):
         b = min(a + CUMSUM_BLOCK, n)
@@ -80,19 +82,29 @@ def window_stats(x: np.ndarray, win: int, hop: int) -> tuple[np.ndarray, np.ndar
     Cumulative sums of the data minus a median (which keeps the sums well conditioned), read
     at the window ends (:func:`cumulative_sums_at`).
     """
-    med = np.median(x[::hop], axis=0)
-    starts = np.arange(0, len(x) - win + 1, hop)
+    return window_stats_rows(lambda a, b: x[a:b], len(x), win, hop,
+                             np.median(x[::hop], axis=0))
 
-    def squares(a, b):
-        d = x[a:b] - med
-        return d * d
+
+def window_stats_rows(rows, n: int, win: int, hop: int, med: np.ndarray):
+    """:func:`window_stats` of the ``n`` rows that ``rows(a, b)`` gives ((b - a, k) arrays,
+    as :func:`cumulative_sums_at` takes them), ``med`` (k,) being the median of every
+    ``hop``-th row: a long log's rates are then converted a block at a time, and the sums of
+    the data and of their squares are taken in the same pass (column by column, so the same
+    numbers as one column or stream at a time)."""
+    med = np.asarray(med, dtype=float)
+    k = len(med)
+    starts = np.arange(0, n - win + 1, hop)
+
+    def moments(a, b):
+        d = rows(a, b) - med
+        return np.hstack([d, d * d])
 
     ends = np.concatenate([starts, starts + win])
-    c1 = cumulative_sums_at(lambda a, b: x[a:b] - med, len(x), ends)
-    c2 = cumulative_sums_at(squares, len(x), ends)
+    c = cumulative_sums_at(moments, n, ends)
     m = len(starts)
-    s1 = c1[m:] - c1[:m]
-    s2 = c2[m:] - c2[:m]
+    s1 = c[m:, :k] - c[:m, :k]
+    s2 = c[m:, k:] - c[:m, k:]
     mean = s1 / win
     var = np.maximum(s2 / win - mean * mean, 0.0) * win / max(win - 1, 1)
     return mean, var
@@ -129,10 +141,14 @@ def gnss_velocity(gnss: GnssData) -> tuple[np.ndarray, np.ndarray, np.ndarray] |
     return t, vel, np.maximum(pos_sig / dt[:, None], 0.1)
 
 
+#: rows of a stream that :func:`quantization_variance` looks at (the first ones)
+QUANTIZATION_ROWS = 200_000
+
+
 def quantization_variance(x: np.ndarray) -> float:
     """Variance of one quantization step (q^2/12, largest axis) of integer-count data; tiny
     for unquantized floats. Noise-free simulator logs move only by whole counts."""
-    d = np.abs(np.diff(x[: min(len(x), 200_000)], axis=0))
+    d = np.abs(np.diff(x[: min(len(x), QUANTIZATION_ROWS)], axis=0))
     q = [float(col[col > 0].min()) if (col > 0).any() else 0.0 for col in d.T]
     return max(q) ** 2 / 12.0
 
@@ -193,15 +209,18 @@ def detect_stationary(imu: ImuData, gnss: GnssData | None = None,
     n = len(imu)
     if n < 10:
         return []
-    gyro, accel = imu.rates()
     rate = imu.rate_hz
     win = int(max(5, round(0.5 * rate)))
     if n < 2 * win:
         return []
     hop = max(1, win // 4)
-    g_mean, g_var = window_stats(gyro, win, hop)
-    a_mean, a_var = window_stats(accel, win, hop)
-    a_offset = np.median(accel[::hop], axis=0)
+    # the window statistics of gyro and accelerometer in one pass over the log, its rates
+    # converted a block at a time (a long log's are never all in memory)
+    g_med, a_offset = (np.median(x, axis=0) for x in imu.rates(slice(None, None, hop)))
+    mean, var = window_stats_rows(lambda a, b: np.hstack(imu.rates(slice(a, b))), n, win, hop,
+                                  np.concatenate([g_med, a_offset]))
+    g_mean, a_mean = np.ascontiguousarray(mean[:, :3]), np.ascontiguousarray(mean[:, 3:])
+    g_var, a_var = np.ascontiguousarray(var[:, :3]), np.ascontiguousarray(var[:, 3:])
     a_mean += a_offset
     g_var_t = g_var.sum(axis=1)
     a_var_t = a_var.sum(axis=1)
@@ -212,8 +231,9 @@ def detect_stationary(imu: ImuData, gnss: GnssData | None = None,
     # no IMU at rest exceeds, so that a log moving throughout is not taken as at rest.
     low = chi2.ppf(0.05, dof) / dof
     high = 2.0 * chi2.ppf(1.0 - 1e-4, dof) / dof  # factor 2: noise varies with temperature, load
-    g_floor = max(GYRO_REST_STD[0] ** 2, quantization_variance(gyro))
-    a_floor = max(ACCEL_REST_STD[0] ** 2, quantization_variance(accel))
+    head_g, head_a = imu.rates(slice(0, QUANTIZATION_ROWS))
+    g_floor = max(GYRO_REST_STD[0] ** 2, quantization_variance(head_g))
+    a_floor = max(ACCEL_REST_STD[0] ** 2, quantization_variance(head_a))
     g_ref = float(np.clip(np.percentile(g_var_t, 5) / low, 3 * g_floor, 3 * GYRO_REST_STD[1] ** 2))
     a_ref = float(np.clip(np.percentile(a_var_t, 5) / low, 3 * a_floor,
                           3 * ACCEL_REST_STD[1] ** 2))

@@ -235,11 +235,11 @@ def motion_alignment(imu: ImuData, gnss: GnssData | None, t_start: float,
     t_gs, v_gs, s_gs = t_g[sel], v_g[sel], s_g[sel]
     if len(t_gs) < 5:
         raise Unavailable("fewer than 5 GNSS epochs overlap the IMU during the motion")
-    gyro, accel = imu.rates()
-    dt = imu.sample_intervals()
     i0 = max(int(np.searchsorted(imu.time_s, t_gs[0])) - 1, 0)
     i1 = int(np.searchsorted(imu.time_s, t_gs[-1])) + 1
-    t_i, g_i, a_i, dt_i = imu.time_s[i0:i1], gyro[i0:i1], accel[i0:i1], dt[i0:i1]
+    # the rates of the bank's samples only (not the whole log's)
+    rows = slice(i0, i1)
+    t_i, dt_i, (g_i, a_i) = imu.time_s[rows], imu.sample_intervals(rows), imu.rates(rows)
     # GNSS acceleration over about one second, for the tilt correction of the AHRS
     span = max(1, int(round(0.5 / max(np.median(np.diff(t_gs)), 1e-3))))
     idx = np.arange(len(t_gs))
