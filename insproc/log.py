@@ -109,6 +109,13 @@ class ImuData:
         dt = self.sample_intervals(rows)[:, None]
         return self.gyro[rows] / dt, self.accel[rows] / dt
 
+    def rate_column(self, stream: str, axis: int) -> np.ndarray:
+        """One axis of :meth:`rates` as a new array: ``rates()[0][:, axis]`` for ``stream``
+        "gyro", ``rates()[1][:, axis]`` for "accel", the same numbers, with one float per
+        sample in memory instead of the two triads."""
+        x = getattr(self, stream)[:, axis]
+        return x / self.sample_intervals() if self.increments else x.copy()
+
     def sample_intervals(self, rows: slice = slice(None)) -> np.ndarray:
         """Interval in seconds that ends at each sample of ``rows`` (a slice with a positive
         step; all samples by default); the first sample's is the median interval."""

@@ -197,17 +197,9 @@ class QuietWindow:
         return float(np.linalg.norm(self.mean_accel))
 
 
-#: rows whose norms are taken at a time (row_norms)
+#: IMU rows converted to rates at a time by the checks below (a 10-hour log's rates, 0.35 GB
+#: per triad, and their squares are never all in memory)
 NORM_BLOCK = 1 << 18
-
-
-def row_norms(x: np.ndarray) -> np.ndarray:
-    """``np.linalg.norm(x, axis=1)``, the same numbers, a block of rows at a time: the squares of
-    a long log's samples are never all in memory."""
-    out = np.empty(len(x))
-    for a in range(0, len(x), NORM_BLOCK):
-        out[a:a + NORM_BLOCK] = np.linalg.norm(x[a:a + NORM_BLOCK], axis=1)
-    return out
 
 
 def quietest_window(imu: ImuData, window_s: float = QUIET_WINDOW_S) -> QuietWindow | None:
@@ -217,27 +209,36 @@ def quietest_window(imu: ImuData, window_s: float = QUIET_WINDOW_S) -> QuietWind
     n = len(imu)
     if n < 2:
         return None
-    gyro, accel = imu.rates()
     rate = imu.rate_hz
     per_window = int(np.clip(round(window_s * rate) if np.isfinite(rate) else n, 5, n))
     k = n // per_window
-    m = k * per_window
-    a = accel[:m].reshape(k, per_window, 3)
+    # per-window sums of whole windows a block at a time (a long log's rates are never all
+    # in memory; each window's numbers are those of the whole-log arrays)
+    mean_a, sq_a, gyro_sum = np.empty((k, 3)), np.empty((k, 3)), np.empty(k)
+    gyro_norm = np.empty(k)
+    chunk = max(1, NORM_BLOCK // per_window)
+    for c0 in range(0, k, chunk):
+        c1 = min(c0 + chunk, k)
+        gyro, accel = imu.rates(slice(c0 * per_window, c1 * per_window))
+        a = accel.reshape(c1 - c0, per_window, 3)
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            mean_a[c0:c1] = a.mean(axis=1)
+            sq_a[c0:c1] = np.einsum("kij,kij->kj", a, a)
+            gyro_sum[c0:c1] = gyro.reshape(c1 - c0, per_window * 3).sum(axis=1)
+            gyro_norm[c0:c1] = np.linalg.norm(gyro, axis=1).reshape(c1 - c0,
+                                                                    per_window).mean(axis=1)
     # window variance from the first two moments: one pass, and precise enough for windows of
     # a few hundred samples with noise far above 1e-7 of gravity
     with np.errstate(invalid="ignore", divide="ignore"):  # NaN windows are discarded below
-        mean_a = a.mean(axis=1)
-        var_a = np.maximum(np.einsum("kij,kij->kj", a, a) / per_window - mean_a**2, 0.0)
+        var_a = np.maximum(sq_a / per_window - mean_a**2, 0.0)
         score = np.sqrt(var_a).sum(axis=1) / np.linalg.norm(mean_a, axis=1)
     # NaN anywhere in a window (accelerometer or gyro) disqualifies it
-    gyro_sum = gyro[:m].reshape(k, per_window * 3).sum(axis=1)
     score[~np.isfinite(score) | ~np.isfinite(gyro_sum)] = np.inf
     best = int(np.argmin(score))
     if not np.isfinite(score[best]):
         return None
     # A steady turn at constant speed is as still for the accelerometer as rest is; among the
     # still windows, rest is the one where the gyro reads least.
-    gyro_norm = row_norms(gyro[:m]).reshape(k, per_window).mean(axis=1)
     still = np.flatnonzero(score < REST_SCORE)
     if len(still):
         best = int(still[np.argmin(gyro_norm[still])])
@@ -352,15 +353,14 @@ def _check_gravity_axis(imu: ImuData, quiet: QuietWindow) -> list[str]:
 
 
 def _check_gyro_units(imu: ImuData, quiet: QuietWindow) -> list[str]:
-    gyro, _ = imu.rates()
     reasons = []
     if quiet.at_rest and quiet.mean_gyro_norm > MAX_REST_RATE_RAD_S:
         reasons.append(f"it reads {quiet.mean_gyro_norm:.3g} at rest "
                        f"(t={quiet.start_s:.1f}-{quiet.end_s:.1f} s), where rad/s data stays "
                        f"below {MAX_REST_RATE_RAD_S}")
     # the statistics below need no more than an evenly spread subsample of the log
-    step = max(1, len(gyro) // STATISTICS_SAMPLES)
-    norm = np.linalg.norm(gyro[::step], axis=1)
+    step = max(1, len(imu) // STATISTICS_SAMPLES)
+    norm = np.linalg.norm(imu.rates(slice(None, None, step))[0], axis=1)
     norm = norm[np.isfinite(norm)]
     if len(norm):
         high = float(np.percentile(norm, 99.9))
@@ -552,10 +552,13 @@ def _rows_outside(stream) -> tuple[np.ndarray, str]:
     bad = np.zeros(n, dtype=bool)
     with np.errstate(invalid="ignore", over="ignore"):
         if isinstance(stream, ImuData):
-            gyro, accel = stream.rates()
-            bad |= ~np.all(np.isfinite(stream.gyro) & np.isfinite(stream.accel), axis=1)
-            bad |= row_norms(gyro) > MAX_RATE_RAD_S
-            bad |= row_norms(accel) > MAX_ACCEL_M_S2
+            for a in range(0, n, NORM_BLOCK):  # the rates a block at a time
+                rows = slice(a, a + NORM_BLOCK)
+                gyro, accel = stream.rates(rows)
+                bad[rows] |= ~np.all(np.isfinite(stream.gyro[rows])
+                                     & np.isfinite(stream.accel[rows]), axis=1)
+                bad[rows] |= np.linalg.norm(gyro, axis=1) > MAX_RATE_RAD_S
+                bad[rows] |= np.linalg.norm(accel, axis=1) > MAX_ACCEL_M_S2
             return bad, (f"NaN/inf or beyond {MAX_ACCEL_M_S2:g} m/s^2, "
                          f"{MAX_RATE_RAD_S:g} rad/s")
         lla = getattr(stream, "lla", None)

@@ -188,3 +188,19 @@ def test_window_stats_of_two_streams_in_one_pass_equal_one_at_a_time(monkeypatch
     for cols, x in ((slice(0, 3), gyro), (slice(3, 6), accel)):
         one_mean, one_var = stationary.window_stats(x, win, hop)
         assert np.array_equal(mean[:, cols], one_mean) and np.array_equal(var[:, cols], one_var)
+
+
+def test_read_checks_in_blocks_equal_those_in_one_block(monkeypatch):
+    from insproc import sanity
+
+    imu = _imu(n=6000)
+    imu.gyro[1234] = np.nan
+    imu.accel[4321, 2] = 1e6  # beyond any accelerometer
+    one = sanity.quietest_window(imu), sanity._rows_outside(imu)[0]
+    monkeypatch.setattr(sanity, "NORM_BLOCK", 700)  # windows of 1 s (400 rows): 1 per block
+    many = sanity.quietest_window(imu), sanity._rows_outside(imu)[0]
+    assert np.flatnonzero(many[1]).tolist() == [1234, 4321]
+    assert np.array_equal(one[1], many[1])
+    assert vars(one[0]).keys() == vars(many[0]).keys()
+    for key, value in vars(one[0]).items():
+        assert np.array_equal(value, vars(many[0])[key]), key

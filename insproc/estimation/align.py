@@ -222,12 +222,8 @@ def _gyro_rate_percentile(imu: ImuData, q: float) -> float:
 def _median_specific_force(imu: ImuData) -> np.ndarray:
     """``np.median(imu.rates()[1], axis=0)``, the same numbers, one axis at a time: one float
     per sample in memory besides the intervals, not the rates."""
-    dt = imu.sample_intervals() if imu.increments else None
-    out = np.empty(3)
-    for k in range(3):
-        col = imu.accel[:, k] / dt if dt is not None else imu.accel[:, k].copy()
-        out[k] = np.median(col, overwrite_input=True)
-    return out
+    return np.array([np.median(imu.rate_column("accel", k), overwrite_input=True)
+                     for k in range(3)])
 
 
 def _check_units(imu: ImuData, f_norm: float, roll: float, pitch: float,

@@ -13,6 +13,15 @@ ROTATED_MOUNT_TILT_DEG = 45.0
 _AXIS_NAMES = ["+X", "-X", "+Y", "-Y", "+Z", "-Z"]
 
 
+def _finite_accel(imu: ImuData) -> np.ndarray:
+    """Mask of the samples whose specific force is finite on every axis, an axis at a time
+    (a long log's rates are never all in memory)."""
+    finite = np.ones(len(imu), dtype=bool)
+    for k in range(3):
+        finite &= np.isfinite(imu.rate_column("accel", k))
+    return finite
+
+
 def gravity_axis(imu: ImuData, native_signs=(1.0, 1.0, 1.0)) -> tuple[str, np.ndarray, float]:
     """Sensor axis that points up on average, the median specific force (m/s^2, IMU frame) and
     the angle (deg) between it and -Z, where a level FRD IMU sees specific force at rest.
@@ -22,10 +31,10 @@ def gravity_axis(imu: ImuData, native_signs=(1.0, 1.0, 1.0)) -> tuple[str, np.nd
     The median over the whole log is used: vehicles spend most of their time near level, so the
     typical specific force is close to the gravity reaction even when moving.
     """
-    _, accel = imu.rates()
-    finite = np.all(np.isfinite(accel), axis=1)
+    finite = _finite_accel(imu)
     # median: corrupt samples (huge values) must not decide the axis
-    f = np.median(accel[finite], axis=0) if finite.any() else np.zeros(3)
+    f = (np.array([np.median(imu.rate_column("accel", k)[finite], overwrite_input=True)
+                   for k in range(3)]) if finite.any() else np.zeros(3))
     unit = f / max(np.linalg.norm(f), 1e-9)
     # specific force at rest points *up*; in FRD up is -Z
     candidates = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1.0]])
@@ -105,15 +114,15 @@ def rotation_hint(imu: ImuData) -> dict | None:
     for up, mount in _AXIS_MOUNTINGS:
         if np.degrees(np.arccos(np.clip(unit_f @ np.array(up), -1.0, 1.0))) <= AXIS_ALIGNED_DEG:
             rpy, axis_aligned = mount, True
-    _, accel = imu.rates()
     t = imu.time_s
-    finite = np.all(np.isfinite(accel), axis=1) & np.isfinite(t)
+    finite = _finite_accel(imu) & np.isfinite(t)
     share = 0.0
     if finite.sum() >= 10:
         # 1 s means: vibration and short manoeuvres average out, long tilts do not
         block = np.floor((t[finite] - t[finite][0]) / 1.0).astype(np.int64)
         counts = np.bincount(block)
-        sums = np.column_stack([np.bincount(block, accel[finite, i]) for i in range(3)])
+        sums = np.column_stack([np.bincount(block, imu.rate_column("accel", i)[finite])
+                                for i in range(3)])
         means = sums[counts > 0] / counts[counts > 0, None]
         unit = means / np.maximum(np.linalg.norm(means, axis=1, keepdims=True), 1e-9)
         cosang = unit @ (f / norm)
