@@ -109,6 +109,12 @@ class ImuData:
         dt = self.sample_intervals(rows)[:, None]
         return self.gyro[rows] / dt, self.accel[rows] / dt
 
+    def rate_rows(self, stream: str) -> RateRows:
+        """The rates of ``stream`` ("gyro" or "accel") converted as slices of rows are read:
+        ``imu.rate_rows("accel")[a:b]`` is ``imu.rates()[1][a:b]``, the same numbers, for code
+        that reads a few windows of a long log (see :class:`RateRows`)."""
+        return RateRows(self, stream)
+
     def rate_column(self, stream: str, axis: int) -> np.ndarray:
         """One axis of :meth:`rates` as a new array: ``rates()[0][:, axis]`` for ``stream``
         "gyro", ``rates()[1][:, axis]`` for "accel", the same numbers, with one float per
@@ -135,6 +141,24 @@ class ImuData:
             dt[1:] = t[step:stop:step] - t[step - 1:stop - 1:step]
             return dt
         return t[start:stop:step] - t[start - 1:stop - 1:step]
+
+
+@dataclass(frozen=True)
+class RateRows:
+    """Rows of one stream's rates of an :class:`ImuData`, converted when a slice is read
+    (:meth:`ImuData.rate_rows`): a long log's whole rates (0.35 GB per triad at 10 h, 400 Hz)
+    are never made for a few windows of them."""
+
+    imu: ImuData
+    stream: str  #: "gyro" or "accel"
+
+    def __len__(self) -> int:
+        return len(self.imu)
+
+    def __getitem__(self, rows: slice) -> np.ndarray:
+        if not isinstance(rows, slice):
+            raise TypeError("RateRows: read slices of rows")
+        return self.imu.rates(rows)[("gyro", "accel").index(self.stream)]
 
 
 @dataclass

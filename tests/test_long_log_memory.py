@@ -204,3 +204,14 @@ def test_read_checks_in_blocks_equal_those_in_one_block(monkeypatch):
     assert vars(one[0]).keys() == vars(many[0]).keys()
     for key, value in vars(one[0]).items():
         assert np.array_equal(value, vars(many[0])[key]), key
+
+
+def test_rate_rows_read_windows_of_the_rates():
+    imu = _imu(n=1000)
+    gyro, accel = imu.rates()
+    rows = imu.rate_rows("accel")
+    assert len(rows) == 1000 and np.array_equal(rows[0:7], accel[0:7])
+    assert np.array_equal(rows[500:900], accel[500:900])
+    assert np.array_equal(imu.rate_rows("gyro")[990:2000], gyro[990:])
+    with pytest.raises(TypeError):
+        rows[3]

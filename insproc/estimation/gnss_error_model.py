@@ -517,7 +517,7 @@ def identify_rest_noise(measurements, imu, step_s: float, fixed=()) -> tuple[lis
             scatter, used = _pooled_scatter(m.values, group)
             floor, unit, key = MIN_ZARU_SIGMA_RAD_S, "rad/s", "zaru"
         else:
-            gyro, accel = imu.rates()
+            accel = imu.rate_rows("accel")  # its windows' rates only (a long log's: 0.7 GB)
             wob, white = velocity_wobble(imu.time_s, accel, m.time_s, step_s, group)
             sway = np.sqrt(np.maximum(wob**2 - white**2, 0.0))
             h = float(np.sqrt(np.mean(sway[:2] ** 2)))
