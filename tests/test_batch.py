@@ -262,12 +262,12 @@ def test_cold_kernel_cache_parallel_children_all_solve(tmp_path, monkeypatch):
     compiled object yet for Library"), and every log solves."""
     cache = tmp_path / "kernels"
     monkeypatch.setenv("INSPROC_CACHE_DIR", str(cache))
-    for seed in (1, 2, 3):  # as the fleet's simulated drive, which aligns on its motion
+    for seed in (1, 2):  # two children start at once; as the fleet's simulated drive
         log = sim.simulate(sim.racetrack(60.0), preset_imu("consumer"), imu_rate_hz=100.0,
                            gnss_rate_hz=5.0, seed=seed)
         write_csv_log(log, tmp_path / "logs" / f"drive-{seed}", force=True, truth_stride=10)
     rows = batch.run_batch([str(tmp_path / "logs")], tmp_path / "runs", {}, jobs=2, quiet=True)
-    assert [r["status"] for r in rows] == ["ok"] * 3, [r["error"] for r in rows]
+    assert [r["status"] for r in rows] == ["ok"] * 2, [r["error"] for r in rows]
     markers = list(cache.rglob(batch.WARM_MARKER))
     assert len(markers) == 1  # one source version, warmed once
     done = json.loads(markers[0].read_text())
