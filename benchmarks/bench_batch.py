@@ -13,7 +13,7 @@ and of the batch process, and the per-log cost that a cluster estimate needs.
 Long-log part: simulates one log of each of ``--long-hours`` hours at 400 Hz (10 Hz GNSS) and
 runs the whole path in a fresh process per log, as `insproc batch` does: reading, alignment
 and set-up, forward filter, smoother, writing the run folder, diagnose (report included),
-printing the wall time, the resident memory at the start of each stage and its peak (sampled
+printing the wall and CPU time, the resident memory at the start of each stage and its peak (sampled
 every 20 ms), and the peak of its anonymous part (without the page cache of memmapped files),
 so growth with the log's length shows stage by stage.
 
@@ -174,15 +174,19 @@ def long_logs(workdir: Path, hours: list[float]) -> None:
     for h in hours:
         log = simulate(workdir / f"long-{h:g}h", h * 3600.0, 400.0, 7)
         t0 = time.perf_counter()
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
         out = subprocess.run([sys.executable, __file__, "--one-long", str(log),
                               str(workdir / f"long-{h:g}h-out")], check=True, cwd=ROOT,
                              capture_output=True, text=True).stdout
         wall = time.perf_counter() - t0
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpu = (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)
         res = json.loads(out.strip().splitlines()[-1])
         stages = ", ".join(f"{k} {v['wall_s']:.1f} s / {v['start_rss_mb']}->{v['peak_rss_mb']} MB"
                            for k, v in res["stages"].items())
         inner = res["inside_forward"]
-        print(f"  {h:g} h ({res['imu_samples']} IMU samples): {wall:.1f} s in all "
+        print(f"  {h:g} h ({res['imu_samples']} IMU samples): {wall:.1f} s in all, "
+              f"{cpu:.1f} CPU-s "
               f"({res['imu_samples'] / wall / 1e3:.1f} k samples/s), peak RSS "
               f"{res['peak_rss_mb']:.0f} MB (anonymous {res['peak_anon_mb']:.0f} MB, the rest "
               f"memmapped file pages); per stage (wall / RSS at start->peak): {stages} "
