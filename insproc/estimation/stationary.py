@@ -9,8 +9,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import chi2
 
+from ..chisquare import chi2
 from ..log import GnssData, ImuData
 from ..nav import earth
 
