@@ -47,6 +47,12 @@ def main() -> int:
         low = {k: f for k, f in d["within_2_sigma"].items() if f.min() < 0.85 or f.max() > 0.995}
         for k, f in low.items():
             print(f"    2-sigma outside 85-99.5 %: {k} {np.round(100 * f, 1).tolist()}")
+        st = res["default"].stats["noise_model"].get("self_test")
+        if st:
+            print(f"    self-test: {st['verdict']}")
+            for cand, sc in st["scores"].items():
+                print(f"      {cand:10s} " + ", ".join(f"{k} {v:.3g}" for k, v in sc.items()
+                                                  if not isinstance(v, list)))
         nm = res["default"].stats["noise_model"]["parameters"]
         for pname, factor, attr in IMU_PARAMETERS:
             if pname in nm:

@@ -287,10 +287,11 @@ class _Progress:
               type=_VehicleChoice(),
               help="vehicle profile choosing the aiding defaults (non-holonomic constraints "
                    "for car/rover); default: the config file's, else generic")
-@click.option("--tune", type=click.Choice(["on", "off"]), default="off", show_default=True,
+@click.option("--tune", type=click.Choice(["on", "off"]), default="on", show_default=True,
               help="identify the IMU and GNSS noise model from the log (the preset and the "
                    "config file's values are the starting point; values set in the file stay "
-                   "fixed); off: use them as they are")
+                   "fixed), used when it predicts withheld GNSS better than the preset; off: "
+                   "use them as they are")
 @reader_options
 def solve(log_path, outdir, force, no_smooth, rate, preset, config_path, lever_arm,
           nhc_lever_arm, mounting, mag_calibration, gnss_latency, heading_source, initial_yaw,

@@ -315,6 +315,10 @@ class TuningConfig:
     prior_factor: float = 10.0
     #: share of the worst-fitting updates left out of the likelihood (see tuning)
     trim_fraction: float = 0.05
+    #: held-out self-test (tuning.self_test): GNSS withheld in turn over windows this long
+    #: across the whole log; the identified model is used only when it predicts the withheld
+    #: fixes no worse than the preset (0: no self-test, the identified model is always used)
+    self_test_window_s: float = 30.0
 
 
 #: Defaults per vehicle type: NHC only where wheels keep the body from sliding sideways.
@@ -510,6 +514,7 @@ _RANGES = {
     # [tuning]: 0 leaves the IMU / GNSS rate of the quick passes as it is
     "max_imu_rate_hz": NON_NEGATIVE, "max_gnss_rate_hz": NON_NEGATIVE,
     "trim_fraction": Spec(lo=0.0, hi=0.5, open_hi=True),
+    "self_test_window_s": NON_NEGATIVE,
 }
 
 

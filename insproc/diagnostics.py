@@ -740,6 +740,13 @@ def noise_model(stats: dict, consistency_by_name: dict) -> dict | None:
                     for k, v in nm.get("parameters", {}).items())
         + (f"; the log cannot show {', '.join(unid)}: kept at the start unless a "
            "likelihood-ratio test took the move" if unid else "")))
+    st = nm.get("self_test")
+    if st:
+        # a kept preset is the safe outcome, not a fault of the log
+        checks.append(_check(
+            "noise model", "self-test", PASS, int(bool(st.get("accepted"))),
+            "1: the identified model predicts GNSS withheld over windows better than the "
+            "preset and is used; 0: the preset is kept", st.get("verdict", "")))
     axes = nm.get("rest_per_axis") or {}
     factors = nm.get("axis_factors") or {}
     for key, values in axes.items():

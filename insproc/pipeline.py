@@ -472,8 +472,11 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
                             f"({latency_report['note']}); kept {latency:.3f} s")
     noise_report = None
     if options.tune:
+        from .estimation import tuning
+
+        untuned = (config, layout, init, alignment, aligned, joined, output_times, len(warnings))
         with clock("tuning"):
-            config, layout, init, noise_report = identify_noise_model(
+            config, layout, init, noise_report, withheld = identify_noise_model(
                 t_imu, dt, dtheta, dvel, init, layout, aiding, gnss, config, options, latency,
                 (lever_index, delay_index, error_index), alignment, imu, quality)
         if options.alignment is None:
@@ -485,6 +488,16 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
                     carried_to_log_start, delay_index, first=alignment)
             init = joined.start
             output_times = np.arange(init.time_s, t_imu[-1] + 1e-9, 1.0 / rate)
+        if config.tuning.self_test_window_s > 0:
+            # the identified model replaces the preset only if it predicts withheld GNSS no
+            # worse (see tuning.checked); else the run is the --tune off one
+            with clock("self_test"):
+                noise_report["self_test"] = tuning.checked(
+                    withheld, untuned[:3], (config, layout, init), float(t_imu[-1]),
+                    config.tuning.self_test_window_s, options.gnss_outages)
+            if not noise_report["self_test"]["accepted"]:
+                config, layout, init, alignment, aligned, joined, output_times = untuned[:7]
+                del warnings[untuned[7]:]
     # after the noise identification, whose passes keep the configured ZUPT/ZARU noise (its IMU
     # figures would otherwise be fitted to the lowered one)
     aiding = rest_noise(aiding, log.imu, config)
@@ -732,24 +745,28 @@ def keeps_first_alignment(first, new) -> bool:
 def identify_noise_model(t_imu, dt, dtheta, dvel, init, layout, aiding, gnss, config, options,
                          latency_s, indices, alignment, imu, quality=None):
     """The configuration (and layout, start) with the noise model identified by
-    :func:`insproc.estimation.tuning.identify`, and its report. Its forward passes run on
+    :func:`insproc.estimation.tuning.identify`, its report, and the self-test's pass
+    (``withheld((config, layout, start), windows) -> outage rows``, see
+    :func:`insproc.estimation.tuning.checked`). Its forward passes run on
     ``config.tuning.window_s`` of the log after the start, with the IMU increments summed down
     to ``max_imu_rate_hz`` and the covariance stepped by ``covariance_step_s``."""
     from .estimation import tuning
 
     tc = config.tuning
-    i0 = int(np.searchsorted(t_imu, init.time_s))
-    i1 = int(np.searchsorted(t_imu, init.time_s + tc.window_s, side="right"))
     rate = 1.0 / float(np.median(dt))
     k = max(1, int(rate / tc.max_imu_rate_hz + 1e-9)) if tc.max_imu_rate_hz > 0 else 1
-    # whole groups of k samples, the first ending at the start
-    first = max(0, i0 - k + 1)
-    n = (min(i1, len(t_imu)) - first) // k
-    seg = slice(first, first + n * k)
-    t_q = np.ascontiguousarray(t_imu[seg][k - 1::k])
-    dt_q = dt[seg].reshape(n, k).sum(axis=1)
-    dth_q = dtheta[seg].reshape(n, k, 3).sum(axis=1)
-    dv_q = dvel[seg].reshape(n, k, 3).sum(axis=1)
+
+    def decimated(t0, t1):
+        # whole groups of k samples from t0 to t1, the first ending at t0
+        i0 = int(np.searchsorted(t_imu, t0))
+        first = max(0, i0 - k + 1)
+        n = (min(int(np.searchsorted(t_imu, t1, side="right")), len(t_imu)) - first) // k
+        seg = slice(first, first + n * k)
+        return (np.ascontiguousarray(t_imu[seg][k - 1::k]), dt[seg].reshape(n, k).sum(axis=1),
+                dtheta[seg].reshape(n, k, 3).sum(axis=1), dvel[seg].reshape(n, k, 3).sum(axis=1))
+
+    t_q, dt_q, dth_q, dv_q = decimated(init.time_s, init.time_s + tc.window_s)
+    n = len(t_q)
     out_q = np.array([init.time_s])  # no outputs needed: the innovations are the result
     # GNSS thinned to at most max_gnss_rate_hz (white receiver noise scales the same at any
     # rate; updates are most of a pass's cost)
@@ -761,26 +778,43 @@ def identify_noise_model(t_imu, dt, dtheta, dvel, init, layout, aiding, gnss, co
     quality = assessed(gnss, config.gnss, quality)
     quality_q = assess_gnss_quality(gnss_q, config.gnss)  # the thinned fixes, once
 
-    def evaluate(cfg: Config):
-        lay, start = _with_error_states(cfg, layout, init, aiding, gnss, quality)
+    def quick(cfg: Config, outages):
+        # the candidate's filter settings and GNSS measurements for a quick pass
         cfg = dataclasses.replace(cfg, filter=dataclasses.replace(
             cfg.filter, max_propagation_step_s=max(cfg.filter.max_propagation_step_s,
                                                    tc.covariance_step_s)))
         g = dataclasses.replace(cfg.gnss, latency_s=latency_s)
+        return cfg, gnss_measurements(gnss_q, dataclasses.replace(cfg, gnss=g), outages,
+                                      *indices, quality_q)
+
+    def evaluate(cfg: Config):
+        lay, start = _with_error_states(cfg, layout, init, aiding, gnss, quality)
         # INS and GNSS only: the vehicle constraints and the other aiding keep their configured
         # noise in the final run, and one that is wrong (a false rest, a crooked mounting) must
         # not be "explained" by the IMU noise model (see tuning.SCORED_RECORDS)
-        meas = gnss_measurements(gnss_q, dataclasses.replace(cfg, gnss=g), options.gnss_outages,
-                                 *indices, quality_q)
+        cfg, meas = quick(cfg, options.gnss_outages)
         return _filter_and_smooth(t_q, dt_q, dth_q, dv_q, start, meas, lay, cfg, out_q, False,
                                   None)[2]
+
+    def withheld(run, windows):
+        # the self-test (tuning.checked): a quick pass over the whole log from the run's start
+        # with every aid of the final run, GNSS withheld over the windows too; the forward
+        # solution inside them against the withheld fixes
+        cfg, lay, start = run
+        cfg, meas = quick(cfg, list(options.gnss_outages) + list(windows))
+        t_w, dt_w, dth_w, dv_w = decimated(start.time_s, t_imu[-1])
+        out_t = np.concatenate([np.arange(a, a + d, 0.5) for a, d in windows]) - latency_s
+        out_t = out_t[(out_t >= start.time_s) & (out_t <= t_w[-1])]
+        fwd = _filter_and_smooth(t_w, dt_w, dth_w, dv_w, start, meas + aiding.measurements, lay,
+                                 cfg, out_t, False, None)[0]
+        return outage_drift(windows, [fwd], gnss, cfg.gnss.lever_arm_m, None, latency_s)
 
     tuned, report = tuning.identify(evaluate, config, alignment, imu)
     report["pass"] = {"window_s": float(t_q[-1] - init.time_s) if n else 0.0,
                       "imu_rate_hz": rate / k, "gnss_every": every,
                       "covariance_step_s": tc.covariance_step_s}
     layout, init = _with_error_states(tuned, layout, init, aiding, gnss, quality)
-    return tuned, layout, init, report
+    return tuned, layout, init, report, withheld
 
 
 def choose_imu(log: Log, config: Config, options: SolveOptions):

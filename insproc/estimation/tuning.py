@@ -395,4 +395,138 @@ def format_report(report: dict) -> list[str]:
                      f"{p['source_of_start']})")
     for name, value in report.get("fixed", {}).items():
         lines.append(f"  {name:>26}: {value:.4g} (fixed in the configuration file)")
+    st = report.get("self_test")
+    if st:
+        lines.append(f"  self-test ({st['passes']} passes, GNSS withheld {st['window_s'] or 0:.0f} s "
+                     f"at a time, {st['wall_s']:.1f} s): " + st["verdict"])
     return lines
+
+
+# -- held-out self-test -------------------------------------------------------------------------
+#
+# The likelihood of the quick passes scores one-step GNSS predictions over part of the log; what
+# a user of the solution cares about is how far the INS carries without GNSS, and the bias sigmas
+# that decide it are the parameters that likelihood pins down least (on the sample copter the
+# search doubled both bias sigmas, and the outage over the flip drifted further). So before the
+# identified model replaces the preset, both predict GNSS fixes withheld in turn over windows
+# across the whole log (as the outage tests do), with every aid of the final run, and the
+# identified model must do no worse there: a check any log can run on its own data.
+
+#: interleaved passes of the self-test: in pass k, windows of W from (k + 1) W every PHASES W,
+#: so that every stretch of the log after the first W is withheld in exactly one pass
+SELF_TEST_PHASES = 3
+#: at least this many scored windows, else the log is too short to check and the preset stays
+SELF_TEST_MIN_WINDOWS = 2
+#: shortest self-test window, s (shorter logs get shorter windows, down to this)
+SELF_TEST_MIN_WINDOW_S = 5.0
+
+
+def self_test_windows(t_start: float, t_end: float, window_s: float,
+                      busy=()) -> list[list[tuple[float, float]]]:
+    """Per pass, the windows ``(start_s, duration_s)`` over which GNSS is withheld (see
+    :data:`SELF_TEST_PHASES`); windows that overlap an outage the user asked for (``busy``,
+    ``(start_s, duration_s)`` pairs) are left out. ``window_s`` is shortened, down to
+    :data:`SELF_TEST_MIN_WINDOW_S`, until the log holds two windows per pass."""
+    span = t_end - t_start
+    w = min(window_s, span / (2 * SELF_TEST_PHASES + 1))
+    if not w >= SELF_TEST_MIN_WINDOW_S:
+        return []
+    passes = []
+    for k in range(SELF_TEST_PHASES):
+        wins, s = [], t_start + w * (k + 1)
+        while s + w <= t_end:
+            if not any(s < b0 + bd and b0 < s + w for b0, bd in busy):
+                wins.append((float(s), float(w)))
+            s += SELF_TEST_PHASES * w
+        passes.append(wins)
+    return passes
+
+
+def self_test_score(rows: list[dict]) -> dict:
+    """Summary of the forward solution's error against the withheld fixes (rows of
+    :func:`insproc.outage_drift.outage_drift`): the mean over the windows of the maximum
+    horizontal error (m, as the outage tests report it), and the mean of the negative Gaussian
+    log-likelihood of the error at each window's end, ``2 log sigma_h + (h / sigma_h)^2`` (a
+    model that is too confident or too loose pays; sigma_h is the horizontal 1-sigma radius),
+    with the root mean square of ``h / sigma_h`` (about 1 when the sigma is honest)."""
+    rows = [r for r in rows if r.get("samples") and "forward" in r]
+    if not rows:
+        return {"windows": 0}
+    h_max = np.array([r["forward"]["horizontal_max_m"] for r in rows])
+    h_end = np.array([r["forward"]["horizontal_end_m"] for r in rows])
+    sig = np.maximum(np.array([r["forward"]["sigma_h_end_m"] for r in rows]), 1e-3)
+    z = h_end / sig
+    return {"windows": len(rows), "drift_m": float(h_max.mean()),
+            "window_drift_m": [float(x) for x in h_max],
+            "window_nll": [float(x) for x in 2.0 * np.log(sig) + z ** 2],
+            "nll": float(np.mean(2.0 * np.log(sig) + z ** 2)),
+            "z_rms": float(np.sqrt(np.mean(z ** 2)))}
+
+
+def self_test(withheld, candidates: dict, windows) -> dict:
+    """The self-test score (:func:`self_test_score`) of each candidate run (name -> what
+    ``withheld`` takes); ``withheld(run, windows) -> outage rows`` runs one forward pass with
+    GNSS withheld over ``windows``."""
+    out = {}
+    for name, cfg in candidates.items():
+        rows = []
+        for wins in windows:
+            if wins:
+                rows += withheld(cfg, wins)
+        out[name] = self_test_score(rows)
+    return out
+
+
+def _paired_gain(a, b) -> float:
+    """Mean of the paired differences ``a - b`` plus one standard error: below zero when ``a``
+    is lower window by window beyond the scatter of the differences."""
+    d = np.asarray(a, float) - np.asarray(b, float)
+    return float(d.mean() + d.std(ddof=1) / math.sqrt(len(d)))
+
+
+def self_test_verdict(scores: dict) -> tuple[bool, str]:
+    """Whether the identified model ("identified") may replace the preset ("preset") by the
+    self-test scores, and why. Neither its mean drift nor its mean error/sigma score may be
+    worse, and one of them must be better window by window, by more than one standard error of
+    the paired differences (of the log drift ratio, or of the score): on a short log the drift
+    of a few windows is mostly the chance attitude error at their start. (On the sample copter
+    the identified model drifted 6 % less over four windows, with the ratio changing sign from
+    window to window; over the outage test's own window it drifted 17 % more.)"""
+    p, t = scores.get("preset", {}), scores.get("identified", {})
+    if min(p.get("windows", 0), t.get("windows", 0)) < SELF_TEST_MIN_WINDOWS:
+        return False, "log too short for the self-test: the preset is kept"
+    drift_gain = _paired_gain(np.log(np.maximum(t["window_drift_m"], 1e-3)),
+                              np.log(np.maximum(p["window_drift_m"], 1e-3)))
+    nll_gain = _paired_gain(t["window_nll"], p["window_nll"])
+    worse = []
+    if t["drift_m"] > p["drift_m"]:
+        worse.append(f"drift {t['drift_m']:.3g} m vs {p['drift_m']:.3g} m")
+    if t["nll"] > p["nll"]:
+        worse.append(f"error/sigma score {t['nll']:.3g} vs {p['nll']:.3g}")
+    if not worse and not (drift_gain < 0.0 or nll_gain < 0.0):
+        worse.append(f"drift {t['drift_m']:.3g} m vs {p['drift_m']:.3g} m and error/sigma "
+                     f"score {t['nll']:.3g} vs {p['nll']:.3g}, neither better window by window "
+                     "beyond the scatter")
+    if worse:
+        return False, ("the identified model does not predict withheld GNSS better than the "
+                       "preset (" + ", ".join(worse) + "): the preset is kept")
+    return True, (f"the identified model predicts withheld GNSS better than the preset "
+                  f"(drift {t['drift_m']:.3g} m vs {p['drift_m']:.3g} m, error/sigma score "
+                  f"{t['nll']:.3g} vs {p['nll']:.3g}, over {t['windows']} windows)")
+
+
+def checked(withheld, preset_run, identified_run, t_end: float, window_s: float,
+            busy=()) -> dict:
+    """The self-test of the identified model: its report, ``accepted`` when the identified run
+    may replace the preset's (:func:`self_test_verdict`). Each run is ``(config, layout,
+    start)``; ``withheld(run, windows) -> outage rows`` (see :func:`self_test`) runs one quick
+    forward pass from the run's start to ``t_end`` (s) with GNSS withheld over ``windows``."""
+    wall0 = time.perf_counter()
+    t_start = max(float(preset_run[2].time_s), float(identified_run[2].time_s))
+    windows = self_test_windows(t_start, t_end, window_s, busy)
+    scores = self_test(withheld, {"preset": preset_run, "identified": identified_run},
+                       windows) if windows else {}
+    accepted, reason = self_test_verdict(scores)
+    return {"accepted": accepted, "verdict": reason, "scores": scores,
+            "window_s": windows[0][0][1] if windows and windows[0] else None,
+            "passes": len(windows), "wall_s": time.perf_counter() - wall0}
