@@ -16,13 +16,14 @@ SIM = Path(__file__).resolve().parents[1] / "sample_logs" / "sim-racetrack"
 
 def test_stage_times_in_summary_json_and_text(tmp_path):
     out = tmp_path / "out"
-    result = CliRunner().invoke(cli, ["solve", str(SIM), "-o", str(out), "--tune", "on"],
+    # the default run: noise identification and its self-test on
+    result = CliRunner().invoke(cli, ["solve", str(SIM), "-o", str(out)],
                                 catch_exceptions=False)
     assert result.exit_code == 0, result.output
     stats = json.loads((out / "summary.json").read_text())["stats"]
     stages = stats["stage_wall_s"]
-    for name in ("read", "alignment", "backward", "tuning", "forward", "smoother", "output",
-                 "write", "other"):
+    for name in ("read", "alignment", "backward", "tuning", "self_test", "forward",
+                 "smoother", "output", "write", "other"):
         assert name in stages, stages
     assert list(stages)[0] == "read"
     assert all(v >= 0.0 for k, v in stages.items() if k != "other"), stages
@@ -32,6 +33,9 @@ def test_stage_times_in_summary_json_and_text(tmp_path):
     assert stats["noise_model"]["wall_s"] <= stages["tuning"]
     line = next(ln for ln in result.output.splitlines() if ln.startswith("time per stage: "))
     assert "read " in line and "tuning " in line and "forward " in line and "write " in line
+    # the summary says what the self-test decided
+    assert "self-test (" in result.output
+    assert stats["noise_model"]["self_test"]["verdict"]
 
 
 def _random_case(rng, n=15, d=3):

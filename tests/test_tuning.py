@@ -54,6 +54,12 @@ def test_default_run_does_as_well_as_the_true_model(log, runs):
     assert rms["tuned"] < 1.1 * rms["true"], rms
 
 
+def test_self_test_takes_the_identified_model_when_it_predicts_better(runs):
+    st = runs["tuned"].stats["noise_model"]["self_test"]
+    assert st["accepted"], st["verdict"]
+    assert st["scores"]["identified"]["drift_m"] < st["scores"]["preset"]["drift_m"]
+
+
 def test_identified_parameters_bracket_the_truth(runs):
     p = runs["tuned"].stats["noise_model"]["parameters"]
     # the receiver's sigmas are the simulation's: scale 1
