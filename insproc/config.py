@@ -80,14 +80,24 @@ class ImuModel:
     #: the rest period by noise identification (insproc.estimation.tuning), else isotropic
     gyro_arw_axis_factors: tuple = (1.0, 1.0, 1.0)
     accel_vrw_axis_factors: tuple = (1.0, 1.0, 1.0)
+    #: bias sigma (or random-walk density) per body axis (x, y, z) as factors on
+    #: ``*_bias_sigma`` / ``*_bias_rw`` (``[imu] gyro_bias_axis_factors`` in a TOML file), e.g.
+    #: a z gyro of another make than x and y; isotropic unless given
+    gyro_bias_axis_factors: tuple = (1.0, 1.0, 1.0)
+    accel_bias_axis_factors: tuple = (1.0, 1.0, 1.0)
 
-    def gyro_bias_driving_psd(self) -> float:
-        """Power spectral density of the white noise driving the gyro bias, (rad/s)^2/s."""
-        return _bias_driving_psd(self.gyro_bias_sigma, self.gyro_bias_tau_s, self.gyro_bias_rw)
+    def gyro_bias_driving_psd(self) -> np.ndarray:
+        """Power spectral density of the white noise driving the gyro bias per body axis,
+        (rad/s)^2/s."""
+        return _bias_driving_psd(self.gyro_bias_sigma, self.gyro_bias_tau_s,
+                                 self.gyro_bias_rw) * np.asarray(self.gyro_bias_axis_factors) ** 2
 
-    def accel_bias_driving_psd(self) -> float:
-        """Power spectral density of the white noise driving the accel bias, (m/s^2)^2/s."""
-        return _bias_driving_psd(self.accel_bias_sigma, self.accel_bias_tau_s, self.accel_bias_rw)
+    def accel_bias_driving_psd(self) -> np.ndarray:
+        """Power spectral density of the white noise driving the accel bias per body axis,
+        (m/s^2)^2/s."""
+        return (_bias_driving_psd(self.accel_bias_sigma, self.accel_bias_tau_s,
+                                  self.accel_bias_rw)
+                * np.asarray(self.accel_bias_axis_factors) ** 2)
 
 
 def _bias_driving_psd(sigma: float, tau: float, rw: float) -> float:
@@ -469,6 +479,11 @@ _IMU_KEYS = {
     "gyro_scale_sigma_ppm": ("gyro_scale_sigma", 1e-6, NON_NEGATIVE),
     "accel_scale_sigma_ppm": ("accel_scale_sigma", 1e-6, NON_NEGATIVE),
     "estimate_scale_factors": ("estimate_scale_factors", None, BOOL),
+    # per-axis factors (x, y, z) on the densities and bias sigmas above
+    "gyro_arw_axis_factors": ("gyro_arw_axis_factors", None, SIGMA3),
+    "accel_vrw_axis_factors": ("accel_vrw_axis_factors", None, SIGMA3),
+    "gyro_bias_axis_factors": ("gyro_bias_axis_factors", None, SIGMA3),
+    "accel_bias_axis_factors": ("accel_bias_axis_factors", None, SIGMA3),
 }
 _GNSS_KEYS = {
     "pos_sigma_m": ("pos_sigma_m", 1.0, SIGMA3),

@@ -100,6 +100,40 @@ def test_rest_period_gives_the_axis_factors_of_an_anisotropic_imu():
     cfg.fixed_noise = ["imu.gyro_arw"]
     start, _ = tuning.starting_model(cfg, alignment, log.imu)
     assert start.imu.gyro_arw_axis_factors == (1.0, 1.0, 1.0)
+    # nor are axis factors the user gave ([imu] gyro_arw_axis_factors)
+    cfg.fixed_noise = ["imu.gyro_arw_axis_factors"]
+    cfg.imu = dataclasses.replace(cfg.imu, gyro_arw_axis_factors=(1.0, 1.0, 1.0))
+    start, sources = tuning.starting_model(cfg, alignment, log.imu)
+    assert start.imu.gyro_arw_axis_factors == (1.0, 1.0, 1.0)
+    assert sources["gyro_arw_axis_factors"] == "fixed (configuration file)"
+
+
+def test_per_axis_factors_from_the_toml_file_shape_the_noise_and_bias_covariance(tmp_path):
+    from insproc.errors import InsprocError
+    from insproc.estimation.state_index import BG, StateLayout
+
+    path = tmp_path / "imu.toml"
+    path.write_text("preset = 'industrial'\n[imu]\ngyro_arw_axis_factors = [1.2, 1.2, 0.3]\n"
+                    "gyro_bias_axis_factors = [1.0, 1.0, 0.1]\n"
+                    "accel_bias_axis_factors = [2.0, 1.0, 1.0]\n")
+    cfg = load_config(path)
+    assert "imu.gyro_bias_axis_factors" in cfg.fixed_noise
+    layout = StateLayout()
+    iso = em.noise_vector(preset_imu("industrial"), layout)
+    v = em.noise_vector(cfg.imu, layout)
+    assert np.allclose(v[em.NOISE_ARW2:em.NOISE_ARW2 + 3] / iso[em.NOISE_ARW2:em.NOISE_ARW2 + 3],
+                       [1.44, 1.44, 0.09])
+    assert np.allclose(v[em.NOISE_BG_PSD:em.NOISE_BG_PSD + 3]
+                       / iso[em.NOISE_BG_PSD:em.NOISE_BG_PSD + 3], [1.0, 1.0, 0.01])
+    assert np.allclose(v[em.NOISE_BA_PSD:em.NOISE_BA_PSD + 3]
+                       / iso[em.NOISE_BA_PSD:em.NOISE_BA_PSD + 3], [4.0, 1.0, 1.0])
+    # the steady-state bias sigma per axis is the initial one
+    P0 = em.initial_covariance(layout, 1.0, 0.1, 0.01, cfg.imu)
+    assert np.allclose(np.sqrt(np.diag(P0)[BG]), cfg.imu.gyro_bias_sigma * np.array([1, 1, 0.1]))
+    for bad in ("[1.0, 1.0]", "[1.0, -1.0, 1.0]"):
+        path.write_text(f"[imu]\ngyro_bias_axis_factors = {bad}\n")
+        with pytest.raises(InsprocError, match="gyro_bias_axis_factors"):
+            load_config(path)
 
 
 def _record(name, nu, sigma):

@@ -121,8 +121,10 @@ def initial_covariance(layout: StateLayout, pos_sigma, vel_sigma, att_sigma, imu
     d[POS] = np.broadcast_to(pos_sigma, 3)
     d[VEL] = np.broadcast_to(vel_sigma, 3)
     d[ATT] = np.broadcast_to(att_sigma, 3)
-    d[BA] = imu.accel_bias_sigma if accel_bias_sigma is None else accel_bias_sigma
-    d[BG] = imu.gyro_bias_sigma if gyro_bias_sigma is None else gyro_bias_sigma
+    d[BA] = (imu.accel_bias_sigma * np.asarray(imu.accel_bias_axis_factors)
+             if accel_bias_sigma is None else accel_bias_sigma)
+    d[BG] = (imu.gyro_bias_sigma * np.asarray(imu.gyro_bias_axis_factors)
+             if gyro_bias_sigma is None else gyro_bias_sigma)
     if layout.scale_factors:
         d[SA] = imu.accel_scale_sigma
         d[SG] = imu.gyro_scale_sigma

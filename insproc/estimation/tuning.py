@@ -216,7 +216,9 @@ def starting_model(config: Config, alignment, imu_data=None) -> tuple[Config, di
     for attr, key in (("gyro_arw", "gyro_arw_deg_sqrt_h"), ("accel_vrw", "accel_vrw_m_s_sqrt_h")):
         factors = axis_factors(per_axis[key]) if per_axis and sources[attr] == "rest period" \
             else None
-        if factors is not None:
+        if f"imu.{attr}_axis_factors" in config.fixed_noise:
+            sources[f"{attr}_axis_factors"] = "fixed (configuration file)"
+        elif factors is not None:
             changes[f"{attr}_axis_factors"] = factors
             sources[f"{attr}_axis_factors"] = "rest period"
     return dataclasses.replace(config, imu=dataclasses.replace(imu, **changes)), sources
@@ -335,10 +337,15 @@ def identify(evaluate, config: Config, alignment=None, imu=None) -> tuple[Config
         else None
     if per_axis is not None:
         report["rest_per_axis"] = per_axis
-    report["axis_factors"] = {"gyro_arw": list(tuned.imu.gyro_arw_axis_factors),
-                              "accel_vrw": list(tuned.imu.accel_vrw_axis_factors),
-                              "source": {k: sources.get(f"{k}_axis_factors", "isotropic")
-                                         for k in ("gyro_arw", "accel_vrw")}}
+    report["axis_factors"] = {"gyro_arw": [float(x) for x in tuned.imu.gyro_arw_axis_factors],
+                              "accel_vrw": [float(x) for x in tuned.imu.accel_vrw_axis_factors],
+                              "gyro_bias": [float(x) for x in tuned.imu.gyro_bias_axis_factors],
+                              "accel_bias": [float(x) for x in tuned.imu.accel_bias_axis_factors],
+                              "source": {k: sources.get(f"{k}_axis_factors") or (
+                                  "fixed (configuration file)"
+                                  if f"imu.{k}_axis_factors" in config.fixed_noise
+                                  else "isotropic")
+                                  for k in ("gyro_arw", "accel_vrw", "gyro_bias", "accel_bias")}}
     return tuned, report
 
 
