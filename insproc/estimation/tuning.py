@@ -34,8 +34,8 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import chi2
 
+from ..chisquare import chi2
 from ..config import DEG, G0, SQRT_HOUR, Config
 
 #: search steps in log space: a factor 8, then 2
