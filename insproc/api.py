@@ -195,7 +195,7 @@ def solve(log, *, config=None, preset: str | None = None, vehicle: str | None = 
           export=(), progress=None, smooth: bool | None = None, rate_hz: float | None = None,
           heading_source: str = "auto", initial_yaw_deg: float | None = None,
           initial_yaw_sigma_deg: float | None = None, window=None, gnss_outages=(),
-          choose_imu: bool = True) -> Solution:
+          choose_imu: bool = True, tune: bool = True) -> Solution:
     """Alignment, forward EKF and RTS smoother on ``log`` (a Log or a path); a
     :class:`Solution`.
 
@@ -203,7 +203,9 @@ def solve(log, *, config=None, preset: str | None = None, vehicle: str | None = 
     the JSON dict ``insproc align -o`` writes) to start from, whose IMU is then used;
     ``output_dir``: also write the run's files there (as ``insproc solve -o``), ``export``: track
     formats to add (``"kml"``, ``"gpx"``, ``"geojson"``, ``"parquet"``); ``progress``:
-    callable(stage, fraction). ``choose_imu=False`` keeps the log's primary IMU.
+    callable(stage, fraction). ``choose_imu=False`` keeps the log's primary IMU. ``tune``:
+    identify the noise model from the log (kept only if it passes the held-out self-test), as
+    ``insproc solve`` does by default; ``tune=False`` is ``--tune off``.
     """
     from .pipeline import SolveOptions
     from .pipeline import solve as _solve
@@ -238,7 +240,7 @@ def solve(log, *, config=None, preset: str | None = None, vehicle: str | None = 
         else math.radians(initial_yaw_sigma_deg),
         alignment=alignment, gnss_outages=list(gnss_outages), progress=progress,
         align_window=None if window is None else tuple(float(x) for x in window),
-        choose_imu=choose_imu)
+        choose_imu=choose_imu, tune=tune)
     result = _solve(log, cfg, options)
     timebase = TimeBase.from_log(log)
     files = []

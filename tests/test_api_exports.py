@@ -62,6 +62,8 @@ def test_solve_returns_dataframes_and_the_summary(api_run):
                                pd.read_csv(out / "solution_forward.csv")["yaw_deg"], atol=1e-6)
     assert sol.summary == json.loads((out / "summary.json").read_text())
     assert sol.best is sol.smoothed
+    # the API's default is the CLI's: the noise model is identified and self-tested
+    assert "self_test" in sol.result.stats["noise_model"]
     gp = sol.innovations["gnss_pos"]
     assert {"time_s", "nis", "accepted"} <= set(gp.columns) and len(gp) > 100
     for name in ("track.kml", "track.gpx", "track.geojson", "solution.parquet",
