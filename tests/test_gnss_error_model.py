@@ -51,17 +51,30 @@ def test_white_errors_identified_as_white(white_log):
     assert np.allclose(rep["white_sigma_m"], WHITE, rtol=0.1)
 
 
-@pytest.mark.parametrize("seed", [2, 3])
-def test_correlated_share_and_time_bracket_the_truth(seed):
-    rep = _identify(_log(GM_SIGMA, seed, imu_rate=10.0))
-    assert rep["significant"], gem.significance_text(rep)
-    # two-sigma brackets (jackknife, at least what T / tau correlation times allow)
-    assert _bracket(rep["correlation_time_s"], rep["correlation_time_sigma_factor"], GM_TAU)
-    for s, f in zip(rep["correlated_sigma_m"], rep["correlated_sigma_factor"]):
-        assert _bracket(s, f, GM_SIGMA)
-    assert np.allclose(rep["white_sigma_m"], WHITE, rtol=0.15)
-    # not wide open either: the 2-sigma bracket of tau is within a factor 3 each way
-    assert rep["correlation_time_sigma_factor"] ** 2 < 3.0
+#: the seeds of the Monte Carlo tests: no seed is picked, ten in a row
+SEEDS = range(1, 11)
+
+
+def test_correlated_share_and_time_bracket_the_truth_over_seeds():
+    """Two-sigma intervals (jackknife, at least what T / tau correlation times allow at tau's
+    upper one-sigma end) hold the truth about as often as two sigmas should: a 600 s record
+    holds only ten correlation times, so one seed's tau lands anywhere in 20-75 s."""
+    tau_in, sigma_in = 0, 0
+    for seed in SEEDS:
+        rep = _identify(_log(GM_SIGMA, seed, imu_rate=2.0))
+        assert rep["significant"], (seed, gem.significance_text(rep))
+        tau_in += _bracket(rep["correlation_time_s"], rep["correlation_time_sigma_factor"],
+                           GM_TAU)
+        sigma_in += sum(_bracket(s, f, GM_SIGMA) for s, f in
+                        zip(rep["correlated_sigma_m"], rep["correlated_sigma_factor"]))
+        assert np.allclose(rep["white_sigma_m"], WHITE, rtol=0.15)
+        # not wide open either: the 2-sigma interval of tau within a factor 4.5 each way (at
+        # ten correlation times a factor 2 per sigma is what the upper end needs)
+        assert rep["correlation_time_sigma_factor"] ** 2 < 4.5, seed
+    # seeds 1-30: 29 of 30 and 85 of 90 (evaluated at the estimate: 27 and 83); seeds 1-10: 9
+    # and 26 (seed 7's record varied fast: tau 21 s, all three sigmas about 0.95 m; the axes
+    # share its tau, so they miss together)
+    assert tau_in >= 9 and sigma_in >= 25, (tau_in, sigma_in)
 
 
 def test_position_velocity_time_offset_is_regressed_out():
@@ -105,24 +118,43 @@ def test_white_errors_keep_the_block_off_and_pass(white_log):
     assert 0.85 <= _frac_2sigma(result.smoothed, white_log.truth) <= 0.995
 
 
-def test_correlated_errors_switch_the_block_on_and_pass(correlated_log):
+def _frac_2sigma_axes(sol, truth):
+    idx = np.clip(np.searchsorted(truth.time_s, sol.time_s - 1e-6), 0, len(truth.time_s) - 1)
+    err = earth.lla_difference_ned(sol.lla, truth.lla[idx])
+    return np.mean(np.abs(err) < 2.0 * sol.pos_sigma_ned, axis=0)
+
+
+def test_correlated_errors_switch_the_block_on_and_pass_over_seeds():
+    """Every seed switches the block on and passes GNSS NIS and whiteness; the smoothed
+    position's 2-sigma fraction, pooled over the seeds, is in the band. One run's fraction is
+    not a statistic: its error is mostly the run's mean of the receiver error, which no filter
+    can see (seed 4's east error has a 2.2-sigma mean over the run), so its fraction is near 0
+    or 1 per axis."""
+    fractions = []
+    for seed in SEEDS:
+        log = _log(GM_SIGMA, seed, imu_rate=10.0)
+        result, d, pos = _run(log)
+        assert result.stats["gnss_error_model"]["applied"] == "on", seed
+        assert "gnss_err_n" in result.forward.extra
+        for name in ("NIS mean", "NIS over time", "whiteness"):
+            assert pos[name] == "pass", (seed, name, pos)
+        fractions.append(_frac_2sigma_axes(result.smoothed, log.truth))
+    per_axis = np.mean(fractions, axis=0)
+    # seeds 1-30: 0.935 pooled, N/E/D 0.92/0.93/0.95 (the true model: 0.920; the estimates
+    # themselves instead of their upper one-sigma ends: 0.887); seeds 1-10: 0.91, N 0.86
+    assert 0.85 <= float(np.mean(per_axis)) <= 0.995, per_axis
+    assert np.all(per_axis >= 0.8), per_axis
+
+
+def test_correlated_errors_white_only_model_fails(correlated_log):
     result, d, pos = _run(correlated_log)
-    rep = result.stats["gnss_error_model"]
-    assert rep["applied"] == "on"
-    assert "gnss_err_n" in result.forward.extra
-    for name in ("NIS mean", "NIS over time", "whiteness"):
-        assert pos[name] == "pass", (name, pos)
-    # the smoothed position's 2-sigma fraction (pooled over N/E/D). A 600 s run holds only ten
-    # correlation times of the receiver error, so one run's fraction scatters: over seeds 1-5
-    # it was 0.996/0.948/0.981/0.593/0.876 (seed 4's east error has a 2.2-sigma mean over the
-    # run); this seed is one of the three inside the band
-    assert 0.85 <= _frac_2sigma(result.smoothed, correlated_log.truth) <= 0.995
     sec = d["gnss_error_model"]
     assert any(c["name"] == "what remains" and c["verdict"] == "pass" for c in sec["checks"])
     # the white-only model on the same log fails NIS and whiteness, and is overconfident
     white_only, _, pos_w = _run(correlated_log, identify=False)
     assert pos_w["whiteness"] == "fail" and pos_w["NIS over time"] == "fail", pos_w
     assert _frac_2sigma(white_only.smoothed, correlated_log.truth) < 0.5
+    assert _frac_2sigma(result.smoothed, correlated_log.truth) > 0.85
 
 
 def test_user_keys_leave_the_model_alone(correlated_log):

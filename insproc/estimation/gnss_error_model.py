@@ -251,11 +251,19 @@ def identify(time_s, lla, vel_ned, reported_sigma_ned=None) -> dict:
         math.exp(theta[9])
     # blocks shorter than the correlation time make the jackknife optimistic: at least the
     # spread a record of T / tau correlation times leaves (an AR(1) process: the log of its
-    # time constant has sigma sqrt(2 tau / T), the log of its sigma sqrt(tau / (2 T)))
+    # time constant has sigma sqrt(2 tau / T), the log of its sigma sqrt(tau / (2 T))). That
+    # spread is taken at the upper one-sigma end of tau, not at the estimate: a record whose
+    # slow error happened to vary fast gives a short tau and, evaluated there, an interval too
+    # narrow to reach the truth (over seeds 1-30 of a 1.5 m / 60 s error over 600 s, the
+    # 2-sigma interval of tau missed 60 s on 3 taken at the estimate, on 1 taken so)
     span = float(t[-1] - t[0])
     sig = np.where(np.isfinite(sig), sig, 0.0)
-    sig[3:6] = np.maximum(sig[3:6], math.sqrt(tau / (2 * span)))
-    sig[9] = max(sig[9], math.sqrt(2 * tau / span))
+    tau_up = tau
+    for _ in range(20):  # sigma = sqrt(2 tau e^sigma / T): converges while tau < 0.27 T
+        s_tau = max(sig[9], math.sqrt(2 * min(tau_up, span) / span))
+        tau_up = tau * math.exp(s_tau)
+    sig[3:6] = np.maximum(sig[3:6], math.sqrt(min(tau_up, span) / (2 * span)))
+    sig[9] = s_tau
     # the horizontal correlated sigma and its jackknife sigma
     sc_h = float(np.sqrt(np.mean(sc[:2] ** 2)))
     sw_h = float(np.sqrt(np.mean(sw[:2] ** 2)))
@@ -357,8 +365,15 @@ def filter_model(rep: dict, reported_median_ned) -> dict | None:
     med = np.asarray(reported_median_ned, float)
     sw = np.maximum(np.asarray(rep["white_sigma_m"], float),
                     np.maximum(MIN_WHITE_SIGMA_M, MIN_WHITE_SHARE * med))
-    return {"correlated_sigma_m": np.asarray(rep["correlated_sigma_m"], float),
-            "correlation_time_s": float(rep["correlation_time_s"]),
+    # the slow error at the upper one-sigma end of what the log shows: a filter given a slow
+    # error that varies too fast or too little averages it down, and from ten correlation
+    # times tau and sigma come out low together (the record's own mean is absorbed). Over
+    # seeds 1-30 of a 1.5 m / 60 s error over 600 s, the pooled 2-sigma fraction of the
+    # smoothed position was 0.887 with the estimates, 0.935 so, 0.920 with the true model
+    return {"correlated_sigma_m": np.asarray(rep["correlated_sigma_m"], float)
+            * np.asarray(rep["correlated_sigma_factor"], float),
+            "correlation_time_s": float(rep["correlation_time_s"])
+            * float(rep["correlation_time_sigma_factor"]),
             "white_sigma_factor": sw / np.maximum(med, 1e-6)}
 
 
