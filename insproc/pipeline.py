@@ -258,8 +258,10 @@ def rest_noise(aiding, imu, config: Config):
     a = config.aiding
     if not a.identify_rest_noise or imu is None:
         return aiding
+    vrw = config.imu.accel_vrw * np.asarray(config.imu.accel_vrw_axis_factors, float)
     meas, rest = gnss_error_model.identify_rest_noise(aiding.measurements, imu,
-                                                      1.0 / a.zupt_rate_hz, config.fixed_noise)
+                                                      1.0 / a.zupt_rate_hz, config.fixed_noise,
+                                                      accel_vrw=vrw)
     if rest:
         aiding.summary["rest_noise"] = rest
     return dataclasses.replace(aiding, measurements=meas)
