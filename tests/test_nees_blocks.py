@@ -38,15 +38,16 @@ BLOCKS = {"position": si.POS, "velocity": si.VEL, "attitude": si.ATT,
           "accel bias": si.BA, "gyro bias": si.BG}
 
 
-def block_nees(seed):
+def block_nees(seed, outage=OUTAGE, q_factors=Q_FACTORS, policies=None):
     """NEES of each block, for each Q factor, just before the outage and at its end:
-    ``{factor: (n_blocks, 2)}``."""
+    ``{factor: (n_blocks, 2)}`` (``outage``: start, duration s; ``policies``: the filter's,
+    None for the defaults)."""
     rng = np.random.default_rng(seed)
-    end = OUTAGE[0] + OUTAGE[1]
+    end = outage[0] + outage[1]
     log = sim.simulate(sim.racetrack(end + 1.0, wait_s=10.0, speed=12.0), IMU,
                        imu_rate_hz=100.0, gnss_rate_hz=5.0, seed=rng,
                        gnss=sim.GnssModel(pos_sigma_m=(0.3, 0.3, 0.6), vel_sigma_m_s=(0.05,) * 3,
-                                          outages=[OUTAGE]))
+                                          outages=[outage]))
     layout = em.StateLayout()
     t, dt, dth, dv = imu_increments(log.imu)
     # start at an IMU sample, from the truth perturbed by a draw from the prior covariance
@@ -61,11 +62,12 @@ def block_nees(seed):
                             tr.vel_ned[k0] + rng.normal(0, vel_sigma, 3), q0, P0)
     meas = gnss_measurements(log.gnss, Config(imu=IMU), [])
     out = {}
-    for factor in Q_FACTORS:
+    for factor in q_factors:
         noise = em.noise_vector(IMU, layout)
         noise[PSD] *= factor
+        kw = {} if policies is None else {"policies": policies}
         with ekf.run_forward(t, dt, dth, dv, init, meas, layout, noise,
-                             np.array([OUTAGE[0] - 0.1, end - 0.1])) as run:
+                             np.array([outage[0] - 0.1, end - 0.1]), **kw) as run:
             sel = np.flatnonzero(run.is_output)
             nav, corr = np.array(run.store.nav[sel]), np.array(run.store.corr[sel])
             P = np.array(run.store.p_post[sel])

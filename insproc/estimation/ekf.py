@@ -43,6 +43,8 @@ from .measurements import (
 from .policies import FilterPolicies
 from .spill import release_pages
 from .state_index import (
+    CORR_BA,
+    CORR_BG,
     ERR_POS,
     ERR_VEL,
     IMU_CORR_SIZE,
@@ -51,6 +53,8 @@ from .state_index import (
     MOTION_SIZE,
     NAV_H,
     NAV_LAT,
+    NOISE_BA_INV_TAU,
+    NOISE_BG_INV_TAU,
 )
 
 #: above this many bytes the epoch store goes to disk (about 1.2 h of a 400 Hz log with 10 Hz
@@ -257,6 +261,19 @@ def _reacquire_wait(c, t, src, state):
 
 
 @njit(cache=True)
+def decay_imu_bias(corr, noise, interval):
+    """Propagate the IMU bias corrections (``corr``, m/s^2 and rad/s) over ``interval`` s as
+    the error model's first-order Gauss-Markov biases: their mean decays as
+    ``exp(-|interval| / tau)`` (1/tau from the process-noise vector; 0 for a random walk), so
+    that the error state's dynamics (``F = -1/tau``) hold for the estimate too."""
+    fa = np.exp(-abs(interval) * noise[NOISE_BA_INV_TAU])
+    fg = np.exp(-abs(interval) * noise[NOISE_BG_INV_TAU])
+    for j in range(3):
+        corr[CORR_BA + j] *= fa
+        corr[CORR_BG + j] *= fg
+
+
+@njit(cache=True)
 def _forward_epochs(k0, k1, imu, sched, meas, src, state, cfg, store, rec):
     """Epochs ``k0 .. k1-1`` of the forward filter; ``state``, ``store`` and ``rec`` are
     updated in place (the bundles are the namedtuples above).
@@ -291,6 +308,8 @@ def _forward_epochs(k0, k1, imu, sched, meas, src, state, cfg, store, rec):
                       sched.q_scale[k], cfg.policy.shrink_horizontal_force)
             decay_receiver_error(aux, src.code, src.states, cfg.noise, cfg.lay,
                                  imu.t[i_e] - imu.t[epochs[k - 1]])
+            if cfg.policy.bias_decay:
+                decay_imu_bias(corr, cfg.noise, imu.t[i_e] - imu.t[epochs[k - 1]])
             for j in range(3):
                 motion[MOTION_RATE + j] = corrected_rate(imu.dtheta[i_e], imu.dt[i_e], corr, j)
             # the NED acceleration: the low-passed specific force of the corrected trajectory

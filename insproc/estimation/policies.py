@@ -1,7 +1,7 @@
 """The filter's heuristics, named and switchable.
 
 The core loop (:func:`insproc.estimation.ekf.run_forward`) is a textbook error-state EKF plus
-four heuristics that real logs need; each is a switch here, on by default, and a ``[filter]``
+the heuristics that real logs need; each is a switch here, on by default, and a ``[filter]``
 key of the configuration (same name):
 
 * ``shrink_horizontal_force``: the horizontal specific force that the dynamics matrix sees is
@@ -15,6 +15,12 @@ key of the configuration (same name):
   than ``reacquire_after_s`` widens the position covariance to the residual and is tried
   again, instead of being rejected forever; ``vouching``: while GNSS velocity passes, GNSS
   position waits ``reacquire_vouched_after_s`` instead (a receiver jump, not INS drift).
+* ``bias_decay``: between updates the IMU bias corrections decay towards zero with their
+  correlation times (``exp(-dt / tau)``, :func:`.ekf.decay_imu_bias`), as the error model's
+  first-order Gauss-Markov biases do (``F = -1/tau``); held constant, the estimate and the
+  model part ways over outages long against tau: on a consumer IMU through a 240 s outage
+  the gyro-bias NEES ended at 4.5 against a 99 % band of 2.25-3.88 (tests/test_bias_decay.py).
+  A random-walk bias (tau infinite) is held as before.
 * ``reacquire_rerun`` (pipeline level, :func:`insproc.pipeline._filter_and_smooth`): after a
   re-acquisition that followed an outage, the forward pass is repeated with the process noise
   over the outage raised to the drift it showed (:func:`.ekf.reacquisition_boosts`).
@@ -27,7 +33,7 @@ from dataclasses import dataclass, fields
 
 #: the switches the compiled kernels read
 KernelPolicies = namedtuple("KernelPolicies", ["shrink_horizontal_force", "force_impulse",
-                                               "reacquire_widening"])
+                                               "reacquire_widening", "bias_decay"])
 
 
 @dataclass(frozen=True)
@@ -39,6 +45,7 @@ class FilterPolicies:
     reacquire_widening: bool = True
     vouching: bool = True
     reacquire_rerun: bool = True
+    bias_decay: bool = True
 
     @classmethod
     def from_config(cls, filter_config) -> FilterPolicies:
@@ -49,4 +56,4 @@ class FilterPolicies:
 
     def kernel(self) -> KernelPolicies:
         return KernelPolicies(self.shrink_horizontal_force, self.force_impulse,
-                              self.reacquire_widening)
+                              self.reacquire_widening, self.bias_decay)
