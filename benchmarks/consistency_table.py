@@ -6,6 +6,7 @@ Gauss-Markov) GNSS position errors, and the real logs (copter, sitl-events, Husk
 with ``--tune off`` or ``on``:
 
     /work/venv/bin/python benchmarks/consistency_table.py [--tune on|off] [--only NAME ...]
+        [--config FILE]
 
 Real logs go through the CLI (``solve`` then ``diagnose --json``) as a user would run them;
 the two simulations through the Python API with their truth. Prints one line per log and,
@@ -40,7 +41,7 @@ REAL = {
 SIMS = ("sim-white", "sim-correlated")
 
 
-def _sim_diagnosis(name: str, tune: bool) -> dict:
+def _sim_diagnosis(name: str, tune: bool, config=None) -> dict:
     from insproc import sim
     from insproc.config import IMU_PRESETS, load_config
     from insproc.diagnostics import diagnose
@@ -50,15 +51,15 @@ def _sim_diagnosis(name: str, tune: bool) -> dict:
     model = sim.GnssModel(pos_sigma_m=(0.5, 0.5, 1.0), pos_gm_sigma_m=(gm,) * 3, pos_gm_tau_s=60.0)
     log = sim.simulate(sim.racetrack(600.0, wait_s=20.0), IMU_PRESETS["consumer"],
                        imu_rate_hz=50.0, gnss_rate_hz=5.0, gnss=model, seed=3)
-    result = solve(log, load_config(None, "consumer"),
+    result = solve(log, load_config(config, "consumer"),
                    SolveOptions(initial_yaw=0.0, initial_yaw_sigma=math.radians(2.0), tune=tune))
     return diagnose(result, truth=log.truth, log_name=name)
 
 
-def _real_diagnosis(name: str, tune: bool, tmp: Path) -> dict:
+def _real_diagnosis(name: str, tune: bool, tmp: Path, config=None) -> dict:
     out = tmp / name
     cmd = [sys.executable, "-m", "insproc", "solve", *REAL[name], "-o", str(out), "--force",
-           "--tune", "on" if tune else "off"]
+           "--tune", "on" if tune else "off", *(["--config", str(config)] if config else [])]
     subprocess.run(cmd, cwd=ROOT, check=True, capture_output=True)
     res = subprocess.run([sys.executable, "-m", "insproc", "diagnose", str(out), "--json"],
                          cwd=ROOT, capture_output=True, text=True)
@@ -69,14 +70,15 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--tune", choices=["on", "off"], default="off")
     ap.add_argument("--only", nargs="*", default=None)
+    ap.add_argument("--config", default=None, help="a TOML configuration for every run")
     args = ap.parse_args()
     names = args.only or [*REAL, *SIMS]
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for name in names:
             t0 = time.process_time()
-            d = (_sim_diagnosis(name, args.tune == "on") if name in SIMS
-                 else _real_diagnosis(name, args.tune == "on", Path(tmp)))
+            d = (_sim_diagnosis(name, args.tune == "on", args.config) if name in SIMS
+                 else _real_diagnosis(name, args.tune == "on", Path(tmp), args.config))
             c = d["counts"]
             fails = [f"{x['section']}: {x['name']}" for x in d["checks"] if x["verdict"] == "fail"]
             remains = [x for x in d["checks"] if x["name"] == "what remains"]

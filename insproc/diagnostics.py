@@ -855,10 +855,6 @@ def gnss_error_section(stats: dict, consistency_by_name: dict) -> dict | None:
                                  f"scatter {scat} {r['unit']} exceeds the configured {conf}: kept "
                                  "the configured sigma; is the vehicle really at rest there "
                                  "(engine, wind, slow creep)?"))
-        elif r.get("note"):
-            checks.append(_check(sec, f"{key} noise at rest", WARN, _f(max(r["scatter"]), 6),
-                                 "scatter during rest within the configured sigma",
-                                 f"scatter {scat} {r['unit']}: {r['note']}; sigma {sig} kept"))
         else:
             checks.append(_check(sec, f"{key} noise at rest", PASS, _f(max(r["sigma"]), 6),
                                  "scatter during rest within the configured sigma",

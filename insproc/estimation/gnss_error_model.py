@@ -526,10 +526,7 @@ def identify_rest_noise(measurements, imu, step_s: float, fixed=(),
 
     report: dict = {}
     out = list(measurements)
-    # the ZARU first: a rest whose gyro scatters beyond the configured ZARU sigma may not be
-    # rest, and then the ZUPT is not lowered either
-    order = sorted(range(len(out)), key=lambda i: not isinstance(out[i], ZeroAngularRate))
-    for m in (out[i] for i in order):
+    for m in out:
         if not isinstance(m, (ZeroVelocity, ZeroAngularRate)) or len(m) < MIN_REST_TOTAL:
             continue
         key = "zaru" if isinstance(m, ZeroAngularRate) else "zupt"
@@ -555,21 +552,12 @@ def identify_rest_noise(measurements, imu, step_s: float, fixed=(),
                            "unit": unit, "note": "too few updates in rest periods"}
             continue
         new = np.clip(scatter, floor, configured)
-        restless = key == "zupt" and report.get("zaru", {}).get("above_configured", False)
-        if restless:
-            # sitl-events: its rest's gyro scatters 1.6x the configured ZARU sigma and even at
-            # 0.02 m/s 7 % of its ZUPTs are gated out; lowered to 0.0005 m/s, 21 % were and
-            # forward vs smoothed position failed (max 8.0 sigma, 5.9 kept)
-            new = configured
         report[key] = {"identified": True, "unit": unit, "updates": used,
                        **(_floor_report(white, step_s, accel_vrw) if key == "zupt" else {}),
                        "scatter": scatter.tolist(), "configured_sigma": configured.tolist(),
                        "sigma": new.tolist(), "floor": floor,
                        "above_configured": bool(np.any(scatter > configured)),
                        "lowered": bool(np.any(new < configured))}
-        if restless:
-            report[key]["note"] = ("not lowered: the rest periods' gyro scatter exceeds the "
-                                   "configured ZARU sigma (is the vehicle really at rest?)")
         m.sigma = np.tile(new, (len(m), 1))
     return out, report
 
