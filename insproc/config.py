@@ -227,8 +227,9 @@ class FilterConfig:
     reacquire_widening: bool = True
     vouching: bool = True
     #: the IMU bias corrections decay with their correlation times between updates, as the
-    #: error model's Gauss-Markov biases do (insproc.estimation.policies)
-    bias_decay: bool = True
+    #: error model's Gauss-Markov biases do; off: a real IMU's turn-on bias does not decay
+    #: (insproc.estimation.policies)
+    bias_decay: bool = False
     #: motion assumed unknown inside an IMU gap: accelerations and rates of this 1-sigma
     gap_accel_sigma_m_s2: float = 2.0
     gap_rate_sigma_rad_s: float = 0.2

@@ -1,5 +1,6 @@
-"""The IMU bias corrections decay with their correlation times between updates, as the error
-model's Gauss-Markov biases do (policies.bias_decay): over an outage long against tau, held
+"""The IMU bias corrections can decay with their correlation times between updates, as the
+error model's Gauss-Markov biases do (policies.bias_decay, off by default: a real IMU's
+turn-on bias does not decay): on a simulated IMU over an outage long against tau, held
 constant, the estimate leaves the model and the bias blocks' NEES leaves its bounds."""
 
 import numpy as np
@@ -22,7 +23,7 @@ def _mean_nees(policies):
 
 def test_bias_decay_keeps_the_bias_blocks_consistent_over_a_long_outage():
     lo, hi = chi2.ppf([0.005, 0.995], RUNS * 3) / RUNS
-    decayed = _mean_nees(FilterPolicies())
+    decayed = _mean_nees(FilterPolicies(bias_decay=True))
     held = _mean_nees(FilterPolicies(bias_decay=False))
     report = {k: (round(float(decayed[k][1]), 2), round(float(held[k][1]), 2)) for k in BLOCKS}
     # at the outage's end (column 1) every block, biases included, is inside its 99 % bounds
@@ -33,8 +34,8 @@ def test_bias_decay_keeps_the_bias_blocks_consistent_over_a_long_outage():
     assert held["gyro bias"][1] > hi, (report, hi)
 
 
-def test_bias_decay_is_a_filter_key():
+def test_bias_decay_is_a_filter_key_and_off_by_default():
     cfg = load_config(None, "consumer")
-    assert FilterPolicies.from_config(cfg.filter).bias_decay
-    cfg.filter.bias_decay = False
-    assert not FilterPolicies.from_config(cfg.filter).kernel().bias_decay
+    assert not FilterPolicies.from_config(cfg.filter).bias_decay
+    cfg.filter.bias_decay = True
+    assert FilterPolicies.from_config(cfg.filter).kernel().bias_decay

@@ -120,4 +120,4 @@ def test_policies_come_from_the_filter_config(tmp_path):
     assert FilterPolicies.from_config(cfg.filter) == FilterPolicies(
         shrink_horizontal_force=False, vouching=False, reacquire_rerun=False)
     assert FilterPolicies.from_config(dataclasses.replace(cfg.filter, force_impulse=False)) \
-        .kernel() == (False, False, True)
+        .kernel() == (False, False, True, False)  # the fourth: bias_decay, off by default

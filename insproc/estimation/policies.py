@@ -15,12 +15,16 @@ key of the configuration (same name):
   than ``reacquire_after_s`` widens the position covariance to the residual and is tried
   again, instead of being rejected forever; ``vouching``: while GNSS velocity passes, GNSS
   position waits ``reacquire_vouched_after_s`` instead (a receiver jump, not INS drift).
-* ``bias_decay``: between updates the IMU bias corrections decay towards zero with their
-  correlation times (``exp(-dt / tau)``, :func:`.ekf.decay_imu_bias`), as the error model's
-  first-order Gauss-Markov biases do (``F = -1/tau``); held constant, the estimate and the
-  model part ways over outages long against tau: on a consumer IMU through a 240 s outage
-  the gyro-bias NEES ended at 4.5 against a 99 % band of 2.25-3.88 (tests/test_bias_decay.py).
-  A random-walk bias (tau infinite) is held as before.
+* ``bias_decay`` (**off** by default): between updates the IMU bias corrections decay
+  towards zero with their correlation times (``exp(-dt / tau)``, :func:`.ekf.decay_imu_bias`),
+  as the error model's first-order Gauss-Markov biases do (``F = -1/tau``). On a simulated
+  IMU, whose biases are such processes, it keeps the bias blocks consistent over outages long
+  against tau (a consumer IMU through a 240 s outage: gyro-bias NEES 3.7 decayed, 5.1 held,
+  99 % band 2.1-4.1; tests/test_bias_decay.py). A real IMU's bias is mostly a turn-on
+  constant plus a slow part, which a zero-mean Gauss-Markov process at the preset's tau does
+  not describe: decayed, the Husky rover's odometry and NHC NIS means and its ZUPT whiteness
+  went from warn to fail (diagnose 15/16/16 -> 15/13/19). Held it stays until the bias
+  model has a constant part of its own.
 * ``reacquire_rerun`` (pipeline level, :func:`insproc.pipeline._filter_and_smooth`): after a
   re-acquisition that followed an outage, the forward pass is repeated with the process noise
   over the outage raised to the drift it showed (:func:`.ekf.reacquisition_boosts`).
@@ -38,14 +42,15 @@ KernelPolicies = namedtuple("KernelPolicies", ["shrink_horizontal_force", "force
 
 @dataclass(frozen=True)
 class FilterPolicies:
-    """Which heuristics a run uses (see the module docstring); all on by default."""
+    """Which heuristics a run uses (see the module docstring); all but ``bias_decay`` on by
+    default."""
 
     shrink_horizontal_force: bool = True
     force_impulse: bool = True
     reacquire_widening: bool = True
     vouching: bool = True
     reacquire_rerun: bool = True
-    bias_decay: bool = True
+    bias_decay: bool = False
 
     @classmethod
     def from_config(cls, filter_config) -> FilterPolicies:
