@@ -63,18 +63,25 @@ class SolveOptions:
 
 class StageClock(dict):
     """Wall time of each stage of a run, s (``stats["stage_wall_s"]``): ``with clock("x"):``
-    adds the block's time to stage ``x``; :meth:`add` adds a time measured elsewhere."""
+    adds the block's time to stage ``x``; :meth:`add` adds a time measured elsewhere.
+    :attr:`cpu` holds the process's CPU time (user + sys, all threads) of the same stages
+    (``stats["stage_cpu_s"]``): on a loaded machine it is the figure that compares."""
 
-    def add(self, stage: str, seconds: float) -> None:
+    def __init__(self):
+        super().__init__()
+        self.cpu: dict[str, float] = {}
+
+    def add(self, stage: str, seconds: float, cpu_seconds: float = 0.0) -> None:
         self[stage] = self.get(stage, 0.0) + float(seconds)
+        self.cpu[stage] = self.cpu.get(stage, 0.0) + float(cpu_seconds)
 
     @contextmanager
     def __call__(self, stage: str):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         try:
             yield
         finally:
-            self.add(stage, time.perf_counter() - t0)
+            self.add(stage, time.perf_counter() - t0, time.process_time() - c0)
 
 
 #: shortest stretch with both IMU and GNSS that solve navigates, s (alignment alone needs more)
@@ -258,10 +265,8 @@ def rest_noise(aiding, imu, config: Config):
     a = config.aiding
     if not a.identify_rest_noise or imu is None:
         return aiding
-    vrw = config.imu.accel_vrw * np.asarray(config.imu.accel_vrw_axis_factors, float)
     meas, rest = gnss_error_model.identify_rest_noise(aiding.measurements, imu,
-                                                      1.0 / a.zupt_rate_hz, config.fixed_noise,
-                                                      accel_vrw=vrw)
+                                                      1.0 / a.zupt_rate_hz, config.fixed_noise)
     if rest:
         aiding.summary["rest_noise"] = rest
     return dataclasses.replace(aiding, measurements=meas)
@@ -353,7 +358,7 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
     from .log_hints import take_log_hints
 
     options = options or SolveOptions()
-    wall0 = time.perf_counter()
+    wall0, cpu0 = time.perf_counter(), time.process_time()
     clock = StageClock()
     imu, gnss = require_streams(log)
     # a rotated mounting and the vehicle profile the log shows (when strong and not given)
@@ -564,8 +569,10 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
         check_solution(result, gnss)  # a physically impossible solution is never a success
     stats["wall_s"] = time.perf_counter() - wall0
     # what is not in a stage above: setting up, GNSS screening, reports
-    clock.add("other", stats["wall_s"] - sum(clock.values()))
+    clock.add("other", stats["wall_s"] - sum(clock.values()),
+              time.process_time() - cpu0 - sum(clock.cpu.values()))
     stats["stage_wall_s"] = dict(clock)
+    stats["stage_cpu_s"] = dict(clock.cpu)
     return result
 
 

@@ -218,26 +218,6 @@ def test_rest_noise_sees_sway_and_is_never_raised(rest_log):
                for c in sec["checks"])
 
 
-def test_zupt_floor_follows_the_imu_when_the_preset_covers_it(rest_log):
-    """The filter's VRW covers what the rest shows: the floor is one update interval's velocity
-    noise (a sway-free rest is quieter than the fixed floor); a preset too optimistic for the
-    IMU keeps the fixed floor (its filter is fragile under a tight ZUPT, test_baro_reacquire)."""
-    meas = _rest_measurements(rest_log)
-    _, rep = gem.identify_rest_noise(meas, rest_log.imu, 0.2,
-                                     accel_vrw=IMU_PRESETS["consumer"].accel_vrw)
-    z = rep["zupt"]
-    assert z["floor_matched"]
-    assert np.allclose(z["accel_vrw_measured"], IMU_PRESETS["consumer"].accel_vrw, rtol=0.15)
-    step_noise = IMU_PRESETS["consumer"].accel_vrw * math.sqrt(0.2)
-    assert z["floor"] == pytest.approx(step_noise, rel=0.15)
-    assert np.allclose(z["sigma"], z["floor"])
-    meas = _rest_measurements(rest_log)
-    _, rep = gem.identify_rest_noise(meas, rest_log.imu, 0.2,
-                                     accel_vrw=IMU_PRESETS["tactical"].accel_vrw)
-    assert not rep["zupt"]["floor_matched"]
-    assert np.allclose(rep["zupt"]["sigma"], gem.MIN_ZUPT_SIGMA_M_S)
-
-
 def test_rest_noise_keeps_what_the_user_set(rest_log):
     meas = _rest_measurements(rest_log)
     out, rep = gem.identify_rest_noise(meas, rest_log.imu, 0.2, ["aiding.zupt_sigma_m_s"])

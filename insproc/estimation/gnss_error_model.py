@@ -428,15 +428,6 @@ def configure(gnss, config, outages=()):
 #: tests/test_baro_reacquire.py; so a sway-free log's ZUPT NIS stays below its band)
 MIN_ZUPT_SIGMA_M_S = 2e-3
 MIN_ZARU_SIGMA_RAD_S = 2e-5
-#: the ZUPT floor when the filter's own velocity random walk covers the accelerometer noise the
-#: rest shows (its measured VRW at most MATCHED_VRW_FACTOR times the configured one): then the
-#: floor is the velocity noise the accelerometer measurably accumulates over one update
-#: interval, at least MIN_ZUPT_MATCHED_M_S. The fragile filter above is one whose preset is too
-#: optimistic for its IMU (tactical on a consumer IMU: measured 3x the configured VRW), and that
-#: is what the rest itself shows. On sim-racetrack (consumer preset, consumer IMU, no sway) the
-#: fixed floor left ZUPT NIS at 0.26 of its dimension with whiteness failing; this floor
-#: (0.00045 m/s) gives 0.57 and white innovations
-MATCHED_VRW_FACTOR, MIN_ZUPT_MATCHED_M_S = 1.5, 2e-4
 #: the ZUPT's sway estimate ignores accelerometer content slower than this, s
 SWAY_HIGH_PASS_S = 2.0
 #: updates at least, in one rest period, for it to count, and in all, for an identification
@@ -514,26 +505,26 @@ def velocity_wobble(imu_time, accel, t_upd, step, group) -> tuple[np.ndarray, np
     return np.sqrt(out_ss / n), np.sqrt(white_ss / n)
 
 
-def identify_rest_noise(measurements, imu, step_s: float, fixed=(),
-                        accel_vrw=None) -> tuple[list, dict]:
+def identify_rest_noise(measurements, imu, step_s: float, fixed=()) -> tuple[list, dict]:
     """The measurements with the ZUPT and ZARU sigmas identified from the rest periods (see the
     module docstring: only ever lowered, floored), and the report. ``imu``: the log's
     :class:`insproc.log.ImuData`; ``step_s``: the ZUPT/ZARU update interval; ``fixed``: the
     configuration keys the user set ("aiding.zupt_sigma_m_s", "aiding.zaru_sigma_rad_s" keep
-    theirs); ``accel_vrw``: the filter's velocity random walk per body axis, m/s/sqrt(s) (None:
-    the fixed ZUPT floor MIN_ZUPT_SIGMA_M_S always)."""
+    theirs)."""
     from .aiding_residuals import ZeroAngularRate, ZeroVelocity
 
     report: dict = {}
-    out = list(measurements)
-    for m in out:
+    out = []
+    for m in measurements:
         if not isinstance(m, (ZeroVelocity, ZeroAngularRate)) or len(m) < MIN_REST_TOTAL:
+            out.append(m)
             continue
         key = "zaru" if isinstance(m, ZeroAngularRate) else "zupt"
         if f"aiding.{key}_sigma_{'rad_s' if key == 'zaru' else 'm_s'}" in fixed:
             report[key] = {"identified": False, "unit": "rad/s" if key == "zaru" else "m/s",
                            "configured_sigma": np.asarray(m.sigma[0], float).tolist(),
                            "note": "set in the configuration file"}
+            out.append(m)
             continue
         group = _rest_groups(m.time_s, step_s)
         configured = np.asarray(m.sigma[0], float)
@@ -546,47 +537,21 @@ def identify_rest_noise(measurements, imu, step_s: float, fixed=(),
             sway = np.sqrt(np.maximum(wob**2 - white**2, 0.0))
             h = float(np.sqrt(np.mean(sway[:2] ** 2)))
             scatter, used = np.array([h, h, sway[2]]), int(len(m))
-            floor, unit, key = _zupt_floor(white, step_s, accel_vrw), "m/s", "zupt"
+            floor, unit, key = MIN_ZUPT_SIGMA_M_S, "m/s", "zupt"
         if used < MIN_REST_TOTAL or not np.all(np.isfinite(scatter)):
             report[key] = {"identified": False, "configured_sigma": configured.tolist(),
                            "unit": unit, "note": "too few updates in rest periods"}
+            out.append(m)
             continue
         new = np.clip(scatter, floor, configured)
         report[key] = {"identified": True, "unit": unit, "updates": used,
-                       **(_floor_report(white, step_s, accel_vrw) if key == "zupt" else {}),
                        "scatter": scatter.tolist(), "configured_sigma": configured.tolist(),
                        "sigma": new.tolist(), "floor": floor,
                        "above_configured": bool(np.any(scatter > configured)),
                        "lowered": bool(np.any(new < configured))}
         m.sigma = np.tile(new, (len(m), 1))
+        out.append(m)
     return out, report
-
-
-def _measured_vrw(white, step_s):
-    """The accelerometer's velocity random walk at rest (m/s/sqrt(s), body axes) from
-    :func:`velocity_wobble`'s white part (its variance about a window's mean is a sixth of the
-    walk's over the window)."""
-    return np.asarray(white, float) * math.sqrt(6.0 / step_s)
-
-
-def _zupt_floor(white, step_s, accel_vrw) -> float:
-    """The ZUPT floor, m/s (MIN_ZUPT_SIGMA_M_S, or the matched floor: see
-    MATCHED_VRW_FACTOR)."""
-    if accel_vrw is None or not np.all(np.isfinite(white)):
-        return MIN_ZUPT_SIGMA_M_S
-    measured = _measured_vrw(white, step_s)
-    if np.any(measured > MATCHED_VRW_FACTOR * np.asarray(accel_vrw, float)):
-        return MIN_ZUPT_SIGMA_M_S
-    return float(min(MIN_ZUPT_SIGMA_M_S,
-                     max(MIN_ZUPT_MATCHED_M_S, np.max(measured) * math.sqrt(step_s))))
-
-
-def _floor_report(white, step_s, accel_vrw) -> dict:
-    if accel_vrw is None or not np.all(np.isfinite(white)):
-        return {}
-    return {"accel_vrw_measured": _measured_vrw(white, step_s).tolist(),
-            "accel_vrw_filter": np.broadcast_to(np.asarray(accel_vrw, float), (3,)).tolist(),
-            "floor_matched": _zupt_floor(white, step_s, accel_vrw) < MIN_ZUPT_SIGMA_M_S}
 
 
 def format_rest_noise(rep: dict) -> list[str]:
@@ -599,8 +564,7 @@ def format_rest_noise(rep: dict) -> list[str]:
                      + "/".join(f"{x:.3g}" for x in r["sigma"]) + " (configured "
                      + "/".join(f"{x:.3g}" for x in r["configured_sigma"]) + ")"
                      + ("; the scatter exceeds the configured sigma: kept the configured one"
-                        if r["above_configured"] else "")
-                     + (f"; {r['note']}" if r.get("note") else ""))
+                        if r["above_configured"] else ""))
     return lines
 
 
