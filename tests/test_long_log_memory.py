@@ -215,3 +215,24 @@ def test_rate_rows_read_windows_of_the_rates():
     assert np.array_equal(imu.rate_rows("gyro")[990:2000], gyro[990:])
     with pytest.raises(TypeError):
         rows[3]
+
+
+def test_tuning_rest_noise_reads_its_window_only():
+    """The per-axis rest noise of noise identification from the window's rows equals the
+    whole-log computation (boolean selection of the whole log's rates)."""
+    from insproc.estimation import tuning
+
+    rng = np.random.default_rng(5)
+    t = np.cumsum(rng.uniform(0.0024, 0.0026, 4000))
+    imu = ImuData(t, rng.normal(size=(4000, 3)) * 1e-4, rng.normal(size=(4000, 3)) * 1e-2,
+                  increments=True)
+    window = (float(t[700]) + 1e-4, float(t[3100]))
+    got = tuning.rest_noise_per_axis(imu, window)
+    sel = (t >= window[0]) & (t <= window[1])
+    gyro, accel = imu.rates()
+    dt = float(np.median(np.diff(t[sel])))
+    want_g = gyro[sel].std(axis=0) * np.sqrt(dt) * tuning.SQRT_HOUR / tuning.DEG
+    want_a = accel[sel].std(axis=0) * np.sqrt(dt) * tuning.SQRT_HOUR
+    assert got["gyro_arw_deg_sqrt_h"] == [float(x) for x in want_g]
+    assert got["accel_vrw_m_s_sqrt_h"] == [float(x) for x in want_a]
+    assert tuning.rest_noise_per_axis(imu, (float(t[10]), float(t[40]))) is None  # < 50 samples

@@ -161,13 +161,16 @@ def rest_noise_per_axis(imu, window) -> dict | None:
     deviation of the rates; None without a window of at least 50 samples."""
     if window is None:
         return None
-    sel = (imu.time_s >= window[0]) & (imu.time_s <= window[1])
-    if sel.sum() < 50:
+    # the window's rows only (the times are increasing): a long log's whole-log rates are two
+    # (N, 3) arrays, GB at 10 h
+    rows = slice(int(np.searchsorted(imu.time_s, window[0], "left")),
+                 int(np.searchsorted(imu.time_s, window[1], "right")))
+    if rows.stop - rows.start < 50:
         return None
-    gyro, accel = imu.rates()
-    dt = float(np.median(np.diff(imu.time_s[sel])))
-    g = gyro[sel].std(axis=0) * math.sqrt(dt) * SQRT_HOUR / DEG
-    a = accel[sel].std(axis=0) * math.sqrt(dt) * SQRT_HOUR
+    gyro, accel = imu.rates(rows)
+    dt = float(np.median(np.diff(imu.time_s[rows])))
+    g = gyro.std(axis=0) * math.sqrt(dt) * SQRT_HOUR / DEG
+    a = accel.std(axis=0) * math.sqrt(dt) * SQRT_HOUR
     return {"gyro_arw_deg_sqrt_h": [float(x) for x in g],
             "accel_vrw_m_s_sqrt_h": [float(x) for x in a]}
 
