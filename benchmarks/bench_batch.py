@@ -15,7 +15,9 @@ runs the whole path in a fresh process per log, as `insproc batch` does: reading
 and set-up, forward filter, smoother, writing the run folder, diagnose (report included),
 printing the wall and CPU time, the resident memory at the start of each stage and its peak (sampled
 every 20 ms), and the peak of its anonymous part (without the page cache of memmapped files),
-so growth with the log's length shows stage by stage.
+so growth with the log's length shows stage by stage. ``--long-tune on`` (the default, as
+`insproc solve`) lets the solve align and identify the noise model itself (its alignment is
+then inside the set-up stage); ``off`` aligns first, as stage "align", and solves with the preset.
 
 numba kernels are compiled (once per source version) by an untimed warm-up solve first.
 """
@@ -133,7 +135,7 @@ class StageMeter:
                 for k, v in self.rows.items()}
 
 
-def one_long(log_dir: str, out_dir: str) -> None:
+def one_long(log_dir: str, out_dir: str, tune: str = "off") -> None:
     """The path of one log through batch's stages in this process; prints JSON."""
     from insproc.config import load_config
     from insproc.diagnostics import diagnose
@@ -148,10 +150,13 @@ def one_long(log_dir: str, out_dir: str) -> None:
     log = read_log(log_dir)
     n = len(log.imu)
     config = load_config(None, None, None)
-    meter.enter("align")
-    alignment = align(log, config.imu)
+    alignment = None
+    if tune == "off":
+        meter.enter("align")
+        alignment = align(log, config.imu)
     meter.enter("setup")  # aiding set-up (stationary detection, ...) until the forward pass
-    result = solve(log, config, SolveOptions(alignment=alignment, progress=meter.progress))
+    result = solve(log, config, SolveOptions(alignment=alignment, progress=meter.progress,
+                                             tune=tune == "on"))
     meter.enter("write run")
     write_run(result, log, out_dir, force=True, config_dict=config.as_dict(),
               input_path=log_dir)
@@ -169,14 +174,14 @@ def one_long(log_dir: str, out_dir: str) -> None:
                       "peak_anon_mb": max(v["peak_anon_mb"] for v in stages.values())}))
 
 
-def long_logs(workdir: Path, hours: list[float]) -> None:
-    print("long logs: racetrack, 400 Hz IMU, 10 Hz GNSS, each in a fresh process")
+def long_logs(workdir: Path, hours: list[float], tune: str) -> None:
+    print(f"long logs: racetrack, 400 Hz IMU, 10 Hz GNSS, each in a fresh process, --tune {tune}")
     for h in hours:
         log = simulate(workdir / f"long-{h:g}h", h * 3600.0, 400.0, 7)
         t0 = time.perf_counter()
         before = resource.getrusage(resource.RUSAGE_CHILDREN)
         out = subprocess.run([sys.executable, __file__, "--one-long", str(log),
-                              str(workdir / f"long-{h:g}h-out")], check=True, cwd=ROOT,
+                              str(workdir / f"long-{h:g}h-out"), "--long-tune", tune], check=True, cwd=ROOT,
                              capture_output=True, text=True).stdout
         wall = time.perf_counter() - t0
         after = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -201,10 +206,12 @@ def main():
     ap.add_argument("--workers", default="1,2", help="local worker counts to compare")
     ap.add_argument("--long-hours", default="1,2", help="long-log lengths, hours ('' = none)")
     ap.add_argument("--workdir", default=str(Path(tempfile.gettempdir()) / "insproc-bench-batch"))
+    ap.add_argument("--long-tune", choices=("on", "off"), default="on",
+                    help="noise identification on the long logs (default on, as solve)")
     ap.add_argument("--one-long", nargs=2, metavar=("LOG", "OUT"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.one_long:
-        one_long(*args.one_long)
+        one_long(*args.one_long, tune=args.long_tune)
         return
     workdir = Path(args.workdir)
     workdir.mkdir(parents=True, exist_ok=True)
@@ -214,7 +221,7 @@ def main():
         fleet(workdir, args.logs, args.minutes, [int(x) for x in args.workers.split(",")])
     hours = [float(x) for x in args.long_hours.split(",") if x.strip()]
     if hours:
-        long_logs(workdir, hours)
+        long_logs(workdir, hours, args.long_tune)
 
 
 if __name__ == "__main__":
