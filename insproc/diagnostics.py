@@ -892,6 +892,12 @@ CHECK_UNITS = {
 }
 
 
+#: unit of the noise-model section's check values (its "identification" is not the GNSS
+#: error model's, whose value is a correlation time)
+NOISE_MODEL_UNITS = {"identification": "log-likelihood gain",
+                     "self-test": "1 = identified model used", "what remains": "checks"}
+
+
 def check_unit(check: dict) -> str:
     """Unit of a check's value (forward vs smoothed: in sigmas of the smoother correction;
     estimated GNSS states: final over prior sigma)."""
@@ -899,6 +905,10 @@ def check_unit(check: dict) -> str:
         return "sigma"
     if check["section"] == "observability" and check["name"] not in CHECK_UNITS:
         return "x prior sigma"
+    if check["section"] == "noise model":
+        if check["name"].endswith("per axis at rest"):
+            return "max/min axis"
+        return NOISE_MODEL_UNITS.get(check["name"], "")
     return CHECK_UNITS.get(check["name"], "")
 
 
