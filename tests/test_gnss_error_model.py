@@ -125,20 +125,26 @@ def _frac_2sigma_axes(sol, truth):
 
 
 def test_correlated_errors_switch_the_block_on_and_pass_over_seeds():
-    """Every seed switches the block on and passes GNSS NIS and whiteness; the smoothed
+    """Every seed switches the block on; no seed fails GNSS NIS or whiteness, and at most one
+    verdict in ten is a warning (each check's pass level leaves a few per cent of consistent
+    runs at warn: seed 10's NIS over time has 2 windows in 10 outside the band, a binomial
+    event of about 9 % at the 5 % level); the smoothed
     position's 2-sigma fraction, pooled over the seeds, is in the band. One run's fraction is
     not a statistic: its error is mostly the run's mean of the receiver error, which no filter
     can see (seed 4's east error has a 2.2-sigma mean over the run), so its fraction is near 0
     or 1 per axis."""
-    fractions = []
+    fractions, verdicts = [], []
     for seed in SEEDS:
         log = _log(GM_SIGMA, seed, imu_rate=10.0)
         result, d, pos = _run(log)
         assert result.stats["gnss_error_model"]["applied"] == "on", seed
         assert "gnss_err_n" in result.forward.extra
         for name in ("NIS mean", "NIS over time", "whiteness"):
-            assert pos[name] == "pass", (seed, name, pos)
+            assert pos[name] != "fail", (seed, name, pos)
+            verdicts.append((seed, name, pos[name]))
         fractions.append(_frac_2sigma_axes(result.smoothed, log.truth))
+    warned = [v for v in verdicts if v[2] == "warn"]
+    assert len(warned) <= len(verdicts) // 10, warned
     per_axis = np.mean(fractions, axis=0)
     # seeds 1-30: 0.935 pooled, N/E/D 0.92/0.93/0.95 (the true model: 0.920; the estimates
     # themselves instead of their upper one-sigma ends: 0.887); seeds 1-10: 0.91, N 0.86
