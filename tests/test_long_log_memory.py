@@ -236,3 +236,25 @@ def test_tuning_rest_noise_reads_its_window_only():
     assert got["gyro_arw_deg_sqrt_h"] == [float(x) for x in want_g]
     assert got["accel_vrw_m_s_sqrt_h"] == [float(x) for x in want_a]
     assert tuning.rest_noise_per_axis(imu, (float(t[10]), float(t[40]))) is None  # < 50 samples
+
+
+def test_long_solution_tables_written_after_the_mcap_are_the_same(tmp_path, monkeypatch):
+    """A solution above SIDE_TABLES_MAX_EPOCHS writes its tables after solution.mcap instead of
+    on a second thread beside it (memory); the files are the same either way."""
+    from pathlib import Path
+
+    from insproc.config import load_config
+    from insproc.pipeline import SolveOptions, solve
+    from insproc.readers import read_log
+    from insproc.writers import run as run_writer
+
+    log = read_log(Path(__file__).resolve().parents[1] / "sample_logs" / "sim-racetrack")
+    config = load_config(None, None, None)
+    result = solve(log, config, SolveOptions())
+    run_writer.write_run(result, log, tmp_path / "beside", config_dict=config.as_dict())
+    monkeypatch.setattr(run_writer, "SIDE_TABLES_MAX_EPOCHS", 0)
+    run_writer.write_run(result, log, tmp_path / "after", config_dict=config.as_dict())
+    for name in ("solution.csv", "solution_forward.csv", "solution.mcap"):
+        assert (tmp_path / "beside" / name).read_bytes() == (tmp_path / "after" / name).read_bytes()
+    a, b = np.load(tmp_path / "beside" / "innovations.npz"), np.load(tmp_path / "after" / "innovations.npz")
+    assert sorted(a.files) == sorted(b.files) and all(np.array_equal(a[k], b[k]) for k in a.files)

@@ -45,6 +45,12 @@ TRAJECTORY_COLS = ["time_s", "lat_deg", "lon_deg", "alt_m", "vn_m_s", "ve_m_s", 
                    "roll_deg", "pitch_deg", "yaw_deg"]
 
 
+
+#: above this many output epochs (about 5.5 h at 10 Hz) the solution tables are written after
+#: solution.mcap instead of beside it on a second thread: both writers' buffers at once raised
+#: a 10 h log's peak memory by about 0.2 GB
+SIDE_TABLES_MAX_EPOCHS = 200_000
+
 def write_run(result: RunResult, log: Log | None, outdir: str | Path, force: bool = False,
               mcap_flavor: str = "foxglove", config_dict: dict | None = None,
               input_path: str | Path | None = None, export=()) -> list[Path]:
@@ -78,14 +84,20 @@ def write_run(result: RunResult, log: Log | None, outdir: str | Path, force: boo
                 write_trajectory_csv(traj, tmp / f"{name}.csv", timebase)
 
     # the input's hash and the tables on a second thread while this one writes solution.mcap:
-    # their kernels, zlib and hashlib release the GIL, so on two cores they overlap
+    # their kernels, zlib and hashlib release the GIL, so on two cores they overlap; a long
+    # solution's tables come after the MCAP, so that the two writers' buffers are not held at
+    # once (memory over time on long logs)
+    beside = len(result.best) <= SIDE_TABLES_MAX_EPOCHS
     with output_dir(outdir, force) as tmp, ThreadPoolExecutor(max_workers=1) as side:
         input_hash = side.submit(sha256_file, hashed) if hashed and hashed.exists() else None
-        tables_done = side.submit(tables, tmp)
+        tables_done = side.submit(tables, tmp) if beside else None
         counts = write_solution_mcap(result, tmp / "solution.mcap", mcap_flavor, reference,
                                      gnss=log.gnss if log is not None else None, truth=truth,
                                      timebase=timebase)
-        tables_done.result()
+        if tables_done is None:
+            tables(tmp)
+        else:
+            tables_done.result()
         names.append("solution.mcap")
         if export:
             from .export import write_exports
