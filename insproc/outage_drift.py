@@ -77,6 +77,7 @@ def outage_drift(outages, solutions: list[NavSolution], gnss: GnssData,
         t0, t1 = start - latency_s, start + duration - latency_s  # no GNSS in the filter
         row = {"start_s": float(start), "duration_s": float(duration),
                "reference": "truth" if use_truth else "withheld GNSS fixes"}
+        fix_sigma_h = None
         if use_truth:
             inside = (truth.time_s >= t0) & (truth.time_s < t1)
             t_ref, lla_ref = truth.time_s[inside], truth.lla[inside]
@@ -84,6 +85,10 @@ def outage_drift(outages, solutions: list[NavSolution], gnss: GnssData,
             stamp = gnss.time_s
             inside = gnss.usable() & (stamp >= start) & (stamp < start + duration)
             t_ref, lla_ref = stamp[inside] - latency_s, gnss.lla[inside]
+            if gnss.pos_sigma_ned is not None:
+                # the withheld fixes' own horizontal 1-sigma radius (the receiver's)
+                fix_sigma_h = np.hypot(gnss.pos_sigma_ned[inside, 0],
+                                       gnss.pos_sigma_ned[inside, 1])
         for sol in solutions:
             if sol is None:
                 continue
@@ -103,6 +108,8 @@ def outage_drift(outages, solutions: list[NavSolution], gnss: GnssData,
                      "vertical_max_m": float(np.abs(err[:, 2]).max())}
             sig = np.hypot(sol.pos_sigma_ned[:, 0], sol.pos_sigma_ned[:, 1])
             entry["sigma_h_end_m"] = float(np.interp(t[-1], sol.time_s, sig))
+            if fix_sigma_h is not None and np.isfinite(fix_sigma_h[inside_sol][-1]):
+                entry["reference_sigma_h_end_m"] = float(fix_sigma_h[inside_sol][-1])
             row[sol.label] = entry
         rows.append(row)
     return rows

@@ -838,7 +838,11 @@ def identify_noise_model(t_imu, dt, dtheta, dvel, init, layout, aiding, gnss, co
         out_t = out_t[(out_t >= start.time_s) & (out_t <= t_w[-1])]
         fwd = _filter_and_smooth(t_w, dt_w, dth_w, dv_w, start, meas + aiding.measurements, lay,
                                  cfg, out_t, False, None)[0]
-        return outage_drift(windows, [fwd], gnss, cfg.gnss.lever_arm_m, None, latency_s)
+        rows = outage_drift(windows, [fwd], gnss, cfg.gnss.lever_arm_m, None, latency_s)
+        for r in rows:  # the fixes' sigma as this run's model takes it
+            if "reference_sigma_h_end_m" in r.get("forward", {}):
+                r["forward"]["reference_sigma_h_end_m"] *= cfg.gnss.pos_sigma_scale
+        return rows
 
     tuned, report = tuning.identify(evaluate, config, alignment, imu)
     report["pass"] = {"window_s": float(t_q[-1] - init.time_s) if n else 0.0,

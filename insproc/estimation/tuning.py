@@ -457,14 +457,20 @@ def self_test_score(rows: list[dict]) -> dict:
     :func:`insproc.outage_drift.outage_drift`): the mean over the windows of the maximum
     horizontal error (m, as the outage tests report it), and the mean of the negative Gaussian
     log-likelihood of the error at each window's end, ``2 log sigma_h + (h / sigma_h)^2`` (a
-    model that is too confident or too loose pays; sigma_h is the horizontal 1-sigma radius),
+    model that is too confident or too loose pays; sigma_h is the horizontal 1-sigma radius,
+    the solution's and, against withheld fixes, the fix's, ``reference_sigma_h_end_m``),
     with the root mean square of ``h / sigma_h`` (about 1 when the sigma is honest)."""
     rows = [r for r in rows if r.get("samples") and "forward" in r]
     if not rows:
         return {"windows": 0}
     h_max = np.array([r["forward"]["horizontal_max_m"] for r in rows])
     h_end = np.array([r["forward"]["horizontal_end_m"] for r in rows])
-    sig = np.maximum(np.array([r["forward"]["sigma_h_end_m"] for r in rows]), 1e-3)
+    # against withheld fixes the error holds the fix's own error too: the predicted spread is
+    # the solution's sigma and the fix's (as the run's model scales it) together; without the
+    # fix's part a model whose solution is better than the fixes was scored as overconfident
+    fix = np.array([r["forward"].get("reference_sigma_h_end_m", 0.0) for r in rows])
+    sig = np.maximum(np.hypot(np.array([r["forward"]["sigma_h_end_m"] for r in rows]), fix),
+                     1e-3)
     z = h_end / sig
     return {"windows": len(rows), "drift_m": float(h_max.mean()),
             "window_drift_m": [float(x) for x in h_max],
