@@ -469,43 +469,42 @@ def _soft_iron_basis(kind: str) -> np.ndarray:
                      sym(0, 2), sym(1, 2)])
 
 
-def _attitude_lsq(m, c_bn, sigma, field0, basis, iterations: int = 4):
-    """Weighted Gauss-Newton fit of ``m_k = (I + E) C_k F + b`` (``m`` (N, 3) tesla body,
-    ``c_bn`` (N, 3, 3), ``sigma`` (N,) per-axis 1-sigma of each sample) with the prior
-    ``F ~ field0`` (north and east 1-sigma :data:`ATTITUDE_FIELD_PRIOR_T`; down held).
-    Returns (x, cov, residuals, design): ``x`` = b (3), F (3), soft-iron coefficients;
-    ``cov`` its covariance from the weights; residuals (N, 3) at the solution; ``design``
-    (3N, p) the last Jacobian."""
+def _attitude_lsq(m, c_bn, sigma, field0, basis):
+    """Weighted least-squares fit (:func:`scipy.optimize.least_squares`) of
+    ``m_k = (I + E) C_k F + b`` (``m`` (N, 3) tesla body, ``c_bn`` (N, 3, 3), ``sigma`` (N,)
+    per-axis 1-sigma of each sample) with the prior ``F ~ field0`` (north and east 1-sigma
+    :data:`ATTITUDE_FIELD_PRIOR_T`; down held). Returns (x, cov, residuals, design): ``x`` =
+    b (3), F (3), soft-iron coefficients; ``cov`` its covariance from the weights; residuals
+    (N, 3) at the solution; ``design`` (3N, p) the weighted Jacobian of the samples."""
     n, k = len(m), len(basis)
-    x = np.concatenate([np.zeros(3), field0, np.zeros(k)])
     w = 1.0 / sigma
-    for _ in range(iterations):
-        b, f, p = x[:3], x[3:6], x[6:]
-        e = np.eye(3) + np.einsum("i,ijk->jk", p, basis)
-        cf = c_bn @ f  # (N, 3)
-        pred = cf @ e.T + b
-        r = m - pred
+    prior_sigma = np.array([ATTITUDE_FIELD_PRIOR_T, ATTITUDE_FIELD_PRIOR_T, _HELD_T])
+
+    def unpack(x):
+        return x[:3], x[3:6], np.eye(3) + np.einsum("i,ijk->jk", x[6:], basis)
+
+    def residual(x):
+        # weighted sample residuals, then the prior on the field as pseudo-observations
+        b, f, e = unpack(x)
+        r = (c_bn @ f) @ e.T + b - m
+        return np.concatenate([(r * w[:, None]).reshape(-1), (f - field0) / prior_sigma])
+
+    def jacobian(x):
+        _, f, e = unpack(x)
         jac = np.zeros((n, 3, 6 + k))
         jac[:, :, :3] = np.eye(3)
         jac[:, :, 3:6] = np.einsum("ij,njk->nik", e, c_bn)
         if k:
-            jac[:, :, 6:] = np.einsum("pij,nj->nip", basis, cf)
-        a = (jac * w[:, None, None]).reshape(3 * n, -1)
-        y = (r * w[:, None]).reshape(-1)
-        # the prior on the field, as pseudo-observations of (F - field0)
+            jac[:, :, 6:] = np.einsum("pij,nj->nip", basis, c_bn @ f)
         prior = np.zeros((3, 6 + k))
-        prior[:, 3:6] = np.diag(1.0 / np.array([ATTITUDE_FIELD_PRIOR_T,
-                                                ATTITUDE_FIELD_PRIOR_T, _HELD_T]))
-        a = np.vstack([a, prior])
-        y = np.concatenate([y, (field0 - f) / np.array([ATTITUDE_FIELD_PRIOR_T,
-                                                         ATTITUDE_FIELD_PRIOR_T, _HELD_T])])
-        dx, *_ = np.linalg.lstsq(a, y, rcond=None)
-        x = x + dx
-        if np.max(np.abs(dx[:6])) < 1e-10:
-            break
-    b, f, p = x[:3], x[3:6], x[6:]
-    e = np.eye(3) + np.einsum("i,ijk->jk", p, basis)
+        prior[:, 3:6] = np.diag(1.0 / prior_sigma)
+        return np.vstack([(jac * w[:, None, None]).reshape(3 * n, -1), prior])
+
+    x = least_squares(residual, np.concatenate([np.zeros(3), field0, np.zeros(k)]),
+                      jac=jacobian, method="lm", xtol=1e-12, ftol=1e-12).x
+    b, f, e = unpack(x)
     r = m - ((c_bn @ f) @ e.T + b)
+    a = jacobian(x)
     info = a.T @ a
     try:
         cov = np.linalg.inv(info)
