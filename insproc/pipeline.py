@@ -488,7 +488,9 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
     if options.tune:
         from .estimation import tuning
 
-        untuned = (config, layout, init, alignment, aligned, joined, output_times, len(warnings))
+        # the --tune off run's state, restored when the self-test keeps the preset
+        untuned = (config, layout, init, alignment, aligned, joined, output_times)
+        warnings_untuned = len(warnings)
         with clock("tuning"):
             config, layout, init, noise_report, withheld = identify_noise_model(
                 t_imu, dt, dtheta, dvel, init, layout, aiding, gnss, config, options, latency,
@@ -510,8 +512,8 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
                     withheld, untuned[:3], (config, layout, init), float(t_imu[-1]),
                     config.tuning.self_test_window_s, options.gnss_outages)
             if not noise_report["self_test"]["accepted"]:
-                config, layout, init, alignment, aligned, joined, output_times = untuned[:7]
-                del warnings[untuned[7]:]
+                config, layout, init, alignment, aligned, joined, output_times = untuned
+                del warnings[warnings_untuned:]
     # after the noise identification, whose passes keep the configured ZUPT/ZARU noise (its IMU
     # figures would otherwise be fitted to the lowered one)
     aiding = rest_noise(aiding, log.imu, config)
