@@ -340,15 +340,14 @@ def identify(evaluate, config: Config, alignment=None, imu=None) -> tuple[Config
         else None
     if per_axis is not None:
         report["rest_per_axis"] = per_axis
-    report["axis_factors"] = {"gyro_arw": [float(x) for x in tuned.imu.gyro_arw_axis_factors],
-                              "accel_vrw": [float(x) for x in tuned.imu.accel_vrw_axis_factors],
-                              "gyro_bias": [float(x) for x in tuned.imu.gyro_bias_axis_factors],
-                              "accel_bias": [float(x) for x in tuned.imu.accel_bias_axis_factors],
-                              "source": {k: sources.get(f"{k}_axis_factors") or (
-                                  "fixed (configuration file)"
-                                  if f"imu.{k}_axis_factors" in config.fixed_noise
-                                  else "isotropic")
-                                  for k in ("gyro_arw", "accel_vrw", "gyro_bias", "accel_bias")}}
+    kinds = ("gyro_arw", "accel_vrw", "gyro_bias", "accel_bias")
+    report["axis_factors"] = {k: [float(x) for x in getattr(tuned.imu, f"{k}_axis_factors")]
+                              for k in kinds}
+    report["axis_factors"]["source"] = {
+        k: sources.get(f"{k}_axis_factors") or (
+            "fixed (configuration file)" if f"imu.{k}_axis_factors" in config.fixed_noise
+            else "isotropic")
+        for k in kinds}
     return tuned, report
 
 
