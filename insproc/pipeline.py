@@ -24,6 +24,7 @@ from .estimation.latency import estimate_gnss_latency
 from .estimation.measurements import GnssPosition, GnssVelocity, Measurement
 from .estimation.output import solution_from_states
 from .estimation.policies import FilterPolicies
+from .estimation.rest_prior import correlate_rest_alignment
 from .estimation.smoother import smooth
 from .estimation.spill import imu_increments_for_filter
 from .log import GnssData, ImuData, Log
@@ -305,13 +306,18 @@ def initial_state(alignment, gnss: GnssData, config: Config,
         layout, pos_sigma, vel_sigma, att_sigma, config.imu,
         accel_bias_sigma=getattr(alignment, "accel_bias_sigma", None),
         gyro_bias_sigma=getattr(alignment, "gyro_bias_sigma", None))
+    if alignment.stationary and alignment.window is not None:
+        # levelled and bias-estimated at rest: tilt, biases and heading are correlated
+        P0 = correlate_rest_alignment(P0, alignment.euler, float(pos[0]), float(pos[2]),
+                                      config.imu, float(alignment.window[1] - t0))
     corr = np.zeros(error_model.IMU_CORR_SIZE)
     corr[0:3] = alignment.accel_bias
     corr[3:6] = alignment.gyro_bias
     return InitialState(time_s=t0, lla=np.asarray(pos, float),
                         vel_ned=np.asarray(alignment.vel_ned, float),
                         quat=quat_from_euler(np.asarray(alignment.euler, float)), P0=P0,
-                        imu_corr=corr, aux=np.zeros(len(layout.aux)))
+                        imu_corr=corr, aux=np.zeros(len(layout.aux)),
+                        at_rest=bool(alignment.stationary))
 
 
 def whole_log_start(t_imu, dt, dtheta, dvel, aligned: InitialState, alignment, gnss: GnssData,

@@ -29,6 +29,7 @@ from ..errors import FilterDivergedError
 from ..nav.earth import OMEGA_IE, gravity
 from ..nav.strapdown import NAV_SIZE, make_nav_state
 from ..solution import InnovationRecord
+from .aiding_residuals import ZUPT as ZUPT_CODE
 from .error_model import FORCE_SMOOTHING_S, StateLayout, corrected_rate, feedback, propagate
 from .kalman import chi2_gate
 from .kalman import update as kalman_update
@@ -80,6 +81,9 @@ class InitialState:
     P0: np.ndarray  #: initial error covariance (layout.size square)
     imu_corr: np.ndarray = field(default_factory=lambda: np.zeros(IMU_CORR_SIZE))
     aux: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    #: the vehicle stands still at ``time_s`` (aligned at rest): the dynamics matrix starts
+    #: from the specific force of rest, gravity alone, not from the first raw sample's
+    at_rest: bool = False
 
 
 class EpochRows:
@@ -323,6 +327,7 @@ def _forward_epochs(k0, k1, imu, sched, meas, src, state, cfg, store, rec):
         store.phi[k] = phi
         store.p_prior[k] = P
         dx[:] = 0.0
+        at_rest = False
         for p in range(sched.starts[k], sched.starts[k + 1]):
             r = sched.rows[p]
             c = meas.source[r]
@@ -362,6 +367,7 @@ def _forward_epochs(k0, k1, imu, sched, meas, src, state, cfg, store, rec):
                     rec.s[r, a, b] = S[a, b]
             rec.nis[r] = nis
             rec.ok[r] = ok
+            at_rest |= ok and src.code[c] == ZUPT_CODE
         if sched.starts[k + 1] > sched.starts[k]:
             feedback(nav, corr, aux, dx, cfg.lay)
             if cfg.policy.force_impulse and not np.isnan(f_smooth[0]):
@@ -369,6 +375,12 @@ def _forward_epochs(k0, k1, imu, sched, meas, src, state, cfg, store, rec):
                 # is a velocity step, i.e. an impulse into the filter (see propagate)
                 for j in range(3):
                     f_smooth[j] -= dx[ERR_VEL + j] / FORCE_SMOOTHING_S
+            if at_rest and not np.isnan(f_smooth[0]):
+                # at rest the corrected trajectory does not accelerate: what the low-passed
+                # force shows horizontally is bias and tilt error, which the dynamics matrix
+                # would turn into heading information (heading x horizontal force)
+                f_smooth[0] = 0.0
+                f_smooth[1] = 0.0
             for i in range(n):
                 if not (P[i, i] > 0.0):
                     return k
@@ -536,7 +548,9 @@ def run_forward(t_imu, dt, dtheta, dvel, init: InitialState, measurements: list[
             nav=make_nav_state(init.lla, init.vel_ned, init.quat),
             corr=init.imu_corr.astype(float).copy(), aux=init.aux.astype(float).copy(),
             P=init.P0.astype(float).copy(),
-            f_smooth=np.full(3, np.nan),  # specific force for the dynamics matrix (propagate)
+            # specific force for the dynamics matrix (propagate)
+            f_smooth=(np.array([0.0, 0.0, -gravity(init.lla[0], init.lla[2])]) if init.at_rest
+                      else np.full(3, np.nan)),
             last_ok=np.full(len(measurements), float(init.time_s)),
             run_gap=np.full(len(measurements), np.nan))  # see _reacquire_wait
         cfg = RunSettings(np.asarray(noise, dtype=float), float(max_step),
