@@ -267,7 +267,8 @@ def rest_noise(aiding, imu, config: Config):
     if not a.identify_rest_noise or imu is None:
         return aiding
     meas, rest = gnss_error_model.identify_rest_noise(aiding.measurements, imu,
-                                                      1.0 / a.zupt_rate_hz, config.fixed_noise)
+                                                      1.0 / a.zupt_rate_hz, config.fixed_noise,
+                                                      config.imu)
     if rest:
         aiding.summary["rest_noise"] = rest
     return dataclasses.replace(aiding, measurements=meas)

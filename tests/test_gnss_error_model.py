@@ -186,14 +186,19 @@ def _rest_measurements(log, zupt_sigma=0.02, zaru_sigma_rad_s=1e-5):
 
 
 def test_rest_noise_of_a_quiet_imu(rest_log):
-    out, rep = gem.identify_rest_noise(_rest_measurements(rest_log), rest_log.imu, 0.2)
+    out, rep = gem.identify_rest_noise(_rest_measurements(rest_log), rest_log.imu, 0.2,
+                                       imu_model=IMU_PRESETS["consumer"])
     # ZARU: the angle random walk over the 0.2 s window (the configured sigma adds the
     # preset's, the same here, to a vibration term of 1e-5 rad/s: so "lowered" is not tested)
     arw = IMU_PRESETS["consumer"].gyro_arw / math.sqrt(0.2)
     assert np.allclose(rep["zaru"]["sigma"], arw, rtol=0.2)
     assert np.allclose(out[1].sigma, rep["zaru"]["sigma"])
-    # ZUPT: nothing moves beyond the white noise, so the floor
-    assert np.allclose(rep["zupt"]["sigma"], gem.MIN_ZUPT_SIGMA_M_S)
+    # ZUPT: nothing moves beyond the white noise, so the floor: a share of the white noise's
+    # velocity scatter over one update interval, as the log shows it (the preset's here)
+    step_noise = IMU_PRESETS["consumer"].accel_vrw * math.sqrt(0.2)
+    assert rep["zupt"]["floor"] == pytest.approx(gem.ZUPT_FLOOR_NOISE_SHARE * step_noise,
+                                                 rel=0.1)
+    assert np.allclose(rep["zupt"]["sigma"], rep["zupt"]["floor"])
     assert rep["zupt"]["lowered"] and not rep["zupt"]["above_configured"]
 
 
@@ -207,18 +212,20 @@ def test_rest_noise_sees_sway_and_is_never_raised(rest_log):
         accel[:, 0] += np.gradient(sway, imu.time_s)
     rocked = dataclasses.replace(imu, accel=accel)
     meas = _rest_measurements(rest_log, zupt_sigma=0.02)
-    _, rep = gem.identify_rest_noise(meas, rocked, 0.2)
+    _, rep = gem.identify_rest_noise(meas, rocked, 0.2, imu_model=IMU_PRESETS["consumer"])
     # a sinusoid of amplitude A about its mean over a window T: variance A^2/2 (1 - sinc^2),
     # sinc = sin(w T / 2) / (w T / 2); the ZUPT's horizontal value is the RMS over x and y
     half = np.pi * 1.5 * 0.2
     expected = math.sqrt(0.01**2 / 2 * (1 - (math.sin(half) / half) ** 2) / 2)
     assert rep["zupt"]["sigma"][0] == pytest.approx(expected, rel=0.15)
-    assert rep["zupt"]["sigma"][2] == gem.MIN_ZUPT_SIGMA_M_S  # nothing sways vertically
+    assert rep["zupt"]["sigma"][2] == rep["zupt"]["floor"]  # nothing sways vertically
     meas = _rest_measurements(rest_log, zupt_sigma=1e-3)
-    out, rep = gem.identify_rest_noise(meas, rocked, 0.2)
+    out, rep = gem.identify_rest_noise(meas, rocked, 0.2, imu_model=IMU_PRESETS["consumer"])
     assert rep["zupt"]["above_configured"]
-    # kept: a larger scatter is reported, not used (and never raised to the floor either)
-    assert np.allclose(out[0].sigma, 1e-3)
+    # kept: a larger scatter is reported, not used (and never raised to the floor either);
+    # the vertical, which does not sway, lowered to its floor (0.2 mm/s, below 1 mm/s)
+    assert np.allclose(out[0].sigma[:, :2], 1e-3)
+    assert np.allclose(out[0].sigma[:, 2], rep["zupt"]["floor"])
     sec = gnss_error_section({"aiding": {"rest_noise": rep}}, {})
     assert any(c["name"] == "zupt noise at rest" and c["verdict"] == "warn"
                for c in sec["checks"])

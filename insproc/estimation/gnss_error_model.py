@@ -39,9 +39,10 @@ model is reported, not applied).
 
 **ZUPT/ZARU noise** (:func:`identify_rest_noise`). The configured ZUPT/ZARU sigmas are set for
 vehicles whose engine runs while they stand. A log's own rest periods show its noise: the
-scatter of the ZARU's window-mean gyro about each period's mean (angle random walk plus
-vibration), and the IMU's velocity wobble inside each ZUPT window from the de-meaned
-accelerometer (vibration plus velocity random walk). The identified sigma replaces the
+white scatter of the ZARU's window-mean gyro from the differences of successive windows
+(angle random walk plus vibration; the bias drift over a rest is the filter's bias states'
+business, not the ZARU's noise), and the IMU's velocity wobble inside each ZUPT window from
+the de-meaned accelerometer beyond what its white noise and its bias drift explain (sway). The identified sigma replaces the
 configured one only downwards (a larger scatter than configured is reported, never used: that
 would hide a detector that took slow motion for rest), and never below a floor.
 
@@ -426,8 +427,16 @@ def configure(gnss, config, outages=()):
 #: uncertainty makes the updates harsh: with a ZUPT floor of 0.0005 or 0.001 m/s a filter given
 #: too optimistic an IMU preset ended a baro outage 3.5-4.4 m off in height instead of 0.9-1.1 m,
 #: tests/test_baro_reacquire.py; so a sway-free log's ZUPT NIS stays below its band)
-MIN_ZUPT_SIGMA_M_S = 2e-3
+MIN_ZUPT_SIGMA_M_S = 2e-4
 MIN_ZARU_SIGMA_RAD_S = 2e-5
+#: ... and the ZUPT's never below this share of the accelerometer's own white-noise velocity
+#: scatter over one update interval, as the log measures it (not the preset's): the filter's
+#: process noise is the preset's, and the measured noise is what stands between updates. Half
+#: of it (ratio R/Q = 0.25) leaves the innovations of a sway-free rest nearly white
+#: (lag-one autocorrelation about 0.17, NIS about 0.83 of its dimension); the former fixed 2
+#: mm/s, ten times the scatter of a quiet IMU, gave a ZUPT NIS of 0.28 and correlations of
+#: 0.7 on the simulated drives
+ZUPT_FLOOR_NOISE_SHARE = 0.5
 #: the ZUPT's sway estimate ignores accelerometer content slower than this, s
 SWAY_HIGH_PASS_S = 2.0
 #: updates at least, in one rest period, for it to count, and in all, for an identification
@@ -440,37 +449,42 @@ def _rest_groups(t: np.ndarray, step: float) -> np.ndarray:
         np.zeros(0, int)
 
 
-def _pooled_scatter(values: np.ndarray, group: np.ndarray) -> tuple[np.ndarray, int]:
-    """Per-axis RMS of ``values`` about each group's mean (groups of at least
-    MIN_REST_UPDATES), with n - groups degrees of freedom; and the number of samples used."""
-    keep = np.zeros(len(group), bool)
-    ss = np.zeros(values.shape[1])
-    dof = 0
-    for g in np.unique(group):
-        sel = group == g
-        if sel.sum() < MIN_REST_UPDATES:
-            continue
-        keep |= sel
-        v = values[sel]
-        ss += np.sum((v - v.mean(axis=0)) ** 2, axis=0)
-        dof += int(sel.sum()) - 1
-    return (np.sqrt(ss / dof) if dof > 0 else np.full(values.shape[1], np.nan)), int(keep.sum())
+def _wobble_ss(ti, a, dti, win, cnt, ok, h, n_upd):
+    """Sum over the samples of ``ok`` of the squared deviation (per axis) of the integrated
+    high-passed acceleration ``a`` from its mean in each update window (``win``: each sample's
+    window, ``cnt``: samples per window, ``h``: half-width of the running mean, samples)."""
+    c = np.vstack([np.zeros(a.shape[1]), np.cumsum(a, axis=0)])
+    lo = np.maximum(np.arange(len(a)) - h, 0)
+    hi = np.minimum(np.arange(len(a)) + h + 1, len(a))
+    v = np.cumsum((a - (c[hi] - c[lo]) / (hi - lo)[:, None]) * dti[:, None], axis=0)
+    out = np.zeros(a.shape[1])
+    for j in range(a.shape[1]):
+        mean = np.bincount(win, weights=v[:, j], minlength=n_upd) / np.maximum(cnt, 1)
+        out[j] = np.sum(((v[:, j] - mean[win]) ** 2)[ok])
+    return out
 
 
-def velocity_wobble(imu_time, accel, t_upd, step, group) -> tuple[np.ndarray, np.ndarray]:
+def velocity_wobble(imu_time, accel, t_upd, step, group, drift_psd=None):
     """RMS (m/s, body x/y/z) of the IMU's velocity about its mean inside each ZUPT window
     (width ``step`` s around ``t_upd``), from the accelerometer (``accel``, m/s^2, body) minus
-    its mean in each window (``group``: the rest period of each update); and the part of it that the
+    its mean in each window (``group``: the rest period of each update); the part of it that the
     accelerometer's white noise alone would give (its sample-to-sample scatter integrated: a
     random walk, whose variance about its mean over a window of n samples of dt is
-    sigma_a^2 dt^2 n / 6). The accelerometer is high-passed (its running mean over
-    SWAY_HIGH_PASS_S removed), so that its slow part (bias drift, tilt) does not count as
-    motion. The excess is what the point
-    really moves at rest (sway, rocking); the white part is already the filter's process
-    noise."""
+    sigma_a^2 dt^2 n / 6); the part that a bias drifting with driving PSD ``drift_psd``
+    ((m/s^2)^2/s per body axis; None: none) leaves after the high-pass (the same computation on
+    a simulated drift of that PSD, fixed seed); and the white noise's velocity scatter over one
+    update interval (m/s, sigma_a dt sqrt(n)). The accelerometer is high-passed (its running
+    mean over SWAY_HIGH_PASS_S removed), so that its slow part (bias drift, tilt) does not
+    count as motion; what is left of a consumer bias drift (a quiet simulated IMU at rest
+    showed 3.3e-4 m/s of wobble for 1.8e-4 of white noise, all of the excess drift) is the
+    filter's bias process noise too. The excess over both is what the point really moves at
+    rest (sway, rocking)."""
     out_ss = np.zeros(3)
     white_ss = np.zeros(3)
+    drift_ss = np.zeros(3)
+    step_var = np.zeros(3)
     n = 0
+    rng = np.random.default_rng(20261217)
     for g in np.unique(group):
         ts = t_upd[group == g]
         if len(ts) < MIN_REST_UPDATES:
@@ -484,33 +498,56 @@ def velocity_wobble(imu_time, accel, t_upd, step, group) -> tuple[np.ndarray, np
         win = np.clip(np.searchsorted(ts + 0.5 * step, ti), 0, len(ts) - 1)
         cnt = np.bincount(win, minlength=len(ts)).astype(float)
         ok = cnt[win] >= 2
+        dt_med = float(np.median(dti))
         # the accelerometer minus its running mean over SWAY_HIGH_PASS_S: the slow part (bias
         # drift, a tilt error) is the filter's business, not motion
-        h = max(1, int(round(0.5 * SWAY_HIGH_PASS_S / float(np.median(dti)))))
-        c = np.vstack([np.zeros(3), np.cumsum(a, axis=0)])
-        lo = np.maximum(np.arange(len(a)) - h, 0)
-        hi = np.minimum(np.arange(len(a)) + h + 1, len(a))
-        a_hp = a - (c[hi] - c[lo]) / (hi - lo)[:, None]
-        v = np.cumsum(a_hp * dti[:, None], axis=0)
+        h = max(1, int(round(0.5 * SWAY_HIGH_PASS_S / dt_med)))
+        out_ss += _wobble_ss(ti, a, dti, win, cnt, ok, h, len(ts))
         # white-noise variance per sample from first differences (var(diff) = 2 sigma^2)
         sa2 = np.var(np.diff(a, axis=0), axis=0) / 2.0
         n_w = float(np.mean(cnt[cnt > 0]))
-        for j in range(3):
-            mean = np.bincount(win, weights=v[:, j], minlength=len(ts)) / np.maximum(cnt, 1)
-            out_ss[j] += np.sum(((v[:, j] - mean[win]) ** 2)[ok])
-            white_ss[j] += sa2[j] * float(np.median(dti)) ** 2 * n_w / 6.0 * int(ok.sum())
+        white_ss += sa2 * dt_med ** 2 * n_w / 6.0 * int(ok.sum())
+        step_var += sa2 * dt_med ** 2 * (step / dt_med) * int(ok.sum())
+        if drift_psd is not None:
+            walk = np.cumsum(rng.normal(0.0, 1.0, a.shape) * np.sqrt(
+                np.asarray(drift_psd, float) * dti[:, None]), axis=0)
+            drift_ss += _wobble_ss(ti, walk, dti, win, cnt, ok, h, len(ts))
         n += int(ok.sum())
     if not n:
-        return np.full(3, np.nan), np.full(3, np.nan)
-    return np.sqrt(out_ss / n), np.sqrt(white_ss / n)
+        nan = np.full(3, np.nan)
+        return nan, nan, nan, nan
+    return (np.sqrt(out_ss / n), np.sqrt(white_ss / n), np.sqrt(drift_ss / n),
+            np.sqrt(step_var / n))
 
 
-def identify_rest_noise(measurements, imu, step_s: float, fixed=()) -> tuple[list, dict]:
+def _difference_scatter(values: np.ndarray, group: np.ndarray) -> tuple[np.ndarray, int]:
+    """Per-axis white scatter of ``values`` from the differences of successive values inside
+    each group (groups of at least MIN_REST_UPDATES): ``var(diff) = 2 sigma^2`` for white
+    noise, while a slow drift (a bias wandering over the rest) adds only its change over one
+    interval; and the number of values used. Scatter about a period's mean would count the
+    drift, which the filter's bias states already carry."""
+    ss = np.zeros(values.shape[1])
+    n_diff = 0
+    used = 0
+    for g in np.unique(group):
+        sel = group == g
+        if sel.sum() < MIN_REST_UPDATES:
+            continue
+        d = np.diff(values[sel], axis=0)
+        ss += np.sum(d * d, axis=0)
+        n_diff += len(d)
+        used += int(sel.sum())
+    return (np.sqrt(ss / (2.0 * n_diff)) if n_diff else np.full(values.shape[1], np.nan)), used
+
+
+def identify_rest_noise(measurements, imu, step_s: float, fixed=(),
+                        imu_model=None) -> tuple[list, dict]:
     """The measurements with the ZUPT and ZARU sigmas identified from the rest periods (see the
     module docstring: only ever lowered, floored), and the report. ``imu``: the log's
     :class:`insproc.log.ImuData`; ``step_s``: the ZUPT/ZARU update interval; ``fixed``: the
     configuration keys the user set ("aiding.zupt_sigma_m_s", "aiding.zaru_sigma_rad_s" keep
-    theirs)."""
+    theirs); ``imu_model``: the run's :class:`insproc.config.ImuModel`, whose accelerometer
+    bias drift is not counted as sway (None: all of the excess is)."""
     from .aiding_residuals import ZeroAngularRate, ZeroVelocity
 
     report: dict = {}
@@ -528,16 +565,25 @@ def identify_rest_noise(measurements, imu, step_s: float, fixed=()) -> tuple[lis
             continue
         group = _rest_groups(m.time_s, step_s)
         configured = np.asarray(m.sigma[0], float)
+        extra = {}
         if isinstance(m, ZeroAngularRate):
-            scatter, used = _pooled_scatter(m.values, group)
+            scatter, used = _difference_scatter(m.values, group)
             floor, unit, key = MIN_ZARU_SIGMA_RAD_S, "rad/s", "zaru"
         else:
             accel = imu.rate_rows("accel")  # its windows' rates only (a long log's: 0.7 GB)
-            wob, white = velocity_wobble(imu.time_s, accel, m.time_s, step_s, group)
-            sway = np.sqrt(np.maximum(wob**2 - white**2, 0.0))
+            drift_psd = None if imu_model is None else imu_model.accel_bias_driving_psd()
+            wob, white, drift, step_noise = velocity_wobble(imu.time_s, accel, m.time_s,
+                                                            step_s, group, drift_psd)
+            sway = np.sqrt(np.maximum(wob**2 - white**2 - drift**2, 0.0))
             h = float(np.sqrt(np.mean(sway[:2] ** 2)))
             scatter, used = np.array([h, h, sway[2]]), int(len(m))
             floor, unit, key = MIN_ZUPT_SIGMA_M_S, "m/s", "zupt"
+            if np.all(np.isfinite(step_noise)):
+                floor = max(floor, ZUPT_FLOOR_NOISE_SHARE * float(np.sqrt(np.mean(
+                    step_noise ** 2))))
+                extra = {"wobble": wob.tolist(), "white_part": white.tolist(),
+                         "bias_drift_part": drift.tolist(),
+                         "white_noise_per_update": step_noise.tolist()}
         if used < MIN_REST_TOTAL or not np.all(np.isfinite(scatter)):
             report[key] = {"identified": False, "configured_sigma": configured.tolist(),
                            "unit": unit, "note": "too few updates in rest periods"}
@@ -548,7 +594,7 @@ def identify_rest_noise(measurements, imu, step_s: float, fixed=()) -> tuple[lis
                        "scatter": scatter.tolist(), "configured_sigma": configured.tolist(),
                        "sigma": new.tolist(), "floor": floor,
                        "above_configured": bool(np.any(scatter > configured)),
-                       "lowered": bool(np.any(new < configured))}
+                       "lowered": bool(np.any(new < configured)), **extra}
         m.sigma = np.tile(new, (len(m), 1))
         out.append(m)
     return out, report
