@@ -127,3 +127,31 @@ def test_zupt_sway_leaves_out_the_accelerometer_bias_drift():
     assert max(without["zupt"]["scatter"]) > without["zupt"]["floor"]
     assert max(with_model["zupt"]["scatter"]) < with_model["zupt"]["floor"]
     assert np.allclose(with_model["zupt"]["sigma"], with_model["zupt"]["floor"])
+
+
+def test_a_receiver_that_overstates_its_sigma_does_not_turn_a_descent_into_rest(monkeypatch):
+    """PX4 SITL reports 0.25 m/s per axis while its fixes read 0.00 at rest: three of those
+    sigmas (1.3 m/s in 3D) let the last half second of a 0.73 m/s descent pass for rest, to
+    an IMU that (noise-free, constant velocity) cannot tell either. The fixes' own scatter
+    is the noise to compare with."""
+    from insproc.estimation import stationary as st
+
+    log = sim.simulate(sim.stationary(60.0), CONSUMER, imu_rate_hz=100.0, gnss_rate_hz=10.0,
+                       seed=3)
+    g = log.gnss
+    rng = np.random.default_rng(0)
+    g.vel_ned = rng.normal(0.0, 0.01, g.lla.shape)
+    g.vel_sigma_ned = np.full(g.lla.shape, 0.25)
+    g.vel_ned[(g.time_s >= 20.0) & (g.time_s < 30.0), 2] += 0.73  # descending, touchdown at 30
+    assert np.allclose(st.observed_velocity_noise(g.vel_ned), st.MIN_OBSERVED_VEL_NOISE)
+
+    def rest_after_touchdown():
+        periods = st.detect_stationary(log.imu, g)
+        return min(p.start_s for p in periods if p.end_s > 40.0), periods
+
+    start, periods = rest_after_touchdown()
+    assert start >= 29.9, [(p.start_s, p.end_s) for p in periods]
+    assert not any(p.start_s < 29.0 and p.end_s > 21.0 for p in periods)
+    # with the reported sigma instead, the rest began before the touchdown
+    monkeypatch.setattr(st, "observed_velocity_noise", lambda v: np.full(3, np.inf))
+    assert rest_after_touchdown()[0] < 29.9

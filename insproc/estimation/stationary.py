@@ -160,6 +160,22 @@ def centred_sum(x: np.ndarray, half: int) -> np.ndarray:
     return c[np.minimum(idx + half + 1, len(x))] - c[np.maximum(idx - half, 0)]
 
 
+#: floor under the GNSS velocity noise the fixes themselves show, m/s per axis
+MIN_OBSERVED_VEL_NOISE = 0.05
+
+
+def observed_velocity_noise(vel: np.ndarray) -> np.ndarray:
+    """Per-axis white noise (m/s) of GNSS velocities (M, 3) as their fix-to-fix differences
+    show it (robust: 1.4826 median |diff| / sqrt 2, so accelerations between fixes barely
+    count), floored at MIN_OBSERVED_VEL_NOISE. A receiver may report a sigma several times its
+    actual noise (PX4 SITL: 0.25 m/s per axis, fixes that read 0.00 at rest): 3 of those
+    sigmas let a 0.73 m/s descent pass for rest."""
+    if len(vel) < 3:
+        return np.full(3, np.inf)
+    d = np.abs(np.diff(vel, axis=0))
+    return np.maximum(1.4826 * np.median(d, axis=0) / math.sqrt(2.0), MIN_OBSERVED_VEL_NOISE)
+
+
 def _gnss_speed_ratio(gnss: GnssData | None, t: np.ndarray) -> np.ndarray | None:
     """GNSS speed over its at-rest threshold at times ``t``: the larger of the single fix's
     (0.3 m/s or 3 sigma) and that of the mean velocity over GNSS_SPEED_HALF_WINDOW_S before and
@@ -169,6 +185,7 @@ def _gnss_speed_ratio(gnss: GnssData | None, t: np.ndarray) -> np.ndarray | None
     if gv is None:
         return None
     t_g, v_g, s_g = gv
+    s_g = np.minimum(s_g, observed_velocity_noise(v_g))
     speed = np.linalg.norm(v_g, axis=1)
     thr = np.maximum(STATIONARY_MAX_SPEED, 3.0 * np.linalg.norm(s_g, axis=1))
     # the mean velocity over a few seconds, against 3 sigma of that mean (white noise: the
