@@ -312,7 +312,8 @@ def consistency(rec: InnovationRecord) -> dict:
     frac_rej = (n_all - n) / n_all if n_all else 0.0
     checks.append(_check(name, "gated outliers", _upto(frac_rej, REJECT_PASS, REJECT_WARN),
                          _f(frac_rej), f"fraction rejected by the gate: pass <= {REJECT_PASS}, "
-                         f"warn <= {REJECT_WARN}", f"{n_all - n} of {n_all} rejected"))
+                         f"warn <= {REJECT_WARN}", f"{n_all - n} of {n_all} rejected"
+                         + (_zupt_rejections(rec, acc) if name == "zupt" else "")))
     if n < 10:
         checks.append(_check(name, "data", WARN, n, "at least 10 accepted updates",
                              "too few accepted updates for statistics"))
@@ -400,6 +401,24 @@ def consistency(rec: InnovationRecord) -> dict:
                          ", ".join(f"{c} {b['mean_sigma']} (z {b['z']})"
                                    for c, b in bias.items())))
     return out
+
+
+def _zupt_rejections(rec: InnovationRecord, acc: np.ndarray) -> str:
+    """What rejected ZUPTs say: their runs and the largest INS speed among them (the
+    innovation), so that a user reads whether the INS missed a stop (a large speed at a rest's
+    start: the IMU did not show the deceleration, e.g. a simulator's touchdown) or the detector
+    took slow motion for rest."""
+    rej = ~acc
+    if not rej.any():
+        return ""
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], rej.astype(int), [0]])))
+    runs = list(zip(edges[::2], edges[1::2]))
+    speed = np.linalg.norm(np.where(rej[:, None], rec.innovation, 0.0), axis=1)
+    worst = int(np.argmax(speed))
+    return (f" in {len(runs)} run(s), the longest {max(b - a for a, b in runs)} updates; the INS"
+            f" was at up to {speed[worst]:.2f} m/s where the vehicle stood (t={rec.time_s[worst]:.2f}"
+            " s): it did not see a stop (an IMU without the deceleration) or the rest was slow"
+            " motion")
 
 
 def _outliers(rec: InnovationRecord, acc: np.ndarray) -> dict:

@@ -124,7 +124,8 @@ def test_zupt_sway_leaves_out_the_accelerometer_bias_drift():
     meas = stationary_updates(log.imu, [(0.0, 60.0)], cfg, CONSUMER.gyro_arw)
     _, with_model = gem.identify_rest_noise(meas, log.imu, 0.2, imu_model=CONSUMER)
     # nothing sways: without the bias model the drift's wobble passes for sway
-    assert max(without["zupt"]["scatter"]) > without["zupt"]["floor"]
+    drift_as_sway, left = without["zupt"]["scatter"][0], with_model["zupt"]["scatter"][0]
+    assert drift_as_sway > 0.5 * with_model["zupt"]["floor"] and drift_as_sway > 3 * left
     assert max(with_model["zupt"]["scatter"]) < with_model["zupt"]["floor"]
     assert np.allclose(with_model["zupt"]["sigma"], with_model["zupt"]["floor"])
 

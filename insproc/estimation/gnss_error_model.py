@@ -435,7 +435,9 @@ MIN_ZARU_SIGMA_RAD_S = 2e-5
 #: of it (ratio R/Q = 0.25) leaves the innovations of a sway-free rest nearly white
 #: (lag-one autocorrelation about 0.17, NIS about 0.83 of its dimension); the former fixed 2
 #: mm/s, ten times the scatter of a quiet IMU, gave a ZUPT NIS of 0.28 and correlations of
-#: 0.7 on the simulated drives
+#: 0.7 on the simulated drives. Where the measured noise exceeds the process noise the filter
+#: runs with (a preset quieter than the IMU: the copter's accelerometer is 6 times noisier than
+#: the consumer preset at rest), the excess is not modelled anywhere else and is the floor.
 ZUPT_FLOOR_NOISE_SHARE = 0.5
 #: the ZUPT's sway estimate ignores accelerometer content slower than this, s
 SWAY_HIGH_PASS_S = 2.0
@@ -579,8 +581,14 @@ def identify_rest_noise(measurements, imu, step_s: float, fixed=(),
             scatter, used = np.array([h, h, sway[2]]), int(len(m))
             floor, unit, key = MIN_ZUPT_SIGMA_M_S, "m/s", "zupt"
             if np.all(np.isfinite(step_noise)):
-                floor = max(floor, ZUPT_FLOOR_NOISE_SHARE * float(np.sqrt(np.mean(
-                    step_noise ** 2))))
+                measured2 = float(np.mean(step_noise ** 2))
+                # what of it the filter's process noise does not carry (an IMU noisier than
+                # its preset) stands between the updates unmodelled: the ZUPT's noise
+                modelled2 = 0.0 if imu_model is None else float(np.mean(
+                    (imu_model.accel_vrw * np.asarray(imu_model.accel_vrw_axis_factors)) ** 2)
+                    * step_s)
+                floor = max(floor, math.sqrt(max(ZUPT_FLOOR_NOISE_SHARE ** 2 * measured2,
+                                                 measured2 - modelled2)))
                 extra = {"wobble": wob.tolist(), "white_part": white.tolist(),
                          "bias_drift_part": drift.tolist(),
                          "white_noise_per_update": step_noise.tolist()}

@@ -162,6 +162,8 @@ def centred_sum(x: np.ndarray, half: int) -> np.ndarray:
 
 #: floor under the GNSS velocity noise the fixes themselves show, m/s per axis
 MIN_OBSERVED_VEL_NOISE = 0.05
+#: the fixes' own noise replaces the reported sigma when below this share of it
+OVERSTATED_SHARE = 0.5
 
 
 def observed_velocity_noise(vel: np.ndarray) -> np.ndarray:
@@ -185,7 +187,15 @@ def _gnss_speed_ratio(gnss: GnssData | None, t: np.ndarray) -> np.ndarray | None
     if gv is None:
         return None
     t_g, v_g, s_g = gv
-    s_g = np.minimum(s_g, observed_velocity_noise(v_g))
+    ok = gnss.usable()
+    if gnss.vel_ned is not None and np.isfinite(gnss.vel_ned[ok]).all():
+        # the receiver's own velocities (differenced positions are correlated from fix to fix,
+        # their differences would understate the noise)
+        # and only where the receiver clearly overstates (its sigma more than twice what its
+        # fixes show): near the reported sigma the thresholds stay the receiver's
+        seen = observed_velocity_noise(v_g)
+        s_g = np.minimum(s_g, np.where(seen < OVERSTATED_SHARE * np.median(s_g, axis=0),
+                                       seen, np.inf))
     speed = np.linalg.norm(v_g, axis=1)
     thr = np.maximum(STATIONARY_MAX_SPEED, 3.0 * np.linalg.norm(s_g, axis=1))
     # the mean velocity over a few seconds, against 3 sigma of that mean (white noise: the
