@@ -16,6 +16,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+#: IMU rows read, converted to rates or summed at a time by every whole-log statistic that works
+#: block-wise (stationary detection's sums, the read checks, the alignment's percentiles):
+#: 2^18 rows are 6 MB per float64 triad, small beside the log yet large enough that the Python
+#: loop over blocks costs nothing (a 10-hour 400 Hz log is 55 blocks), so a long log's rates,
+#: 0.35 GB per triad, are never all in memory
+RATE_BLOCK = 1 << 18
+
 
 def _one_layout(stream) -> None:
     """Make every array field of ``stream`` C-contiguous and writable, floating ones float64.

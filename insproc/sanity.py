@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import InsprocError
-from .log import BaroData, GnssData, ImuData, Log, MagData, OdometryData
+from .log import RATE_BLOCK, BaroData, GnssData, ImuData, Log, MagData, OdometryData
 
 STANDARD_GRAVITY = 9.80665  #: m/s^2, the conventional value that defines the unit g
 
@@ -197,11 +197,6 @@ class QuietWindow:
         return float(np.linalg.norm(self.mean_accel))
 
 
-#: IMU rows converted to rates at a time by the checks below (a 10-hour log's rates, 0.35 GB
-#: per triad, and their squares are never all in memory)
-NORM_BLOCK = 1 << 18
-
-
 def quietest_window(imu: ImuData, window_s: float = QUIET_WINDOW_S) -> QuietWindow | None:
     """The window of about ``window_s`` seconds with the stillest accelerometer, or ``None``
     when the stream has no finite window. Works on rates (increments are divided by their
@@ -216,7 +211,7 @@ def quietest_window(imu: ImuData, window_s: float = QUIET_WINDOW_S) -> QuietWind
     # in memory; each window's numbers are those of the whole-log arrays)
     mean_a, sq_a, gyro_sum = np.empty((k, 3)), np.empty((k, 3)), np.empty(k)
     gyro_norm = np.empty(k)
-    chunk = max(1, NORM_BLOCK // per_window)
+    chunk = max(1, RATE_BLOCK // per_window)
     for c0 in range(0, k, chunk):
         c1 = min(c0 + chunk, k)
         gyro, accel = imu.rates(slice(c0 * per_window, c1 * per_window))
@@ -552,8 +547,8 @@ def _rows_outside(stream) -> tuple[np.ndarray, str]:
     bad = np.zeros(n, dtype=bool)
     with np.errstate(invalid="ignore", over="ignore"):
         if isinstance(stream, ImuData):
-            for a in range(0, n, NORM_BLOCK):  # the rates a block at a time
-                rows = slice(a, a + NORM_BLOCK)
+            for a in range(0, n, RATE_BLOCK):  # the rates a block at a time
+                rows = slice(a, a + RATE_BLOCK)
                 gyro, accel = stream.rates(rows)
                 bad[rows] |= ~np.all(np.isfinite(stream.gyro[rows])
                                      & np.isfinite(stream.accel[rows]), axis=1)

@@ -31,7 +31,7 @@ def _window_stats_whole(x, win, hop):
 
 @pytest.mark.parametrize("n, win, hop", [(1000, 50, 12), (5003, 200, 50), (40, 5, 1)])
 def test_window_stats_in_blocks_equals_one_cumulative_sum(monkeypatch, n, win, hop):
-    monkeypatch.setattr(stationary, "CUMSUM_BLOCK", 337)  # many blocks, odd boundaries
+    monkeypatch.setattr(stationary, "RATE_BLOCK", 337)  # many blocks, odd boundaries
     x = np.random.default_rng(n).normal(size=(n, 3)) * 0.01 + [0.1, 2.0, -9.8]
     for got, want in zip(stationary.window_stats(x, win, hop), _window_stats_whole(x, win, hop)):
         assert np.array_equal(got, want)  # the same additions in the same order: bit-equal
@@ -146,7 +146,7 @@ def test_whole_log_statistics_in_blocks_equal_the_one_shot_ones(monkeypatch):
     from insproc.estimation import align, heading
 
     monkeypatch.setattr(align, "RATE_BLOCK", 333)
-    monkeypatch.setattr(stationary, "CUMSUM_BLOCK", 257)
+    monkeypatch.setattr(stationary, "RATE_BLOCK", 257)
     imu = _imu(n=4000)
     gyro, accel = imu.rates()
     assert align._gyro_rate_percentile(imu, 99) == np.percentile(
@@ -173,12 +173,12 @@ def test_cumulative_sums_stop_at_the_last_position():
         asked.append(b)
         return np.ones((b - a, 1))
 
-    got = stationary.cumulative_sums_at(rows, 10 * stationary.CUMSUM_BLOCK, np.array([3, 7]))
+    got = stationary.cumulative_sums_at(rows, 10 * stationary.RATE_BLOCK, np.array([3, 7]))
     assert got[:, 0].tolist() == [3.0, 7.0] and max(asked) == 7
 
 
 def test_window_stats_of_two_streams_in_one_pass_equal_one_at_a_time(monkeypatch):
-    monkeypatch.setattr(stationary, "CUMSUM_BLOCK", 301)
+    monkeypatch.setattr(stationary, "RATE_BLOCK", 301)
     imu = _imu(n=3000)
     gyro, accel = imu.rates()
     win, hop = 40, 10
@@ -197,7 +197,7 @@ def test_read_checks_in_blocks_equal_those_in_one_block(monkeypatch):
     imu.gyro[1234] = np.nan
     imu.accel[4321, 2] = 1e6  # beyond any accelerometer
     one = sanity.quietest_window(imu), sanity._rows_outside(imu)[0]
-    monkeypatch.setattr(sanity, "NORM_BLOCK", 700)  # windows of 1 s (400 rows): 1 per block
+    monkeypatch.setattr(sanity, "RATE_BLOCK", 700)  # windows of 1 s (400 rows): 1 per block
     many = sanity.quietest_window(imu), sanity._rows_outside(imu)[0]
     assert np.flatnonzero(many[1]).tolist() == [1234, 4321]
     assert np.array_equal(one[1], many[1])

@@ -28,7 +28,7 @@ import numpy as np
 
 from ..config import G0, ImuModel
 from ..errors import InsprocError
-from ..log import GnssData, ImuData, Log
+from ..log import RATE_BLOCK, GnssData, ImuData, Log
 from ..nav import earth
 from ..nav.attitude import rotation_from_euler, wrap_angle
 from .heading import (
@@ -203,10 +203,6 @@ def _position_near(gnss: GnssData | None, t: float) -> np.ndarray | None:
         return None
     near = ok & (np.abs(gnss.time_s - t) < 30.0)
     return np.median(gnss.lla[near if near.any() else ok], axis=0)
-
-
-#: IMU rows converted to rates at a time where a statistic of the whole log is taken
-RATE_BLOCK = 1 << 18
 
 
 def _gyro_rate_percentile(imu: ImuData, q: float) -> float:

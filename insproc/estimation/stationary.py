@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..chisquare import chi2
-from ..log import GnssData, ImuData
+from ..log import RATE_BLOCK, GnssData, ImuData
 from ..nav import earth
 
 DEG = math.pi / 180.0
@@ -48,10 +48,6 @@ class StationaryPeriod:
         return self.end_s - self.start_s
 
 
-#: rows summed at a time by cumulative_sums_at (its memory does not grow with the log)
-CUMSUM_BLOCK = 1 << 18
-
-
 def cumulative_sums_at(rows, n: int, positions: np.ndarray) -> np.ndarray:
     """``c[positions]`` of the cumulative sums ``c[j]`` of the first ``j`` of ``n`` rows
     (``c[0] = 0``), where ``rows(a, b)`` gives rows ``a..b-1`` as an (b - a, k) array.
@@ -63,8 +59,8 @@ def cumulative_sums_at(rows, n: int, positions: np.ndarray) -> np.ndarray:
     ends, back = np.unique(np.asarray(positions, np.int64), return_inverse=True)
     n = min(n, int(ends[-1])) if len(ends) else n
     out, carry = None, None
-    for a in range(0, max(n, 1), CUMSUM_BLOCK):
-        b = min(a + CUMSUM_BLOCK, n)
+    for a in range(0, max(n, 1), RATE_BLOCK):
+        b = min(a + RATE_BLOCK, n)
         block = rows(a, b)
         if out is None:
             out, carry = np.zeros((len(ends), block.shape[1])), np.zeros((1, block.shape[1]))
