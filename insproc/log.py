@@ -129,6 +129,17 @@ class ImuData:
         x = getattr(self, stream)[:, axis]
         return x / self.sample_intervals() if self.increments else x.copy()
 
+    def median_specific_force(self, where: np.ndarray | None = None) -> np.ndarray:
+        """Per-axis median specific force (m/s^2, body FRD) of the samples ``where`` (a boolean
+        mask; all by default): ``np.median(rates()[1][where], axis=0)``, the same numbers, one
+        axis at a time (one float per sample in memory besides the intervals, not the rates).
+        The median, since corrupt samples (huge values) must not move it."""
+        out = np.empty(3)
+        for k in range(3):
+            x = self.rate_column("accel", k)
+            out[k] = np.median(x if where is None else x[where], overwrite_input=True)
+        return out
+
     def sample_intervals(self, rows: slice = slice(None)) -> np.ndarray:
         """Interval in seconds that ends at each sample of ``rows`` (a slice with a positive
         step; all samples by default); the first sample's is the median interval."""

@@ -151,10 +151,12 @@ def test_whole_log_statistics_in_blocks_equal_the_one_shot_ones(monkeypatch):
     gyro, accel = imu.rates()
     assert align._gyro_rate_percentile(imu, 99) == np.percentile(
         np.linalg.norm(gyro, axis=1), 99)
-    assert np.array_equal(align._median_specific_force(imu), np.median(accel, axis=0))
+    assert np.array_equal(imu.median_specific_force(), np.median(accel, axis=0))
+    some = np.arange(len(imu)) % 3 != 1
+    assert np.array_equal(imu.median_specific_force(some), np.median(accel[some], axis=0))
     rates_imu = _imu(n=4001, increments=False)
     before = rates_imu.accel.copy()
-    assert np.array_equal(align._median_specific_force(rates_imu),
+    assert np.array_equal(rates_imu.median_specific_force(),
                           np.median(rates_imu.accel, axis=0))
     assert np.array_equal(rates_imu.accel, before)  # the log's own array is left alone
     # the turn integral read around a few times equals the whole log's, interpolated

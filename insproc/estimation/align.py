@@ -215,13 +215,6 @@ def _gyro_rate_percentile(imu: ImuData, q: float) -> float:
     return float(np.percentile(norms, q, overwrite_input=True))
 
 
-def _median_specific_force(imu: ImuData) -> np.ndarray:
-    """``np.median(imu.rates()[1], axis=0)``, the same numbers, one axis at a time: one float
-    per sample in memory besides the intervals, not the rates."""
-    return np.array([np.median(imu.rate_column("accel", k), overwrite_input=True)
-                     for k in range(3)])
-
-
 def _check_units(imu: ImuData, f_norm: float, roll: float, pitch: float,
                  warnings: list[str]) -> None:
     """Warn about specific force in g or mg, gyro rates in deg/s, and gravity off the z axis."""
@@ -625,7 +618,7 @@ def _moving_alignments(log, imu_model, periods, heading_source, ground_vehicle, 
     gv = gnss_velocity(log.gnss) if log.gnss is not None else None
     warnings = list(warnings)
     if not periods:
-        f_med = _median_specific_force(imu)
+        f_med = imu.median_specific_force()
         _check_units(imu, np.linalg.norm(f_med), *level_from_specific_force(f_med), warnings)
 
     def level(t):
@@ -709,7 +702,7 @@ def _user_heading_without_rest(log, imu_model, initial_yaw, initial_yaw_sigma, p
     gv = gnss_velocity(log.gnss) if log.gnss is not None else None
     lla = _position_near(log.gnss, float(imu.time_s[0]))
     lat, height = _latitude(lla)
-    f_med = _median_specific_force(imu)
+    f_med = imu.median_specific_force()
     warnings = list(warnings)
     _check_units(imu, np.linalg.norm(f_med), *level_from_specific_force(f_med), warnings)
     roll, pitch, tilt, stretch = quasi_static_level(imu, gv, float(imu.time_s[0]),

@@ -33,8 +33,7 @@ def gravity_axis(imu: ImuData, native_signs=(1.0, 1.0, 1.0)) -> tuple[str, np.nd
     """
     finite = _finite_accel(imu)
     # median: corrupt samples (huge values) must not decide the axis
-    f = (np.array([np.median(imu.rate_column("accel", k)[finite], overwrite_input=True)
-                   for k in range(3)]) if finite.any() else np.zeros(3))
+    f = imu.median_specific_force(finite) if finite.any() else np.zeros(3)
     unit = f / max(np.linalg.norm(f), 1e-9)
     # specific force at rest points *up*; in FRD up is -Z
     candidates = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1.0]])
