@@ -162,11 +162,12 @@ def remembered_digest(package_dir: Path, root: Path) -> str:
         pass
     digest = source_digest(package_dir)
     try:  # best effort: written whole or not at all (another process may read it now)
-        fd, tmp = tempfile.mkstemp(dir=root, prefix=".tmp-digest-")
-        with os.fdopen(fd, "w") as fh:
-            fh.write(digest + "\n")
-        os.replace(tmp, memo)
-        memos = sorted(root.glob(_MEMO_PREFIX + "*"), key=lambda p: p.stat().st_mtime,
+        from .writers.atomic import atomic_file  # only when the memo is missing
+
+        with atomic_file(memo) as tmp:
+            tmp.write_text(digest + "\n")
+        # the memos' names are their prefix and 32 hex digits (not a temporary file)
+        memos = sorted(root.glob(_MEMO_PREFIX + "?" * 32), key=lambda p: p.stat().st_mtime,
                        reverse=True)
         for old in memos[KEEP_DIGEST_MEMOS:]:
             old.unlink(missing_ok=True)
