@@ -280,8 +280,10 @@ def _discretise_anisotropic(F, qdiag, noise, c, q_scale, dt, eye):
             qv[j, k] = sv * q_scale
             qa[j, k] = sa * q_scale
     pq = phi * qd_diag
-    pq[:, ERR_VEL:ERR_VEL + 3] += phi[:, ERR_VEL:ERR_VEL + 3] @ qv
-    pq[:, ERR_ATT:ERR_ATT + 3] += phi[:, ERR_ATT:ERR_ATT + 3] @ qa
+    # the column blocks copied to contiguous arrays first, as numba's '@' would do itself (with
+    # a performance warning): the same product, the same numbers
+    pq[:, ERR_VEL:ERR_VEL + 3] += np.ascontiguousarray(phi[:, ERR_VEL:ERR_VEL + 3]) @ qv
+    pq[:, ERR_ATT:ERR_ATT + 3] += np.ascontiguousarray(phi[:, ERR_ATT:ERR_ATT + 3]) @ qa
     qc = np.diag(qd_diag)
     qc[ERR_VEL:ERR_VEL + 3, ERR_VEL:ERR_VEL + 3] = qv
     qc[ERR_ATT:ERR_ATT + 3, ERR_ATT:ERR_ATT + 3] = qa
