@@ -723,6 +723,8 @@ ANISOTROPY_WARN = 3.0
 def noise_model(stats: dict, consistency_by_name: dict) -> dict | None:
     """The noise model ``solve`` identified (``stats["noise_model"]``, see
     :mod:`insproc.estimation.tuning`) with its checks; None when it was not identified."""
+    from .estimation.tuning import uncertainty_text
+
     nm = (stats or {}).get("noise_model")
     if not nm:
         return None
@@ -735,8 +737,7 @@ def noise_model(stats: dict, consistency_by_name: dict) -> dict | None:
         _f(gain, 1), "innovation log-likelihood gain over the starting model (>= 0 by "
         "construction); warn if candidate passes failed",
         f"{nm.get('evaluations')} passes, {nm.get('updates')} updates; "
-        + ", ".join(f"{k} {v['value']:.3g}" + (f" x/ {v['sigma_factor']:.2f}"
-                                              if v.get("sigma_factor") else " (not identified)")
+        + ", ".join(f"{k} {v['value']:.3g}{uncertainty_text(v)}"
                     for k, v in nm.get("parameters", {}).items())
         + (f"; the log cannot show {', '.join(unid)}: kept at the start unless a "
            "likelihood-ratio test took the move" if unid else "")))

@@ -390,6 +390,18 @@ def _line_search(score, x, i, step, f):
     return moved(best), curv, spread
 
 
+def uncertainty_text(p: dict) -> str:
+    """What the log says of the value of one parameter entry ``p`` of :func:`identify`'s
+    report, as it follows the value in the reports: its 1-sigma factor when identified;
+    otherwise whether it stayed at its start or moved (a move of a parameter the likelihood
+    does not pin down stays only when it passes the likelihood-ratio test, and has no sigma)."""
+    if p.get("sigma_factor"):
+        return f" x/ {p['sigma_factor']:.2f}"
+    if math.isclose(p["value"], p["start"], rel_tol=1e-6):
+        return " (not identified by this log: kept at the start)"
+    return " (not pinned down by this log: moved by the likelihood-ratio test, no sigma)"
+
+
 def format_report(report: dict) -> list[str]:
     """Summary lines for the terminal: each identified value with its start and uncertainty."""
     if not report:
@@ -398,9 +410,8 @@ def format_report(report: dict) -> list[str]:
              f"{report['wall_s']:.1f} s): log-likelihood {report['loglik_start']:.1f} -> "
              f"{report['loglik_final']:.1f} over {report['updates']} updates"]
     for name, p in report.get("parameters", {}).items():
-        unc = (f" x/ {p['sigma_factor']:.2f}" if p.get("sigma_factor") else
-               " (not identified by this log)")
-        lines.append(f"  {name:>26}: {p['value']:.4g}{unc}  (start {p['start']:.4g}, "
+        lines.append(f"  {name:>26}: {p['value']:.4g}{uncertainty_text(p)}  "
+                     f"(start {p['start']:.4g}, "
                      f"{p['source_of_start']})")
     for name, value in report.get("fixed", {}).items():
         lines.append(f"  {name:>26}: {value:.4g} (fixed in the configuration file)")
