@@ -119,18 +119,24 @@ def _versions_hash():
     return h
 
 
+def _files_hash(package_dir: Path, paths) -> str:
+    """Hash (hex) of the numba and Python versions and the name (relative to
+    ``package_dir``) and bytes of each of ``paths``, in their order."""
+    h = _versions_hash()
+    for path in paths:
+        h.update(path.relative_to(package_dir).as_posix().encode())
+        h.update(b"\0")
+        h.update(path.read_bytes())
+        h.update(b"\0")
+    return h.hexdigest()
+
+
 def source_digest(package_dir: Path) -> str:
     """Hash (hex, 16 characters) of :func:`kernel_sources`, names and bytes.
 
     The numba and Python versions are part of it, since their caches are not interchangeable.
     """
-    h = _versions_hash()
-    for path in kernel_sources(package_dir):
-        h.update(path.relative_to(package_dir).as_posix().encode())
-        h.update(b"\0")
-        h.update(path.read_bytes())
-        h.update(b"\0")
-    return h.hexdigest()[:16]
+    return _files_hash(package_dir, kernel_sources(package_dir))[:16]
 
 
 #: memo files of :func:`remembered_digest` kept in the cache root (most recently used)
@@ -146,13 +152,7 @@ def remembered_digest(package_dir: Path, root: Path) -> str:
     every start; hashing every file's bytes costs a few milliseconds. The digest is a function
     of those bytes and versions alone, so a memo under their hash cannot go stale: any edit
     anywhere in the package gives another key, and the digest is worked out afresh."""
-    h = _versions_hash()
-    for path in sorted(package_dir.rglob("*.py")):
-        h.update(path.relative_to(package_dir).as_posix().encode())
-        h.update(b"\0")
-        h.update(path.read_bytes())
-        h.update(b"\0")
-    memo = root / (_MEMO_PREFIX + h.hexdigest()[:32])
+    memo = root / (_MEMO_PREFIX + _files_hash(package_dir, sorted(package_dir.rglob("*.py")))[:32])
     try:
         digest = memo.read_text().strip()
         if re.fullmatch(r"[0-9a-f]{16}", digest):
