@@ -287,7 +287,7 @@ def process_log(job: LogJob) -> dict:
             shutil.rmtree(stage / "run", ignore_errors=True)
         row = _row(job, status, error, wall0, facts, attempts, rss, sha, cpu)
         if row["format"] is None:
-            row["format"] = _format_of(job.source)
+            row["format"] = _log_format(job.source)
         if status == OK:
             _replace_dir(stage / "run", runs / job.name, stage / "replaced")
         if status in DETERMINISTIC or status == OK:
@@ -299,16 +299,6 @@ def process_log(job: LogJob) -> dict:
         return row
     finally:
         shutil.rmtree(stage, ignore_errors=True)
-
-
-def _format_of(path: str) -> str | None:
-    """The format detected from the first bytes (a failed log's row still says what it is)."""
-    from .readers.detect import detect_format
-
-    try:
-        return detect_format(Path(path))
-    except (InsprocError, OSError):
-        return None
 
 
 def _up_to_date(record_path: Path, run_dir: Path, sha: str, options_key: str) -> dict | None:
@@ -514,6 +504,8 @@ def _fault_hook(name: str, attempt: int, runs_dir: str) -> None:
 # ---- the kernel cache, warmed once before children compile in parallel ---------------------
 
 def _log_format(path: str) -> str | None:
+    """The format detected from the first bytes, or None (a failed log's row still says what
+    it is; the warm-up reads one log of each format)."""
     from .readers.detect import detect_format
 
     try:
