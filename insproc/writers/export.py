@@ -21,8 +21,6 @@ The XML and JSON are plain templates filled by the compiled number formatter of
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 from xml.sax.saxutils import escape, quoteattr
 
@@ -31,6 +29,7 @@ import numpy as np
 from .. import __version__
 from ..errors import InsprocError
 from ..solution import NavSolution
+from .atomic import atomic_file
 from .csv import solution_table, time_columns
 from .csv_log import append_text_column
 from .textfmt import FIXED, render
@@ -163,21 +162,6 @@ def geojson_text(sols: list[NavSolution], timebase: TimeBase, name: str) -> byte
             + b"\n]}\n")
 
 
-def _write_atomic(path: Path, data: bytes | None = None, writer=None) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}-", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            if data is not None:
-                fh.write(data)
-        if writer is not None:
-            writer(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def write_exports(sols: list[NavSolution], timebase: TimeBase, folder: str | Path,
                   formats, name: str) -> list[Path]:
     """Write the exports ``formats`` of ``sols`` (best first) into ``folder``; their paths.
@@ -194,15 +178,16 @@ def write_exports(sols: list[NavSolution], timebase: TimeBase, folder: str | Pat
                 stem = "solution" if sol is sols[0] else f"solution_{sol.label}"
                 path = folder / f"{stem}.parquet"
                 frame = solution_frame(sol, timebase)
-                _write_atomic(path, writer=lambda tmp, f=frame: f.to_parquet(
-                    tmp, engine="pyarrow", index=False))
+                with atomic_file(path) as tmp:
+                    frame.to_parquet(tmp, engine="pyarrow", index=False)
                 written.append(path)
             continue
         path = folder / f"track.{fmt}"
         text = {"kml": lambda: kml_text(sols, timebase, name),
                 "gpx": lambda: gpx_text(sols[0], timebase, name),
                 "geojson": lambda: geojson_text(sols, timebase, name)}[fmt]()
-        _write_atomic(path, text)
+        with atomic_file(path) as tmp:
+            tmp.write_bytes(text)
         written.append(path)
     return written
 
