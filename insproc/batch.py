@@ -470,9 +470,7 @@ def child_main(job_file: str) -> int:
         traceback.print_exc()
         result = {"status": ERROR, "error": f"{src}: internal error ({type(exc).__name__}: "
                                             f"{_one_line(exc)}); please report it with this log"}
-    tmp = job_path.parent / ".result.json.tmp"
-    tmp.write_text(json.dumps(result, allow_nan=False))
-    os.replace(tmp, job_path.parent / "result.json")
+    _write_json(job_path.parent / "result.json", result)
     return 0
 
 
