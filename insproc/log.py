@@ -43,13 +43,24 @@ def _one_layout(stream) -> None:
                 setattr(stream, name, fixed)
 
 
+class _Stream:
+    """What every stream of a log shares: one array layout (:func:`_one_layout`) and its
+    length, the number of its time stamps ``time_s``."""
+
+    def __post_init__(self) -> None:
+        _one_layout(self)
+
+    def __len__(self) -> int:
+        return len(self.time_s)
+
+
 def _check_time(name: str, time_s: np.ndarray, n: int) -> None:
     if time_s.ndim != 1 or time_s.shape[0] != n:
         raise ValueError(f"{name}: time_s must have shape ({n},), got {time_s.shape}")
 
 
 @dataclass
-class ImuData:
+class ImuData(_Stream):
     """Inertial samples in the body frame (FRD).
 
     Either rates or increments, as :attr:`increments` says:
@@ -71,14 +82,11 @@ class ImuData:
     _median_interval: tuple | None = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        _one_layout(self)
+        super().__post_init__()
         n = len(self.time_s)
         _check_time(self.name, self.time_s, n)
         if self.gyro.shape != (n, 3) or self.accel.shape != (n, 3):
             raise ValueError(f"{self.name}: gyro and accel must have shape ({n}, 3)")
-
-    def __len__(self) -> int:
-        return len(self.time_s)
 
     @property
     def rate_hz(self) -> float:
@@ -180,7 +188,7 @@ class RateRows:
 
 
 @dataclass
-class GnssData:
+class GnssData(_Stream):
     """GNSS receiver solutions.
 
     ``lla``: (N, 3) geodetic latitude (rad), longitude (rad), ellipsoidal height (m).
@@ -208,7 +216,7 @@ class GnssData:
     name: str = "gnss"
 
     def __post_init__(self) -> None:
-        _one_layout(self)
+        super().__post_init__()
         n = len(self.time_s)
         _check_time(self.name, self.time_s, n)
         if self.lla.shape != (n, 3):
@@ -217,9 +225,6 @@ class GnssData:
             a = getattr(self, name)
             if a is not None and np.shape(a) != (n,):
                 raise ValueError(f"{self.name}: {name} must have shape ({n},)")
-
-    def __len__(self) -> int:
-        return len(self.time_s)
 
     def usable(self) -> np.ndarray:
         """Boolean mask of rows that hold a finite 3D (or better) fix."""
@@ -230,7 +235,7 @@ class GnssData:
 
 
 @dataclass
-class BaroData:
+class BaroData(_Stream):
     """Barometric altitude (m, above the pressure reference, positive up) and pressure (Pa)."""
 
     time_s: np.ndarray
@@ -238,15 +243,9 @@ class BaroData:
     pressure_pa: np.ndarray | None = None
     name: str = "baro"
 
-    def __post_init__(self) -> None:
-        _one_layout(self)
-
-    def __len__(self) -> int:
-        return len(self.time_s)
-
 
 @dataclass
-class MagData:
+class MagData(_Stream):
     """Magnetic field in the body frame (FRD), tesla, calibration offsets already applied when
     :attr:`calibrated` is true."""
 
@@ -255,30 +254,18 @@ class MagData:
     calibrated: bool = False
     name: str = "mag"
 
-    def __post_init__(self) -> None:
-        _one_layout(self)
-
-    def __len__(self) -> int:
-        return len(self.time_s)
-
 
 @dataclass
-class OdometryData:
+class OdometryData(_Stream):
     """Wheel odometry: velocity of the odometry frame expressed in the body frame (FRD), m/s."""
 
     time_s: np.ndarray
     vel_body: np.ndarray
     name: str = "odometry"
 
-    def __post_init__(self) -> None:
-        _one_layout(self)
-
-    def __len__(self) -> int:
-        return len(self.time_s)
-
 
 @dataclass
-class Trajectory:
+class Trajectory(_Stream):
     """A trajectory that is not ours: the onboard estimator's output, or simulator truth.
 
     Any of ``lla`` (N, 3: lat rad, lon rad, height m), ``vel_ned`` (N, 3, m/s) and ``euler``
@@ -290,12 +277,6 @@ class Trajectory:
     vel_ned: np.ndarray | None = None
     euler: np.ndarray | None = None
     name: str = "reference"
-
-    def __post_init__(self) -> None:
-        _one_layout(self)
-
-    def __len__(self) -> int:
-        return len(self.time_s)
 
 
 @dataclass
