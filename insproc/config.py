@@ -333,6 +333,9 @@ class TuningConfig:
     #: across the whole log; the identified model is used only when it predicts the withheld
     #: fixes no worse than the preset (0: no self-test, the identified model is always used)
     self_test_window_s: float = 30.0
+    #: try the IMU scale-factor states where the log's motion shows them, their sigmas by the
+    #: likelihood, kept only through a likelihood-ratio test (insproc.estimation.scale_factor_id)
+    scale_factors: bool = True
 
 
 #: Defaults per vehicle type: NHC only where wheels keep the body from sliding sideways.

@@ -740,6 +740,12 @@ def noise_model(stats: dict, consistency_by_name: dict) -> dict | None:
                     for k, v in nm.get("parameters", {}).items())
         + (f"; the log cannot show {', '.join(unid)}: kept at the start unless a "
            "likelihood-ratio test took the move" if unid else "")))
+    sf = nm.get("scale_factors")
+    if sf:  # (see insproc.estimation.scale_factor_id)
+        checks.append(_check(
+            "noise model", "scale factors", PASS, int(bool(sf.get("kept"))),
+            "1: the IMU scale-factor states are estimated (the motion shows them and the "
+            "likelihood-ratio test took them); 0: not estimated", sf.get("note", "")))
     st = nm.get("self_test")
     if st:
         # a kept preset is the safe outcome, not a fault of the log

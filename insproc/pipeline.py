@@ -490,11 +490,16 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
 
         # the --tune off run's state, restored when the self-test keeps the preset
         untuned = (config, layout, init, alignment, aligned, joined, output_times)
+        untuned_aiding = (aiding, (lever_index, delay_index, error_index))
         warnings_untuned = len(warnings)
         with clock("tuning"):
             config, layout, init, noise_report, withheld = identify_noise_model(
                 t_imu, dt, dtheta, dvel, init, layout, aiding, gnss, config, options, latency,
                 (lever_index, delay_index, error_index), alignment, imu, quality)
+            if layout.scale_factors and not untuned[1].scale_factors:
+                # the identified model estimates the IMU scale factors: the aux states move
+                aiding, (lever_index, delay_index, error_index) = scale_factor_aiding(
+                    log, config, options, gnss, quality)
         if options.alignment is None:
             # the alignment ran with the preset: redo it, and the start, with the identified
             # model (see :func:`realigned`)
@@ -509,11 +514,15 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
             # worse (see tuning.checked); else the run is the --tune off one
             with clock("self_test"):
                 noise_report["self_test"] = tuning.checked(
-                    withheld, untuned[:3], (config, layout, init), float(t_imu[-1]),
+                    withheld, untuned[:3] + (untuned_aiding[0].measurements, untuned_aiding[1]),
+                    (config, layout, init, aiding.measurements,
+                     (lever_index, delay_index, error_index)), float(t_imu[-1]),
                     config.tuning.self_test_window_s, options.gnss_outages)
             if not noise_report["self_test"]["accepted"]:
                 config, layout, init, alignment, aligned, joined, output_times = untuned
+                aiding, (lever_index, delay_index, error_index) = untuned_aiding
                 del warnings[warnings_untuned:]
+        del withheld  # and with it the self-test's decimated log, before the final run
     # after the noise identification, whose passes keep the configured ZUPT/ZARU noise (its IMU
     # figures would otherwise be fitted to the lowered one)
     aiding = rest_noise(aiding, log.imu, config)
@@ -741,7 +750,9 @@ def realigned(log, config, options, init, aligned, gnss, layout, quality, warnin
     new = align(log, config.imu, heading_source=options.heading_source,
                 initial_yaw=options.initial_yaw, initial_yaw_sigma=options.initial_yaw_sigma,
                 window=options.align_window,
-                ground_vehicle=config.aiding.nhc or config.aiding.vehicle in WHEELED_VEHICLES)
+                ground_vehicle=config.aiding.nhc or config.aiding.vehicle in WHEELED_VEHICLES,
+                # the rest periods depend on the samples only: the first alignment's
+                periods=None if first is None else first.stationary_periods)
     if first is not None and keeps_first_alignment(first, new):
         new = first
     fresh = initial_state(new, gnss, config, layout, quality)
@@ -775,6 +786,16 @@ def keeps_first_alignment(first, new) -> bool:
     return s_first <= max(s_new * CHOICE_SIGMA_FACTOR, s_new + CHOICE_SIGMA_MARGIN)
 
 
+def scale_factor_aiding(log, config, options, gnss, quality):
+    """The aiding setup and the GNSS states' indices (lever arm, delay, error) for the layout
+    with the IMU scale-factor states, which noise identification switched on
+    (:mod:`insproc.estimation.scale_factor_id`): every aux state sits ``N_SCALE`` further on."""
+    aiding = aiding_setup(log, config, error_model.StateLayout(scale_factors=True),
+                          options.gnss_outages)
+    _, *indices = gnss_states(config, aiding.layout, gnss, quality)
+    return aiding, tuple(indices)
+
+
 def identify_noise_model(t_imu, dt, dtheta, dvel, init, layout, aiding, gnss, config, options,
                          latency_s, indices, alignment, imu, quality=None):
     """The configuration (and layout, start) with the noise model identified by
@@ -783,7 +804,7 @@ def identify_noise_model(t_imu, dt, dtheta, dvel, init, layout, aiding, gnss, co
     :func:`insproc.estimation.tuning.checked`). Its forward passes run on
     ``config.tuning.window_s`` of the log after the start, with the IMU increments summed down
     to ``max_imu_rate_hz`` and the covariance stepped by ``covariance_step_s``."""
-    from .estimation import tuning
+    from .estimation import scale_factor_id, tuning
 
     tc = config.tuning
     rate = 1.0 / float(np.median(dt))
@@ -811,35 +832,46 @@ def identify_noise_model(t_imu, dt, dtheta, dvel, init, layout, aiding, gnss, co
     quality = assessed(gnss, config.gnss, quality)
     quality_q = assess_gnss_quality(gnss_q, config.gnss)  # the thinned fixes, once
 
-    def quick(cfg: Config, outages):
+    def quick(cfg: Config, outages, gnss_indices=indices):
         # the candidate's filter settings and GNSS measurements for a quick pass
         cfg = dataclasses.replace(cfg, filter=dataclasses.replace(
             cfg.filter, max_propagation_step_s=max(cfg.filter.max_propagation_step_s,
                                                    tc.covariance_step_s)))
         g = dataclasses.replace(cfg.gnss, latency_s=latency_s)
         return cfg, gnss_measurements(gnss_q, dataclasses.replace(cfg, gnss=g), outages,
-                                      *indices, quality_q)
+                                      *gnss_indices, quality_q)
 
     def evaluate(cfg: Config):
         lay, start = _with_error_states(cfg, layout, init, aiding, gnss, quality)
+        # a candidate with the IMU scale-factor states (scale_factor_id): the aux states move
+        lay, start, idx = scale_factor_id.with_scale_states(lay, start, cfg.imu, indices) \
+            if cfg.imu.estimate_scale_factors else (lay, start, indices)
         # INS and GNSS only: the vehicle constraints and the other aiding keep their configured
         # noise in the final run, and one that is wrong (a false rest, a crooked mounting) must
         # not be "explained" by the IMU noise model (see tuning.SCORED_RECORDS)
-        cfg, meas = quick(cfg, options.gnss_outages)
+        cfg, meas = quick(cfg, options.gnss_outages, idx)
         return _filter_and_smooth(t_q, dt_q, dth_q, dv_q, start, meas, lay, cfg, out_q, False,
                                   None)[2]
+
+    whole_log = {}  # start time -> the decimated IMU from there to the end
 
     def withheld(run, windows):
         # the self-test (tuning.checked): a quick pass over the whole log from the run's start
         # with every aid of the final run, GNSS withheld over the windows too; the forward
-        # solution inside them against the withheld fixes
-        cfg, lay, start = run
-        cfg, meas = quick(cfg, list(options.gnss_outages) + list(windows))
-        t_w, dt_w, dth_w, dv_w = decimated(start.time_s, t_imu[-1])
+        # solution inside them against the withheld fixes; ``run`` is (config, layout, start,
+        # aiding measurements, GNSS state indices) of that run
+        cfg, lay, start, aid, idx = run
+        cfg, meas = quick(cfg, list(options.gnss_outages) + list(windows), idx)
+        # decimated once per start, not once per pass (3 passes per model, and both models
+        # usually start at the same epoch): on the 1 h log each decimation is 0.1 CPU-s
+        key = float(start.time_s)
+        if key not in whole_log:
+            whole_log[key] = decimated(start.time_s, t_imu[-1])
+        t_w, dt_w, dth_w, dv_w = whole_log[key]
         out_t = np.concatenate([np.arange(a, a + d, 0.5) for a, d in windows]) - latency_s
         out_t = out_t[(out_t >= start.time_s) & (out_t <= t_w[-1])]
-        fwd = _filter_and_smooth(t_w, dt_w, dth_w, dv_w, start, meas + aiding.measurements, lay,
-                                 cfg, out_t, False, None)[0]
+        fwd = _filter_and_smooth(t_w, dt_w, dth_w, dv_w, start, meas + aid, lay, cfg, out_t,
+                                 False, None)[0]
         rows = outage_drift(windows, [fwd], gnss, cfg.gnss.lever_arm_m, None, latency_s)
         for r in rows:  # the fixes' sigma as this run's model takes it
             if "reference_sigma_h_end_m" in r.get("forward", {}):
@@ -847,10 +879,19 @@ def identify_noise_model(t_imu, dt, dtheta, dvel, init, layout, aiding, gnss, co
         return rows
 
     tuned, report = tuning.identify(evaluate, config, alignment, imu)
+    if tc.scale_factors:
+        tuned, report["scale_factors"] = scale_factor_id.identify(
+            evaluate, lambda inn: tuning.innovation_loglik(inn, config.filter.gate_probability,
+                                                           tc.trim_fraction)[0],
+            tuned, scale_factor_id.excitation(dt_q, dth_q, dv_q))
+        # reported with the other identified parameters
+        report["parameters"].update(report["scale_factors"].pop("parameters"))
     report["pass"] = {"window_s": float(t_q[-1] - init.time_s) if n else 0.0,
                       "imu_rate_hz": rate / k, "gnss_every": every,
                       "covariance_step_s": tc.covariance_step_s}
     layout, init = _with_error_states(tuned, layout, init, aiding, gnss, quality)
+    if tuned.imu.estimate_scale_factors:
+        layout, init, _ = scale_factor_id.with_scale_states(layout, init, tuned.imu)
     return tuned, layout, init, report, withheld
 
 

@@ -308,7 +308,8 @@ MOTION_LEAD_S = 3.0
 
 def align(log: Log, imu_model: ImuModel, heading_source: str = "auto",
           initial_yaw: float | None = None, initial_yaw_sigma: float | None = None,
-          window: tuple | None = None, ground_vehicle: bool = False) -> Alignment:
+          window: tuple | None = None, ground_vehicle: bool = False,
+          periods: list[StationaryPeriod] | None = None) -> Alignment:
     """Align on ``log``; see the module docstring. Angles in radians; ``window`` in seconds.
 
     Every candidate is considered: each rest period (levelled there, with the heading from a
@@ -324,6 +325,10 @@ def align(log: Log, imu_model: ImuModel, heading_source: str = "auto",
     overrides every heading source. ``ground_vehicle``: the vehicle rolls on wheels, nose along
     its track, so the course over ground is trusted without turns and with a narrow crab sigma
     (``heading_source="course"`` says the same).
+    ``periods``: the log's rest periods when the caller has them already (``detect_stationary(
+    log.imu, log.gnss)``, e.g. the ``stationary_periods`` of an earlier alignment of the same
+    log): they depend on the samples only, not on ``imu_model``, and are most of the cost of an
+    alignment on a long log (a realignment with an identified model redid them).
     Raises InsprocError when no alignment is possible, naming what would make one possible.
     """
     if heading_source not in HEADING_SOURCES:
@@ -334,7 +339,8 @@ def align(log: Log, imu_model: ImuModel, heading_source: str = "auto",
         raise InsprocError(f"{log.source}: no IMU samples to align on; the log needs an IMU "
                            "stream (check --imu, or enable IMU logging on the vehicle)")
     warnings: list[str] = []
-    periods = detect_stationary(imu, log.gnss)
+    if periods is None:
+        periods = detect_stationary(imu, log.gnss)
     reasons: dict[str, str] = {}
     # asking for the course says the nose follows the track, as a wheeled vehicle's does
     ground_vehicle = ground_vehicle or heading_source == "course"

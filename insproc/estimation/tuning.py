@@ -404,6 +404,8 @@ def format_report(report: dict) -> list[str]:
                      f"{p['source_of_start']})")
     for name, value in report.get("fixed", {}).items():
         lines.append(f"  {name:>26}: {value:.4g} (fixed in the configuration file)")
+    if report.get("scale_factors"):  # (see scale_factor_id)
+        lines.append(f"  {'scale factors':>26}: {report['scale_factors']['note']}")
     st = report.get("self_test")
     if st:
         lines.append(f"  self-test ({st['passes']} passes, GNSS withheld {st['window_s'] or 0:.0f} s "
