@@ -883,7 +883,7 @@ def identify_noise_model(t_imu, dt, dtheta, dvel, init, layout, aiding, gnss, co
         tuned, report["scale_factors"] = scale_factor_id.identify(
             evaluate, lambda inn: tuning.innovation_loglik(inn, config.filter.gate_probability,
                                                            tc.trim_fraction)[0],
-            tuned, scale_factor_id.excitation(dt_q, dth_q, dv_q))
+            tuned, scale_factor_id.excitation(dt_q, dth_q))
         # reported with the other identified parameters
         report["parameters"].update(report["scale_factors"].pop("parameters"))
     report["pass"] = {"window_s": float(t_q[-1] - init.time_s) if n else 0.0,

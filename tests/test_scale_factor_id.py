@@ -60,7 +60,6 @@ def test_yaw_gyro_scale_error_is_identified_and_bracketed(track_log, track_runs)
     sf = nm["scale_factors"]
     assert sf["tried"] and sf["kept"], sf["note"]
     assert sf["shown_by_motion"]["gyro"]["axes"] == ["z"]
-    assert not sf["shown_by_motion"]["accel"]["shown"]
     assert sf["loglik_gain"] > sf["loglik_threshold"]
     p = nm["parameters"]["gyro_scale_sigma_ppm"]
     assert p["identified"]
@@ -111,18 +110,16 @@ def test_a_drive_without_turns_does_not_try_the_scale_factors():
 def test_excitation_counts_turns_not_vibration():
     dt = np.full(6000, 0.01)  # 60 s at 100 Hz
     rng = np.random.default_rng(0)
-    dv = np.tile([0.0, 0.0, -9.81 * 0.01], (6000, 1))
     # strong vibration (0.5 rad/s white rate noise), no net rotation
     shaking = rng.normal(0.0, 0.5 * 0.01, (6000, 3))
-    exc = scale_factor_id.excitation(dt, shaking, dv)
+    exc = scale_factor_id.excitation(dt, shaking)
     assert max(exc["rotation_rad"]) < 0.2 * scale_factor_id.MIN_ROTATION_RAD
     assert not scale_factor_id.shown_by_motion(exc)["gyro"]["shown"]
     # three full turns about z within the minute
     turning = shaking.copy()
     turning[:, 2] += 3 * 2 * math.pi / 6000
-    exc = scale_factor_id.excitation(dt, turning, dv)
-    shown = scale_factor_id.shown_by_motion(exc)
-    assert shown["gyro"]["axes"] == ["z"] and not shown["accel"]["shown"]
+    exc = scale_factor_id.excitation(dt, turning)
+    assert scale_factor_id.shown_by_motion(exc)["gyro"]["axes"] == ["z"]
     assert exc["rotation_rad"][2] == pytest.approx(6 * math.pi, rel=0.05)
 
 

@@ -3,20 +3,21 @@
 A gyro scale-factor error ``s`` turns a rotation by ``theta`` into an attitude error ``s theta``:
 a car that keeps turning one way (a racetrack, a roundabout) gains 0.3 deg of heading per
 half lap from 3000 ppm, which no bias explains, and it grows through a GNSS outage. A log
-whose vehicle hardly rotates about an axis says nothing about that axis's scale factor, and an
-accelerometer scale factor only shows where the specific force on an axis changes by a large
-share of g (on a level vehicle the vertical one is indistinguishable from the bias).
+whose vehicle hardly rotates about an axis says nothing about that axis's scale factor.
 
-So the scale-factor states (:attr:`insproc.config.ImuModel.estimate_scale_factors`) are tried
-only for the sensors whose motion is large enough (:func:`excitation`, :func:`shown_by_motion`):
-their 1-sigma (one value per triad, log space) is searched by the innovation likelihood of the
+So the gyro scale-factor states (:attr:`insproc.config.ImuModel.estimate_scale_factors`) are
+tried only when the motion is large enough (:func:`excitation`, :func:`shown_by_motion`): their
+1-sigma (one value for the triad, log space) is searched by the innovation likelihood of the
 same quick passes as the rest of the noise model (:mod:`.tuning`), and the states are kept
 only when the best likelihood beats the model without them by more than the chi-square
 threshold of the likelihood-ratio test (:data:`LR_PROBABILITY`, one degree of freedom per
-sigma searched). The curvature of the likelihood at the optimum gives the sigma's uncertainty
-as a factor, as for the other parameters. When kept, the triad the motion does not show gets
-its states too (the filter estimates both triads or neither) with a small sigma
-(:data:`HELD_PPM`), so that they neither help nor hurt.
+sigma searched) and the likelihood's curvature pins the sigma (which gives its uncertainty as
+a factor, as for the other parameters). The filter estimates the accelerometer's scale
+factors together with the gyro's or neither: when kept, the accelerometer's get a small sigma
+(:data:`HELD_PPM`), so that they neither help nor hurt. (Accelerometer scale factors are not
+identified: on a level vehicle the vertical one is indistinguishable from the bias, and on
+the sample copter a likelihood gain from them, with a sigma it did not pin, was the noise of
+one flip.)
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ import math
 import numpy as np
 
 from ..chisquare import chi2
-from ..config import G0, Config
+from ..config import Config
 from .state_index import N_CORE, N_SCALE, SA, SG, StateLayout
 
 #: the motion is summed over blocks this long before its size is taken, s: vibration and
@@ -37,54 +38,38 @@ EXCITATION_BLOCK_S = 1.0
 #: axis within the passes' stretch (the sum of the blocks' absolute angles): two full turns,
 #: e.g. four 180-degree turns of a racetrack; 3000 ppm then leaves 2.2 deg unexplained
 MIN_ROTATION_RAD = 4.0 * math.pi
-#: an accelerometer's scale factor is tried when the specific force on one body axis spans at
-#: least this (5th to 95th percentile of the block means): half a g of manoeuvring
-MIN_FORCE_SPAN_M_S2 = 0.5 * G0
 #: likelihood-ratio test: the states are kept when 2 (L_with - L_without) exceeds the
 #: chi-square quantile at this probability (degrees of freedom: the sigmas searched)
 LR_PROBABILITY = 0.99
 #: search range of the sigmas, ppm (10 ppm is a navigation-grade IMU, 30000 ppm a 3 % error)
 BOUNDS_PPM = (10.0, 30000.0)
-#: sigma of the triad the motion does not show when the other triad's states are kept, ppm
+#: sigma of the accelerometer scale factors when the gyro's are kept, ppm
 HELD_PPM = 100.0
 #: forward passes at most for the search (the starting point and the model without included)
 MAX_EVALUATIONS = 12
-#: the triads: name, ImuModel sigma attribute, report name
-TRIADS = (("gyro", "gyro_scale_sigma", "gyro_scale_sigma_ppm"),
-          ("accel", "accel_scale_sigma", "accel_scale_sigma_ppm"))
+#: the triads identified: name, ImuModel sigma attribute, report name
+TRIADS = (("gyro", "gyro_scale_sigma", "gyro_scale_sigma_ppm"),)
+#: the ImuModel sigma attributes of every scale-factor triad the filter estimates
+SCALE_SIGMAS = ("accel_scale_sigma", "gyro_scale_sigma")
 
 
-def excitation(dt, dtheta, dvel) -> dict:
-    """How much the motion shows the scale factors: per body axis (x, y, z), the rotation (sum
-    over :data:`EXCITATION_BLOCK_S` blocks of the absolute net angle, rad) and the span of the
-    blocks' mean specific force (5th to 95th percentile, m/s^2). ``dt`` (N,) s and the
-    increments ``dtheta`` (N, 3) rad and ``dvel`` (N, 3) m/s of the stretch the passes use."""
+def excitation(dt, dtheta) -> dict:
+    """How much the motion shows the gyro scale factors: per body axis (x, y, z), the rotation
+    (sum over :data:`EXCITATION_BLOCK_S` blocks of the absolute net angle, rad). ``dt`` (N,) s
+    and the angle increments ``dtheta`` (N, 3) rad of the stretch the passes use."""
     dt = np.asarray(dt, float)
-    n = len(dt)
-    if n < 2:
-        return {"rotation_rad": [0.0] * 3, "force_span_m_s2": [0.0] * 3, "duration_s": 0.0}
-    k = max(1, int(round(EXCITATION_BLOCK_S / float(np.median(dt)))))
-    m = n // k
-    if m < 1:
-        return {"rotation_rad": [0.0] * 3, "force_span_m_s2": [0.0] * 3,
-                "duration_s": float(dt.sum())}
-    blocks = slice(0, m * k)
-    angle = np.asarray(dtheta, float)[blocks].reshape(m, k, 3).sum(axis=1)
-    block_dt = dt[blocks].reshape(m, k).sum(axis=1)
-    force = np.asarray(dvel, float)[blocks].reshape(m, k, 3).sum(axis=1) / block_dt[:, None]
-    span = np.percentile(force, 95, axis=0) - np.percentile(force, 5, axis=0)
+    k = max(1, int(round(EXCITATION_BLOCK_S / float(np.median(dt))))) if len(dt) else 1
+    m = len(dt) // k
+    angle = np.asarray(dtheta, float)[:m * k].reshape(m, k, 3).sum(axis=1)
     return {"rotation_rad": [float(x) for x in np.abs(angle).sum(axis=0)],
-            "force_span_m_s2": [float(x) for x in span], "duration_s": float(dt.sum())}
+            "duration_s": float(dt.sum())}
 
 
 def shown_by_motion(exc: dict) -> dict:
-    """Per triad ("gyro", "accel"), whether the motion (:func:`excitation`) shows its scale
+    """Per triad identified ("gyro"), whether the motion (:func:`excitation`) shows its scale
     factors on at least one axis, and which axes."""
-    rot = np.asarray(exc["rotation_rad"], float)
-    span = np.asarray(exc["force_span_m_s2"], float)
-    axes = {"gyro": [a for a, r in zip("xyz", rot) if r >= MIN_ROTATION_RAD],
-            "accel": [a for a, s in zip("xyz", span) if s >= MIN_FORCE_SPAN_M_S2]}
-    return {name: {"shown": bool(ax), "axes": ax} for name, ax in axes.items()}
+    axes = [a for a, r in zip("xyz", exc["rotation_rad"]) if r >= MIN_ROTATION_RAD]
+    return {"gyro": {"shown": bool(axes), "axes": axes}}
 
 
 def with_scale_states(layout: StateLayout, init, imu, indices=()):
@@ -139,9 +124,7 @@ def identify(evaluate, loglik, config: Config, exc: dict) -> tuple[Config, dict]
         rot = max(exc["rotation_rad"])
         report["note"] = (f"not identified: the motion does not show them (at most "
                           f"{math.degrees(rot):.0f} deg of rotation about a body axis, "
-                          f"{math.degrees(MIN_ROTATION_RAD):.0f} needed; specific force spans "
-                          f"at most {max(exc['force_span_m_s2']):.2f} m/s^2, "
-                          f"{MIN_FORCE_SPAN_M_S2:.2f} needed)")
+                          f"{math.degrees(MIN_ROTATION_RAD):.0f} needed)")
         return config, report
     report["tried"] = True
     lo = math.log(BOUNDS_PPM[0] * 1e-6)
@@ -152,7 +135,7 @@ def identify(evaluate, loglik, config: Config, exc: dict) -> tuple[Config, dict]
     cache: dict = {}
 
     def config_at(x) -> Config:
-        values = {attr: HELD_PPM * 1e-6 for _, attr, _ in TRIADS}
+        values = {attr: HELD_PPM * 1e-6 for attr in SCALE_SIGMAS}
         values.update({attr: float(math.exp(xi)) for (_, attr, _), xi in zip(triads, x)})
         return dataclasses.replace(config, imu=dataclasses.replace(
             config.imu, estimate_scale_factors=True, **values))
@@ -186,39 +169,26 @@ def identify(evaluate, loglik, config: Config, exc: dict) -> tuple[Config, dict]
                   loglik_threshold=threshold, evaluations=count["n"],
                   failed_evaluations=count["failed"])
     names = ", ".join(t[0] for t in triads)
-    if not (gain > threshold):
-        report["note"] = (f"{names} scale factors tried (the motion shows them) and not kept: "
-                          f"log-likelihood gain {gain:.2f}, {threshold:.2f} needed")
+    pinned = np.isfinite(curvature) & (curvature > MIN_CURVATURE)
+    if not (gain > threshold and pinned.all()):
+        why = (f"log-likelihood gain {gain:.2f}, {threshold:.2f} needed" if not gain > threshold
+               else f"log-likelihood gain {gain:.2f} ({threshold:.2f} needed) but the likelihood "
+                    "does not pin their sigma")
+        report["note"] = f"{names} scale factors tried (the motion shows them) and not kept: {why}"
         return config, report
     report["kept"] = True
-    tuned = config_at(x)
     for i, (name, attr, pname) in enumerate(triads):
         value = math.exp(x[i]) * 1e6
-        shows = ("rotation about" if name == "gyro" else "specific force on")
-        entry = {"value": value, "start": math.exp(x0[i]) * 1e6, "bounds": list(BOUNDS_PPM),
-                 "at_bound": bool(abs(x[i] - lo) < 1e-6 or abs(x[i] - hi) < 1e-6),
-                 "preset": getattr(config.imu, attr) * 1e6,
-                 "source_of_start": f"preset / configuration (shown by the {shows} "
-                                    f"{', '.join(shown[name]['axes'])})"}
-        ci = curvature[i]
-        if np.isfinite(ci) and ci > MIN_CURVATURE:
-            factor = math.exp(1.0 / math.sqrt(ci))
-            entry.update(sigma_factor=factor, range_1sigma=[value / factor, value * factor],
-                         identified=True)
-        else:
-            entry.update(sigma_factor=None, identified=False)
-        report["parameters"][pname] = entry
-    held = [t[0] for t in TRIADS if t not in triads]
+        factor = math.exp(1.0 / math.sqrt(curvature[i]))
+        report["parameters"][pname] = {
+            "value": value, "start": math.exp(x0[i]) * 1e6, "bounds": list(BOUNDS_PPM),
+            "at_bound": bool(abs(x[i] - lo) < 1e-6 or abs(x[i] - hi) < 1e-6),
+            "preset": getattr(config.imu, attr) * 1e6,
+            "source_of_start": "preset / configuration (shown by the rotation about "
+                               + ", ".join(shown[name]["axes"]) + ")",
+            "sigma_factor": factor, "range_1sigma": [value / factor, value * factor],
+            "identified": True}
     report["note"] = (f"{names} scale factors estimated: log-likelihood gain {gain:.2f} over "
-                      f"the model without them ({threshold:.2f} needed)"
-                      + (f"; {', '.join(held)} scale factors held at {HELD_PPM:g} ppm (the "
-                         "motion does not show them)" if held else ""))
-    return tuned, report
-
-
-def format_report(report: dict | None) -> list[str]:
-    """Summary line of the scale-factor identification (the parameters are printed with the
-    other identified ones)."""
-    if not report:
-        return []
-    return [f"  scale factors: {report.get('note', '')}"]
+                      f"the model without them ({threshold:.2f} needed); accelerometer scale "
+                      f"factors held at {HELD_PPM:g} ppm (not identified)")
+    return config_at(x), report
