@@ -901,7 +901,8 @@ CHECK_UNITS = {
 #: unit of the noise-model section's check values (its "identification" is not the GNSS
 #: error model's, whose value is a correlation time)
 NOISE_MODEL_UNITS = {"identification": "log-likelihood gain",
-                     "self-test": "1 = identified model used", "what remains": "checks"}
+                     "self-test": "1 = identified model used", "what remains": "checks",
+                     "scale factors": "1 = scale-factor states estimated"}
 
 
 def check_unit(check: dict) -> str:
