@@ -742,6 +742,8 @@ ANISOTROPY_WARN = 3.0
 def noise_model(stats: dict, consistency_by_name: dict) -> dict | None:
     """The noise model ``solve`` identified (``stats["noise_model"]``, see
     :mod:`insproc.estimation.tuning`) with its checks; None when it was not identified."""
+    from .estimation.tuning import uncertainty_text
+
     nm = (stats or {}).get("noise_model")
     if not nm:
         return None
@@ -754,11 +756,16 @@ def noise_model(stats: dict, consistency_by_name: dict) -> dict | None:
         _f(gain, 1), "innovation log-likelihood gain over the starting model (>= 0 by "
         "construction); warn if candidate passes failed",
         f"{nm.get('evaluations')} passes, {nm.get('updates')} updates; "
-        + ", ".join(f"{k} {v['value']:.3g}" + (f" x/ {v['sigma_factor']:.2f}"
-                                              if v.get("sigma_factor") else " (not identified)")
+        + ", ".join(f"{k} {v['value']:.3g}{uncertainty_text(v)}"
                     for k, v in nm.get("parameters", {}).items())
         + (f"; the log cannot show {', '.join(unid)}: kept at the start unless a "
            "likelihood-ratio test took the move" if unid else "")))
+    sf = nm.get("scale_factors")
+    if sf:  # (see insproc.estimation.scale_factor_id)
+        checks.append(_check(
+            "noise model", "scale factors", PASS, int(bool(sf.get("kept"))),
+            "1: the IMU scale-factor states are estimated (the motion shows them and the "
+            "likelihood-ratio test took them); 0: not estimated", sf.get("note", "")))
     st = nm.get("self_test")
     if st:
         # a kept preset is the safe outcome, not a fault of the log
@@ -914,7 +921,8 @@ CHECK_UNITS = {
 #: unit of the noise-model section's check values (its "identification" is not the GNSS
 #: error model's, whose value is a correlation time)
 NOISE_MODEL_UNITS = {"identification": "log-likelihood gain",
-                     "self-test": "1 = identified model used", "what remains": "checks"}
+                     "self-test": "1 = identified model used", "what remains": "checks",
+                     "scale factors": "1 = scale-factor states estimated"}
 
 
 def check_unit(check: dict) -> str:

@@ -28,7 +28,7 @@ import numpy as np
 
 from ..config import G0, ImuModel
 from ..errors import InsprocError
-from ..log import GnssData, ImuData, Log
+from ..log import RATE_BLOCK, GnssData, ImuData, Log
 from ..nav import earth
 from ..nav.attitude import rotation_from_euler, wrap_angle
 from .heading import (
@@ -205,10 +205,6 @@ def _position_near(gnss: GnssData | None, t: float) -> np.ndarray | None:
     return np.median(gnss.lla[near if near.any() else ok], axis=0)
 
 
-#: IMU rows converted to rates at a time where a statistic of the whole log is taken
-RATE_BLOCK = 1 << 18
-
-
 def _gyro_rate_percentile(imu: ImuData, q: float) -> float:
     """``np.percentile(np.linalg.norm(imu.rates()[0], axis=1), q)``, the same number, with
     the rates converted a block at a time: one float per sample in memory, not the rates."""
@@ -217,13 +213,6 @@ def _gyro_rate_percentile(imu: ImuData, q: float) -> float:
     for a in range(0, n, RATE_BLOCK):
         norms[a:a + RATE_BLOCK] = np.linalg.norm(imu.rates(slice(a, a + RATE_BLOCK))[0], axis=1)
     return float(np.percentile(norms, q, overwrite_input=True))
-
-
-def _median_specific_force(imu: ImuData) -> np.ndarray:
-    """``np.median(imu.rates()[1], axis=0)``, the same numbers, one axis at a time: one float
-    per sample in memory besides the intervals, not the rates."""
-    return np.array([np.median(imu.rate_column("accel", k), overwrite_input=True)
-                     for k in range(3)])
 
 
 def _check_units(imu: ImuData, f_norm: float, roll: float, pitch: float,
@@ -308,7 +297,8 @@ MOTION_LEAD_S = 3.0
 
 def align(log: Log, imu_model: ImuModel, heading_source: str = "auto",
           initial_yaw: float | None = None, initial_yaw_sigma: float | None = None,
-          window: tuple | None = None, ground_vehicle: bool = False) -> Alignment:
+          window: tuple | None = None, ground_vehicle: bool = False,
+          periods: list[StationaryPeriod] | None = None) -> Alignment:
     """Align on ``log``; see the module docstring. Angles in radians; ``window`` in seconds.
 
     Every candidate is considered: each rest period (levelled there, with the heading from a
@@ -324,6 +314,10 @@ def align(log: Log, imu_model: ImuModel, heading_source: str = "auto",
     overrides every heading source. ``ground_vehicle``: the vehicle rolls on wheels, nose along
     its track, so the course over ground is trusted without turns and with a narrow crab sigma
     (``heading_source="course"`` says the same).
+    ``periods``: the log's rest periods when the caller has them already (``detect_stationary(
+    log.imu, log.gnss)``, e.g. the ``stationary_periods`` of an earlier alignment of the same
+    log): they depend on the samples only, not on ``imu_model``, and are most of the cost of an
+    alignment on a long log (a realignment with an identified model redid them).
     Raises InsprocError when no alignment is possible, naming what would make one possible.
     """
     if heading_source not in HEADING_SOURCES:
@@ -334,7 +328,8 @@ def align(log: Log, imu_model: ImuModel, heading_source: str = "auto",
         raise InsprocError(f"{log.source}: no IMU samples to align on; the log needs an IMU "
                            "stream (check --imu, or enable IMU logging on the vehicle)")
     warnings: list[str] = []
-    periods = detect_stationary(imu, log.gnss)
+    if periods is None:
+        periods = detect_stationary(imu, log.gnss)
     reasons: dict[str, str] = {}
     # asking for the course says the nose follows the track, as a wheeled vehicle's does
     ground_vehicle = ground_vehicle or heading_source == "course"
@@ -629,7 +624,7 @@ def _moving_alignments(log, imu_model, periods, heading_source, ground_vehicle, 
     gv = gnss_velocity(log.gnss) if log.gnss is not None else None
     warnings = list(warnings)
     if not periods:
-        f_med = _median_specific_force(imu)
+        f_med = imu.median_specific_force()
         _check_units(imu, np.linalg.norm(f_med), *level_from_specific_force(f_med), warnings)
 
     def level(t):
@@ -713,7 +708,7 @@ def _user_heading_without_rest(log, imu_model, initial_yaw, initial_yaw_sigma, p
     gv = gnss_velocity(log.gnss) if log.gnss is not None else None
     lla = _position_near(log.gnss, float(imu.time_s[0]))
     lat, height = _latitude(lla)
-    f_med = _median_specific_force(imu)
+    f_med = imu.median_specific_force()
     warnings = list(warnings)
     _check_units(imu, np.linalg.norm(f_med), *level_from_specific_force(f_med), warnings)
     roll, pitch, tilt, stretch = quasi_static_level(imu, gv, float(imu.time_s[0]),
