@@ -16,7 +16,6 @@ import dataclasses
 import math
 
 import numpy as np
-import pytest
 
 from insproc import sim
 from insproc.chisquare import chi2

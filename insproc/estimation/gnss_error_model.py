@@ -42,9 +42,10 @@ vehicles whose engine runs while they stand. A log's own rest periods show its n
 white scatter of the ZARU's window-mean gyro from the differences of successive windows
 (angle random walk plus vibration; the bias drift over a rest is the filter's bias states'
 business, not the ZARU's noise), and the IMU's velocity wobble inside each ZUPT window from
-the de-meaned accelerometer beyond what its white noise and its bias drift explain (sway). The identified sigma replaces the
-configured one only downwards (a larger scatter than configured is reported, never used: that
-would hide a detector that took slow motion for rest), and never below a floor.
+the de-meaned accelerometer beyond what its white noise and its bias drift explain (sway). The
+identified sigma replaces the configured one only downwards (a larger scatter than configured
+is reported, never used: that would hide a detector that took slow motion for rest), and never
+below a floor.
 
 **Receiver episodes** (:func:`receiver_episodes`): stretches of the final filter's GNSS
 position innovations with a high NIS, and whether they coincide with changes in satellite count
