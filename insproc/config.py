@@ -373,6 +373,9 @@ class Config:
     #: no vehicle profile was given (option or file): solve may take one the log shows
     #: (:mod:`insproc.log_hints`)
     vehicle_auto: bool = False
+    #: the user named the IMU preset (option or file): noise identification then starts from
+    #: it; otherwise from the grade the rest period's white noise shows (tuning.grade_prior)
+    preset_given: bool = False
 
     def as_dict(self) -> dict:
         """Plain-JSON view (for summary.json)."""
@@ -651,7 +654,8 @@ def load_config(path: str | Path | None = None, preset: str | None = None,
     name = preset or data.get("preset", "consumer")
     if not isinstance(name, str) or (preset is None and name not in IMU_PRESETS):
         raise InsprocError(f"{path}: preset = {name!r}: must be one of {', '.join(IMU_PRESETS)}")
-    cfg = Config(preset=name, imu=preset_imu(name))
+    cfg = Config(preset=name, imu=preset_imu(name),
+                 preset_given=preset is not None or "preset" in data)
     unknown = set(data) - {"preset", "imu", "gnss", "filter", "aiding", "tuning"}
     if unknown:
         raise InsprocError(

@@ -65,8 +65,12 @@ def test_identified_parameters_bracket_the_truth(runs):
     # the receiver's sigmas are the simulation's: scale 1
     for name in ("gnss_pos_sigma_scale", "gnss_vel_sigma_scale"):
         assert 0.8 < p[name]["value"] < 1.25, (name, p[name])
-    # the search started at the consumer preset (360 deg/h, 20 mg): a factor 36 and 10 off
-    assert p["gyro_bias_sigma_deg_h"]["start"] == pytest.approx(360.0)
+    # the search started from the grade its rest-period white noise shows (tuning.grade_prior:
+    # 0.3 deg/sqrt(h) lies between the consumer and industrial presets, so about 60 deg/h and
+    # 11 mg): this IMU's biases are 6x and 5x better than its white noise suggests, so the data
+    # has to move them there
+    assert 40.0 < p["gyro_bias_sigma_deg_h"]["start"] < 90.0, p["gyro_bias_sigma_deg_h"]
+    assert p["gyro_bias_sigma_deg_h"]["source_of_start"] == "grade of the white noise"
     truth = {"gyro_bias_sigma_deg_h": 10.0, "accel_bias_sigma_mg": 2.0,
              "gyro_arw_deg_sqrt_h": 0.3, "accel_vrw_m_s_sqrt_h": 0.05}
     # stated factors: the bias correlation time is the preset's (300/600 s against the true

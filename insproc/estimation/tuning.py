@@ -17,9 +17,17 @@ The parameters are searched in log space, one at a time (a coordinate search wit
 factor 4, then 2, and a parabola through the best three points), under a broad log-normal prior
 around the starting values: the rest-period noise figures of the alignment where it measured
 them, else the preset or the TOML file. Values the user set in the TOML file stay fixed. The
-curvature of L along each parameter at the optimum gives its uncertainty (as a factor); the
-innovations of real receivers are correlated in time, which makes L too sharp, so on real logs
-that uncertainty is a lower bound.
+Every move off the start must then pass a likelihood-ratio test, and the Hessian of L in log
+space over the parameters that moved or show curvature (with the prior) gives each one's
+marginal uncertainty, as a factor; a parameter that the log pins down less than the prior does
+is reported as not identified, at its start, with the prior's range. The innovations of real
+receivers are correlated in time, which makes L too sharp, so on real logs that uncertainty is
+a lower bound.
+
+The bias sigmas and correlation times start, unless the user named a preset, from the grade the
+rest period's white noise shows (:func:`grade_prior`): over minutes the likelihood sees the
+bias instability of a consumer or industrial IMU but not that of a navigation-grade one, and it
+never sees a correlation time of an hour.
 
 The white noise is per body axis: the rest period's per-axis scatter gives its shape (axis
 factors of root mean square 1, :func:`axis_factors`), the likelihood its level; both are
@@ -36,7 +44,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..chisquare import chi2
-from ..config import DEG, G0, SQRT_HOUR, Config
+from ..config import DEG, G0, IMU_PRESETS, SQRT_HOUR, Config, ImuModel
 
 #: search steps in log space: a factor 8, then 2
 STEPS = (math.log(8.0), math.log(2.0))
@@ -49,6 +57,9 @@ MIN_CURVATURE = 0.5
 #: log-likelihood gain per parameter that a move of an unidentified parameter must bring to
 #: stay (the likelihood-ratio test at 95 %: chi-square(1) 3.84 / 2)
 LR_MIN = 1.92
+#: smallest step (in log) of the Hessian's differences; a parameter closer than this to its
+#: bound (a white noise at its rest floor) is held there and left out of the Hessian
+MIN_HESSIAN_STEP = 0.05
 #: white-noise densities the rest period measured are their floor (see :func:`identify`)
 REST_FLOORED = ("gyro_arw", "accel_vrw")
 #: per-axis rest noise that differs less than this (max/min) is taken as isotropic
@@ -187,12 +198,35 @@ def axis_factors(per_axis) -> tuple | None:
     return tuple(float(x) for x in d / math.sqrt(np.mean(d ** 2)))
 
 
-def starting_model(config: Config, alignment, imu_data=None) -> tuple[Config, dict]:
+def grade_prior(imu: ImuModel) -> dict:
+    """Bias sigma and correlation time (SI, ``ImuModel`` attribute -> value) typical of the
+    grade that ``imu``'s white noise shows: the presets' values interpolated in log-log against
+    their white noise (the gyro's against the angle random walk, the accelerometer's against
+    the velocity random walk), held at the presets' ends. Better sensors drift less and more
+    slowly; a log of minutes cannot show a bias that wanders over an hour (a navigation-grade
+    gyro's 0.01 deg/h is invisible to 600 s of 1.5 m fixes), so that prior is all there is
+    for it, where the consumer preset is off by a factor of 36000."""
+    out = {}
+    for white, attrs in (("gyro_arw", ("gyro_bias_sigma", "gyro_bias_tau_s")),
+                         ("accel_vrw", ("accel_bias_sigma", "accel_bias_tau_s"))):
+        grades = sorted(IMU_PRESETS.values(), key=lambda m: getattr(m, white))
+        x = np.log([getattr(m, white) for m in grades])
+        for attr in attrs:
+            y = np.log([getattr(m, attr) for m in grades])
+            out[attr] = float(np.exp(np.interp(math.log(getattr(imu, white)), x, y)))
+    return out
+
+
+def starting_model(config: Config, alignment, imu_data=None,
+                   per_axis: dict | None = None) -> tuple[Config, dict]:
     """The configuration to start the search from and where each value came from: the
     alignment's rest-period white-noise densities and Allan bias instabilities where it
-    measured them (and the user did not fix them), else the preset's or the file's. With the
-    IMU samples (``imu_data``), the rest period's per-axis noise gives the white noise's axis
-    factors (:attr:`insproc.config.ImuModel.gyro_arw_axis_factors`) where it is anisotropic."""
+    measured them (and the user did not fix them); the bias sigmas and correlation times the
+    grade of that white noise shows (:func:`grade_prior`) where the user named no preset;
+    else the preset's or the file's. With the IMU samples (``imu_data``), the rest period's
+    per-axis noise (``per_axis``, else :func:`rest_noise_per_axis` of ``imu_data``) gives the
+    white noise's axis factors (:attr:`insproc.config.ImuModel.gyro_arw_axis_factors`) where
+    it is anisotropic."""
     sources = {}
     imu = config.imu
     measured = {
@@ -214,8 +248,20 @@ def starting_model(config: Config, alignment, imu_data=None) -> tuple[Config, di
             sources[attr] = "rest period"
         else:
             sources[attr] = f"preset {config.preset} / configuration"
-    per_axis = (rest_noise_per_axis(imu_data, getattr(alignment, "window", None))
-                if imu_data is not None else None)
+    if not config.preset_given:
+        prior = grade_prior(dataclasses.replace(imu, **changes))
+        for kind in ("gyro", "accel"):
+            sigma, tau = f"{kind}_bias_sigma", f"{kind}_bias_tau_s"
+            if math.isinf(getattr(imu, tau)) or any(
+                    f"imu.{a}" in config.fixed_noise for a in (sigma, tau)):
+                continue  # a random walk, or the user's bias model: kept
+            changes[tau] = prior[tau]
+            sources[tau] = "grade of the white noise"
+            if sources[sigma] != "rest period":
+                changes[sigma] = prior[sigma]
+                sources[sigma] = "grade of the white noise"
+    if per_axis is None and imu_data is not None:
+        per_axis = rest_noise_per_axis(imu_data, getattr(alignment, "window", None))
     for attr, key in (("gyro_arw", "gyro_arw_deg_sqrt_h"), ("accel_vrw", "accel_vrw_m_s_sqrt_h")):
         factors = axis_factors(per_axis[key]) if per_axis and sources[attr] == "rest period" \
             else None
@@ -237,7 +283,9 @@ def identify(evaluate, config: Config, alignment=None, imu=None) -> tuple[Config
     wall0 = time.perf_counter()
     tcfg = config.tuning
     gate = config.filter.gate_probability
-    start_cfg, sources = starting_model(config, alignment, imu)
+    per_axis = rest_noise_per_axis(imu, getattr(alignment, "window", None)) if imu is not None \
+        else None
+    start_cfg, sources = starting_model(config, alignment, imu, per_axis)
     params = [p for p in parameters(start_cfg) if not _is_fixed(p, start_cfg)]
     fixed = [p for p in parameters(start_cfg) if _is_fixed(p, start_cfg)]
     lo = np.array([math.log(p.bounds[0] / p.unit_factor) if p.bounds[0] > 0 else -np.inf
@@ -255,7 +303,9 @@ def identify(evaluate, config: Config, alignment=None, imu=None) -> tuple[Config
             lo[i] = x0[i]
     prior_sigma = math.log(max(tcfg.prior_factor, 1.0 + 1e-6))
     cache: dict = {}
-    count = {"n": 0, "failed": 0}
+    # the search's budget; the likelihood-ratio test and the Hessian after it get their own
+    # (at most n + 1 and n (n + 3) / 2 passes for n parameters)
+    count = {"n": 0, "failed": 0, "limit": tcfg.max_evaluations}
 
     def config_at(x):
         cfg = start_cfg
@@ -269,7 +319,7 @@ def identify(evaluate, config: Config, alignment=None, imu=None) -> tuple[Config
             return cache[key][0]
         if np.any(x < lo - 1e-9) or np.any(x > hi + 1e-9):
             return -math.inf  # outside the plausible range: not tried
-        if count["n"] >= tcfg.max_evaluations:
+        if count["n"] >= count["limit"]:
             return -math.inf
         count["n"] += 1
         try:
@@ -280,6 +330,12 @@ def identify(evaluate, config: Config, alignment=None, imu=None) -> tuple[Config
         prior = -0.5 * float(np.sum(((x - x0) / prior_sigma) ** 2))
         cache[key] = (ll + prior, ll, n, rej)
         return ll + prior
+
+    def loglik(x) -> float:
+        # the likelihood alone (no prior) at x, -inf where it cannot be had
+        score(x)
+        hit = cache.get(tuple(np.round(x, 6)))
+        return hit[1] if hit is not None else -math.inf
 
     x = x0.copy()
     score(x)  # fills the cache with the starting point
@@ -294,17 +350,41 @@ def identify(evaluate, config: Config, alignment=None, imu=None) -> tuple[Config
             # the likelihood hardly changes over a factor 8 either way: the log cannot show
             # this parameter (e.g. a white noise far below what the GNSS can see); no refining
             flat[i] = sweep == 0 and spread < FLAT_LOGLIK
-    # parameters the likelihood does not pin down (no curvature worth the name, or not
-    # bracketed) keep their starting values unless their moves pass a likelihood-ratio test
-    # (LR_MIN per parameter): a move bought with a fraction of a unit is this log's noise, not
-    # evidence (on the copter the accelerometer and gyro bias sigmas doubled that way, and the
-    # tilt the filter no longer held told after the flip)
-    identified = np.isfinite(curvature) & (curvature > MIN_CURVATURE)
-    moved = ~identified & (np.abs(x - x0) > 1e-9)
+    # every move must pass a likelihood-ratio test (LR_MIN per parameter moved off its start):
+    # a move bought with a unit or two is this log's noise, not evidence (on the copter the
+    # accelerometer and gyro bias sigmas doubled that way, and the tilt the filter no longer
+    # held told after the flip; on the navigation-grade simulation the accelerometer's white
+    # noise went 11x up its rest figure for 0.2 units of likelihood). Each moved parameter is
+    # tried back at its start; those that cost less than LR_MIN go back, together
+    searched = count["n"]
+    count["limit"] = searched + (len(params) + 1) * (len(params) + 2)
+    moved = np.abs(x - x0) > 1e-9
     if moved.any():
-        back = np.where(moved, x0, x)
-        if not score(x) - score(back) > LR_MIN * int(moved.sum()):
-            x = back if tuple(np.round(back, 6)) in cache else x0.copy()
+        ll_x = loglik(x)
+        weak = np.zeros(len(params), bool)
+        for i in np.flatnonzero(moved):
+            back = x.copy()
+            back[i] = x0[i]
+            weak[i] = not ll_x - loglik(back) > LR_MIN
+        if weak.any():
+            back = np.where(weak, x0, x)
+            if not ll_x - loglik(back) > LR_MIN * int(weak.sum()):
+                x = back if tuple(np.round(back, 6)) in cache else x0.copy()
+    # uncertainty: the marginal spread in log space from the Hessian of the likelihood over
+    # the parameters that moved or show curvature (their trade-offs included: on the
+    # in-between grade the gyro's white noise and bias instability explain the same
+    # innovations, and the curvature along each alone made both look tight), with the prior;
+    # a parameter the data pins down less than the prior does is reported as not identified
+    inside = np.minimum(x - lo, hi - x)
+    free = [i for i in range(len(params))
+            if inside[i] > MIN_HESSIAN_STEP
+            and (abs(x[i] - x0[i]) > 1e-9 or (np.isfinite(curvature[i])
+                                               and curvature[i] > MIN_CURVATURE))]
+    cov = _marginal_covariance(loglik, x, free, curvature, inside, prior_sigma)
+    log_sigma = {i: math.sqrt(cov[a, a]) for a, i in enumerate(free)} if cov is not None \
+        else {}
+    identified = np.array([i in log_sigma and log_sigma[i] ** 2 < 0.5 * prior_sigma ** 2
+                           for i in range(len(params))], bool)
     best = cache[tuple(np.round(x, 6))]
     tuned = config_at(x)
     report = {
@@ -314,10 +394,11 @@ def identify(evaluate, config: Config, alignment=None, imu=None) -> tuple[Config
         "loglik_start": first[1], "loglik_final": best[1],
         "loglik_gain": best[1] - first[1],
         "updates": best[2], "rejected_start": first[3], "rejected_final": best[3],
-        "evaluations": count["n"], "failed_evaluations": count["failed"],
+        "evaluations": searched, "check_evaluations": count["n"] - searched,
+        "failed_evaluations": count["failed"],
         "wall_s": time.perf_counter() - wall0,
     }
-    for p, xi, ci, ok in zip(params, x, curvature, identified):
+    for i, (p, xi, ok) in enumerate(zip(params, x, identified)):
         start_value = p.get(start_cfg) * p.unit_factor
         entry = {"value": math.exp(xi) * p.unit_factor, "start": start_value,
                  "bounds": list(p.bounds),
@@ -327,17 +408,24 @@ def identify(evaluate, config: Config, alignment=None, imu=None) -> tuple[Config
                  "source_of_start": sources.get(p.attr, "receiver sigmas")}
         if p.attr in REST_FLOORED and sources.get(p.attr) == "rest period":
             entry["floor"] = start_value  # (the rest period's)
+        if p.attr.endswith("_bias_sigma"):  # its correlation time, kept through the search
+            tau = p.attr.replace("_sigma", "_tau_s")
+            entry["tau_s"] = float(getattr(tuned.imu, tau))
+            entry["source_of_tau"] = sources.get(tau, f"preset {config.preset} / configuration")
         if ok:
-            factor = math.exp(1.0 / math.sqrt(ci))
+            factor = math.exp(log_sigma[i])
             entry["sigma_factor"] = factor
             entry["range_1sigma"] = [entry["value"] / factor, entry["value"] * factor]
             entry["identified"] = True
         else:
+            # not identified by this log: the value is the start's (the rest period's floor,
+            # the grade of the white noise, the preset or the receiver's sigmas), and its range
+            # is the prior's, not a measurement
             entry["sigma_factor"] = None
             entry["identified"] = False
+            entry["prior_range_1sigma"] = [entry["value"] / tcfg.prior_factor,
+                                           entry["value"] * tcfg.prior_factor]
         report["parameters"][p.name] = entry
-    per_axis = rest_noise_per_axis(imu, getattr(alignment, "window", None)) if imu is not None \
-        else None
     if per_axis is not None:
         report["rest_per_axis"] = per_axis
     kinds = ("gyro_arw", "accel_vrw", "gyro_bias", "accel_bias")
@@ -349,6 +437,41 @@ def identify(evaluate, config: Config, alignment=None, imu=None) -> tuple[Config
             else "isotropic")
         for k in kinds}
     return tuned, report
+
+
+def _marginal_covariance(loglik, x, free, curvature, inside, prior_sigma):
+    """Covariance in log space of the parameters ``free`` at ``x``: the inverse of the
+    likelihood's information (minus its Hessian, by central differences; off-diagonal terms
+    from one corner point per pair) plus the prior's, the information clipped at zero where
+    the differences make it indefinite. Steps per parameter of about one likelihood unit
+    (from the line search's ``curvature``), at most a factor 2 and inside the search range
+    (``inside``: distance to the nearer bound). None when a point cannot be evaluated."""
+    n = len(free)
+    if n == 0:
+        return np.zeros((0, 0))
+    h = np.array([min(math.log(2.0), max(MIN_HESSIAN_STEP, 1.0 / math.sqrt(c))
+                      if np.isfinite(c) and c > 0 else math.log(2.0), 0.999 * inside[i])
+                  for i, c in zip(free, curvature[free])])
+    f0 = loglik(x)
+
+    def at(steps):
+        y = x.copy()
+        for i, d in steps:
+            y[i] += d
+        return loglik(y)
+
+    fp = np.array([at([(i, h[a])]) for a, i in enumerate(free)])
+    fm = np.array([at([(i, -h[a])]) for a, i in enumerate(free)])
+    info = np.diag(-(fp - 2.0 * f0 + fm) / h ** 2)
+    for a in range(n):
+        for b in range(a + 1, n):
+            corner = at([(free[a], h[a]), (free[b], h[b])])
+            info[a, b] = info[b, a] = -(corner - fp[a] - fp[b] + f0) / (h[a] * h[b])
+    if not np.all(np.isfinite(info)):
+        return None
+    w, v = np.linalg.eigh(info)
+    info = (v * np.maximum(w, 0.0)) @ v.T
+    return np.linalg.inv(info + np.eye(n) / prior_sigma ** 2)
 
 
 def _line_search(score, x, i, step, f):
