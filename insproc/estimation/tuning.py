@@ -62,6 +62,10 @@ LR_MIN = 1.92
 MIN_HESSIAN_STEP = 0.05
 #: white-noise densities the rest period measured are their floor (see :func:`identify`)
 REST_FLOORED = ("gyro_arw", "accel_vrw")
+#: bias parameters the filter takes at the upper end of their 1-sigma range (see identify):
+#: the gyro's (the accelerometer's peaks sat at 0.98-1.13x the truth on the grid, and its
+#: upper end cost the industrial grade 3 % of smoothed position)
+BIAS_DRIVING = ("gyro_bias_sigma", "gyro_bias_rw")
 #: per-axis rest noise that differs less than this (max/min) is taken as isotropic
 ANISOTROPY_MIN = 1.25
 
@@ -386,7 +390,17 @@ def identify(evaluate, config: Config, alignment=None, imu=None) -> tuple[Config
     identified = np.array([i in log_sigma and log_sigma[i] ** 2 < 0.5 * prior_sigma ** 2
                            for i in range(len(params))], bool)
     best = cache[tuple(np.round(x, 6))]
-    tuned = config_at(x)
+    # the filter takes an identified gyro bias instability at the upper end of its 1-sigma
+    # range: from a record a few correlation times long the likelihood's peak of it sits low
+    # (industrial grade, the other parameters at the truth: 0.5-0.9x the truth over seeds 3-6;
+    # the in-between grade 0.8x), and a filter that expects too little bias wander drifts
+    # further in an outage (in-between grade: 0.63x the truth's sigma drifted 12 % further
+    # than the truth, 1.4x it 8 %)
+    used = x.copy()
+    for i, p in enumerate(params):
+        if identified[i] and p.attr in BIAS_DRIVING:
+            used[i] = min(x[i] + log_sigma[i], hi[i])
+    tuned = config_at(used)
     report = {
         "method": "innovation likelihood of quick forward passes, coordinate search in log space",
         "parameters": {},
@@ -400,13 +414,15 @@ def identify(evaluate, config: Config, alignment=None, imu=None) -> tuple[Config
     }
     for i, (p, xi, ok) in enumerate(zip(params, x, identified)):
         start_value = p.get(start_cfg) * p.unit_factor
-        entry = {"value": math.exp(xi) * p.unit_factor, "start": start_value,
+        entry = {"value": math.exp(used[i]) * p.unit_factor,
+                 "peak": math.exp(xi) * p.unit_factor, "start": start_value,
                  "bounds": list(p.bounds),
                  "at_bound": bool(abs(xi - lo[params.index(p)]) < 1e-6
                                   or abs(xi - hi[params.index(p)]) < 1e-6),
                  "preset": p.get(config) * p.unit_factor,
                  "source_of_start": sources.get(p.attr, "receiver sigmas")}
-        if p.attr in REST_FLOORED and sources.get(p.attr) == "rest period":
+        floored = p.attr in REST_FLOORED and sources.get(p.attr) == "rest period"
+        if floored:
             entry["floor"] = start_value  # (the rest period's)
         if p.attr.endswith("_bias_sigma"):  # its correlation time, kept through the search
             tau = p.attr.replace("_sigma", "_tau_s")
@@ -415,7 +431,7 @@ def identify(evaluate, config: Config, alignment=None, imu=None) -> tuple[Config
         if ok:
             factor = math.exp(log_sigma[i])
             entry["sigma_factor"] = factor
-            entry["range_1sigma"] = [entry["value"] / factor, entry["value"] * factor]
+            entry["range_1sigma"] = [entry["peak"] / factor, entry["peak"] * factor]
             entry["identified"] = True
         else:
             # not identified by this log: the value is the start's (the rest period's floor,
@@ -423,8 +439,11 @@ def identify(evaluate, config: Config, alignment=None, imu=None) -> tuple[Config
             # is the prior's, not a measurement
             entry["sigma_factor"] = None
             entry["identified"] = False
-            entry["prior_range_1sigma"] = [entry["value"] / tcfg.prior_factor,
-                                           entry["value"] * tcfg.prior_factor]
+            if floored and entry["at_bound"]:
+                entry["at_rest_floor"] = True  # a measurement (the rest period's), not a prior
+            else:
+                entry["prior_range_1sigma"] = [entry["value"] / tcfg.prior_factor,
+                                               entry["value"] * tcfg.prior_factor]
         report["parameters"][p.name] = entry
     if per_axis is not None:
         report["rest_per_axis"] = per_axis

@@ -1,0 +1,115 @@
+"""Noise identification's priors and uncertainties: the grade prior of the bias model, the
+marginal covariance from the likelihood's Hessian (trade-offs between parameters included), and
+a navigation-grade drive whose gyro bias instability 600 s of GNSS cannot show: reported as not
+identified with the prior's range, while the default run still matches the true model."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from insproc.config import IMU_PRESETS, load_config
+from insproc.estimation import tuning
+from insproc.pipeline import SolveOptions, solve
+from tests.tuning_grid import GRADES, OUTAGES, metrics, simulate
+
+
+def test_grade_prior_follows_the_presets_and_holds_at_their_ends():
+    for name, m in IMU_PRESETS.items():
+        prior = tuning.grade_prior(m)
+        for attr in ("gyro_bias_sigma", "gyro_bias_tau_s", "accel_bias_sigma",
+                     "accel_bias_tau_s"):
+            assert prior[attr] == pytest.approx(getattr(m, attr), rel=1e-9), (name, attr)
+    c, i = IMU_PRESETS["consumer"], IMU_PRESETS["industrial"]
+    # between two presets in log-log: the geometric means for the geometric-mean white noise
+    mid = dataclasses.replace(c, gyro_arw=math.sqrt(c.gyro_arw * i.gyro_arw),
+                              accel_vrw=math.sqrt(c.accel_vrw * i.accel_vrw))
+    prior = tuning.grade_prior(mid)
+    assert prior["gyro_bias_sigma"] == pytest.approx(
+        math.sqrt(c.gyro_bias_sigma * i.gyro_bias_sigma), rel=1e-9)
+    assert prior["accel_bias_tau_s"] == pytest.approx(
+        math.sqrt(c.accel_bias_tau_s * i.accel_bias_tau_s), rel=1e-9)
+    # noisier than the consumer preset (the Husky's 11 deg/sqrt(h) at rest): held there
+    loud = dataclasses.replace(c, gyro_arw=20.0 * c.gyro_arw, accel_vrw=5.0 * c.accel_vrw)
+    assert tuning.grade_prior(loud)["gyro_bias_sigma"] == pytest.approx(c.gyro_bias_sigma)
+    assert tuning.grade_prior(loud)["accel_bias_tau_s"] == pytest.approx(c.accel_bias_tau_s)
+
+
+def test_a_preset_the_user_names_is_the_start_not_the_grade_prior():
+    from types import SimpleNamespace
+
+    nav = IMU_PRESETS["navigation"]
+    alignment = SimpleNamespace(window=None, gyro_arw_rad_sqrt_s=nav.gyro_arw,
+                                accel_vrw_m_s_sqrt_s=nav.accel_vrw)
+    start, sources = tuning.starting_model(load_config(None, None), alignment)
+    assert start.imu.gyro_bias_sigma == pytest.approx(nav.gyro_bias_sigma)
+    assert start.imu.gyro_bias_tau_s == pytest.approx(nav.gyro_bias_tau_s)
+    assert sources["gyro_bias_sigma"] == "grade of the white noise"
+    named = load_config(None, "consumer")
+    start, sources = tuning.starting_model(named, alignment)
+    assert start.imu.gyro_bias_sigma == pytest.approx(IMU_PRESETS["consumer"].gyro_bias_sigma)
+    assert start.imu.gyro_bias_tau_s == pytest.approx(IMU_PRESETS["consumer"].gyro_bias_tau_s)
+    assert "grade" not in sources["gyro_bias_sigma"]
+
+
+def test_marginal_covariance_counts_the_trade_off_between_parameters():
+    # a quadratic log-likelihood with strongly correlated parameters 0 and 1 (the white noise
+    # and the bias instability explaining the same innovations) and a flat parameter 2
+    info = np.array([[40.0, -36.0, 0.0], [-36.0, 40.0, 0.0], [0.0, 0.0, 0.0]])
+    peak = np.array([0.3, -0.2, 0.0])
+
+    def loglik(x):
+        d = x - peak
+        return -0.5 * float(d @ info @ d)
+
+    prior_sigma = math.log(10.0)
+    cov = tuning._marginal_covariance(loglik, peak.copy(), [0, 1, 2],
+                                      np.array([40.0, 40.0, np.nan]), np.full(3, np.inf),
+                                      prior_sigma)
+    expected = np.linalg.inv(info + np.eye(3) / prior_sigma ** 2)
+    assert np.allclose(cov, expected, rtol=1e-6)
+    # the coordinate curvature alone (40) would claim a factor exp(1/sqrt(40)) = 1.17; the
+    # marginal is about 2.4x wider, and the flat parameter keeps the prior's spread
+    assert math.sqrt(cov[0, 0]) > 2.0 / math.sqrt(40.0)
+    assert cov[2, 2] == pytest.approx(prior_sigma ** 2)
+
+
+@pytest.fixture(scope="module")
+def navigation_runs():
+    model = GRADES["navigation"]
+    log = simulate(model)
+    true_cfg = load_config(None, None)
+    true_cfg.imu = dataclasses.replace(model)
+    return log, model, {
+        "true": solve(log, true_cfg, SolveOptions(gnss_outages=OUTAGES)),
+        "default": solve(log, load_config(None, None),
+                         SolveOptions(gnss_outages=OUTAGES, tune=True))}
+
+
+def test_unidentifiable_gyro_bias_is_reported_at_the_prior_and_the_drift_matches_truth(
+        navigation_runs):
+    log, model, runs = navigation_runs
+    p = runs["default"].stats["noise_model"]["parameters"]
+    gyro = p["gyro_bias_sigma_deg_h"]
+    truth = model.gyro_bias_sigma * 3600.0 / math.radians(1.0)  # 0.01 deg/h
+    # 600 s of 1.5 m fixes cannot show 0.01 deg/h: not identified, no interval of its own; the
+    # value is the grade prior's and the prior's range holds the truth (the search used to
+    # stop at 0.18 deg/h, where the likelihood is as flat as at 0.01)
+    assert not gyro["identified"] and gyro["sigma_factor"] is None, gyro
+    assert gyro["source_of_start"] == "grade of the white noise"
+    lo, hi = gyro["prior_range_1sigma"]
+    assert lo < truth < hi and gyro["value"] < 3.0 * truth, gyro
+    assert gyro["tau_s"] > 1800.0, gyro
+    # the accelerometer's bias is seen (it tilts the INS in every outage): its 1-sigma range
+    # from the Hessian holds the truth (0.025 mg)
+    accel = p["accel_bias_sigma_mg"]
+    truth_a = model.accel_bias_sigma / (1e-3 * 9.80665)
+    assert accel["identified"], accel
+    assert accel["range_1sigma"][0] < truth_a < accel["range_1sigma"][1], accel
+    # white noise held at the rest period's floor, reported so, not as an interval
+    assert p["accel_vrw_m_s_sqrt_h"].get("at_rest_floor"), p["accel_vrw_m_s_sqrt_h"]
+    m = {k: metrics(log, r) for k, r in runs.items()}
+    assert m["default"]["drift_m"] < 1.1 * m["true"]["drift_m"], (m["default"]["drift_m"],
+                                                                  m["true"]["drift_m"])
+    assert m["default"]["pos_rms_m"] < 1.1 * m["true"]["pos_rms_m"]
