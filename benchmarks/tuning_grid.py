@@ -60,9 +60,9 @@ def main() -> int:
                 rng = p.get("range_1sigma") or p.get("prior_range_1sigma") or [p["value"]] * 2
                 tau = (f", tau {p['tau_s']:.0f} s (truth {getattr(model, tau_attr):.0f})"
                        if "tau_s" in p and (tau_attr := attr.replace("_sigma", "_tau_s")) else "")
-                print(f"    {pname:24s} truth {getattr(model, attr) * factor:9.4g}  used "
-                      f"{p['value']:9.4g}, peak {p['peak']:9.4g} (1-sigma {rng[0]:.4g}-"
-                      f"{rng[1]:.4g}, start {p['start']:.4g}"
+                print(f"    {pname:24s} truth {getattr(model, attr) * factor:9.4g}  identified "
+                      f"{p['value']:9.4g} (1-sigma {rng[0]:.4g}-{rng[1]:.4g}, start "
+                      f"{p['start']:.4g}"
                       f"{', identified' if p['identified'] else ', not identified'}"
                       f"{' (prior range)' if 'prior_range_1sigma' in p else ''}"
                       f"{', at the rest floor' if p.get('at_rest_floor') else ''}{tau})")

@@ -64,11 +64,23 @@ def test_marginal_covariance_counts_the_trade_off_between_parameters():
         return -0.5 * float(d @ info @ d)
 
     prior_sigma = math.log(10.0)
-    cov = tuning._marginal_covariance(loglik, peak.copy(), [0, 1, 2],
-                                      np.array([40.0, 40.0, np.nan]), np.full(3, np.inf),
-                                      prior_sigma)
+    cov, grad = tuning._marginal_covariance(loglik, peak.copy(), [0, 1, 2],
+                                            np.array([40.0, 40.0, np.nan]), np.full(3, np.inf),
+                                            prior_sigma)
     expected = np.linalg.inv(info + np.eye(3) / prior_sigma ** 2)
     assert np.allclose(cov, expected, rtol=1e-6)
+    assert np.allclose(grad, 0.0, atol=1e-9)  # at the peak
+    # away from it the gradient is the quadratic's, and the Newton step identify takes from
+    # there (information = the covariance's inverse) lands back on the peak
+    x = peak + np.array([0.2, 0.25, 0.0])
+    cov, grad = tuning._marginal_covariance(loglik, x.copy(), [0, 1], np.array([40.0, 40.0]),
+                                            np.full(3, np.inf), prior_sigma)
+    assert np.allclose(grad, -info[:2, :2] @ (x - peak)[:2], rtol=1e-6)
+    step = np.linalg.solve(info[:2, :2], grad)
+    assert np.allclose(x[:2] + step, peak[:2], atol=1e-9)
+    cov, _ = tuning._marginal_covariance(loglik, peak.copy(), [0, 1, 2],
+                                         np.array([40.0, 40.0, np.nan]), np.full(3, np.inf),
+                                         prior_sigma)
     # the coordinate curvature alone (40) would claim a factor exp(1/sqrt(40)) = 1.17; the
     # marginal is about 2.4x wider, and the flat parameter keeps the prior's spread
     assert math.sqrt(cov[0, 0]) > 2.0 / math.sqrt(40.0)

@@ -62,10 +62,6 @@ LR_MIN = 1.92
 MIN_HESSIAN_STEP = 0.05
 #: white-noise densities the rest period measured are their floor (see :func:`identify`)
 REST_FLOORED = ("gyro_arw", "accel_vrw")
-#: bias parameters the filter takes at the upper end of their 1-sigma range (see identify):
-#: the gyro's (the accelerometer's peaks sat at 0.98-1.13x the truth on the grid, and its
-#: upper end cost the industrial grade 3 % of smoothed position)
-BIAS_DRIVING = ("gyro_bias_sigma", "gyro_bias_rw")
 #: per-axis rest noise that differs less than this (max/min) is taken as isotropic
 ANISOTROPY_MIN = 1.25
 
@@ -384,23 +380,30 @@ def identify(evaluate, config: Config, alignment=None, imu=None) -> tuple[Config
             if inside[i] > MIN_HESSIAN_STEP
             and (abs(x[i] - x0[i]) > 1e-9 or (np.isfinite(curvature[i])
                                                and curvature[i] > MIN_CURVATURE))]
-    cov = _marginal_covariance(loglik, x, free, curvature, inside, prior_sigma)
+    cov, grad = _marginal_covariance(loglik, x, free, curvature, inside, prior_sigma)
+    kept = np.array([abs(x[i] - x0[i]) > 1e-9 for i in free], bool)
+    if cov is not None and kept.any():
+        # one Newton step (likelihood and prior) for the parameters whose moves stood: the
+        # coordinate search stops short of a peak along a ridge by up to a fraction of its
+        # last step (in-between grade: gyro bias 38 deg/h, the joint peak at about 45)
+        f = np.array(free)
+        g = grad - (x[f] - x0[f]) / prior_sigma ** 2
+        info = np.linalg.inv(cov)
+        dx = np.zeros(len(f))
+        dx[kept] = np.linalg.solve(info[np.ix_(kept, kept)], g[kept])
+        y = x.copy()
+        y[f] = x[f] + np.clip(dx, -STEPS[-1], STEPS[-1])
+        # not to or past a bound: there a misfit of the model is the likelier explanation (on
+        # the sample copter the step took both bias sigmas to their upper bounds, and the
+        # forward drift over its 60 s outages from 345 to 481 m)
+        if np.all((y > lo + 1e-6) & (y < hi - 1e-6) | (y == x)) and score(y) > score(x):
+            x = y
     log_sigma = {i: math.sqrt(cov[a, a]) for a, i in enumerate(free)} if cov is not None \
         else {}
     identified = np.array([i in log_sigma and log_sigma[i] ** 2 < 0.5 * prior_sigma ** 2
                            for i in range(len(params))], bool)
     best = cache[tuple(np.round(x, 6))]
-    # the filter takes an identified gyro bias instability at the upper end of its 1-sigma
-    # range: from a record a few correlation times long the likelihood's peak of it sits low
-    # (industrial grade, the other parameters at the truth: 0.5-0.9x the truth over seeds 3-6;
-    # the in-between grade 0.8x), and a filter that expects too little bias wander drifts
-    # further in an outage (in-between grade: 0.63x the truth's sigma drifted 12 % further
-    # than the truth, 1.4x it 8 %)
-    used = x.copy()
-    for i, p in enumerate(params):
-        if identified[i] and p.attr in BIAS_DRIVING:
-            used[i] = min(x[i] + log_sigma[i], hi[i])
-    tuned = config_at(used)
+    tuned = config_at(x)
     report = {
         "method": "innovation likelihood of quick forward passes, coordinate search in log space",
         "parameters": {},
@@ -414,8 +417,7 @@ def identify(evaluate, config: Config, alignment=None, imu=None) -> tuple[Config
     }
     for i, (p, xi, ok) in enumerate(zip(params, x, identified)):
         start_value = p.get(start_cfg) * p.unit_factor
-        entry = {"value": math.exp(used[i]) * p.unit_factor,
-                 "peak": math.exp(xi) * p.unit_factor, "start": start_value,
+        entry = {"value": math.exp(xi) * p.unit_factor, "start": start_value,
                  "bounds": list(p.bounds),
                  "at_bound": bool(abs(xi - lo[params.index(p)]) < 1e-6
                                   or abs(xi - hi[params.index(p)]) < 1e-6),
@@ -431,7 +433,7 @@ def identify(evaluate, config: Config, alignment=None, imu=None) -> tuple[Config
         if ok:
             factor = math.exp(log_sigma[i])
             entry["sigma_factor"] = factor
-            entry["range_1sigma"] = [entry["peak"] / factor, entry["peak"] * factor]
+            entry["range_1sigma"] = [entry["value"] / factor, entry["value"] * factor]
             entry["identified"] = True
         else:
             # not identified by this log: the value is the start's (the rest period's floor,
@@ -462,12 +464,13 @@ def _marginal_covariance(loglik, x, free, curvature, inside, prior_sigma):
     """Covariance in log space of the parameters ``free`` at ``x``: the inverse of the
     likelihood's information (minus its Hessian, by central differences; off-diagonal terms
     from one corner point per pair) plus the prior's, the information clipped at zero where
-    the differences make it indefinite. Steps per parameter of about one likelihood unit
-    (from the line search's ``curvature``), at most a factor 2 and inside the search range
-    (``inside``: distance to the nearer bound). None when a point cannot be evaluated."""
+    the differences make it indefinite; and the likelihood's gradient there. Steps per
+    parameter of about one likelihood unit (from the line search's ``curvature``), at most a
+    factor 2 and inside the search range (``inside``: distance to the nearer bound).
+    ``(None, None)`` when a point cannot be evaluated."""
     n = len(free)
     if n == 0:
-        return np.zeros((0, 0))
+        return np.zeros((0, 0)), np.zeros(0)
     h = np.array([min(math.log(2.0), max(MIN_HESSIAN_STEP, 1.0 / math.sqrt(c))
                       if np.isfinite(c) and c > 0 else math.log(2.0), 0.999 * inside[i])
                   for i, c in zip(free, curvature[free])])
@@ -487,10 +490,10 @@ def _marginal_covariance(loglik, x, free, curvature, inside, prior_sigma):
             corner = at([(free[a], h[a]), (free[b], h[b])])
             info[a, b] = info[b, a] = -(corner - fp[a] - fp[b] + f0) / (h[a] * h[b])
     if not np.all(np.isfinite(info)):
-        return None
+        return None, None
     w, v = np.linalg.eigh(info)
     info = (v * np.maximum(w, 0.0)) @ v.T
-    return np.linalg.inv(info + np.eye(n) / prior_sigma ** 2)
+    return np.linalg.inv(info + np.eye(n) / prior_sigma ** 2), (fp - fm) / (2.0 * h)
 
 
 def _line_search(score, x, i, step, f):
