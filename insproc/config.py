@@ -323,7 +323,8 @@ class TuningConfig:
     max_gnss_rate_hz: float = 2.5
     #: ... and the covariance propagated in steps of at most this, s
     covariance_step_s: float = 0.4
-    #: forward passes at most
+    #: forward passes of the search at most (the likelihood-ratio test, the Hessian and its
+    #: Newton step after it take at most (n + 1) (n + 2) more for n parameters)
     max_evaluations: int = 44
     #: 1-sigma of the log-normal prior around the starting values, as a factor
     prior_factor: float = 10.0

@@ -539,7 +539,9 @@ def format_report(report: dict) -> list[str]:
     """Summary lines for the terminal: each identified value with its start and uncertainty."""
     if not report:
         return []
-    lines = [f"noise model identified from the log ({report['evaluations']} quick passes, "
+    checks = report.get("check_evaluations")
+    lines = [f"noise model identified from the log ({report['evaluations']} quick passes"
+             + (f" + {checks} for the uncertainties" if checks else "") + ", "
              f"{report['wall_s']:.1f} s): log-likelihood {report['loglik_start']:.1f} -> "
              f"{report['loglik_final']:.1f} over {report['updates']} updates"]
     for name, p in report.get("parameters", {}).items():
