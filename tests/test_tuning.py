@@ -73,9 +73,9 @@ def test_identified_parameters_bracket_the_truth(runs):
     assert p["gyro_bias_sigma_deg_h"]["source_of_start"] == "grade of the white noise"
     truth = {"gyro_bias_sigma_deg_h": 10.0, "accel_bias_sigma_mg": 2.0,
              "gyro_arw_deg_sqrt_h": 0.3, "accel_vrw_m_s_sqrt_h": 0.05}
-    # stated factors: the bias correlation time is the preset's (300/600 s against the true
-    # 600/1200 s), so the sigma that matches the bias's driving noise is 0.7x the truth, and
-    # the coordinate curvature ignores the trade-off between white noise and bias instability;
+    # stated factors: the bias correlation times are the grade prior's (about 420/720 s
+    # against the true 600/1200 s), so the sigma that matches the bias's driving noise is about
+    # 0.8x the truth (0.7x with the consumer preset's 300/600 s, before the grade prior);
     # the accelerometer's white noise is weakly identified on this drive (GNSS at 2.5 Hz in the
     # quick passes hides it): found 0.041 on the branch that built this, 0.024 after the merge
     # with the rebuilt estimator and the new rest detection, so its factor is the loosest
