@@ -323,7 +323,8 @@ class TuningConfig:
     max_gnss_rate_hz: float = 2.5
     #: ... and the covariance propagated in steps of at most this, s
     covariance_step_s: float = 0.4
-    #: forward passes at most
+    #: forward passes of the search at most (the likelihood-ratio test, the Hessian and its
+    #: Newton step after it take at most (n + 1) (n + 2) more for n parameters)
     max_evaluations: int = 44
     #: 1-sigma of the log-normal prior around the starting values, as a factor
     prior_factor: float = 10.0
@@ -376,6 +377,9 @@ class Config:
     #: no vehicle profile was given (option or file): solve may take one the log shows
     #: (:mod:`insproc.log_hints`)
     vehicle_auto: bool = False
+    #: the user named the IMU preset (option or file): noise identification then starts from
+    #: it; otherwise from the grade the rest period's white noise shows (tuning.grade_prior)
+    preset_given: bool = False
 
     def as_dict(self) -> dict:
         """Plain-JSON view (for summary.json)."""
@@ -654,7 +658,8 @@ def load_config(path: str | Path | None = None, preset: str | None = None,
     name = preset or data.get("preset", "consumer")
     if not isinstance(name, str) or (preset is None and name not in IMU_PRESETS):
         raise InsprocError(f"{path}: preset = {name!r}: must be one of {', '.join(IMU_PRESETS)}")
-    cfg = Config(preset=name, imu=preset_imu(name))
+    cfg = Config(preset=name, imu=preset_imu(name),
+                 preset_given=preset is not None or "preset" in data)
     unknown = set(data) - {"preset", "imu", "gnss", "filter", "aiding", "tuning"}
     if unknown:
         raise InsprocError(
