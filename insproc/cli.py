@@ -6,6 +6,15 @@ import os
 import signal
 import sys
 
+# numpy marks each array of 4 MB or more for transparent huge pages (madvise). Where the kernel's
+# THP "defrag" setting is "madvise" (its default), a page fault in such an array waits for
+# synchronous memory compaction whenever no huge page is free (numpy issue 31590): on the 2-core
+# machine of benchmarks/bench_solve.py a 1-hour solve spent 8-11 of its 24 CPU-s in the kernel
+# that way, 1.6 with ordinary pages. The CLI is a process of its own, so it asks numpy for
+# ordinary pages unless the user set NUMPY_MADVISE_HUGEPAGE; the library leaves numpy alone.
+# (numpy reads the variable when it is first imported, which is below, in the commands.)
+os.environ.setdefault("NUMPY_MADVISE_HUGEPAGE", "0")
+
 
 def _interrupted_at_start(signum, frame):
     # Ctrl-C while the modules below load: nothing has been written yet, so just leave

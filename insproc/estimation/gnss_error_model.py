@@ -57,6 +57,7 @@ import math
 import numpy as np
 from scipy.optimize import least_squares
 
+from ..chisquare import chi2
 from ..nav.earth import lla_difference_ned
 
 #: stretches of fixes are split where the interval exceeds this many median intervals
@@ -581,8 +582,6 @@ SAT_CHANGE, HDOP_FACTOR, EVENT_WINDOW_S = 2, 1.3, 10.0
 def receiver_episodes(rec, gnss) -> dict | None:
     """Bursts of the GNSS position innovations (``rec``: its InnovationRecord) and their
     coincidence with satellite count and HDOP changes in ``gnss``; None without the record."""
-    from scipy.stats import chi2
-
     if rec is None or len(rec) < 5 * BURST_WINDOW:
         return None
     acc = np.asarray(rec.accepted, bool)
