@@ -307,6 +307,7 @@ def solve(log_path, outdir, force, no_smooth, rate, preset, config_path, lever_a
           initial_yaw_sigma, align_path, window, gnss_outage, mcap_flavor, export, quiet, vehicle,
           tune, **read_kw):
     """Align, run the forward EKF and the RTS smoother on LOG; write solution files."""
+    import gc
     import json
     import math
     import time
@@ -324,6 +325,10 @@ def solve(log_path, outdir, force, no_smooth, rate, preset, config_path, lever_a
     from .writers.export import parse_formats
     from .writers.run import write_run
 
+    # the modules just loaded are some 150k objects that live as long as the process: the
+    # collector's full passes need not walk them (0.24 of the 0.37 CPU-s it took in a 1-hour
+    # solve)
+    gc.freeze()
     wall0 = time.perf_counter()
     export = parse_formats(export)
     config = load_config(config_path, preset, vehicle)

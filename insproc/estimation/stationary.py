@@ -75,6 +75,23 @@ def cumulative_sums_at(rows, n: int, positions: np.ndarray) -> np.ndarray:
     return out[back.ravel()]
 
 
+def _moment_sums_at(rows, n: int, positions: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """:func:`cumulative_sums_at` of the rows ``[d, d * d]``, ``d = rows(a, b) - ref``, the
+    same numbers, from one compiled pass over each block of rows
+    (:func:`.moment_sums.add_block`): no block-sized temporaries."""
+    from .moment_sums import add_block
+
+    ends, back = np.unique(np.asarray(positions, np.int64), return_inverse=True)
+    ref = np.ascontiguousarray(ref, dtype=float)
+    sums, out, q = np.zeros(2 * len(ref)), np.zeros((len(ends), 2 * len(ref))), 0
+    n = min(n, int(ends[-1])) if len(ends) else n
+    for a in range(0, max(n, 1), CUMSUM_BLOCK):
+        block = np.ascontiguousarray(rows(a, min(a + CUMSUM_BLOCK, n)), dtype=float)
+        q = add_block(block.reshape(len(block), len(ref)), ref, a, ends, q, sums, out)
+    out[q:][ends[q:] == n] = sums  # the positions after the last row
+    return out[back.ravel()]
+
+
 def window_stats(x: np.ndarray, win: int, hop: int) -> tuple[np.ndarray, np.ndarray]:
     """Mean and variance (per axis) of the windows of ``win`` consecutive rows of ``x`` that
     start every ``hop`` rows.
@@ -96,12 +113,8 @@ def window_stats_rows(rows, n: int, win: int, hop: int, med: np.ndarray):
     k = len(med)
     starts = np.arange(0, n - win + 1, hop)
 
-    def moments(a, b):
-        d = rows(a, b) - med
-        return np.hstack([d, d * d])
-
     ends = np.concatenate([starts, starts + win])
-    c = cumulative_sums_at(moments, n, ends)
+    c = _moment_sums_at(rows, n, ends, med)
     m = len(starts)
     s1 = c[m:, :k] - c[:m, :k]
     s2 = c[m:, k:] - c[:m, k:]
