@@ -87,6 +87,21 @@ def _put_uint(buf, pos, v, width):
 
 
 @njit(cache=True, inline="always")
+def _put_point_digits(buf, pos, v, ndig, before):
+    """Non-negative ``v`` as ``ndig`` decimal digits (zero-padded), with a decimal point after
+    the first ``before`` of them (0 < ``before`` < ``ndig``): the digits are written with the
+    constant divisor of :func:`_put_uint` and the last ``ndig - before`` moved one place on,
+    where ``v // 10**k`` and ``v % 10**k`` would be two divisions by a run-time divisor (the
+    slowest instruction of the formatter)."""
+    end = _put_uint(buf, pos, v, ndig)
+    cut = end - (ndig - before)
+    for p in range(end, cut, -1):
+        buf[p] = buf[p - 1]
+    buf[cut] = 46  # '.'
+    return end + 1
+
+
+@njit(cache=True, inline="always")
 def _put_bytes(buf, pos, src, start, stop):
     n = stop - start
     for i in range(n):
@@ -104,11 +119,10 @@ def _put_zeros(buf, pos, count):
 @njit(cache=True, inline="always")
 def _put_mantissa_exponent(buf, pos, mant, ndig, e, pow10):
     """``mant`` (``ndig`` digits) as d.ddd, then the exponent ``e`` as e+XX / e-XX."""
-    lead = np.int64(pow10[ndig - 1])
-    pos = _put_uint(buf, pos, mant // lead, 0)
     if ndig > 1:
-        buf[pos] = 46  # '.'
-        pos = _put_uint(buf, pos + 1, mant % lead, ndig - 1)
+        pos = _put_point_digits(buf, pos, mant, ndig, 1)
+    else:
+        pos = _put_uint(buf, pos, mant, 0)
     buf[pos] = 101  # 'e'
     buf[pos + 1] = 45 if e < 0 else 43
     return _put_uint(buf, pos + 2, abs(e), 2)
@@ -149,12 +163,13 @@ def _scaled(x, k, pow10):
 @njit(cache=True, inline="always")
 def _put_fixed(buf, pos, x, d, pow10):
     v = np.int64(np.round(x * pow10[d]))
-    scale = np.int64(pow10[d])
-    pos = _put_uint(buf, pos, v // scale, 0)
-    if d:
-        buf[pos] = 46  # '.'
-        pos = _put_uint(buf, pos + 1, v % scale, d)
-    return pos
+    if not d:
+        return _put_uint(buf, pos, v, 0)
+    # at least one digit before the point: d + 1 digits, more when v has them
+    n = d + 1
+    while n < 19 and v >= _POW10_INT[n]:
+        n += 1
+    return _put_point_digits(buf, pos, v, n, n - d)
 
 
 @njit(cache=True, inline="always")
@@ -209,10 +224,19 @@ def _put_general(buf, pos, x, pow10):
         if back == x:
             mant, e = m15 * 10, e15
     ndig = 16
-    for step in (8, 4, 2, 1):  # drop trailing zeros, halving the stride
-        if mant % _POW10_INT[step] == 0:
-            mant //= _POW10_INT[step]
-            ndig -= step
+    # drop trailing zeros, halving the stride (constant divisors: multiplications)
+    if mant % 100000000 == 0:
+        mant //= 100000000
+        ndig -= 8
+    if mant % 10000 == 0:
+        mant //= 10000
+        ndig -= 4
+    if mant % 100 == 0:
+        mant //= 100
+        ndig -= 2
+    if mant % 10 == 0:
+        mant //= 10
+        ndig -= 1
     if e < -4 or e >= 16:
         return _put_mantissa_exponent(buf, pos, mant, ndig, e, pow10)
     if e < 0:
@@ -224,10 +248,7 @@ def _put_general(buf, pos, x, pow10):
         pos = _put_zeros(buf, pos, e + 1 - ndig)
         buf[pos], buf[pos + 1] = 46, 48
         return pos + 2
-    scale = np.int64(pow10[ndig - e - 1])
-    pos = _put_uint(buf, pos, mant // scale, 0)
-    buf[pos] = 46
-    return _put_uint(buf, pos + 1, mant % scale, ndig - e - 1)
+    return _put_point_digits(buf, pos, mant, ndig, e + 1)
 
 
 @njit(cache=True, inline="always")
