@@ -189,6 +189,15 @@ def _put_scientific(buf, pos, x, d, pow10):
 
 
 @njit(cache=True, inline="always")
+def _drop_zeros(mant, ndig, power, zeros):
+    """``mant`` and its digit count without ``zeros`` trailing zeros when it has them
+    (``power`` = 10**zeros, a literal where inlined, so no hardware division)."""
+    if mant % power == 0:
+        return mant // power, ndig - zeros
+    return mant, ndig
+
+
+@njit(cache=True, inline="always")
 def _put_general(buf, pos, x, pow10):
     """Finite ``x >= 0`` in the style of Python's float repr, 16 significant digits."""
     if x == 0.0:
@@ -224,19 +233,11 @@ def _put_general(buf, pos, x, pow10):
         if back == x:
             mant, e = m15 * 10, e15
     ndig = 16
-    # drop trailing zeros, halving the stride (constant divisors: multiplications)
-    if mant % 100000000 == 0:
-        mant //= 100000000
-        ndig -= 8
-    if mant % 10000 == 0:
-        mant //= 10000
-        ndig -= 4
-    if mant % 100 == 0:
-        mant //= 100
-        ndig -= 2
-    if mant % 10 == 0:
-        mant //= 10
-        ndig -= 1
+    # drop trailing zeros, halving the stride (literal divisors: multiplications)
+    mant, ndig = _drop_zeros(mant, ndig, 100000000, 8)
+    mant, ndig = _drop_zeros(mant, ndig, 10000, 4)
+    mant, ndig = _drop_zeros(mant, ndig, 100, 2)
+    mant, ndig = _drop_zeros(mant, ndig, 10, 1)
     if e < -4 or e >= 16:
         return _put_mantissa_exponent(buf, pos, mant, ndig, e, pow10)
     if e < 0:
