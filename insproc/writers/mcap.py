@@ -37,7 +37,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -157,27 +157,33 @@ def _compression() -> str:
 
 
 class _Messages:
-    """Collects the channels (all their messages at once) in the order they are written."""
+    """Collects the channels (all their messages at once) in the order they are written.
 
-    def __init__(self, offset_ns: int = 0):
+    With a ``pool``, a JSON prototype is rendered on it as soon as it is added (the kernel
+    releases the GIL), so the next channel's prototype is built meanwhile; without one, by
+    :meth:`channels`."""
+
+    def __init__(self, offset_ns: int = 0, pool: ThreadPoolExecutor | None = None):
         self.pending: list[tuple] = []
         self.offset_ns = offset_ns  #: log clock to Unix time (0: log times as they are)
+        self.pool = pool
 
     def add(self, topic: str, schema: tuple[str, str, bytes], encoding: str, log_ns: np.ndarray,
             payloads) -> None:
         """``payloads``: the messages' bytes and their (N + 1,) offsets, or a textfmt JSON
-        prototype of the messages (rendered by :meth:`channels`)."""
+        prototype of the messages (rendered on the pool, or by :meth:`channels`)."""
         if len(log_ns):
+            if isinstance(payloads, dict) and self.pool is not None:
+                payloads = self.pool.submit(render_json, payloads)
             self.pending.append((topic, schema, encoding, log_ns, payloads))
 
     def channels(self) -> list[ChannelMessages]:
-        """The channels, JSON prototypes rendered two at a time (the kernel releases the GIL)."""
-        prototypes = [p[-1] for p in self.pending if isinstance(p[-1], dict)]
-        with ThreadPoolExecutor(max_workers=2) as pool:
-            rendered = iter(list(pool.map(render_json, prototypes)))
+        """The channels, in the order they were added."""
         out = []
         for topic, schema, encoding, log_ns, payloads in self.pending:
-            data, offsets = next(rendered) if isinstance(payloads, dict) else payloads
+            if isinstance(payloads, dict):
+                payloads = render_json(payloads)
+            data, offsets = payloads.result() if isinstance(payloads, Future) else payloads
             out.append(ChannelMessages(topic, encoding, schema, log_ns, data, offsets))
         return out
 
@@ -225,18 +231,21 @@ def write_solution_mcap(result: RunResult, path: str | Path, flavor: str = "foxg
                 "log_clock": timebase.log_clock,
                 "utc_offset_s": repr(timebase.utc_offset_s),
                 "utc_offset_source": timebase.source}})
-        for lo, hi in zip([-np.inf, *edges], [*edges, np.inf]):
-            whole = not len(edges)
-            part = (lambda x: x) if whole else (lambda x: _rows_between(x, lo, hi))  # noqa: E731
-            msgs = _Messages(timebase.offset_ns)
-            _window_messages(msgs, flavor, origin, [part(s) for s in sols],
-                             {k: part(r) for k, r in result.innovations.items()},
-                             [(p, part(t)) for p, t in others],
-                             None if gnss is None else part(gnss))
-            stream.add(msgs.channels())
-            for topic, n in msgs.counts.items():
-                counts[topic] = counts.get(topic, 0) + n
-            del msgs
+        # the JSON channels rendered two at a time while the next ones are prepared
+        with ThreadPoolExecutor(max_workers=2) as pool:
+            for lo, hi in zip([-np.inf, *edges], [*edges, np.inf]):
+                whole = not len(edges)
+                part = (lambda x: x) if whole else (  # noqa: E731
+                    lambda x: _rows_between(x, lo, hi))
+                msgs = _Messages(timebase.offset_ns, pool)
+                _window_messages(msgs, flavor, origin, [part(s) for s in sols],
+                                 {k: part(r) for k, r in result.innovations.items()},
+                                 [(p, part(t)) for p, t in others],
+                                 None if gnss is None else part(gnss))
+                stream.add(msgs.channels())
+                for topic, n in msgs.counts.items():
+                    counts[topic] = counts.get(topic, 0) + n
+                del msgs
         stream.finish()
     return counts
 
