@@ -329,8 +329,11 @@ def solve(log_path, outdir, force, no_smooth, rate, preset, config_path, lever_a
     # collector's full passes need not walk them (0.24 of the 0.37 CPU-s it took in a 1-hour
     # solve); handed back when the command ends, so that a process running many solves (the
     # tests, a notebook) still collects what was garbage at the freeze
-    gc.freeze()
-    click.get_current_context().call_on_close(gc.unfreeze)
+    # (insproc batch calls this function outside a click context: no freeze there)
+    context = click.get_current_context(silent=True)
+    if context is not None:
+        gc.freeze()
+        context.call_on_close(gc.unfreeze)
     wall0 = time.perf_counter()
     export = parse_formats(export)
     config = load_config(config_path, preset, vehicle)
