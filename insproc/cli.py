@@ -6,6 +6,15 @@ import os
 import signal
 import sys
 
+# numpy marks each array of 4 MB or more for transparent huge pages (madvise). Where the kernel's
+# THP "defrag" setting is "madvise" (its default), a page fault in such an array waits for
+# synchronous memory compaction whenever no huge page is free (numpy issue 31590): on the 2-core
+# machine of benchmarks/bench_solve.py a 1-hour solve spent 8-11 of its 24 CPU-s in the kernel
+# that way, 1.6 with ordinary pages. The CLI is a process of its own, so it asks numpy for
+# ordinary pages unless the user set NUMPY_MADVISE_HUGEPAGE; the library leaves numpy alone.
+# (numpy reads the variable when it is first imported, which is below, in the commands.)
+os.environ.setdefault("NUMPY_MADVISE_HUGEPAGE", "0")
+
 
 def _interrupted_at_start(signum, frame):
     # Ctrl-C while the modules below load: nothing has been written yet, so just leave
@@ -298,6 +307,7 @@ def solve(log_path, outdir, force, no_smooth, rate, preset, config_path, lever_a
           initial_yaw_sigma, align_path, window, gnss_outage, mcap_flavor, export, quiet, vehicle,
           tune, **read_kw):
     """Align, run the forward EKF and the RTS smoother on LOG; write solution files."""
+    import gc
     import json
     import math
     import time
@@ -315,6 +325,15 @@ def solve(log_path, outdir, force, no_smooth, rate, preset, config_path, lever_a
     from .writers.export import parse_formats
     from .writers.run import write_run
 
+    # the modules just loaded are some 150k objects that live as long as the process: the
+    # collector's full passes need not walk them (0.24 of the 0.37 CPU-s it took in a 1-hour
+    # solve); handed back when the command ends, so that a process running many solves (the
+    # tests, a notebook) still collects what was garbage at the freeze
+    # (insproc batch calls this function outside a click context: no freeze there)
+    context = click.get_current_context(silent=True)
+    if context is not None:
+        gc.freeze()
+        context.call_on_close(gc.unfreeze)
     wall0 = time.perf_counter()
     export = parse_formats(export)
     config = load_config(config_path, preset, vehicle)
