@@ -20,7 +20,7 @@ def _numpy_moment_sums(rows, n, positions, ref):
 @pytest.mark.filterwarnings("ignore::RuntimeWarning")  # NaN and infinities in the data
 @pytest.mark.parametrize("block", [1, 7, 64, 1 << 18])
 def test_moment_sums_equal_the_cumulative_sums(monkeypatch, block):
-    monkeypatch.setattr(stationary, "CUMSUM_BLOCK", block)
+    monkeypatch.setattr(stationary, "RATE_BLOCK", block)
     rng = np.random.default_rng(block)
     n, k = 997, 6
     x = rng.normal(size=(n, k)) * rng.choice([1e-6, 1.0, 1e6], size=(n, k))
@@ -45,7 +45,7 @@ def test_moment_sums_equal_the_cumulative_sums(monkeypatch, block):
 
 def test_moment_sums_stop_at_the_last_position(monkeypatch):
     """Rows after the last position are not asked for, as cumulative_sums_at does not."""
-    monkeypatch.setattr(stationary, "CUMSUM_BLOCK", 4)
+    monkeypatch.setattr(stationary, "RATE_BLOCK", 4)
     x = np.arange(30.0).reshape(10, 3)
     asked = []
 

@@ -81,8 +81,8 @@ def _moment_sums_at(rows, n: int, positions: np.ndarray, ref: np.ndarray) -> np.
     ref = np.ascontiguousarray(ref, dtype=float)
     sums, out, q = np.zeros(2 * len(ref)), np.zeros((len(ends), 2 * len(ref))), 0
     n = min(n, int(ends[-1])) if len(ends) else n
-    for a in range(0, max(n, 1), CUMSUM_BLOCK):
-        block = np.ascontiguousarray(rows(a, min(a + CUMSUM_BLOCK, n)), dtype=float)
+    for a in range(0, max(n, 1), RATE_BLOCK):
+        block = np.ascontiguousarray(rows(a, min(a + RATE_BLOCK, n)), dtype=float)
         q = add_block(block.reshape(len(block), len(ref)), ref, a, ends, q, sums, out)
     out[q:][ends[q:] == n] = sums  # the positions after the last row
     return out[back.ravel()]
