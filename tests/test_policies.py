@@ -9,6 +9,7 @@ import pytest
 from insproc.config import IMU_PRESETS, load_config
 from insproc.estimation import ekf
 from insproc.estimation import error_model as em
+from insproc.estimation.aiding_residuals import ZeroVelocity
 from insproc.estimation.measurements import GnssPosition, GnssVelocity
 from insproc.estimation.policies import FilterPolicies
 from insproc.estimation.state_index import ERR_ATT, ERR_VEL
@@ -96,18 +97,26 @@ def test_reacquire_widening_and_vouching():
     assert 14.5 < first_reacquisition(unvouched) < 16.0
 
 
-def test_force_impulse_is_switchable_and_on_by_default():
-    """An initial 0.5 m/s velocity error corrected by GNSS velocity: the correction's impulse
-    enters the specific force of the dynamics, so the attitude covariance differs with the
-    switch off; the default is on."""
-    meas = _gnss(5.0, with_velocity=True)
-    default = _run(5.0, meas, vel0=(0.5, 0.0, 0.0))
-    on = _run(5.0, meas, FilterPolicies(force_impulse=True), vel0=(0.5, 0.0, 0.0))
-    off = _run(5.0, meas, FilterPolicies(force_impulse=False), vel0=(0.5, 0.0, 0.0))
-    for rec in ("gnss_pos", "gnss_vel"):
+def test_force_impulse_is_switchable_on_by_default_and_only_at_rest():
+    """An initial 0.5 m/s velocity error corrected at rest with a ZUPT: the correction's
+    impulse enters the specific force of the dynamics, so the attitude covariance differs with
+    the switch off; the default is on. Without a ZUPT (GNSS velocity only: corrections that
+    carry the receiver's noise, as in motion) the switch changes nothing: there the impulses
+    would be accelerations that did not happen (a consumer IMU's yaw NEES was 2.5-3.4)."""
+    tz = np.arange(0.1, 5.0, 0.2)
+    at_rest = _gnss(5.0, with_velocity=True) + [ZeroVelocity(tz, np.full((len(tz), 3), 0.02))]
+    default = _run(5.0, at_rest, vel0=(0.5, 0.0, 0.0))
+    on = _run(5.0, at_rest, FilterPolicies(force_impulse=True), vel0=(0.5, 0.0, 0.0))
+    off = _run(5.0, at_rest, FilterPolicies(force_impulse=False), vel0=(0.5, 0.0, 0.0))
+    for rec in ("gnss_pos", "gnss_vel", "zupt"):
         assert np.array_equal(default.innovations[rec].nis, on.innovations[rec].nis)
     assert not np.allclose(on.innovations["gnss_vel"].innovation_cov,
                            off.innovations["gnss_vel"].innovation_cov, rtol=1e-3, atol=0)
+    gnss_only = _gnss(5.0, with_velocity=True)
+    on = _run(5.0, gnss_only, FilterPolicies(force_impulse=True), vel0=(0.5, 0.0, 0.0))
+    off = _run(5.0, gnss_only, FilterPolicies(force_impulse=False), vel0=(0.5, 0.0, 0.0))
+    assert np.array_equal(on.innovations["gnss_vel"].innovation_cov,
+                          off.innovations["gnss_vel"].innovation_cov)
 
 
 def test_policies_come_from_the_filter_config(tmp_path):

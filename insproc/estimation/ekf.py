@@ -29,6 +29,7 @@ from ..errors import FilterDivergedError
 from ..nav.earth import OMEGA_IE, gravity
 from ..nav.strapdown import NAV_SIZE, make_nav_state
 from ..solution import InnovationRecord
+from .aiding_residuals import ZUPT
 from .error_model import FORCE_SMOOTHING_S, StateLayout, corrected_rate, feedback, propagate
 from .kalman import chi2_gate
 from .kalman import update as kalman_update
@@ -65,6 +66,9 @@ MEMMAP_THRESHOLD_BYTES = 2**29
 VOUCH_RECENT_S = 1.0
 #: ... for rejections that began within this long of the last accepted update, s
 VOUCH_TRACKING_GAP_S = 2.0
+#: a ZUPT accepted this recently says the vehicle is at rest (the force impulse's condition,
+#: see _forward_epochs), s
+REST_RECENT_S = 1.0
 #: the largest factor by which a re-run raises the process noise (see reacquisition_boosts)
 MAX_NOISE_BOOST = 1e6
 
@@ -261,6 +265,16 @@ def _reacquire_wait(c, t, src, state):
 
 
 @njit(cache=True)
+def _at_rest(t, src, last_ok):
+    """Whether a ZUPT was accepted within REST_RECENT_S of ``t`` (``last_ok``: the time of
+    each source's last accepted update)."""
+    for c in range(len(src.code)):
+        if src.code[c] == ZUPT and t - last_ok[c] <= REST_RECENT_S:
+            return True
+    return False
+
+
+@njit(cache=True)
 def decay_imu_bias(corr, noise, interval):
     """Propagate the IMU bias corrections (``corr``, m/s^2 and rad/s) over ``interval`` s as
     the error model's first-order Gauss-Markov biases: their mean decays as
@@ -364,9 +378,14 @@ def _forward_epochs(k0, k1, imu, sched, meas, src, state, cfg, store, rec):
             rec.ok[r] = ok
         if sched.starts[k + 1] > sched.starts[k]:
             feedback(nav, corr, aux, dx, cfg.lay)
-            if cfg.policy.force_impulse and not np.isnan(f_smooth[0]):
-                # the low-passed specific force follows the corrected velocity: a correction
-                # is a velocity step, i.e. an impulse into the filter (see propagate)
+            if (cfg.policy.force_impulse and not np.isnan(f_smooth[0])
+                    and _at_rest(imu.t[i_e], src, last_ok)):
+                # at rest the low-passed specific force follows the corrected velocity: a
+                # correction is a velocity step, i.e. an impulse into the filter (see
+                # propagate). Only at rest, where the ZUPT pins the corrected trajectory to
+                # the truth: in motion the corrections carry the receiver's noise, and as
+                # impulses they are accelerations that did not happen, from which the filter
+                # would learn a heading (see policies.py)
                 for j in range(3):
                     f_smooth[j] -= dx[ERR_VEL + j] / FORCE_SMOOTHING_S
             for i in range(n):

@@ -8,9 +8,15 @@ key of the configuration (same name):
   shrunk towards zero where it is at the level of its own noise
   (:data:`.error_model.HORIZONTAL_FORCE_NOISE_M_S2`), so that the filter does not learn its
   heading from an accelerometer bias or tilt at rest (:func:`.error_model.propagate`).
-* ``force_impulse``: a velocity correction also moves the low-passed specific force (a
-  velocity step is an impulse of acceleration), so that it stays that of the corrected
-  trajectory (:func:`.ekf._forward_epochs`).
+* ``force_impulse``: at rest (a ZUPT accepted within :data:`.ekf.REST_RECENT_S`) a velocity
+  correction also moves the low-passed specific force (a velocity step is an impulse of
+  acceleration), so that it stays that of the corrected trajectory, which the ZUPT pins to
+  the truth: at rest the filter does not learn its heading from an uncorrected bias
+  (tests/test_heading_at_rest.py). Not in motion: there the corrections carry the receiver's
+  noise, and as impulses they were accelerations that did not happen, from which the filter
+  learned a heading it did not have (a consumer IMU given its true model: yaw NEES 2.5 forward
+  and 3.4 smoothed over 24 simulated drives, now 1.1 and 0.9, the smoothed yaw RMS 1.12 ->
+  0.62 deg; tests/test_sigma_consistency.py).
 * ``reacquire_widening``: a re-acquiring measurement (GNSS position, baro) rejected for longer
   than ``reacquire_after_s`` widens the position covariance to the residual and is tried
   again, instead of being rejected forever; ``vouching``: while GNSS velocity passes, GNSS
