@@ -39,7 +39,9 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("log")
     ap.add_argument("--vehicle", default="generic")
-    ap.add_argument("--preset", default="consumer")
+    ap.add_argument("--preset", default=None,
+                    help="IMU grade (default: none named, as solve: consumer, the noise "
+                         "identification free to start from the grade the log shows)")
     ap.add_argument("--imu-rotation", default=None)
     ap.add_argument("--gnss-latency", type=float, default=None, help="s (default: the config's)")
     ap.add_argument("--start", type=float, default=60.0, help="s after the first GNSS fix")
