@@ -882,7 +882,13 @@ def gnss_error_section(stats: dict, consistency_by_name: dict) -> dict | None:
         sig = "/".join(f"{x:.3g}" for x in r["sigma"])
         scat = "/".join(f"{x:.3g}" for x in r["scatter"])
         conf = "/".join(f"{x:.3g}" for x in r["configured_sigma"])
-        if r.get("above_configured"):
+        if r.get("raised"):
+            checks.append(_check(sec, f"{key} noise at rest", PASS, _f(max(r["sigma"]), 6),
+                                 "scatter during rest within the configured sigma, or the "
+                                 "sensor's own noise",
+                                 f"scatter {scat} {r['unit']} exceeds the configured {conf}: the "
+                                 f"gyro at rest is noisier than its model; sigma {sig} used"))
+        elif r.get("above_configured"):
             checks.append(_check(sec, f"{key} noise at rest", WARN, _f(max(r["scatter"]), 6),
                                  "scatter during rest within the configured sigma",
                                  f"scatter {scat} {r['unit']} exceeds the configured {conf}: kept "
@@ -897,6 +903,169 @@ def gnss_error_section(stats: dict, consistency_by_name: dict) -> dict | None:
     for c in checks:
         c.setdefault("unit", "s" if c["name"] == "identification" else "checks")
     return out
+
+
+# ---- what remains: the receiver or the tuning ------------------------------------------------
+
+#: the sources whose misfit may be the receiver's (the sensors outside the IMU), and the
+#: source each one is checked against: a wrong IMU model shows in both, a receiver's
+#: correlated or mis-stated errors in one
+RECEIVER_SOURCES = {"gnss_pos": "gnss_vel", "gnss_vel": "gnss_pos", "baro": "gnss_pos"}
+#: the checks that say a source's error model does not fit
+_MISFIT_CHECKS = ("NIS mean", "NIS over time", "whiteness")
+#: fix-to-fix scatter over the predicted sigma outside which the reported sigma is said to
+#: overstate (below) or understate (above) the receiver's scatter
+SCATTER_RATIO_BAND = (0.5, 2.0)
+#: innovations correlated over at least this many updates are the receiver's errors
+#: correlated in time (an INS mistuning corrected at every fix leaves a few updates)
+MIN_CORRELATED_UPDATES = 5
+#: a burst: this many updates whose mean NIS exceeds its BURST_P chi-square point
+BURST_UPDATES, BURST_P = 10, 0.999
+
+
+def _misfit(cons: dict) -> list[str]:
+    return [c["name"] for c in cons.get("checks", []) if c["name"] in _MISFIT_CHECKS
+            and c["verdict"] == FAIL]
+
+
+def innovation_correlation_time(rec: InnovationRecord, acc: np.ndarray) -> tuple[float, int]:
+    """(s, updates): the lag at which the whitened innovations' autocorrelation (mean over the
+    components) first falls below 1/e, up to a quarter of the record (then that, a lower
+    bound)."""
+    e = whiten(rec, acc)
+    n = len(e)
+    max_lag = max(1, min(n // 4, 500))
+    r = np.mean([autocorrelation(e[:, i], max_lag) for i in range(e.shape[1])], axis=0)
+    below = np.flatnonzero(r < math.exp(-1.0))
+    lag = int(below[0]) + 1 if len(below) else max_lag
+    dt = float(np.median(np.diff(rec.time_s[acc]))) if n > 1 else 0.0
+    return lag * dt, lag
+
+
+def innovation_scatter_ratio(rec: InnovationRecord, acc: np.ndarray) -> float:
+    """Fix-to-fix scatter of the innovations (robust, 1.4826 median |difference| / sqrt 2,
+    successive accepted updates) over their predicted sigma (median sqrt of the diagonal of
+    S), the median over the components: about 1 when the measurement's sigma describes its
+    white noise; a slow error (correlated, a bias) cancels in the differences."""
+    nu = rec.innovation[acc]
+    sig = np.sqrt(np.abs(np.einsum("nii->ni", rec.innovation_cov[acc])))
+    if len(nu) < 3:
+        return float("nan")
+    d = np.abs(np.diff(nu, axis=0))
+    scatter = 1.4826 * np.nanmedian(d, axis=0) / math.sqrt(2.0)
+    return float(np.nanmedian(scatter / np.nanmedian(sig, axis=0)))
+
+
+def innovation_bursts(rec: InnovationRecord, acc: np.ndarray, t_ref: float) -> list[str]:
+    """The longest runs (at most three) over which the mean NIS of BURST_UPDATES accepted
+    updates exceeds its BURST_P chi-square point, as "a-b s" after ``t_ref``."""
+    nis = np.asarray(rec.nis, float)[acc]
+    t = rec.time_s[acc]
+    if len(nis) < 3 * BURST_UPDATES:
+        return []
+    mean = np.convolve(np.where(np.isfinite(nis), nis, 0.0), np.ones(BURST_UPDATES)
+                       / BURST_UPDATES, mode="same")
+    hot = mean > chi2.ppf(BURST_P, BURST_UPDATES * rec.dim) / BURST_UPDATES
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], hot.astype(int), [0]])))
+    runs = sorted(zip(edges[::2], edges[1::2]), key=lambda ab: ab[0] - ab[1])[:3]
+    return [f"{t[a] - t_ref:.0f}-{t[b - 1] - t_ref:.0f} s" for a, b in sorted(runs)]
+
+
+def _source_label(name: str) -> str:
+    return {"gnss_pos": "GNSS position", "gnss_vel": "GNSS velocity",
+            "baro": "baro"}.get(name, name)
+
+
+def receiver_or_tuning(result: RunResult, consistency_by_name: dict) -> dict | None:
+    """For each receiver source (GNSS position and velocity, baro) whose NIS or whiteness
+    fails, one plain line on what remains: the receiver (its reported sigma overstates or
+    understates its fix-to-fix scatter; its errors are correlated over about N s while the
+    source it is checked against is consistent, with the bursts listed) or the tuning (the
+    source and the one it is checked against misfit the same way: the INS's model is what
+    disagrees with both). None when no receiver source fails."""
+    gm = (result.stats or {}).get("gnss_error_model") or {}
+    t_ref = float(result.best.time_s[0]) if len(result.best) else 0.0
+    checks, lines = [], {}
+    for name, other in RECEIVER_SOURCES.items():
+        cons = consistency_by_name.get(name)
+        rec = result.innovations.get(name)
+        if not cons or rec is None or not _misfit(cons) or "nis" not in cons:
+            continue
+        acc = np.asarray(rec.accepted, bool)
+        ratio = float(cons["nis"]["ratio"])
+        tau, lag = innovation_correlation_time(rec, acc)
+        q = innovation_scatter_ratio(rec, acc)
+        oc = consistency_by_name.get(other) or {}
+        o_ratio = (oc.get("nis") or {}).get("ratio")
+        other_fine = bool(oc) and "nis" in oc and not _misfit(oc)
+        label, unit = _source_label(name), rec.unit
+        sig = float(np.nanmedian(np.sqrt(np.abs(np.einsum("nii->ni", rec.innovation_cov[acc])))))
+        bursts = innovation_bursts(rec, acc, t_ref)
+        where = f" (bursts at {', '.join(bursts)})" if bursts else ""
+        ep = gm.get("receiver_episodes") or {}
+        events = "; ".join(
+            f"{e['start_s'] - t_ref:.0f}-{e['end_s'] - t_ref:.0f} s ({', '.join(e['receiver_events'])})"
+            for e in [e for e in ep.get("listed", []) if e["receiver_events"]][:3]) if (
+            ep.get("burst_updates_with_receiver_events", 0)
+            >= RECEIVER_SHARE * max(ep.get("burst_updates", 0), 1)) else ""
+        if name == "gnss_pos" and gm.get("white_at_bound"):
+            cause, text = "receiver", (
+                f"{label}: the receiver smooths its fixes (no fix-to-fix noise left, errors "
+                f"correlated over ~{tau:.0f} s){where}; not a tuning problem")
+        elif name == "gnss_pos" and events:
+            cause, text = "receiver", (
+                f"{label}: the receiver's errors come in episodes at satellite or HDOP changes "
+                f"(multipath / constellation: {events}), correlated over ~{tau:.0f} s; not a "
+                "tuning problem")
+        elif q < SCATTER_RATIO_BAND[0]:
+            scatter = (f"its sigma overstates its scatter fix to fix ({q * sig:.3g} {unit} "
+                       f"against the {sig:.3g} the filter expects)")
+            cause, text = "receiver", (
+                f"{label}: the receiver's errors are correlated over ~{tau:.0f} s{where} and "
+                f"{scatter}: its sigma holds slow errors the filter takes as white; not a "
+                "tuning problem" + ("; [gnss] correlated_errors = true models the slow part"
+                                    if name == "gnss_pos" else "")
+                if lag >= MIN_CORRELATED_UPDATES else
+                f"{label}: the receiver's {scatter}; not a tuning problem (a sigma scale on "
+                "the receiver fits it)")
+        elif q > SCATTER_RATIO_BAND[1]:
+            cause, text = "receiver", (
+                f"{label}: the receiver's sigma understates its scatter fix to fix "
+                f"({q * sig:.3g} {unit} against the {sig:.3g} the filter expects); not a "
+                "tuning problem (a sigma scale on the receiver fits it)")
+        elif lag >= MIN_CORRELATED_UPDATES and other_fine:
+            cause, text = "receiver", (
+                f"{label}: the receiver's errors are correlated over ~{tau:.0f} s"
+                + (f" (multipath episodes at {', '.join(bursts)})" if bursts else "")
+                + f" while {_source_label(other)} is consistent; not a tuning problem"
+                + ("; [gnss] correlated_errors = true models the slow part"
+                   if name == "gnss_pos" else ""))
+        elif oc and _misfit(oc):
+            way = ("larger than predicted" if ratio > 1 and (o_ratio or 0) > 1 else
+                   "smaller than predicted" if ratio < 1 and (o_ratio or 2) < 1 else
+                   "inconsistent")
+            cause, text = "tuning", (
+                f"{label}: its fixes scatter as its sigma says ({q:.2g} of it fix to fix), yet "
+                f"its innovations and {_source_label(other)}'s are both {way} (NIS {ratio:.2g} "
+                f"and {o_ratio:.2g} of the dimension): the INS's model (IMU noise, biases) is "
+                "what disagrees with both: a tuning problem (the default --tune on, or a preset "
+                "that matches the IMU)")
+        else:
+            cause, text = "unclear", (
+                f"{label}: NIS {ratio:.2g} of the dimension, errors correlated over ~{tau:.0f} "
+                f"s, fix-to-fix scatter {q:.2g} of the predicted sigma{where}: neither the "
+                "receiver's signature alone nor the tuning's")
+        lines[name] = {"cause": cause, "correlation_time_s": _f(tau, 2),
+                       "correlated_updates": lag, "scatter_over_sigma": _f(q, 3),
+                       "nis_ratio": _f(ratio), "bursts": bursts, "text": text}
+        checks.append(_check(name, "what remains", WARN, cause,
+                             "the receiver (correlated or mis-stated errors) or the tuning (the "
+                             "INS model disagrees with every source)", text))
+    if not checks:
+        return None
+    for c in checks:
+        c["unit"] = "cause"
+    return {"sources": lines, "checks": checks}
 
 
 # ---- all together ---------------------------------------------------------------------------
@@ -977,11 +1146,12 @@ def diagnose(result: RunResult, reference: Trajectory | None = None,
     }
     d["noise_model"] = noise_model(result.stats, d["consistency"])
     d["gnss_error_model"] = gnss_error_section(result.stats, d["consistency"])
+    d["what_remains"] = receiver_or_tuning(result, d["consistency"])
     checks = list(d["convergence"]["checks"])
     for c in d["consistency"].values():
         checks += c["checks"]
     for key in ("forward_vs_smoothed", "gnss_outages", "reference", "truth", "noise_model",
-                "gnss_error_model"):
+                "gnss_error_model", "what_remains"):
         if d[key] is not None:
             checks += d[key]["checks"]
     for c in checks:

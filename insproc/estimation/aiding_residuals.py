@@ -26,6 +26,7 @@ from numba import njit
 
 from ..nav.attitude import quat_to_dcm, skew
 from .measurement_registry import N_PARAMS, Measurement, register
+from .rest_updates import ZUPT_REACQUIRE_S
 from .state_index import (
     CORR_BG,
     CORR_SG,
@@ -259,6 +260,11 @@ class ZeroVelocity(Measurement):
     name = "zupt"
     components = ["north", "east", "down"]
     unit = "m/s"
+    #: velocity random-walk PSD (m^2/s^3, body axes) the filter adds over the rests beyond its
+    #: IMU model's (see :mod:`.rest_updates`); None: none
+    rest_accel_psd = None
+    #: rejected this long in a row inside one rest, it re-acquires (s; see :mod:`.rest_updates`)
+    rest_reacquire_s = ZUPT_REACQUIRE_S
 
     def __init__(self, time_s, sigma):
         super().__init__(time_s, np.zeros((len(time_s), 3)), sigma)

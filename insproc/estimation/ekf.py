@@ -42,6 +42,12 @@ from .measurements import (
     residual_kernel,
 )
 from .policies import FilterPolicies
+from .rest_updates import (
+    add_rest_noise,
+    rejected_run_start,
+    rest_noise_schedule,
+    widen_for_rest,
+)
 from .spill import release_pages
 from .state_index import (
     CORR_BA,
@@ -221,8 +227,9 @@ def build_epochs(t_imu: np.ndarray, i_start: int, measurements: list[Measurement
 #: the IMU increments (each ending at ``t``), body FRD: ``dt`` s, ``dtheta`` rad, ``dvel`` m/s
 ImuArrays = namedtuple("ImuArrays", ["t", "dt", "dtheta", "dvel"])
 #: the epochs (IMU sample index of each), the measurement rows processed at each epoch
-#: (``rows[starts[k]:starts[k + 1]]``) and the process-noise factor up to each epoch
-Schedule = namedtuple("Schedule", ["epochs", "starts", "rows", "q_scale"])
+#: (``rows[starts[k]:starts[k + 1]]``), the process-noise factor up to each epoch and the
+#: velocity process noise added at rest up to each epoch (body-axis PSD, see rest_updates)
+Schedule = namedtuple("Schedule", ["epochs", "starts", "rows", "q_scale", "rest_psd"])
 #: every measurement sample of the run, one row each: its source (index into the sources),
 #: time (s), value and 1-sigma padded to 3, dimension
 MeasurementTable = namedtuple("MeasurementTable", ["source", "t", "val", "sig", "dim"])
@@ -323,6 +330,8 @@ def _forward_epochs(k0, k1, imu, sched, meas, src, state, cfg, store, rec):
             propagate(nav, corr, imu.dtheta, imu.dvel, imu.dt, epochs[k - 1] + 1, i_e + 1, P,
                       phi, cfg.noise, cfg.max_step, cfg.lay, cfg.gap, f_smooth, cfg.earth_rate,
                       sched.q_scale[k], cfg.policy.shrink_horizontal_force)
+            if sched.rest_psd[k, 0] + sched.rest_psd[k, 1] + sched.rest_psd[k, 2] > 0.0:
+                add_rest_noise(P, sched.rest_psd[k], imu.t[i_e] - imu.t[epochs[k - 1]], nav)
             decay_receiver_error(aux, src.code, src.states, cfg.noise, cfg.lay,
                                  imu.t[i_e] - imu.t[epochs[k - 1]])
             if cfg.policy.bias_decay:
@@ -358,6 +367,7 @@ def _forward_epochs(k0, k1, imu, sched, meas, src, state, cfg, store, rec):
             elif np.isnan(run_gap[c]):
                 run_gap[c] = t_m - last_ok[c]
             if (not ok and cfg.policy.reacquire_widening and src.reacquire[c] > 0.0
+                    and src.code[c] != ZUPT_CODE
                     and t_m - last_ok[c] > _reacquire_wait(c, t_m, src, state)):
                 elapsed = t_m - last_ok[c]
                 for a in range(d):
@@ -374,6 +384,17 @@ def _forward_epochs(k0, k1, imu, sched, meas, src, state, cfg, store, rec):
                 last_ok[c] = t_m
                 run_gap[c] = np.nan
                 rec.reset[r] = True
+            elif (not ok and cfg.policy.reacquire_widening and src.code[c] == ZUPT_CODE
+                    and src.reacquire[c] > 0.0):
+                # rest that the INS does not see (see rest_updates): widen and try again
+                q = rejected_run_start(r, meas.source, meas.t, rec.ok)
+                if q < r and t_m - meas.t[q] >= src.reacquire[c] - 1e-9:
+                    widen_for_rest(P, store.p_prior[k], z, -rec.nu[q, :3], t_m - meas.t[q], nav)
+                    nis, ok, z, S = kalman_update(P, dx, y, H, R, src.gate[c])
+                    if ok:
+                        last_ok[c] = t_m
+                        run_gap[c] = np.nan
+                    rec.reset[r] = True
             for a in range(d):
                 rec.nu[r, a] = -z[a]
                 for b in range(d):
@@ -426,7 +447,7 @@ def _reset_event(m: Measurement, r: int, ok, attempted, residual, epoch: int, t_
             "last_accepted_s": t_ok, "after_gap": bool(first_rejected - t_ok
                                                        > VOUCH_TRACKING_GAP_S),
             "residual": float(np.linalg.norm(residual)), "position_state": int(m.reacquire_state),
-            "dim": int(m.dim)}
+            "dim": int(m.dim), "widened": "velocity" if m.code == ZUPT_CODE else "position"}
 
 
 def _vouched(run: ForwardRun, ev: dict) -> bool:
@@ -456,6 +477,8 @@ def reacquisition_boosts(run: ForwardRun) -> list:
     t_ep = run.epoch_time_s
     out = []
     for ev in run.stats["reacquisitions"]:
+        if ev.get("widened") == "velocity":  # a ZUPT's: the rest, not an outage's drift
+            continue
         if not ev["after_gap"] and _vouched(run, ev):
             continue
         k1 = ev["epoch"] - 1
@@ -487,7 +510,7 @@ def _sources(measurements: list[Measurement], gate_probability: float, reacquire
         src.states[i] = m.states
         prob = gate_probability if m.gate_probability is None else m.gate_probability
         src.gate[i] = chi2_gate(prob, m.dim)
-        src.reacquire[i] = reacquire_s if m.reacquire else 0.0
+        src.reacquire[i] = reacquire_s if m.reacquire else m.rest_reacquire_s
         src.reacq_state[i] = m.reacquire_state
         if vouching and m.reacquire and m.vouched_by in names:
             src.vouch[i] = names.index(m.vouched_by)
@@ -558,7 +581,7 @@ def run_forward(t_imu, dt, dtheta, dvel, init: InitialState, measurements: list[
             q_scale[(t_ep > t0) & (t_ep <= t1)] *= factor
         sched = Schedule(epochs.astype(np.int64), np.searchsorted(
             ep_by_row[rows], np.arange(n_ep + 1)).astype(np.int64), rows.astype(np.int64),
-            q_scale)
+            q_scale, rest_noise_schedule(measurements, t_ep))
         rec = Records(nu=np.full((total, 3), np.nan), s=np.full((total, 3, 3), np.nan),
                       nis=np.full(total, np.nan), ok=np.zeros(total, np.bool_),
                       reset=np.zeros(total, np.bool_))

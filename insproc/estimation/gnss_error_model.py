@@ -431,6 +431,9 @@ def configure(gnss, config, outages=()):
 #: tests/test_baro_reacquire.py; so a sway-free log's ZUPT NIS stays below its band)
 MIN_ZUPT_SIGMA_M_S = 2e-4
 MIN_ZARU_SIGMA_RAD_S = 2e-5
+#: the ZARU's sigma is raised to the scatter of its window means at most this many times the
+#: configured one (beyond, the "rest" is likely not one)
+ZARU_MAX_RAISE = 10.0
 #: ... and the ZUPT's never below this share of the accelerometer's own white-noise velocity
 #: scatter over one update interval, as the log measures it (not the preset's): the filter's
 #: process noise is the preset's, and the measured noise is what stands between updates. Half
@@ -439,8 +442,13 @@ MIN_ZARU_SIGMA_RAD_S = 2e-5
 #: mm/s, ten times the scatter of a quiet IMU, gave a ZUPT NIS of 0.28 and correlations of
 #: 0.7 on the simulated drives. Where the measured noise exceeds the process noise the filter
 #: runs with (a preset quieter than the IMU: the copter's accelerometer is 6 times noisier than
-#: the consumer preset at rest), the excess is not modelled anywhere else and is the floor.
+#: the consumer preset at rest), the excess is velocity process noise over the rest periods
+#: (``ZeroVelocity.rest_accel_psd``, see :mod:`.rest_updates`), not ZUPT noise: as ZUPT noise
+#: (the floor once was) the wander is carried from update to update and the innovations are
+#: correlated (the copter's at 0.38, its ZUPT whiteness failed).
 ZUPT_FLOOR_NOISE_SHARE = 0.5
+#: the window increments replace the sample differences' white noise below this share of it
+INCREMENT_SHARE = 0.5
 #: the ZUPT's sway estimate ignores accelerometer content slower than this, s
 SWAY_HIGH_PASS_S = 2.0
 #: updates at least, in one rest period, for it to count, and in all, for an identification
@@ -476,9 +484,11 @@ def velocity_wobble(imu_time, accel, t_upd, step, group, drift_psd=None):
     random walk, whose variance about its mean over a window of n samples of dt is
     sigma_a^2 dt^2 n / 6); the part that a bias drifting with driving PSD ``drift_psd``
     ((m/s^2)^2/s per body axis; None: none) leaves after the high-pass (the same computation on
-    a simulated drift of that PSD, fixed seed); and the white noise's velocity scatter over one
-    update interval (m/s, sigma_a dt sqrt(n)). The accelerometer is high-passed (its running
-    mean over SWAY_HIGH_PASS_S removed), so that its slow part (bias drift, tilt) does not
+    a simulated drift of that PSD, fixed seed); the white noise's velocity scatter over one
+    update interval (m/s, sigma_a dt sqrt(n)); and the velocity the accelerometer adds over
+    one update interval as successive windows show it (m/s, :func:`_increment_variance`).
+    The accelerometer is high-passed (its running mean over SWAY_HIGH_PASS_S removed), so
+    that its slow part (bias drift, tilt) does not
     count as motion; what is left of a consumer bias drift (a quiet simulated IMU at rest
     showed 3.3e-4 m/s of wobble for 1.8e-4 of white noise, all of the excess drift) is the
     filter's bias process noise too. The excess over both is what the point really moves at
@@ -487,7 +497,8 @@ def velocity_wobble(imu_time, accel, t_upd, step, group, drift_psd=None):
     white_ss = np.zeros(3)
     drift_ss = np.zeros(3)
     step_var = np.zeros(3)
-    n = 0
+    incr_var = np.zeros(3)
+    n = n_incr = 0
     rng = np.random.default_rng(20261217)
     for g in np.unique(group):
         ts = t_upd[group == g]
@@ -512,6 +523,10 @@ def velocity_wobble(imu_time, accel, t_upd, step, group, drift_psd=None):
         n_w = float(np.mean(cnt[cnt > 0]))
         white_ss += sa2 * dt_med ** 2 * n_w / 6.0 * int(ok.sum())
         step_var += sa2 * dt_med ** 2 * (step / dt_med) * int(ok.sum())
+        iv = _increment_variance(a, dti, win, cnt, len(ts))
+        if np.all(np.isfinite(iv)):
+            incr_var += iv * int(ok.sum())
+            n_incr += int(ok.sum())
         if drift_psd is not None:
             walk = np.cumsum(rng.normal(0.0, 1.0, a.shape) * np.sqrt(
                 np.asarray(drift_psd, float) * dti[:, None]), axis=0)
@@ -519,9 +534,35 @@ def velocity_wobble(imu_time, accel, t_upd, step, group, drift_psd=None):
         n += int(ok.sum())
     if not n:
         nan = np.full(3, np.nan)
-        return nan, nan, nan, nan
+        return nan, nan, nan, nan, nan
     return (np.sqrt(out_ss / n), np.sqrt(white_ss / n), np.sqrt(drift_ss / n),
-            np.sqrt(step_var / n))
+            np.sqrt(step_var / n), np.sqrt(incr_var / n_incr) if n_incr else np.full(3, np.nan))
+
+
+def _increment_variance(a, dti, win, cnt, n_upd):
+    """Per-axis variance of the velocity the accelerometer ``a`` (m/s^2) adds over one update
+    window (``win``: each sample's window), from the differences of successive full windows'
+    increments (half their mean square: a constant bias or gravity cancels, a slow drift
+    nearly): the velocity random walk per update as the log shows it. For white noise it is
+    ``sigma_a^2 dt^2 n``; vibration that the sample-to-sample differences would count as white
+    (high-frequency, anti-correlated from sample to sample) integrates to less (the Husky's
+    lateral accelerometer: 0.018 m/s per update from its sample differences, 0.004 here, and
+    its ZUPT innovations about 0.004)."""
+    full = cnt >= 0.75 * np.max(cnt) if len(cnt) else cnt > 0
+    span = np.bincount(win, weights=dti, minlength=n_upd)
+    step = float(np.median(span[full])) if full.any() else 0.0
+    out = np.zeros(a.shape[1])
+    for j in range(a.shape[1]):
+        # each window's mean acceleration times the update interval: windows of 9 and of 10
+        # samples (clock jitter) then differ by noise, not by a sample of gravity
+        dv = step * np.bincount(win, weights=a[:, j] * dti, minlength=n_upd) / np.maximum(
+            span, 1e-12)
+        pair = full[1:] & full[:-1]
+        d = np.diff(dv)[pair]
+        # robust (1.4826 median |d|): the first or last windows of a rest may hold the start
+        # of the motion, whose acceleration is no noise
+        out[j] = 0.5 * (1.4826 * float(np.median(np.abs(d)))) ** 2 if len(d) else np.nan
+    return out
 
 
 def _difference_scatter(values: np.ndarray, group: np.ndarray) -> tuple[np.ndarray, int]:
@@ -576,35 +617,57 @@ def identify_rest_noise(measurements, imu, step_s: float, fixed=(),
         else:
             accel = imu.rate_rows("accel")  # its windows' rates only (a long log's: 0.7 GB)
             drift_psd = None if imu_model is None else imu_model.accel_bias_driving_psd()
-            wob, white, drift, step_noise = velocity_wobble(imu.time_s, accel, m.time_s,
-                                                            step_s, group, drift_psd)
+            wob, white, drift, step_noise, increments = velocity_wobble(
+                imu.time_s, accel, m.time_s, step_s, group, drift_psd)
             sway = np.sqrt(np.maximum(wob**2 - white**2 - drift**2, 0.0))
             h = float(np.sqrt(np.mean(sway[:2] ** 2)))
             scatter, used = np.array([h, h, sway[2]]), int(len(m))
             floor, unit, key = MIN_ZUPT_SIGMA_M_S, "m/s", "zupt"
-            if np.all(np.isfinite(step_noise)):
-                measured2 = float(np.mean(step_noise ** 2))
-                # what of it the filter's process noise does not carry (an IMU noisier than
-                # its preset) stands between the updates unmodelled: the ZUPT's noise
-                modelled2 = 0.0 if imu_model is None else float(np.mean(
-                    (imu_model.accel_vrw * np.asarray(imu_model.accel_vrw_axis_factors)) ** 2)
-                    * step_s)
-                floor = max(floor, math.sqrt(max(ZUPT_FLOOR_NOISE_SHARE ** 2 * measured2,
-                                                 measured2 - modelled2)))
+            if np.all(np.isfinite(step_noise)) and np.all(np.isfinite(increments)):
+                # the white part per update, from the sample differences; but they count
+                # vibration faster than the samples as white (the Husky's lateral axis: 0.018
+                # m/s per update, its ZUPT innovations about 0.004), so where the window
+                # increments show less than half of it, theirs. The increments hold the bias
+                # drift the model carries too (a random walk of PSD q moves successive window
+                # means by q step 2/3: q step^3 / 3 in this statistic) and are noisier (one
+                # value per update, not per sample: not used where the two agree)
+                drift2 = (0.0 if drift_psd is None
+                          else np.asarray(drift_psd, float) * step_s ** 3 / 3.0)
+                seen2 = np.maximum(increments ** 2 - drift2, 0.0)
+                white2 = np.where(seen2 < INCREMENT_SHARE ** 2 * step_noise ** 2, seen2,
+                                  step_noise ** 2)
+                step_noise = np.sqrt(white2)
+                floor = max(floor, ZUPT_FLOOR_NOISE_SHARE * math.sqrt(float(np.mean(white2))))
                 extra = {"wobble": wob.tolist(), "white_part": white.tolist(),
                          "bias_drift_part": drift.tolist(),
                          "white_noise_per_update": step_noise.tolist()}
+                if imu_model is not None:
+                    # what of it the filter's process noise does not carry (an IMU noisier
+                    # than its preset) is velocity process noise at rest (rest_updates)
+                    modelled2 = (imu_model.accel_vrw * np.asarray(
+                        imu_model.accel_vrw_axis_factors, float)) ** 2 * step_s
+                    excess = np.maximum(white2 - modelled2, 0.0) / step_s
+                    if np.any(excess > 0.0):
+                        m.rest_accel_psd = excess
+                        extra["rest_process_noise_m_s_sqrt_s"] = np.sqrt(excess).tolist()
         if used < MIN_REST_TOTAL or not np.all(np.isfinite(scatter)):
             report[key] = {"identified": False, "configured_sigma": configured.tolist(),
                            "unit": unit, "note": "too few updates in rest periods"}
             out.append(m)
             continue
-        new = np.clip(scatter, floor, configured)
+        top = configured
+        if key == "zaru":
+            # the gyro's own noise over the window is the ZARU's measurement noise: a gyro
+            # noisier at rest than its model (the copter's and the Husky's, 1.4-5.8x) gets
+            # its scatter, not the model's (the NIS mean was 1.8-3 of its dimension)
+            top = np.maximum(configured, np.minimum(scatter, ZARU_MAX_RAISE * configured))
+        new = np.clip(scatter, floor, top)
         report[key] = {"identified": True, "unit": unit, "updates": used,
                        "scatter": scatter.tolist(), "configured_sigma": configured.tolist(),
                        "sigma": new.tolist(), "floor": floor,
                        "above_configured": bool(np.any(scatter > configured)),
-                       "lowered": bool(np.any(new < configured)), **extra}
+                       "lowered": bool(np.any(new < configured)),
+                       "raised": bool(np.any(new > configured)), **extra}
         m.sigma = np.tile(new, (len(m), 1))
         out.append(m)
     return out, report
@@ -619,7 +682,9 @@ def format_rest_noise(rep: dict) -> list[str]:
                      + "/".join(f"{x:.3g}" for x in r["scatter"]) + f" {r['unit']}, sigma used "
                      + "/".join(f"{x:.3g}" for x in r["sigma"]) + " (configured "
                      + "/".join(f"{x:.3g}" for x in r["configured_sigma"]) + ")"
-                     + ("; the scatter exceeds the configured sigma: kept the configured one"
+                     + ("; the gyro at rest is noisier than its model: raised to the scatter"
+                        if r.get("raised") else
+                        "; the scatter exceeds the configured sigma: kept the configured one"
                         if r["above_configured"] else ""))
     return lines
 

@@ -100,6 +100,8 @@ class Measurement:
     #: (0: north, east, down; 2: down only), whose covariance (and their velocities') is widened
     reacquire = False
     reacquire_state = 0
+    #: a ZUPT's re-acquisition wait, s (0: none; see :mod:`.rest_updates`)
+    rest_reacquire_s = 0.0
     #: name of a measurement whose acceptance makes the re-acquisition wait longer
     vouched_by: str | None = None
     #: chi-square gate probability of this source; None: the run's
