@@ -919,6 +919,10 @@ SCATTER_RATIO_BAND = (0.5, 2.0)
 #: innovations correlated over at least this many updates are the receiver's errors
 #: correlated in time (an INS mistuning corrected at every fix leaves a few updates)
 MIN_CORRELATED_UPDATES = 5
+#: ... and over at least this long (s) for a sigma that overstates the fix-to-fix scatter to
+#: be said to hold slow errors (a noise-free simulator's fixes leave the INS's own, shorter
+#: correlation)
+MIN_CORRELATED_S = 3.0
 #: a burst: this many updates whose mean NIS exceeds its BURST_P chi-square point
 BURST_UPDATES, BURST_P = 10, 0.999
 
@@ -999,6 +1003,7 @@ def receiver_or_tuning(result: RunResult, consistency_by_name: dict) -> dict | N
         o_ratio = (oc.get("nis") or {}).get("ratio")
         other_fine = bool(oc) and "nis" in oc and not _misfit(oc)
         label, unit = _source_label(name), rec.unit
+        who = "sensor" if name == "baro" else "receiver"
         sig = float(np.nanmedian(np.sqrt(np.abs(np.einsum("nii->ni", rec.innovation_cov[acc])))))
         bursts = innovation_bursts(rec, acc, t_ref)
         where = f" (bursts at {', '.join(bursts)})" if bursts else ""
@@ -1018,24 +1023,28 @@ def receiver_or_tuning(result: RunResult, consistency_by_name: dict) -> dict | N
                 f"(multipath / constellation: {events}), correlated over ~{tau:.0f} s; not a "
                 "tuning problem")
         elif q < SCATTER_RATIO_BAND[0]:
-            scatter = (f"its sigma overstates its scatter fix to fix ({q * sig:.3g} {unit} "
+            scatter = (f"sigma overstates its scatter fix to fix ({q * sig:.3g} {unit} "
                        f"against the {sig:.3g} the filter expects)")
             cause, text = "receiver", (
-                f"{label}: the receiver's errors are correlated over ~{tau:.0f} s{where} and "
+                f"{label}: the {who}'s errors are correlated over ~{tau:.0f} s{where} and its "
                 f"{scatter}: its sigma holds slow errors the filter takes as white; not a "
                 "tuning problem" + ("; [gnss] correlated_errors = true models the slow part"
                                     if name == "gnss_pos" else "")
-                if lag >= MIN_CORRELATED_UPDATES else
-                f"{label}: the receiver's {scatter}; not a tuning problem (a sigma scale on "
-                "the receiver fits it)")
+                if lag >= MIN_CORRELATED_UPDATES and tau >= MIN_CORRELATED_S else
+                f"{label}: the {who}'s {scatter}; not a tuning problem (a scale on its sigma "
+                "fits it)" if ratio < 1.0 else
+                f"{label}: the {who}'s errors are correlated over ~{tau:.0f} s{where}: its "
+                f"readings scatter {q * sig:.3g} {unit} fix to fix, yet its innovations exceed "
+                f"the {sig:.3g} the filter expects (NIS {ratio:.2g} of the dimension): slow "
+                "errors (drift, multipath) the filter takes as white; not a tuning problem")
         elif q > SCATTER_RATIO_BAND[1]:
             cause, text = "receiver", (
-                f"{label}: the receiver's sigma understates its scatter fix to fix "
+                f"{label}: the {who}'s sigma understates its scatter fix to fix "
                 f"({q * sig:.3g} {unit} against the {sig:.3g} the filter expects); not a "
-                "tuning problem (a sigma scale on the receiver fits it)")
+                "tuning problem (a scale on its sigma fits it)")
         elif lag >= MIN_CORRELATED_UPDATES and other_fine:
             cause, text = "receiver", (
-                f"{label}: the receiver's errors are correlated over ~{tau:.0f} s"
+                f"{label}: the {who}'s errors are correlated over ~{tau:.0f} s"
                 + (f" (multipath episodes at {', '.join(bursts)})" if bursts else "")
                 + f" while {_source_label(other)} is consistent; not a tuning problem"
                 + ("; [gnss] correlated_errors = true models the slow part"

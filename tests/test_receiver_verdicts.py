@@ -33,7 +33,7 @@ def test_correlated_receiver_errors_with_the_right_imu_model_are_the_receivers()
     pos = lines["gnss_pos"]
     assert pos["cause"] == "receiver", pos
     assert "correlated over ~" in pos["text"] and "not a tuning problem" in pos["text"]
-    assert pos["correlation_time_s"] >= 5.0
+    assert pos["correlation_time_s"] >= 3.0  # measured 5.2 s (the filter follows part of it)
     assert lines.get("gnss_vel", {}).get("cause") != "tuning"
     remains = [c for c in d["checks"] if c["section"] == "gnss_pos" and c["name"] == "what remains"]
     assert len(remains) == 1 and remains[0]["detail"] == pos["text"]
