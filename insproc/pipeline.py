@@ -257,13 +257,31 @@ def aiding_setup(log: Log, config: Config, layout: error_model.StateLayout,
     periods = []
     if a.zupt or a.zaru or a.nhc:
         periods = detect_stationary(log.imu, log.gnss, min_duration_s=a.stationary_min_duration_s)
-    return aiding_measurements(log, config, layout, periods, outages)
+    setup = aiding_measurements(log, config, layout, periods, outages)
+    # no rest re-acquisition in the passes before the final run's (see rest_noise)
+    _rest_reacquisition(setup.measurements, False)
+    return setup
+
+
+def _rest_reacquisition(measurements, on: bool) -> None:
+    """Switch the ZUPTs' rest re-acquisition (:mod:`.estimation.rest_updates`) on or off.
+    Off in the noise identification's and the self-test's passes, which keep the configured
+    ZUPT behaviour as they keep its noise: on the copter, re-acquiring in them made the
+    self-test take an identified model whose outage drift was 205 m against the preset's
+    122 m (tests/test_tuning_selftest.py)."""
+    from .estimation.aiding_residuals import ZeroVelocity
+    from .estimation.rest_updates import ZUPT_REACQUIRE_S
+
+    for m in measurements:
+        if isinstance(m, ZeroVelocity):
+            m.rest_reacquire_s = ZUPT_REACQUIRE_S if on else 0.0
 
 
 def rest_noise(aiding, imu, config: Config):
     """The aiding setup with the ZUPT/ZARU sigmas identified from the rest periods
     (:func:`insproc.estimation.gnss_error_model.identify_rest_noise`, report in its summary)."""
     a = config.aiding
+    _rest_reacquisition(aiding.measurements, True)
     if not a.identify_rest_noise or imu is None:
         return aiding
     meas, rest = gnss_error_model.identify_rest_noise(aiding.measurements, imu,

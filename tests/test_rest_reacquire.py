@@ -15,10 +15,9 @@ import math
 import numpy as np
 import pytest
 
-from insproc import sim
+from insproc import pipeline, sim
 from insproc.config import IMU_PRESETS, load_config
 from insproc.diagnostics import diagnose
-from insproc.estimation import aiding_residuals
 from insproc.pipeline import SolveOptions, solve
 
 CONSUMER = IMU_PRESETS["consumer"]
@@ -63,7 +62,8 @@ def test_rest_after_a_touchdown_the_imu_missed_is_reacquired(landing, monkeypatc
     assert np.all(np.abs(err[-1]) < 3.0 * f.vel_sigma_ned[-1] + 1e-3)
     # without the re-acquisition the rest is rejected to the end (its velocity sigma never
     # grows to the 1.5 m/s the INS is off by; GNSS velocity pulls slowly)
-    monkeypatch.setattr(aiding_residuals.ZeroVelocity, "rest_reacquire_s", 0.0)
+    switch = pipeline._rest_reacquisition
+    monkeypatch.setattr(pipeline, "_rest_reacquisition", lambda meas, on: switch(meas, False))
     z_off = _land(log).innovations["zupt"]
     assert (~z_off.accepted[z_off.time_s > t_touch]).sum() > 5 * max(rejected, 4)
 

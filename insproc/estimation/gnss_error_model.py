@@ -686,6 +686,11 @@ def format_rest_noise(rep: dict) -> list[str]:
                         if r.get("raised") else
                         "; the scatter exceeds the configured sigma: kept the configured one"
                         if r["above_configured"] else ""))
+        if r.get("rest_process_noise_m_s_sqrt_s"):
+            lines.append("  the accelerometer at rest is noisier than the IMU model: "
+                         + "/".join(f"{x:.3g}" for x in r["rest_process_noise_m_s_sqrt_s"])
+                         + " m/s/sqrt(s) (body x/y/z) added as velocity process noise over "
+                         "the rests")
     return lines
 
 
