@@ -315,25 +315,29 @@ def solve(log_path, outdir, force, no_smooth, rate, preset, config_path, lever_a
 
     import numpy as np
 
-    from .api import imu_named
     from .config import load_config
-    from .pipeline import SolveOptions, require_streams
-    from .pipeline import solve as run_solve
-    from .readers import read_log
-    from .startup import announce_compilation, ensure_kernels
+    from .preload import Preload
+    from .startup import announce_compilation, cache_is_cold, ensure_kernels
     from .writers.atomic import prepare_output_dir
-    from .writers.export import parse_formats
-    from .writers.run import write_run
 
-    # the modules just loaded are some 150k objects that live as long as the process: the
-    # collector's full passes need not walk them (0.24 of the 0.37 CPU-s it took in a 1-hour
-    # solve); handed back when the command ends, so that a process running many solves (the
-    # tests, a notebook) still collects what was garbage at the freeze
-    # (insproc batch calls this function outside a click context: no freeze there)
+    # the estimator's and the writers' modules load on a second thread while this one reads
+    # the log (see insproc.preload); they are some 150k objects that live as long as the
+    # process: the collector need not walk them, so it is off until they are loaded and then
+    # frozen (0.24 of the 0.37 CPU-s it took in a 1-hour solve); handed back when the command
+    # ends, so that a process running many solves (the tests, a notebook) still collects what
+    # was garbage at the freeze (insproc batch calls this function outside a click context:
+    # no preload thread and no freeze there)
     context = click.get_current_context(silent=True)
+    preload = None
     if context is not None:
-        gc.freeze()
+        gc_was_enabled = gc.isenabled()
+        gc.disable()
         context.call_on_close(gc.unfreeze)
+        if gc_was_enabled:
+            context.call_on_close(gc.enable)
+        preload = Preload(warm_kernels=not cache_is_cold())
+    from .writers.export import parse_formats
+
     wall0 = time.perf_counter()
     export = parse_formats(export)
     config = load_config(config_path, preset, vehicle)
@@ -391,9 +395,22 @@ def solve(log_path, outdir, force, no_smooth, rate, preset, config_path, lever_a
     say = progress.say
     cold = announce_compilation(say)  # before the reader compiles its part
     t_read, cpu_read = time.perf_counter(), time.process_time()
+    from .readers import read_log
+
     log = read_log(log_path, read_options(**read_kw))
     t_read, cpu_read = time.perf_counter() - t_read, time.process_time() - cpu_read
+    if preload is not None:
+        preload.wait()
+        gc.freeze()
+        if gc_was_enabled:
+            gc.enable()
+    from .api import imu_named
+    from .pipeline import SolveOptions, require_streams
+    from .pipeline import solve as run_solve
+    from .writers.run import hash_in_background, write_run
+
     require_streams(log)  # a log solve cannot use is one line, before the long compile
+    input_sha256 = hash_in_background(log_path)  # for summary.json, while the filter runs
     if cold:
         ensure_kernels(say, announce=False)  # every reader's and the solve's kernels, at once
     if align_imu is not None and read_kw.get("imu") is None:
@@ -415,7 +432,8 @@ def solve(log_path, outdir, force, no_smooth, rate, preset, config_path, lever_a
     result.stats["stage_wall_s"] = {"read": t_read, **result.stats.get("stage_wall_s", {})}
     result.stats["stage_cpu_s"] = {"read": cpu_read, **result.stats.get("stage_cpu_s", {})}
     files = write_run(result, log, outdir, force=force, mcap_flavor=mcap_flavor,
-                      config_dict=config.as_dict(), input_path=log_path, export=export)
+                      config_dict=config.as_dict(), input_path=log_path, export=export,
+                      input_sha256=input_sha256)
     if not quiet:
         click.echo(format_solve_summary(result, outdir, files, time.perf_counter() - wall0))
 

@@ -31,6 +31,7 @@ from .log import GnssData, ImuData, Log
 from .nav.attitude import quat_from_euler
 from .nav.earth import OMEGA_IE
 from .outage_drift import expand_outages, outage_drift
+from .overlap import beside
 from .sanity import gap_threshold_s
 from .solution import RunResult
 
@@ -395,6 +396,9 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
     with clock("imu_increments"):
         t_imu, dt, dtheta, dvel = imu_increments_for_filter(imu)  # a long log's on disk
 
+    # the GNSS error model depends on the fixes and the configuration alone: identified on a
+    # second thread while the alignment and the aiding set-up run (see insproc.overlap)
+    gnss_model = beside(gnss_error_model.configure, gnss, config, options.gnss_outages)
     alignment = options.alignment
     if alignment is None:
         with clock("alignment"):
@@ -409,7 +413,7 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
     with clock("aiding_setup"):
         aiding = aiding_setup(log, config, layout, options.gnss_outages)
     warnings += aiding.warnings
-    config, gnss_error_report = gnss_error_model.configure(gnss, config, options.gnss_outages)
+    config, gnss_error_report = gnss_model.result()
     quality = assess_gnss_quality(gnss, config.gnss)  # once: every pass below shares it
     layout, lever_index, delay_index, error_index = gnss_states(config, aiding.layout, gnss,
                                                                 quality)

@@ -30,10 +30,10 @@ from .. import __version__
 from ..errors import InsprocError
 from ..solution import NavSolution
 from .atomic import atomic_file
-from .csv import solution_table, time_columns
-from .csv_log import append_text_column
-from .textfmt import FIXED, render
 from .timebase import TimeBase
+
+# the table and number-formatting modules (pandas, numba) are imported where used: `solve`
+# checks --export with parse_formats before reading the log, while insproc.preload loads them
 
 FORMATS = ("kml", "gpx", "geojson", "parquet")
 #: decimals: 1e-9 deg is 0.1 mm; heights to the millimetre
@@ -64,6 +64,8 @@ def solution_frame(sol: NavSolution, timebase: TimeBase | None = None):
     (pandas Timestamps, UTC) when ``timebase`` knows UTC."""
     import pandas as pd
 
+    from .csv import solution_table, time_columns
+
     df = solution_table(sol)
     numeric, _ = time_columns(df["time_s"].to_numpy(float), timebase)
     for name, values in numeric.items():
@@ -86,6 +88,8 @@ def _lon_lat_h(sol: NavSolution) -> tuple[np.ndarray, np.ndarray]:
 def _fill(values: np.ndarray, literals: list[bytes], decimals: list[int]) -> bytes:
     if not len(values):
         return b""
+    from .textfmt import FIXED, render
+
     data, _ = render(values, literals, [FIXED] * values.shape[1], decimals)
     return data.tobytes()
 
@@ -134,6 +138,9 @@ def gpx_text(sol: NavSolution, timebase: TimeBase, name: str) -> bytes:
                 .encode())
     rows = b""
     if len(t):
+        from .csv_log import append_text_column
+        from .textfmt import FIXED, render
+
         rows_arr, _ = render(latlon_ele, [b'<trkpt lat="', b'" lon="', b'"><ele>', b"</ele>\n"],
                              [FIXED] * 3, [_LATLON_DECIMALS, _LATLON_DECIMALS, _HEIGHT_DECIMALS])
         tail = (np.char.add(np.char.add("<time>", _iso(timebase, t)), "</time></trkpt>")

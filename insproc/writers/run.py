@@ -24,7 +24,7 @@ import json
 import math
 import time
 import zipfile
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -53,12 +53,14 @@ SIDE_TABLES_MAX_EPOCHS = 200_000
 
 def write_run(result: RunResult, log: Log | None, outdir: str | Path, force: bool = False,
               mcap_flavor: str = "foxglove", config_dict: dict | None = None,
-              input_path: str | Path | None = None, export=()) -> list[Path]:
+              input_path: str | Path | None = None, export=(),
+              input_sha256: Future | None = None) -> list[Path]:
     """Write every output of one ``solve`` run into ``outdir``; return the final file paths.
 
     ``log`` supplies the onboard reference / truth trajectories, the raw GNSS fixes, the
     clock's UTC offset and the log's warnings; ``input_path`` (default ``log.source``) is
-    hashed into the summary; ``export``: track / table formats to add
+    hashed into the summary, unless ``input_sha256`` (from :func:`hash_in_background` of that
+    path) brings its hash; ``export``: track / table formats to add
     (:mod:`insproc.writers.export`).
     """
     if input_path is None and log is not None:
@@ -89,7 +91,9 @@ def write_run(result: RunResult, log: Log | None, outdir: str | Path, force: boo
     # once (memory over time on long logs)
     beside = len(result.best) <= SIDE_TABLES_MAX_EPOCHS
     with output_dir(outdir, force) as tmp, ThreadPoolExecutor(max_workers=1) as side:
-        input_hash = side.submit(sha256_file, hashed) if hashed and hashed.exists() else None
+        input_hash = input_sha256
+        if input_hash is None and hashed and hashed.exists():
+            input_hash = side.submit(sha256_file, hashed)
         tables_done = side.submit(tables, tmp) if beside else None
         counts = write_solution_mcap(result, tmp / "solution.mcap", mcap_flavor, reference,
                                      gnss=log.gnss if log is not None else None, truth=truth,
@@ -116,6 +120,16 @@ def write_run(result: RunResult, log: Log | None, outdir: str | Path, force: boo
         (tmp / SUMMARY).write_text(json.dumps(to_json(summary), indent=2, allow_nan=False) + "\n")
         names.append(SUMMARY)
     return [outdir / n for n in names]
+
+
+def hash_in_background(path: str | Path) -> Future:
+    """:func:`sha256_file` of ``path`` on a daemon thread (hashlib releases the GIL): ``solve``
+    starts it once the log is read, so that the input is hashed while the filter runs instead
+    of in the write stage (0.2-0.3 CPU-s for a 1-hour 400 Hz CSV log). A missing file gives
+    None, as :func:`run_summary` has it."""
+    from ..overlap import beside
+
+    return beside(lambda: sha256_file(path) if Path(path).exists() else None)
 
 
 def sha256_file(path: str | Path) -> str:
