@@ -776,7 +776,30 @@ def export_command(run, formats):
 
 
 def main():
-    cli(prog_name="insproc")
+    """The ``insproc`` command (the console script and ``python -m insproc``)."""
+    try:
+        cli(prog_name="insproc")
+    except SystemExit as exc:
+        if exc.code in (0, None):
+            _exit_now()
+        raise
+
+
+def _exit_now() -> None:
+    """End the process at once after a command that succeeded: its files are written and
+    closed, and the interpreter's teardown (every module, array and compiled kernel freed one
+    by one: 0.5-0.9 CPU-s after a solve, seconds of wall time on a loaded machine) does
+    nothing a user can see. The atexit handlers (temporary folders' finalizers among them)
+    still run and the standard streams are flushed; exit status 0."""
+    import atexit
+
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # closed or broken: nothing more can reach it
+            pass
+    os._exit(0)
 
 
 if __name__ == "__main__":

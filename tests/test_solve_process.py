@@ -13,23 +13,28 @@ ROOT = Path(__file__).resolve().parents[1]
 SIM = ROOT / "sample_logs" / "sim-racetrack"
 
 _SOLVE_THEN_REPORT = """
+import atexit
 import sys
 from insproc.cli import main
 sys.argv = ["insproc", "solve", sys.argv[1], "-o", sys.argv[2], "--force", "-q", "--tune", "off"]
-try:
-    main()
-except SystemExit as exc:
-    assert not exc.code, exc.code
-from numba.core.registry import CPUDispatcher
-# the kernels loaded from the on-disk cache (none when the run compiled them), as module:name
-loaded = sorted(f"{name}:{k}" for name, mod in list(sys.modules.items())
-                if name.startswith("insproc") and mod is not None
-                for k, v in vars(mod).items()
-                if isinstance(v, CPUDispatcher) and v.__module__ == name
-                and sum(v._cache_hits.values()))
-print(",".join(loaded) or "-")
-import numpy
-print("scipy.stats" in sys.modules, numpy._core.multiarray._get_madvise_hugepage())
+
+
+@atexit.register  # the CLI ends a successful run with os._exit after the atexit handlers
+def report():
+    from numba.core.registry import CPUDispatcher
+    # the kernels loaded from the on-disk cache (none when the run compiled them), module:name
+    loaded = sorted(f"{name}:{k}" for name, mod in list(sys.modules.items())
+                    if name.startswith("insproc") and mod is not None
+                    for k, v in vars(mod).items()
+                    if isinstance(v, CPUDispatcher) and v.__module__ == name
+                    and sum(v._cache_hits.values()))
+    print(",".join(loaded) or "-")
+    import numpy
+    print("scipy.stats" in sys.modules, numpy._core.multiarray._get_madvise_hugepage())
+
+
+main()
+raise AssertionError("main() returned: a successful run ends the process")
 """
 
 
@@ -91,3 +96,15 @@ def test_the_users_hugepage_choice_is_kept():
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
                          check=True)
     assert out.stdout.strip() == "True"
+
+
+def test_a_successful_command_ends_at_once_with_its_output_flushed():
+    # insproc.cli.main leaves with os._exit(0) after the atexit handlers: the summary printed
+    # to a pipe must still arrive whole, and the status must be 0
+    code = ("import atexit, sys; from insproc.cli import main; "
+            "atexit.register(lambda: print('atexit ran')); "
+            f"sys.argv = ['insproc', 'info', {str(SIM)!r}]; main()")
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "imu" in out.stdout.lower() and out.stdout.rstrip().endswith("atexit ran")
