@@ -322,19 +322,15 @@ def solve(log_path, outdir, force, no_smooth, rate, preset, config_path, lever_a
 
     # the estimator's and the writers' modules load on a second thread while this one reads
     # the log (see insproc.preload); they are some 150k objects that live as long as the
-    # process: the collector need not walk them, so it is off until they are loaded and then
-    # frozen (0.24 of the 0.37 CPU-s it took in a 1-hour solve); handed back when the command
-    # ends, so that a process running many solves (the tests, a notebook) still collects what
-    # was garbage at the freeze (insproc batch calls this function outside a click context:
-    # no preload thread and no freeze there)
+    # process: once they are loaded, the collector's full passes need not walk them (0.24 of
+    # the 0.37 CPU-s it took in a 1-hour solve); handed back when the command ends, so that a
+    # process running many solves (the tests, a notebook) still collects what was garbage at
+    # the freeze (insproc batch calls this function outside a click context: no preload
+    # thread and no freeze there)
     context = click.get_current_context(silent=True)
     preload = None
     if context is not None:
-        gc_was_enabled = gc.isenabled()
-        gc.disable()
         context.call_on_close(gc.unfreeze)
-        if gc_was_enabled:
-            context.call_on_close(gc.enable)
         preload = Preload(warm_kernels=not cache_is_cold())
     from .writers.export import parse_formats
 
@@ -402,8 +398,6 @@ def solve(log_path, outdir, force, no_smooth, rate, preset, config_path, lever_a
     if preload is not None:
         preload.wait()
         gc.freeze()
-        if gc_was_enabled:
-            gc.enable()
     from .api import imu_named
     from .pipeline import SolveOptions, require_streams
     from .pipeline import solve as run_solve

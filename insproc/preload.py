@@ -76,7 +76,7 @@ def load_cached_kernels(names=SOLVE_KERNELS) -> int:
 
 class Preload:
     """Imports ``modules`` (and, with ``warm_kernels``, loads the cached kernels
-    :data:`SOLVE_KERNELS`) on a daemon thread (:func:`insproc.overlap.beside`); :meth:`wait`
+    :data:`SOLVE_KERNELS`) on the helper thread of :func:`insproc.overlap.beside`; :meth:`wait`
     joins it. Errors are not raised here (see the module docstring)."""
 
     def __init__(self, modules=SOLVE_MODULES, warm_kernels: bool = True):

@@ -123,10 +123,10 @@ def write_run(result: RunResult, log: Log | None, outdir: str | Path, force: boo
 
 
 def hash_in_background(path: str | Path) -> Future:
-    """:func:`sha256_file` of ``path`` on a daemon thread (hashlib releases the GIL): ``solve``
-    starts it once the log is read, so that the input is hashed while the filter runs instead
-    of in the write stage (0.2-0.3 CPU-s for a 1-hour 400 Hz CSV log). A missing file gives
-    None, as :func:`run_summary` has it."""
+    """:func:`sha256_file` of ``path`` beside the main thread (:func:`insproc.overlap.beside`;
+    hashlib releases the GIL): ``solve`` starts it once the log is read, so that the input is
+    hashed while the alignment runs instead of in the write stage (0.2-0.3 CPU-s for a 1-hour
+    400 Hz CSV log). A missing file gives None, as :func:`run_summary` has it."""
     from ..overlap import beside
 
     return beside(lambda: sha256_file(path) if Path(path).exists() else None)
