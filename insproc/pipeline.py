@@ -752,6 +752,7 @@ def realigned(log, config, options, init, aligned, gnss, layout, quality, warnin
     ``first``: the first alignment. One made in motion keeps its epoch and heading when the
     redone one takes the same heading source and is no better than a near-tie in yaw sigma
     (see :func:`keeps_first_alignment`); the start is still rebuilt with the identified model."""
+    from .estimation import imu_noise
     from .estimation.align import align
 
     new = align(log, config.imu, heading_source=options.heading_source,
@@ -770,7 +771,10 @@ def realigned(log, config, options, init, aligned, gnss, layout, quality, warnin
         fresh.P0[delay_index, delay_index] = init.P0[delay_index, delay_index]
     extra: list[str] = []
     joined = start_from(fresh, new, extra)
-    warnings += [w for w in list(getattr(new, "warnings", [])) + extra if w not in warnings]
+    # its rest noise against the identified white noise is no news: that noise was identified
+    # from the motion, above the rest figure on purpose (the summary gives both)
+    said = [w for w in getattr(new, "warnings", []) if not imu_noise.is_noise_comparison(w)]
+    warnings += [w for w in said + extra if w not in warnings]
     return new, fresh, joined
 
 
@@ -885,7 +889,8 @@ def identify_noise_model(t_imu, dt, dtheta, dvel, init, layout, aiding, gnss, co
                 r["forward"]["reference_sigma_h_end_m"] *= cfg.gnss.pos_sigma_scale
         return rows
 
-    tuned, report = tuning.identify(evaluate, config, alignment, imu)
+    tuned, report = tuning.identify(evaluate, config, alignment, imu,
+                                    (float(init.time_s), float(init.time_s) + tc.window_s))
     if tc.scale_factors:
         tuned, report["scale_factors"] = scale_factor_id.identify(
             evaluate, lambda inn: tuning.innovation_loglik(inn, config.filter.gate_probability,

@@ -70,6 +70,12 @@ def noise_figures(rate: np.ndarray, dt: float, duration: float):
     return dens, (float(np.sqrt(np.mean(np.square(bis)))) if len(bis) == len(fits) else None)
 
 
+def is_noise_comparison(text: str) -> bool:
+    """Whether a warning is one of :func:`compare_noise`'s (for the gyro ARW or accel VRW)."""
+    return text.startswith(("measured gyro ARW", "measured accel VRW", "no measurable gyro ARW",
+                            "no measurable accel VRW"))
+
+
 def compare_noise(name, measured, configured, unit_factor, unit, warnings):
     if measured is None or configured <= 0:
         return

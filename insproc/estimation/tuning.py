@@ -45,6 +45,7 @@ import numpy as np
 
 from ..chisquare import chi2
 from ..config import DEG, G0, IMU_PRESETS, SQRT_HOUR, Config, ImuModel
+from . import motion_noise
 
 #: search steps in log space: a factor 8, then 2
 STEPS = (math.log(8.0), math.log(2.0))
@@ -273,12 +274,15 @@ def starting_model(config: Config, alignment, imu_data=None,
     return dataclasses.replace(config, imu=dataclasses.replace(imu, **changes)), sources
 
 
-def identify(evaluate, config: Config, alignment=None, imu=None) -> tuple[Config, dict]:
+def identify(evaluate, config: Config, alignment=None, imu=None,
+             stretch=None) -> tuple[Config, dict]:
     """Search the noise model that maximizes the innovation likelihood.
 
     ``evaluate(config) -> innovations`` runs a quick forward pass with a candidate configuration
     (its ``imu`` model and ``gnss`` sigma scales) and returns its innovation records by name.
-    Returns the configuration with the identified values and a plain-JSON report.
+    Returns the configuration with the identified values and a plain-JSON report. ``imu``
+    (the samples) and ``stretch`` (start_s, end_s: the passes' part of the log) give the white
+    noise in operation (:mod:`insproc.estimation.motion_noise`), the white noise's ceiling.
     """
     wall0 = time.perf_counter()
     tcfg = config.tuning
@@ -301,6 +305,14 @@ def identify(evaluate, config: Config, alignment=None, imu=None) -> tuple[Config
     for i, p in enumerate(params):
         if p.attr in REST_FLOORED and sources.get(p.attr) == "rest period":
             lo[i] = x0[i]
+    # and its ceiling: the noise the sensors show in operation (motion_noise), well above it a
+    # likelihood absorbs what the white noise is not (correlated GNSS error, a latency)
+    in_motion = motion_noise.in_motion_noise_per_axis(
+        imu, *stretch, getattr(alignment, "window", None)) if imu is not None and stretch \
+        else None
+    ceilings = motion_noise.ceilings(in_motion, params, lambda p: p.unit_factor)
+    for i, c in ceilings.items():
+        hi[i] = max(min(hi[i], math.log(c)), lo[i], x0[i])
     prior_sigma = math.log(max(tcfg.prior_factor, 1.0 + 1e-6))
     cache: dict = {}
     # the search's budget; the likelihood-ratio test and the Hessian after it get their own
@@ -426,6 +438,8 @@ def identify(evaluate, config: Config, alignment=None, imu=None) -> tuple[Config
         floored = p.attr in REST_FLOORED and sources.get(p.attr) == "rest period"
         if floored:
             entry["floor"] = start_value  # (the rest period's)
+        if i in ceilings:
+            entry["ceiling"] = ceilings[i] * p.unit_factor  # (from the operating noise)
         if p.attr.endswith("_bias_sigma"):  # its correlation time, kept through the search
             tau = p.attr.replace("_sigma", "_tau_s")
             entry["tau_s"] = float(getattr(tuned.imu, tau))
@@ -449,6 +463,8 @@ def identify(evaluate, config: Config, alignment=None, imu=None) -> tuple[Config
         report["parameters"][p.name] = entry
     if per_axis is not None:
         report["rest_per_axis"] = per_axis
+    if in_motion is not None:
+        report["in_motion_per_axis"] = in_motion
     kinds = ("gyro_arw", "accel_vrw", "gyro_bias", "accel_bias")
     report["axis_factors"] = {k: [float(x) for x in getattr(tuned.imu, f"{k}_axis_factors")]
                               for k in kinds}
@@ -562,6 +578,9 @@ def format_report(report: dict) -> list[str]:
                      f"{p['source_of_start']})")
     for name, value in report.get("fixed", {}).items():
         lines.append(f"  {name:>26}: {value:.4g} (fixed in the configuration file)")
+    im = report.get("in_motion_per_axis")
+    if im:  # (see motion_noise)
+        lines.append(f"  {'white noise in operation':>26}: " + motion_noise.describe(im))
     if report.get("scale_factors"):  # (see scale_factor_id)
         lines.append(f"  {'scale factors':>26}: {report['scale_factors']['note']}")
     st = report.get("self_test")
