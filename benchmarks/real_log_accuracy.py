@@ -14,6 +14,9 @@ as given, default the CLI's default). Printed per log:
   position difference, of the velocity difference (3-D), and of the yaw difference; a log
   without an onboard estimator shows "-";
 * against the simulator's truth when the log carries one (the SITL tlog's SIMSTATE);
+* against the GNSS fixes: RMS of our velocity minus the fix's and of the onboard estimator's
+  minus it, and the comparison with the onboard estimator again over the epochs where its
+  velocity agrees with the fixes (an onboard filter that has diverged is no reference);
 * or why the log is refused (no IMU, no GNSS, too little overlap): a refusal is the right
   answer for those, and is printed as such.
 
@@ -84,6 +87,57 @@ def against(sol, traj) -> dict | None:
     return out
 
 
+#: the onboard estimator is taken as a reference only where its velocity lies within this many
+#: of the fix's velocity sigmas (and at least ONBOARD_MIN_M_S) of the GNSS velocity: an onboard
+#: filter that has diverged (the sample copter's EKF1 after its flip: 7 m/s north and 13 m/s
+#: down while the fixes and the IMU show it lying still) is not a reference there
+ONBOARD_GATE_SIGMAS = 5.0
+ONBOARD_MIN_M_S = 1.0
+
+
+def against_gnss(sol, traj, gnss, latency_s: float = 0.0) -> dict | None:
+    """RMS (3-D, m/s) of our velocity minus the GNSS velocity and of the onboard estimator's
+    minus it, at the fixes (each at its time minus the GNSS latency the run used) inside both
+    spans, and the RMS against the onboard estimator (horizontal m, velocity m/s, yaw deg) over
+    the solution epochs within 0.5 s of a fix where the onboard velocity agrees with GNSS (see
+    ONBOARD_GATE_SIGMAS), with the share of those epochs."""
+    from insproc.diagnostics import reference_differences
+
+    if traj is None or traj.vel_ned is None or gnss is None or gnss.vel_ned is None:
+        return None
+    dd = reference_differences(sol, traj)
+    if dd is None or dd["velocity"] is None:
+        return None
+    ok = np.isfinite(gnss.vel_ned).all(axis=1) & gnss.usable()
+    tg = gnss.time_s[ok] - latency_s
+    inside = (tg >= max(sol.time_s[0], traj.time_s[0])) & (tg <= min(sol.time_s[-1],
+                                                                     traj.time_s[-1]))
+    tg, vg = tg[inside], gnss.vel_ned[ok][inside]
+    if len(tg) < 2:
+        return None
+    sg = (np.nanmax(gnss.vel_sigma_ned[ok][inside], axis=1) if gnss.vel_sigma_ned is not None
+          else np.zeros(len(tg)))
+
+    def at(t, v):
+        return np.column_stack([np.interp(tg, t, v[:, k]) for k in range(3)])
+
+    ours = np.linalg.norm(at(sol.time_s, sol.vel_ned) - vg, axis=1)
+    onboard = np.linalg.norm(at(traj.time_s, traj.vel_ned) - vg, axis=1)
+    agree_fix = np.isfinite(onboard) & (
+        onboard < np.maximum(ONBOARD_GATE_SIGMAS * np.nan_to_num(sg), ONBOARD_MIN_M_S))
+    t = dd["time_s"]
+    j = np.clip(np.searchsorted(tg, t), 1, len(tg) - 1)
+    j = np.where(np.abs(tg[j - 1] - t) < np.abs(tg[j] - t), j - 1, j)
+    agree = agree_fix[j] & (np.abs(tg[j] - t) <= 0.5)
+    out = {"ours_vs_gnss_m_s": _rms(ours), "onboard_vs_gnss_m_s": _rms(onboard),
+           "agree_fraction": float(agree.mean())}
+    p, v, a = dd["position"], dd["velocity"], dd["attitude"]
+    out["agree_horizontal_m"] = None if p is None else _rms(np.hypot(p[agree, 0], p[agree, 1]))
+    out["agree_velocity_m_s"] = _rms(np.linalg.norm(v[agree], axis=1))
+    out["agree_yaw_deg"] = None if a is None else _rms(np.degrees(a[agree, 2]))
+    return out
+
+
 def one_log(path: Path, tune: bool) -> dict:
     from insproc.config import load_config
     from insproc.errors import InsprocError
@@ -105,7 +159,10 @@ def one_log(path: Path, tune: bool) -> dict:
                solution_span_s=cov["solution_span_s"],
                not_navigated=cov.get("imu_only", {}).get("not_navigated_s"),
                reference=against(result.best, log.reference),
-               truth=against(result.best, log.truth), cpu_s=time.process_time() - cpu)
+               truth=against(result.best, log.truth),
+               gnss=against_gnss(result.best, log.reference, log.gnss,
+                                 result.stats.get("gnss_latency_s_used", 0.0)),
+               cpu_s=time.process_time() - cpu)
     return row
 
 
@@ -148,6 +205,15 @@ def cells(row: dict | None) -> list[str]:
             _f(tru.get("yaw_deg"), ".1f")]
 
 
+def gnss_cells(row: dict | None) -> list[str]:
+    g = (row or {}).get("gnss")
+    if not g:
+        return ["-"] * 6
+    return [_f(g.get("ours_vs_gnss_m_s"), ".3f"), _f(g.get("onboard_vs_gnss_m_s"), ".3f"),
+            f"{100 * g['agree_fraction']:.1f}%", _f(g.get("agree_horizontal_m"), ".2f"),
+            _f(g.get("agree_velocity_m_s"), ".3f"), _f(g.get("agree_yaw_deg"), ".1f")]
+
+
 def print_table(after: list[dict], before: list[dict] | None, rev: str | None) -> None:
     heads = ["cover", "hor m", "vel m/s", "yaw deg", "T hor", "T vel", "T yaw"]
     by_log = {r["log"]: r for r in before or []}
@@ -162,6 +228,22 @@ def print_table(after: list[dict], before: list[dict] | None, rev: str | None) -
         text = f"{r['log']:40s} " + " ".join(f"{c:>8s}" for c in cells(r))
         if before is not None:
             text += " | " + " ".join(f"{c:>8s}" for c in cells(by_log.get(r["log"])))
+        print(text)
+    print()
+    print("velocity against the GNSS fixes (ours / the onboard's, RMS m/s), and against the "
+          f"onboard estimator where its velocity agrees with GNSS (within "
+          f"{ONBOARD_GATE_SIGMAS:g} sigma, at least {ONBOARD_MIN_M_S:g} m/s): share, hor/vel/yaw")
+    heads2 = ["ours-G", "onb-G", "agree", "hor m", "vel m/s", "yaw deg"]
+    line = f"{'log':40s} " + " ".join(f"{h:>8s}" for h in heads2)
+    if before is not None:
+        line += " | " + " ".join(f"{h:>8s}" for h in heads2)
+    print(line)
+    for r in after:
+        if not r.get("gnss"):
+            continue
+        text = f"{r['log']:40s} " + " ".join(f"{c:>8s}" for c in gnss_cells(r))
+        if before is not None:
+            text += " | " + " ".join(f"{c:>8s}" for c in gnss_cells(by_log.get(r["log"])))
         print(text)
     print()
     for r in after:
