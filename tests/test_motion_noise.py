@@ -92,3 +92,16 @@ def test_white_noise_does_not_absorb_correlated_gnss_error(correlated_gnss_run):
         # the ceiling is the operating figure's (about the truth on this log) times the factor
         assert p[name]["ceiling"] < 1.5 * motion_noise.CEILING_FACTOR * value, p[name]
     assert len(nm["in_motion_per_axis"]["accel_vrw_m_s_sqrt_h"]) == 3
+
+
+def test_realignment_leaves_out_the_rest_noise_comparisons_only():
+    # the realignment with the identified model (pipeline.realigned) drops these: that white
+    # noise came from the motion, above the rest figure on purpose
+    from insproc.estimation.imu_noise import compare_noise, is_noise_comparison
+
+    said: list[str] = []
+    for measured in (4.0, 0.25, 1e-6):
+        for name in ("gyro ARW", "accel VRW"):
+            compare_noise(name, measured, 1.0, 1.0, "u", said)
+    assert len(said) == 6 and all(is_noise_comparison(w) for w in said), said
+    assert not is_noise_comparison("measured GNSS latency 0.2 s")
