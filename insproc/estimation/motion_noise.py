@@ -40,6 +40,8 @@ MIN_WINDOWS = 5
 CEILING_FACTOR = 2.0
 #: quantile of the windows' figures taken (see the module docstring)
 QUANTILE = 0.75
+#: windows measured at most (spread evenly over the stretch)
+MAX_WINDOWS = 100
 #: the MAD of a Gaussian sample is 0.6745 sigma
 MAD_TO_SIGMA = 1.0 / 0.6744897501960817
 
@@ -61,7 +63,6 @@ def in_motion_noise_per_axis(imu, t0: float, t1: float, rest=None,
     w = (i1 - i0) // n
     if w < MIN_WINDOWS:
         return None
-    gyro, accel = imu.rates(slice(i0, i0 + w * n))
     starts, ends = t[0:w * n:n], t[n - 1:w * n:n]
     keep = np.ones(w, bool)
     if rest is not None:
@@ -71,10 +72,17 @@ def in_motion_noise_per_axis(imu, t0: float, t1: float, rest=None,
     keep &= ~np.add.reduceat(np.concatenate([gaps, [False]]), np.arange(0, w * n, n)).astype(bool)
     if keep.sum() < MIN_WINDOWS:
         return None
-    out = {"windows": int(keep.sum()), "window_s": window_s}
-    for key, x, unit in (("gyro_arw_deg_sqrt_h", gyro, SQRT_HOUR / DEG),
-                         ("accel_vrw_m_s_sqrt_h", accel, SQRT_HOUR)):
-        d2 = np.diff(x.reshape(w, n, 3)[keep], 2, axis=1)
+    # at most MAX_WINDOWS of them, spread evenly over the stretch (a 400 Hz log's 600 s would
+    # cost 0.18 CPU-s whole; the quartile of 100 windows is as good)
+    chosen = np.flatnonzero(keep)
+    chosen = chosen[np.unique(np.linspace(0, len(chosen) - 1, min(len(chosen), MAX_WINDOWS))
+                              .round().astype(int))]
+    rates = [imu.rates(slice(i0 + k * n, i0 + (k + 1) * n)) for k in chosen]
+    out = {"windows": int(len(chosen)), "window_s": window_s}
+    for key, x, unit in (("gyro_arw_deg_sqrt_h", np.stack([r[0] for r in rates]),
+                          SQRT_HOUR / DEG),
+                         ("accel_vrw_m_s_sqrt_h", np.stack([r[1] for r in rates]), SQRT_HOUR)):
+        d2 = np.diff(x, 2, axis=1)
         mad = np.median(np.abs(d2 - np.median(d2, axis=1, keepdims=True)), axis=1)
         per_window = MAD_TO_SIGMA * mad / math.sqrt(6.0) * math.sqrt(dt) * unit
         out[key] = [float(v) for v in np.quantile(per_window, QUANTILE, axis=0)]
