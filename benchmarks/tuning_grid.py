@@ -5,8 +5,11 @@ run against the run given the true model and against the consumer preset as it i
 
 Prints per grade: forward outage drift (RMS over 60 s outages), smoothed position and attitude
 RMS, the lowest and highest 2-sigma fraction over every component (forward and smoothed), the
-identified IMU parameters against the truth, and a verdict against issue 11's checks (within
-10 % of the true model, 2-sigma fractions in 85-99.5 %). Exit code 1 when a grade fails.
+identified IMU parameters against the truth (a bias sigma's 1-sigma range counts its
+correlation time's uncertainty; also given with the time held, and the bias's driving noise
+2 sigma^2 / tau as a random-walk density, which is what 600 s pin down), and a verdict
+against issue 11's checks (within 10 % of the true model, 2-sigma fractions in 85-99.5 %).
+Exit code 1 when a grade fails.
 """
 
 from __future__ import annotations
@@ -66,6 +69,14 @@ def main() -> int:
                       f"{', identified' if p['identified'] else ', not identified'}"
                       f"{' (prior range)' if 'prior_range_1sigma' in p else ''}"
                       f"{', at the rest floor' if p.get('at_rest_floor') else ''}{tau})")
+                if "range_1sigma_tau_held" in p:
+                    # what the log pins: the bias's driving noise (see tuning.identify)
+                    walk, held = p["driving_walk"], p["range_1sigma_tau_held"]
+                    true_walk = (getattr(model, attr) * factor
+                                 * np.sqrt(2.0 / getattr(model, tau_attr)) * 60.0)
+                    print(f"    {'':24s} with tau held {held[0]:.4g}-{held[1]:.4g}; "
+                          f"{walk['name']} truth {true_walk:.4g} identified {walk['value']:.4g} "
+                          f"(1-sigma {walk['range_1sigma'][0]:.4g}-{walk['range_1sigma'][1]:.4g})")
         att_ok = np.all(d["att_rms_deg"] <= 1.1 * t["att_rms_deg"] + 1e-3)
         ok = (d["drift_m"] <= 1.1 * t["drift_m"] and d["pos_rms_m"] <= 1.1 * t["pos_rms_m"]
               and att_ok)

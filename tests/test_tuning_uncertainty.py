@@ -87,6 +87,52 @@ def test_marginal_covariance_counts_the_trade_off_between_parameters():
     assert cov[2, 2] == pytest.approx(prior_sigma ** 2)
 
 
+def test_bias_sigma_range_counts_its_correlation_time():
+    """A synthetic likelihood that sees the gyro bias only through its driving noise
+    2 sigma^2 / tau (as 600 s of a drive see it, see tuning.identify): the sigma's range with
+    the correlation time held at the grade prior is tight, its marginal range carries the
+    time's prior, and the driving noise's range is tight and holds the truth."""
+    from insproc.solution import InnovationRecord
+
+    cfg = load_config(None, None)
+    cfg.tuning.trim_fraction = 0.0  # (trimming is another test's)
+    start = tuning.grade_prior(cfg.imu)
+    q_start = start["gyro_bias_sigma"] ** 2 / start["gyro_bias_tau_s"]
+    rng = np.random.default_rng(7)
+    nu = rng.normal(0.0, math.sqrt(1.5), (3000, 1))  # half the start's driving noise
+
+    def evaluate(c):
+        var = 1.0 + c.imu.gyro_bias_sigma ** 2 / c.imu.gyro_bias_tau_s / q_start
+        nis = nu[:, 0] ** 2 / var
+        return {"gnss_pos": InnovationRecord("gnss_pos", ["x"], "m", np.arange(len(nu), dtype=float),
+                                             nu, np.full((len(nu), 1, 1), var), nis,
+                                             nis < 15.1)}
+
+    _, report = tuning.identify(evaluate, cfg)
+    g = report["parameters"]["gyro_bias_sigma_deg_h"]
+    assert g["identified"], g
+    # at the likelihood's peak (the sample's variance), with tau held: the search stops a
+    # factor 2 below the start, and the Newton step, halved, takes it the rest of the way
+    # (a full step overshot the peak and was refused, leaving it at 180 deg/h)
+    peak = start["gyro_bias_sigma"] * math.sqrt(float(np.mean(nu ** 2)) - 1.0)
+    assert g["value"] == pytest.approx(math.degrees(peak) * 3600.0, rel=0.1), g
+    held_lo, held_hi = g["range_1sigma_tau_held"]
+    lo, hi = g["range_1sigma"]
+    # with tau held the sigma looks pinned to a few percent; its marginal range is about the
+    # prior's factor on tau, halved in log (sigma^2 / tau fixed): before the times were in the
+    # Hessian the reported range was the held one
+    assert held_hi / held_lo < 1.3, g
+    assert hi / lo > 4.0 and lo < held_lo and hi > held_hi, g
+    assert g["tau_sigma_factor"] > 5.0, g
+    walk = g["driving_walk"]
+    true_walk = math.sqrt(2.0 * 0.5 * q_start) * 3600.0 / math.radians(1.0) * 60.0
+    assert walk["sigma_factor"] < 1.15, walk
+    assert walk["range_1sigma"][0] / walk["sigma_factor"] ** 2 < true_walk \
+        < walk["range_1sigma"][1] * walk["sigma_factor"] ** 2, (walk, true_walk)
+    assert walk["value"] == pytest.approx(
+        g["value"] * math.sqrt(2.0 / g["tau_s"]) * 60.0, rel=1e-9)
+
+
 @pytest.fixture(scope="module")
 def navigation_runs():
     model = GRADES["navigation"]

@@ -60,6 +60,8 @@ LR_MIN = 1.92
 #: smallest step (in log) of the Hessian's differences; a parameter closer than this to its
 #: bound (a white noise at its rest floor) is held there and left out of the Hessian
 MIN_HESSIAN_STEP = 0.05
+#: fractions of the Newton step tried in turn after the search (see :func:`identify`)
+NEWTON_SHRINK = (1.0, 0.5, 0.25)
 #: white-noise densities the rest period measured are their floor (see :func:`identify`)
 REST_FLOORED = ("gyro_arw", "accel_vrw")
 #: per-axis rest noise that differs less than this (max/min) is taken as isotropic
@@ -288,6 +290,11 @@ def identify(evaluate, config: Config, alignment=None, imu=None) -> tuple[Config
     start_cfg, sources = starting_model(config, alignment, imu, per_axis)
     params = [p for p in parameters(start_cfg) if not _is_fixed(p, start_cfg)]
     fixed = [p for p in parameters(start_cfg) if _is_fixed(p, start_cfg)]
+    # the bias correlation times stay at their start (the search does not move them), but the
+    # Hessian counts them (see :func:`correlation_times`); after the searched ones in x
+    n_search = len(params)
+    held_tau = correlation_times(params, start_cfg)
+    params = params + [t for _, t in held_tau]
     lo = np.array([math.log(p.bounds[0] / p.unit_factor) if p.bounds[0] > 0 else -np.inf
                    for p in params])
     hi = np.array([math.log(p.bounds[1] / p.unit_factor) for p in params])
@@ -343,7 +350,7 @@ def identify(evaluate, config: Config, alignment=None, imu=None) -> tuple[Config
     curvature = np.full(len(params), np.nan)
     flat = np.zeros(len(params), bool)
     for sweep, step in enumerate(STEPS):
-        for i in range(len(params)):
+        for i in range(n_search):
             if count["n"] >= tcfg.max_evaluations or flat[i]:
                 continue
             x, curvature[i], spread = _line_search(score, x, i, step, score(x))
@@ -376,11 +383,29 @@ def identify(evaluate, config: Config, alignment=None, imu=None) -> tuple[Config
     # innovations, and the curvature along each alone made both look tight), with the prior;
     # a parameter the data pins down less than the prior does is reported as not identified
     inside = np.minimum(x - lo, hi - x)
-    free = [i for i in range(len(params))
+    free = [i for i in range(n_search)
             if inside[i] > MIN_HESSIAN_STEP
             and (abs(x[i] - x0[i]) > 1e-9 or (np.isfinite(curvature[i])
                                                and curvature[i] > MIN_CURVATURE))]
+    # with the correlation time of each bias sigma in it: over a window of a few correlation
+    # times the innovations show the bias's driving noise 2 sigma^2 / tau, hardly sigma and tau
+    # apart (in-between grade, seed 3: the likelihood moves less than 0.3 along that ridge
+    # over a factor 8 in tau), so a sigma's range with its tau held at the grade prior's
+    # claimed a factor 1.2 where the prior's factor on tau leaves about 3; and a tau prior off
+    # the truth moves the sigma along the ridge (mid grade: tau 424 s for 600 s, sigma
+    # identified at 0.83 of the truth over 8 seeds, sqrt(424 / 600) = 0.84)
+    n_held = len(free)
+    for k, (i, _) in enumerate(held_tau):
+        if i in free:
+            free.append(n_search + k)
+            # its Hessian step: along tau the curvature of sigma^2 / tau is a quarter of
+            # sigma's (the default factor 2 crossed that ridge and made tau look pinned)
+            curvature[n_search + k] = curvature[i] / 4.0
     cov, grad = _marginal_covariance(loglik, x, free, curvature, inside, prior_sigma)
+    # the range with the correlation times held (as before they were counted) and the bias
+    # driving noise's, reported beside the marginal one
+    cov_held = np.linalg.inv(np.linalg.inv(cov)[:n_held, :n_held]) if cov is not None \
+        else None
     kept = np.array([abs(x[i] - x0[i]) > 1e-9 for i in free], bool)
     if cov is not None and kept.any():
         # one Newton step (likelihood and prior) for the parameters whose moves stood: the
@@ -391,17 +416,23 @@ def identify(evaluate, config: Config, alignment=None, imu=None) -> tuple[Config
         info = np.linalg.inv(cov)
         dx = np.zeros(len(f))
         dx[kept] = np.linalg.solve(info[np.ix_(kept, kept)], g[kept])
-        y = x.copy()
-        y[f] = x[f] + np.clip(dx, -STEPS[-1], STEPS[-1])
-        # not to or past a bound: there a misfit of the model is the likelier explanation (on
-        # the sample copter the step took both bias sigmas to their upper bounds, and the
-        # forward drift over its 60 s outages from 345 to 481 m)
-        if np.all((y > lo + 1e-6) & (y < hi - 1e-6) | (y == x)) and score(y) > score(x):
-            x = y
+        # halved while it does not gain: the likelihood is not quadratic in log space, a full
+        # step from a point short of the peak can overshoot it (a synthetic ridge: a step of
+        # 1.0 for a peak 0.32 away, clipped to the factor 2 and refused, left the search there)
+        for shrink in NEWTON_SHRINK:
+            y = x.copy()
+            y[f] = x[f] + shrink * np.clip(dx, -STEPS[-1], STEPS[-1])
+            # not to or past a bound: there a misfit of the model is the likelier explanation
+            # (on the sample copter the step took both bias sigmas to their upper bounds, and
+            # the forward drift over its 60 s outages from 345 to 481 m)
+            if np.all((y > lo + 1e-6) & (y < hi - 1e-6) | (y == x)) and score(y) > score(x):
+                x = y
+                break
     log_sigma = {i: math.sqrt(cov[a, a]) for a, i in enumerate(free)} if cov is not None \
         else {}
     identified = np.array([i in log_sigma and log_sigma[i] ** 2 < 0.5 * prior_sigma ** 2
                            for i in range(len(params))], bool)
+    slot = {i: a for a, i in enumerate(free)}
     best = cache[tuple(np.round(x, 6))]
     tuned = config_at(x)
     report = {
@@ -415,7 +446,7 @@ def identify(evaluate, config: Config, alignment=None, imu=None) -> tuple[Config
         "failed_evaluations": count["failed"],
         "wall_s": time.perf_counter() - wall0,
     }
-    for i, (p, xi, ok) in enumerate(zip(params, x, identified)):
+    for i, (p, xi, ok) in enumerate(zip(params[:n_search], x, identified)):
         start_value = p.get(start_cfg) * p.unit_factor
         entry = {"value": math.exp(xi) * p.unit_factor, "start": start_value,
                  "bounds": list(p.bounds),
@@ -435,6 +466,10 @@ def identify(evaluate, config: Config, alignment=None, imu=None) -> tuple[Config
             entry["sigma_factor"] = factor
             entry["range_1sigma"] = [entry["value"] / factor, entry["value"] * factor]
             entry["identified"] = True
+            k = next((n_search + k for k, (j, _) in enumerate(held_tau) if j == i), None)
+            if k in slot:
+                entry.update(_with_held_tau(entry, p, slot[i], slot[k], cov, cov_held,
+                                            math.exp(x[k])))
         else:
             # not identified by this log: the value is the start's (the rest period's floor,
             # the grade of the white noise, the preset or the receiver's sigmas), and its range
@@ -458,6 +493,37 @@ def identify(evaluate, config: Config, alignment=None, imu=None) -> tuple[Config
             else "isotropic")
         for k in kinds}
     return tuned, report
+
+
+def correlation_times(params: list, config: Config) -> list:
+    """``(index in params, NoiseParameter)`` of the correlation time of each bias sigma among
+    ``params`` whose time is finite and not fixed by the user: held at its start by the search
+    (a log of minutes cannot place it, see :func:`grade_prior`), counted in the Hessian."""
+    out = []
+    for i, p in enumerate(params):
+        if not p.attr.endswith("_bias_sigma"):
+            continue
+        tau = p.attr.replace("_sigma", "_tau_s")
+        if math.isfinite(getattr(config.imu, tau)) and f"imu.{tau}" not in config.fixed_noise:
+            out.append((i, NoiseParameter(tau, "imu", tau, 1.0, (1.0, 1e6))))
+    return out
+
+
+def _with_held_tau(entry: dict, p: NoiseParameter, a: int, b: int, cov, cov_held,
+                   tau_s: float) -> dict:
+    """Report fields of a bias sigma (``entry``, its slot ``a`` in the covariance ``cov``, its
+    correlation time's ``b``): its 1-sigma range with the time held (``cov_held``, the slots
+    before the times'), the time's own factor, and the bias's driving noise, the random-walk
+    density ``sigma sqrt(2 / tau)`` (per sqrt(h)) that the log pins down."""
+    held = math.exp(math.sqrt(cov_held[a, a]))
+    v = np.array([1.0, -0.5])
+    walk_factor = math.exp(math.sqrt(float(v @ cov[np.ix_([a, b], [a, b])] @ v)))
+    walk = entry["value"] * math.sqrt(2.0 / tau_s) * SQRT_HOUR
+    return {"range_1sigma_tau_held": [entry["value"] / held, entry["value"] * held],
+            "tau_sigma_factor": math.exp(math.sqrt(cov[b, b])),
+            "driving_walk": {"name": p.name.replace("_sigma_", "_walk_") + "_sqrt_h",
+                             "value": walk, "sigma_factor": walk_factor,
+                             "range_1sigma": [walk / walk_factor, walk * walk_factor]}}
 
 
 def _marginal_covariance(loglik, x, free, curvature, inside, prior_sigma):
