@@ -133,6 +133,27 @@ def test_bias_sigma_range_counts_its_correlation_time():
         g["value"] * math.sqrt(2.0 / g["tau_s"]) * 60.0, rel=1e-9)
 
 
+def test_a_move_that_stood_only_beside_one_that_went_back_goes_back_too():
+    # two parameters moved by the search, neither worth LR_MIN on its own; the first looks
+    # strong beside the second (3.3), the second is weak beside the first (1.9) and goes back,
+    # and the first then gains only 1.9 over the start (in-between grade, seed 3: the gyro
+    # bias sigma beside the gyro white noise at twice its floor)
+    table = {(0, 0): 0.0, (1, 0): 1.9, (0, 1): 0.5, (1, 1): 3.8}
+
+    def loglik(x):
+        return table[tuple(int(round(v)) for v in x)]
+
+    x0 = np.zeros(2)
+    assert np.array_equal(tuning.likelihood_ratio_test(loglik, np.array([1.0, 1.0]), x0), x0)
+    # a move that stands alone stays, and a pair that is worth its two tests together stays
+    table[(1, 0)] = 2.5
+    assert np.array_equal(tuning.likelihood_ratio_test(loglik, np.array([1.0, 1.0]), x0),
+                          [1.0, 0.0])
+    table.update({(1, 0): 1.0, (0, 1): 1.0, (1, 1): 4.0})
+    assert np.array_equal(tuning.likelihood_ratio_test(loglik, np.array([1.0, 1.0]), x0),
+                          [1.0, 1.0])
+
+
 @pytest.fixture(scope="module")
 def navigation_runs():
     model = GRADES["navigation"]

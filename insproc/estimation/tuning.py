@@ -362,21 +362,14 @@ def identify(evaluate, config: Config, alignment=None, imu=None) -> tuple[Config
     # accelerometer and gyro bias sigmas doubled that way, and the tilt the filter no longer
     # held told after the flip; on the navigation-grade simulation the accelerometer's white
     # noise went 11x up its rest figure for 0.2 units of likelihood). Each moved parameter is
-    # tried back at its start; those that cost less than LR_MIN go back, together
+    # tried back at its start; those that cost less than LR_MIN go back, together, and the
+    # test is run again on the moves left: a move that stood only beside one that went back
+    # must stand on its own (in-between grade, seed 3: the gyro bias sigma's move to 38 deg/h
+    # from 63 gained 3.1 with the gyro white noise moved to twice its floor, which went back;
+    # beside the floor it gains 1.5)
     searched = count["n"]
     count["limit"] = searched + (len(params) + 1) * (len(params) + 2)
-    moved = np.abs(x - x0) > 1e-9
-    if moved.any():
-        ll_x = loglik(x)
-        weak = np.zeros(len(params), bool)
-        for i in np.flatnonzero(moved):
-            back = x.copy()
-            back[i] = x0[i]
-            weak[i] = not ll_x - loglik(back) > LR_MIN
-        if weak.any():
-            back = np.where(weak, x0, x)
-            if not ll_x - loglik(back) > LR_MIN * int(weak.sum()):
-                x = back if tuple(np.round(back, 6)) in cache else x0.copy()
+    x = likelihood_ratio_test(loglik, x, x0)
     # uncertainty: the marginal spread in log space from the Hessian of the likelihood over
     # the parameters that moved or show curvature (their trade-offs included: on the
     # in-between grade the gyro's white noise and bias instability explain the same
@@ -493,6 +486,30 @@ def identify(evaluate, config: Config, alignment=None, imu=None) -> tuple[Config
             else "isotropic")
         for k in kinds}
     return tuned, report
+
+
+def likelihood_ratio_test(loglik, x, x0) -> np.ndarray:
+    """The moves of ``x`` off ``x0`` (log space) that stand by the likelihood-ratio test of
+    :func:`identify`: each moved parameter is tried back at its start, the ones that cost less
+    than LR_MIN go back together (unless together they cost more than LR_MIN each), and the
+    test is run again on the moves left, until none is weak. ``loglik(x)``: the likelihood
+    without the prior, -inf where it cannot be had (then all go back)."""
+    x = np.array(x, float)
+    while (moved := np.abs(x - x0) > 1e-9).any():
+        ll_x = loglik(x)
+        weak = np.zeros(len(x), bool)
+        for i in np.flatnonzero(moved):
+            back = x.copy()
+            back[i] = x0[i]
+            weak[i] = not ll_x - loglik(back) > LR_MIN
+        if not weak.any():
+            break
+        back = np.where(weak, x0, x)
+        ll_back = loglik(back)
+        if ll_x - ll_back > LR_MIN * int(weak.sum()):
+            break  # together they matter: all stay
+        x = back if np.isfinite(ll_back) else np.array(x0, float)
+    return x
 
 
 def correlation_times(params: list, config: Config) -> list:
