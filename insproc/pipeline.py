@@ -31,6 +31,7 @@ from .log import GnssData, ImuData, Log
 from .nav.attitude import quat_from_euler
 from .nav.earth import OMEGA_IE
 from .outage_drift import expand_outages, outage_drift
+from .overlap import beside
 from .sanity import gap_threshold_s
 from .solution import RunResult
 
@@ -395,6 +396,9 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
     with clock("imu_increments"):
         t_imu, dt, dtheta, dvel = imu_increments_for_filter(imu)  # a long log's on disk
 
+    # the GNSS error model depends on the fixes and the configuration alone: identified on a
+    # second thread while the alignment and the aiding set-up run (see insproc.overlap)
+    gnss_model = beside(gnss_error_model.configure, gnss, config, options.gnss_outages)
     alignment = options.alignment
     if alignment is None:
         with clock("alignment"):
@@ -409,7 +413,7 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
     with clock("aiding_setup"):
         aiding = aiding_setup(log, config, layout, options.gnss_outages)
     warnings += aiding.warnings
-    config, gnss_error_report = gnss_error_model.configure(gnss, config, options.gnss_outages)
+    config, gnss_error_report = gnss_model.result()
     quality = assess_gnss_quality(gnss, config.gnss)  # once: every pass below shares it
     layout, lever_index, delay_index, error_index = gnss_states(config, aiding.layout, gnss,
                                                                 quality)
@@ -752,6 +756,7 @@ def realigned(log, config, options, init, aligned, gnss, layout, quality, warnin
     ``first``: the first alignment. One made in motion keeps its epoch and heading when the
     redone one takes the same heading source and is no better than a near-tie in yaw sigma
     (see :func:`keeps_first_alignment`); the start is still rebuilt with the identified model."""
+    from .estimation import imu_noise
     from .estimation.align import align
 
     new = align(log, config.imu, heading_source=options.heading_source,
@@ -770,7 +775,10 @@ def realigned(log, config, options, init, aligned, gnss, layout, quality, warnin
         fresh.P0[delay_index, delay_index] = init.P0[delay_index, delay_index]
     extra: list[str] = []
     joined = start_from(fresh, new, extra)
-    warnings += [w for w in list(getattr(new, "warnings", [])) + extra if w not in warnings]
+    # its rest noise against the identified white noise is no news: that noise was identified
+    # from the motion, above the rest figure on purpose (the summary gives both)
+    said = [w for w in getattr(new, "warnings", []) if not imu_noise.is_noise_comparison(w)]
+    warnings += [w for w in said + extra if w not in warnings]
     return new, fresh, joined
 
 
@@ -885,7 +893,8 @@ def identify_noise_model(t_imu, dt, dtheta, dvel, init, layout, aiding, gnss, co
                 r["forward"]["reference_sigma_h_end_m"] *= cfg.gnss.pos_sigma_scale
         return rows
 
-    tuned, report = tuning.identify(evaluate, config, alignment, imu)
+    tuned, report = tuning.identify(evaluate, config, alignment, imu,
+                                    (float(init.time_s), float(init.time_s) + tc.window_s))
     if tc.scale_factors:
         tuned, report["scale_factors"] = scale_factor_id.identify(
             evaluate, lambda inn: tuning.innovation_loglik(inn, config.filter.gate_probability,
