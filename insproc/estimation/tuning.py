@@ -61,6 +61,8 @@ LR_MIN = 1.92
 #: smallest step (in log) of the Hessian's differences; a parameter closer than this to its
 #: bound (a white noise at its rest floor) is held there and left out of the Hessian
 MIN_HESSIAN_STEP = 0.05
+#: fractions of the Newton step tried in turn after the search (see :func:`identify`)
+NEWTON_SHRINK = (1.0, 0.5, 0.25)
 #: white-noise densities the rest period measured are their floor (see :func:`identify`)
 REST_FLOORED = ("gyro_arw", "accel_vrw")
 #: per-axis rest noise that differs less than this (max/min) is taken as isotropic
@@ -292,6 +294,11 @@ def identify(evaluate, config: Config, alignment=None, imu=None,
     start_cfg, sources = starting_model(config, alignment, imu, per_axis)
     params = [p for p in parameters(start_cfg) if not _is_fixed(p, start_cfg)]
     fixed = [p for p in parameters(start_cfg) if _is_fixed(p, start_cfg)]
+    # the bias correlation times stay at their start (the search does not move them), but the
+    # Hessian counts them (see :func:`correlation_times`); after the searched ones in x
+    n_search = len(params)
+    held_tau = correlation_times(params, start_cfg)
+    params = params + [t for _, t in held_tau]
     lo = np.array([math.log(p.bounds[0] / p.unit_factor) if p.bounds[0] > 0 else -np.inf
                    for p in params])
     hi = np.array([math.log(p.bounds[1] / p.unit_factor) for p in params])
@@ -355,7 +362,7 @@ def identify(evaluate, config: Config, alignment=None, imu=None,
     curvature = np.full(len(params), np.nan)
     flat = np.zeros(len(params), bool)
     for sweep, step in enumerate(STEPS):
-        for i in range(len(params)):
+        for i in range(n_search):
             if count["n"] >= tcfg.max_evaluations or flat[i]:
                 continue
             x, curvature[i], spread = _line_search(score, x, i, step, score(x))
@@ -367,32 +374,43 @@ def identify(evaluate, config: Config, alignment=None, imu=None,
     # accelerometer and gyro bias sigmas doubled that way, and the tilt the filter no longer
     # held told after the flip; on the navigation-grade simulation the accelerometer's white
     # noise went 11x up its rest figure for 0.2 units of likelihood). Each moved parameter is
-    # tried back at its start; those that cost less than LR_MIN go back, together
+    # tried back at its start; those that cost less than LR_MIN go back, together, and the
+    # test is run again on the moves left: a move that stood only beside one that went back
+    # must stand on its own (in-between grade, seed 3: the gyro bias sigma's move to 38 deg/h
+    # from 63 gained 3.1 with the gyro white noise moved to twice its floor, which went back;
+    # beside the floor it gains 1.5)
     searched = count["n"]
     count["limit"] = searched + (len(params) + 1) * (len(params) + 2)
-    moved = np.abs(x - x0) > 1e-9
-    if moved.any():
-        ll_x = loglik(x)
-        weak = np.zeros(len(params), bool)
-        for i in np.flatnonzero(moved):
-            back = x.copy()
-            back[i] = x0[i]
-            weak[i] = not ll_x - loglik(back) > LR_MIN
-        if weak.any():
-            back = np.where(weak, x0, x)
-            if not ll_x - loglik(back) > LR_MIN * int(weak.sum()):
-                x = back if tuple(np.round(back, 6)) in cache else x0.copy()
+    x = likelihood_ratio_test(loglik, x, x0)
     # uncertainty: the marginal spread in log space from the Hessian of the likelihood over
     # the parameters that moved or show curvature (their trade-offs included: on the
     # in-between grade the gyro's white noise and bias instability explain the same
     # innovations, and the curvature along each alone made both look tight), with the prior;
     # a parameter the data pins down less than the prior does is reported as not identified
     inside = np.minimum(x - lo, hi - x)
-    free = [i for i in range(len(params))
+    free = [i for i in range(n_search)
             if inside[i] > MIN_HESSIAN_STEP
             and (abs(x[i] - x0[i]) > 1e-9 or (np.isfinite(curvature[i])
                                                and curvature[i] > MIN_CURVATURE))]
+    # with the correlation time of each bias sigma in it: over a window of a few correlation
+    # times the innovations show the bias's driving noise 2 sigma^2 / tau, hardly sigma and tau
+    # apart (in-between grade, seed 3: the likelihood moves less than 0.3 along that ridge
+    # over a factor 8 in tau), so a sigma's range with its tau held at the grade prior's
+    # claimed a factor 1.2 where the prior's factor on tau leaves about 3; and a tau prior off
+    # the truth moves the sigma along the ridge (mid grade: tau 424 s for 600 s, sigma
+    # identified at 0.83 of the truth over 8 seeds, sqrt(424 / 600) = 0.84)
+    n_held = len(free)
+    for k, (i, _) in enumerate(held_tau):
+        if i in free:
+            free.append(n_search + k)
+            # its Hessian step: along tau the curvature of sigma^2 / tau is a quarter of
+            # sigma's (the default factor 2 crossed that ridge and made tau look pinned)
+            curvature[n_search + k] = curvature[i] / 4.0
     cov, grad = _marginal_covariance(loglik, x, free, curvature, inside, prior_sigma)
+    # the range with the correlation times held (as before they were counted) and the bias
+    # driving noise's, reported beside the marginal one
+    cov_held = np.linalg.inv(np.linalg.inv(cov)[:n_held, :n_held]) if cov is not None \
+        else None
     kept = np.array([abs(x[i] - x0[i]) > 1e-9 for i in free], bool)
     if cov is not None and kept.any():
         # one Newton step (likelihood and prior) for the parameters whose moves stood: the
@@ -403,17 +421,23 @@ def identify(evaluate, config: Config, alignment=None, imu=None,
         info = np.linalg.inv(cov)
         dx = np.zeros(len(f))
         dx[kept] = np.linalg.solve(info[np.ix_(kept, kept)], g[kept])
-        y = x.copy()
-        y[f] = x[f] + np.clip(dx, -STEPS[-1], STEPS[-1])
-        # not to or past a bound: there a misfit of the model is the likelier explanation (on
-        # the sample copter the step took both bias sigmas to their upper bounds, and the
-        # forward drift over its 60 s outages from 345 to 481 m)
-        if np.all((y > lo + 1e-6) & (y < hi - 1e-6) | (y == x)) and score(y) > score(x):
-            x = y
+        # halved while it does not gain: the likelihood is not quadratic in log space, a full
+        # step from a point short of the peak can overshoot it (a synthetic ridge: a step of
+        # 1.0 for a peak 0.32 away, clipped to the factor 2 and refused, left the search there)
+        for shrink in NEWTON_SHRINK:
+            y = x.copy()
+            y[f] = x[f] + shrink * np.clip(dx, -STEPS[-1], STEPS[-1])
+            # not to or past a bound: there a misfit of the model is the likelier explanation
+            # (on the sample copter the step took both bias sigmas to their upper bounds, and
+            # the forward drift over its 60 s outages from 345 to 481 m)
+            if np.all((y > lo + 1e-6) & (y < hi - 1e-6) | (y == x)) and score(y) > score(x):
+                x = y
+                break
     log_sigma = {i: math.sqrt(cov[a, a]) for a, i in enumerate(free)} if cov is not None \
         else {}
     identified = np.array([i in log_sigma and log_sigma[i] ** 2 < 0.5 * prior_sigma ** 2
                            for i in range(len(params))], bool)
+    slot = {i: a for a, i in enumerate(free)}
     best = cache[tuple(np.round(x, 6))]
     tuned = config_at(x)
     report = {
@@ -427,7 +451,7 @@ def identify(evaluate, config: Config, alignment=None, imu=None,
         "failed_evaluations": count["failed"],
         "wall_s": time.perf_counter() - wall0,
     }
-    for i, (p, xi, ok) in enumerate(zip(params, x, identified)):
+    for i, (p, xi, ok) in enumerate(zip(params[:n_search], x, identified)):
         start_value = p.get(start_cfg) * p.unit_factor
         entry = {"value": math.exp(xi) * p.unit_factor, "start": start_value,
                  "bounds": list(p.bounds),
@@ -449,6 +473,10 @@ def identify(evaluate, config: Config, alignment=None, imu=None,
             entry["sigma_factor"] = factor
             entry["range_1sigma"] = [entry["value"] / factor, entry["value"] * factor]
             entry["identified"] = True
+            k = next((n_search + k for k, (j, _) in enumerate(held_tau) if j == i), None)
+            if k in slot:
+                entry.update(_with_held_tau(entry, p, slot[i], slot[k], cov, cov_held,
+                                            math.exp(x[k])))
         else:
             # not identified by this log: the value is the start's (the rest period's floor,
             # the grade of the white noise, the preset or the receiver's sigmas), and its range
@@ -474,6 +502,61 @@ def identify(evaluate, config: Config, alignment=None, imu=None,
             else "isotropic")
         for k in kinds}
     return tuned, report
+
+
+def likelihood_ratio_test(loglik, x, x0) -> np.ndarray:
+    """The moves of ``x`` off ``x0`` (log space) that stand by the likelihood-ratio test of
+    :func:`identify`: each moved parameter is tried back at its start, the ones that cost less
+    than LR_MIN go back together (unless together they cost more than LR_MIN each), and the
+    test is run again on the moves left, until none is weak. ``loglik(x)``: the likelihood
+    without the prior, -inf where it cannot be had (then all go back)."""
+    x = np.array(x, float)
+    while (moved := np.abs(x - x0) > 1e-9).any():
+        ll_x = loglik(x)
+        weak = np.zeros(len(x), bool)
+        for i in np.flatnonzero(moved):
+            back = x.copy()
+            back[i] = x0[i]
+            weak[i] = not ll_x - loglik(back) > LR_MIN
+        if not weak.any():
+            break
+        back = np.where(weak, x0, x)
+        ll_back = loglik(back)
+        if ll_x - ll_back > LR_MIN * int(weak.sum()):
+            break  # together they matter: all stay
+        x = back if np.isfinite(ll_back) else np.array(x0, float)
+    return x
+
+
+def correlation_times(params: list, config: Config) -> list:
+    """``(index in params, NoiseParameter)`` of the correlation time of each bias sigma among
+    ``params`` whose time is finite and not fixed by the user: held at its start by the search
+    (a log of minutes cannot place it, see :func:`grade_prior`), counted in the Hessian."""
+    out = []
+    for i, p in enumerate(params):
+        if not p.attr.endswith("_bias_sigma"):
+            continue
+        tau = p.attr.replace("_sigma", "_tau_s")
+        if math.isfinite(getattr(config.imu, tau)) and f"imu.{tau}" not in config.fixed_noise:
+            out.append((i, NoiseParameter(tau, "imu", tau, 1.0, (1.0, 1e6))))
+    return out
+
+
+def _with_held_tau(entry: dict, p: NoiseParameter, a: int, b: int, cov, cov_held,
+                   tau_s: float) -> dict:
+    """Report fields of a bias sigma (``entry``, its slot ``a`` in the covariance ``cov``, its
+    correlation time's ``b``): its 1-sigma range with the time held (``cov_held``, the slots
+    before the times'), the time's own factor, and the bias's driving noise, the random-walk
+    density ``sigma sqrt(2 / tau)`` (per sqrt(h)) that the log pins down."""
+    held = math.exp(math.sqrt(cov_held[a, a]))
+    v = np.array([1.0, -0.5])
+    walk_factor = math.exp(math.sqrt(float(v @ cov[np.ix_([a, b], [a, b])] @ v)))
+    walk = entry["value"] * math.sqrt(2.0 / tau_s) * SQRT_HOUR
+    return {"range_1sigma_tau_held": [entry["value"] / held, entry["value"] * held],
+            "tau_sigma_factor": math.exp(math.sqrt(cov[b, b])),
+            "driving_walk": {"name": p.name.replace("_sigma_", "_walk_") + "_sqrt_h",
+                             "value": walk, "sigma_factor": walk_factor,
+                             "range_1sigma": [walk / walk_factor, walk * walk_factor]}}
 
 
 def _marginal_covariance(loglik, x, free, curvature, inside, prior_sigma):
