@@ -323,11 +323,11 @@ def initial_state(alignment, gnss: GnssData, config: Config,
 
 def whole_log_start(t_imu, dt, dtheta, dvel, aligned: InitialState, alignment, gnss: GnssData,
                     config: Config, options: SolveOptions, layout, measurements,
-                    warnings: list[str], quality=None) -> backward.WholeLogStart:
+                    quality=None) -> backward.WholeLogStart:
     """Where the filter starts so that the solution covers the IMU+GNSS span: the alignment
     state ``aligned``, or, when its epoch is later than the span's start, the state a backward
     pass from it reaches there (:func:`insproc.estimation.backward.whole_log_start`, run on
-    ``measurements``). A backward pass that cannot run is said in ``warnings``."""
+    ``measurements``). What it leaves out is in the report, said by :func:`coverage_warnings`."""
     from .estimation import backward
 
     span = backward.imu_gnss_span(
@@ -350,12 +350,21 @@ def whole_log_start(t_imu, dt, dtheta, dvel, aligned: InitialState, alignment, g
     imu_only = backward.imu_only_report(float(t_imu[0]), span, float(joined.start.time_s))
     if imu_only:
         joined.report["imu_only"] = imu_only
-        if "not_covered" not in joined.report and imu_only.get("not_navigated_s"):
-            warnings.append("not navigated: {:.1f}-{:.1f} s ({})".format(
-                *imu_only["not_navigated_s"], imu_only["reason"]))
-    if "not_covered" in joined.report:
-        warnings.append(f"no solution over {joined.report['not_covered']}")
     return joined
+
+
+def coverage_warnings(report: dict) -> list[str]:
+    """The warnings of a whole-log start's ``report`` (:func:`whole_log_start`): the IMU data
+    not navigated before the first fix, or the span with no solution. Said once, from the final
+    run's start: the realignment after noise identification moves the start, and each start's
+    own warning would leave the first run's interval beside the final one."""
+    if "not_covered" in report:
+        return [f"no solution over {report['not_covered']}"]
+    imu_only = report.get("imu_only") or {}
+    if imu_only.get("not_navigated_s"):
+        return ["not navigated: {:.1f}-{:.1f} s ({})".format(*imu_only["not_navigated_s"],
+                                                             imu_only["reason"])]
+    return []
 
 
 def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunResult:
@@ -436,16 +445,16 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
     # pass when the alignment epoch is later; ``aligned`` keeps the alignment's state
     aligned = init
 
-    def carried_to_log_start(start, at_alignment, into_warnings):
+    def carried_to_log_start(start, at_alignment):
         # with the config and layout in force when called (the tuned ones after tuning)
         return whole_log_start(t_imu, dt, dtheta, dvel, start, at_alignment, gnss, config,
                                options, layout, gnss_measurements(
                                    gnss, config, options.gnss_outages, lever_index,
                                    delay_index, error_index, quality) + aiding.measurements,
-                               into_warnings, quality)
+                               quality)
 
     with clock("backward"):
-        joined = carried_to_log_start(aligned, alignment, warnings)
+        joined = carried_to_log_start(aligned, alignment)
     init = joined.start
 
     def output_grid(start):
@@ -595,6 +604,7 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
         backward.alignment_check(joined.report, alignment.euler, alignment.euler_sigma,
                                  forward, innovations, stats["updates"], warnings)
     stats["coverage"] = backward.coverage_report(joined.span, forward.time_s, joined.report)
+    warnings += coverage_warnings(joined.report)
     stats["aiding"] = aiding.summary
     stats["imu_rate_hz"] = imu.rate_hz
     stats["duration_s"] = float(t_imu[-1] - init.time_s)
@@ -741,7 +751,7 @@ def realigned(log, config, options, init, aligned, gnss, layout, quality, warnin
               start_from, delay_index=-1, first=None):
     """The alignment redone with the identified IMU model ``config.imu``, its filter state
     (auxiliary states as in ``aligned``; a GNSS delay state keeps the start ``init`` gave it)
-    and the whole-log start from it (``start_from(state, alignment, warnings)``, see
+    and the whole-log start from it (``start_from(state, alignment)``, see
     :func:`whole_log_start`). The first alignment ran with the preset, whose sigmas decide how
     it levels, whether it gyrocompasses and which gyro bias it takes: with the consumer preset
     on a navigation-grade IMU it aligned in motion, took the horizontal Earth rate (10 deg/h)
@@ -768,9 +778,8 @@ def realigned(log, config, options, init, aligned, gnss, layout, quality, warnin
         k = delay_index - layout.n_imu
         fresh.aux[k] = init.aux[k]
         fresh.P0[delay_index, delay_index] = init.P0[delay_index, delay_index]
-    extra: list[str] = []
-    joined = start_from(fresh, new, extra)
-    warnings += [w for w in list(getattr(new, "warnings", [])) + extra if w not in warnings]
+    joined = start_from(fresh, new)
+    warnings += [w for w in list(getattr(new, "warnings", [])) if w not in warnings]
     return new, fresh, joined
 
 
