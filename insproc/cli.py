@@ -495,6 +495,9 @@ def format_solve_summary(result, outdir, files, wall_s) -> str:
     s_att = [math.degrees(x) for x in best.euler_sigma[-1]]
     lines.append(f"final 1-sigma ({best.label}): position N/E/D {s_pos[0]:.2f}/{s_pos[1]:.2f}/"
                  f"{s_pos[2]:.2f} m, roll/pitch/yaw {s_att[0]:.2f}/{s_att[1]:.2f}/{s_att[2]:.2f} deg")
+    from .estimation.yaw_observability import format_yaw_report
+
+    lines += format_yaw_report(st.get("yaw_observability") or {})
     for w in result.warnings:
         lines.append(f"warning: {w}")
     lines.append(f"wrote {', '.join(p.name for p in files)} to {outdir}/ in {wall_s:.1f} s")

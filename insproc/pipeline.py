@@ -27,6 +27,7 @@ from .estimation.policies import FilterPolicies
 from .estimation.rest_prior import correlate_rest_alignment
 from .estimation.smoother import smooth
 from .estimation.spill import imu_increments_for_filter
+from .estimation.yaw_observability import yaw_report
 from .log import GnssData, ImuData, Log
 from .nav.attitude import quat_from_euler
 from .nav.earth import OMEGA_IE
@@ -605,6 +606,10 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
                                  forward, innovations, stats["updates"], warnings)
     stats["coverage"] = backward.coverage_report(joined.span, forward.time_s, joined.report)
     warnings += coverage_warnings(joined.report)
+    stats["yaw_observability"] = yaw_report(smoothed or forward, innovations,
+                                            log.mag is not None and len(log.mag) > 0,
+                                            config.aiding.mag_heading,
+                                            stats.get("reacquisition_boosts"))
     stats["aiding"] = aiding.summary
     stats["imu_rate_hz"] = imu.rate_hz
     stats["duration_s"] = float(t_imu[-1] - init.time_s)
