@@ -43,7 +43,7 @@ import numpy as np
 from numba import njit
 
 from ..config import ImuModel
-from ..nav.attitude import quat_product, quat_to_dcm, rotvec_quat
+from ..nav.attitude import quat_product, quat_to_dcm, rotvec_quat, unit_quat
 from ..nav.earth import gravity, radii, transport_rate_ned
 from ..nav.strapdown import strapdown_step
 from .kalman import discretise_predict, predict, symmetrize
@@ -409,10 +409,7 @@ def feedback(nav, corr, aux, dx, lay):
     q = NAV_QUAT
     e0, e1, e2, e3 = rotvec_quat(-dx[ERR_ATT], -dx[ERR_ATT + 1], -dx[ERR_ATT + 2])
     m0, m1, m2, m3 = quat_product(e0, e1, e2, e3, nav[q], nav[q + 1], nav[q + 2], nav[q + 3])
-    norm = np.sqrt(m0 * m0 + m1 * m1 + m2 * m2 + m3 * m3)
-    if m0 < 0.0:
-        norm = -norm
-    nav[q], nav[q + 1], nav[q + 2], nav[q + 3] = m0 / norm, m1 / norm, m2 / norm, m3 / norm
+    nav[q], nav[q + 1], nav[q + 2], nav[q + 3] = unit_quat(m0, m1, m2, m3)
     for j in range(3):
         corr[CORR_BA + j] -= dx[ERR_BA + j]
         corr[CORR_BG + j] -= dx[ERR_BG + j]

@@ -20,6 +20,7 @@ from ..nav.attitude import (
     quat_product,
     quat_to_dcm,
     rotvec_quat,
+    unit_quat,
     wrap_angle,
 )
 from .heading import MotionResult, Unavailable
@@ -134,11 +135,7 @@ def _gsf_kernel(t_imu, gyro, accel, dt, acc_nav, t_gnss, vel_gnss, var_gnss, f0_
             dv2 = (c20 * a0 + c21 * a1 + c22 * a2) * h
             e0, e1, e2, e3 = rotvec_quat(w0 * h, w1 * h, w2 * h)
             m0, m1, m2, m3 = quat_product(qw, qx, qy, qz, e0, e1, e2, e3)
-            norm = math.sqrt(m0 * m0 + m1 * m1 + m2 * m2 + m3 * m3)
-            if m0 < 0.0:
-                norm = -norm
-            quats[k, 0], quats[k, 1], quats[k, 2], quats[k, 3] = (m0 / norm, m1 / norm,
-                                                                  m2 / norm, m3 / norm)
+            quats[k, 0], quats[k, 1], quats[k, 2], quats[k, 3] = unit_quat(m0, m1, m2, m3)
             x[k, 0] += dv0
             x[k, 1] += dv1
             dv_sum[k, 0] += dv0

@@ -119,10 +119,18 @@ def quat_to_dcm(q):
     ])
 
 
+@njit(cache=True, inline="always")
+def unit_quat(w, x, y, z):
+    """``(w, x, y, z)`` scaled to a unit quaternion with non-negative scalar part (``q`` and
+    ``-q`` are one rotation: the sign keeps stored attitudes continuous). The one place the
+    kernels normalise a quaternion: strapdown, error feedback and the yaw bank."""
+    n = np.sqrt(w * w + x * x + y * y + z * z)
+    if w < 0.0:
+        n = -n
+    return w / n, x / n, y / n, z / n
+
+
 @njit(cache=True)
 def quat_normalize(q):
-    """Unit quaternion with non-negative scalar part."""
-    n = np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-    if q[0] < 0.0:
-        n = -n
-    return q / n
+    """Unit quaternion with non-negative scalar part (:func:`unit_quat` of an array)."""
+    return np.array(unit_quat(q[0], q[1], q[2], q[3]))

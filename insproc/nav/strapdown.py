@@ -25,6 +25,7 @@ from .attitude import cross3 as _cross
 from .attitude import quat_product as _qmul
 from .attitude import quat_rotate as _qrot
 from .attitude import rotvec_quat as _rotvec_quat
+from .attitude import unit_quat
 from .earth import OMEGA_IE, gravity, radii, transport_rate
 
 #: indices of the navigation state: latitude, longitude (rad), height (m), first of the NED
@@ -121,9 +122,6 @@ def strapdown_step(nav, dtheta, dvel, dtheta_prev, dvel_prev, dt, two_sample, ea
     m0, m1, m2, m3 = _qmul(q0, q1, q2, q3, b_0, b_1, b_2, b_3)
     n_0, n_1, n_2, n_3 = _rotvec_quat(-z0, -z1, -z2)
     m0, m1, m2, m3 = _qmul(n_0, n_1, n_2, n_3, m0, m1, m2, m3)
-    norm = np.sqrt(m0 * m0 + m1 * m1 + m2 * m2 + m3 * m3)
-    if m0 < 0.0:
-        norm = -norm
 
     nav[NAV_LAT] = lat_new
     nav[NAV_LON] = lon_new
@@ -131,10 +129,8 @@ def strapdown_step(nav, dtheta, dvel, dtheta_prev, dvel_prev, dt, two_sample, ea
     nav[NAV_VEL] = vn_new
     nav[NAV_VEL + 1] = ve_new
     nav[NAV_VEL + 2] = vd_new
-    nav[NAV_QUAT] = m0 / norm
-    nav[NAV_QUAT + 1] = m1 / norm
-    nav[NAV_QUAT + 2] = m2 / norm
-    nav[NAV_QUAT + 3] = m3 / norm
+    nav[NAV_QUAT], nav[NAV_QUAT + 1], nav[NAV_QUAT + 2], nav[NAV_QUAT + 3] = unit_quat(
+        m0, m1, m2, m3)
 
 
 @njit(cache=True)
