@@ -268,9 +268,10 @@ def _reacquire_wait(c, t, src, state):
 
 
 @njit(cache=True)
-def _at_rest(t, src, last_ok):
+def _zupt_accepted_recently(t, src, last_ok):
     """Whether a ZUPT was accepted within REST_RECENT_S of ``t`` (``last_ok``: the time of
-    each source's last accepted update)."""
+    each source's last accepted update); ``zupt_accepted_now`` in :func:`_forward_epochs` is
+    the narrower test, a ZUPT accepted at this epoch."""
     for c in range(len(src.code)):
         if src.code[c] == ZUPT_CODE and t - last_ok[c] <= REST_RECENT_S:
             return True
@@ -340,7 +341,7 @@ def _forward_epochs(k0, k1, imu, sched, meas, src, state, cfg, store, rec):
         store.phi[k] = phi
         store.p_prior[k] = P
         dx[:] = 0.0
-        at_rest = False
+        zupt_accepted_now = False
         for p in range(sched.starts[k], sched.starts[k + 1]):
             r = sched.rows[p]
             c = meas.source[r]
@@ -380,11 +381,11 @@ def _forward_epochs(k0, k1, imu, sched, meas, src, state, cfg, store, rec):
                     rec.s[r, a, b] = S[a, b]
             rec.nis[r] = nis
             rec.ok[r] = ok
-            at_rest |= ok and src.code[c] == ZUPT_CODE
+            zupt_accepted_now |= ok and src.code[c] == ZUPT_CODE
         if sched.starts[k + 1] > sched.starts[k]:
             feedback(nav, corr, aux, dx, cfg.lay)
             if (cfg.policy.force_impulse and not np.isnan(f_smooth[0])
-                    and _at_rest(imu.t[i_e], src, last_ok)):
+                    and _zupt_accepted_recently(imu.t[i_e], src, last_ok)):
                 # at rest the low-passed specific force follows the corrected velocity: a
                 # correction is a velocity step, i.e. an impulse into the filter (see
                 # propagate). Only at rest, where the ZUPT pins the corrected trajectory to
@@ -393,7 +394,7 @@ def _forward_epochs(k0, k1, imu, sched, meas, src, state, cfg, store, rec):
                 # would learn a heading (see policies.py)
                 for j in range(3):
                     f_smooth[j] -= dx[ERR_VEL + j] / FORCE_SMOOTHING_S
-            if at_rest and not np.isnan(f_smooth[0]):
+            if zupt_accepted_now and not np.isnan(f_smooth[0]):
                 # at rest the corrected trajectory does not accelerate: what the low-passed
                 # force shows horizontally is bias and tilt error, which the dynamics matrix
                 # would turn into heading information (heading x horizontal force)
