@@ -349,7 +349,7 @@ def _replace_dir(new: Path, final: Path, aside: Path) -> None:
 
 
 def _write_json(path: Path, obj) -> None:
-    from .writers.atomic import atomic_file
+    from .fileio import atomic_file
 
     with atomic_file(path) as tmp:
         tmp.write_text(json.dumps(obj, indent=1, allow_nan=False) + "\n")
@@ -565,7 +565,7 @@ def warm_kernel_cache(logs: Iterable[str] = (), folder: str | Path | None = None
             except Exception as exc:  # a broken log still compiled what its reading reached
                 outcome = f"failed: {_one_line(exc)}"
             record[item] = {"outcome": outcome, "wall_s": round(time.perf_counter() - t0, 1)}
-        from .writers.atomic import atomic_file
+        from .fileio import atomic_file
 
         with atomic_file(folder / WARM_MARKER) as tmp:
             tmp.write_text(json.dumps(record, indent=1) + "\n")
@@ -879,7 +879,7 @@ def fleet_frame(rows: list[dict]):
 
 def write_fleet(rows: list[dict], runs: Path) -> list[Path]:
     """fleet.parquet, fleet.csv and index.html in ``runs``, each written atomically."""
-    from .writers.atomic import atomic_file
+    from .fileio import atomic_file
 
     df = fleet_frame(rows)
     paths = [runs / "fleet.parquet", runs / "fleet.csv", runs / "index.html"]

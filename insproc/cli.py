@@ -720,9 +720,10 @@ def align_command(log_path, as_json, output, preset, config_path, heading_source
     from .api import align, alignment_json
     from .config import load_config
     from .estimation.align import format_alignment
+    from .fileio import atomic_file
     from .readers import read_log
     from .startup import announce_compilation, ensure_kernels
-    from .writers.atomic import atomic_file, prepare_output_file
+    from .writers.atomic import prepare_output_file
 
     win = _parse_window(window) if window else None
     if output:

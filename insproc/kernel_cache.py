@@ -162,7 +162,7 @@ def remembered_digest(package_dir: Path, root: Path) -> str:
         pass
     digest = source_digest(package_dir)
     try:  # best effort: written whole or not at all (another process may read it now)
-        from .writers.atomic import atomic_file  # only when the memo is missing
+        from .fileio import atomic_file  # only when the memo is missing
 
         with atomic_file(memo) as tmp:
             tmp.write_text(digest + "\n")

@@ -5,7 +5,8 @@ import os
 import pytest
 
 from insproc.errors import InsprocError
-from insproc.writers.atomic import atomic_file, output_dir, prepare_output_dir
+from insproc.fileio import atomic_file
+from insproc.writers.atomic import output_dir, prepare_output_dir
 
 
 def _siblings(path):

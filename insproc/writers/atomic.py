@@ -1,8 +1,8 @@
-"""Atomic output: a crash or Ctrl-C never leaves a half-written file under its final name.
+"""Atomic output: a crash or Ctrl-C never leaves a half-written output under its final name.
 
 An output folder is built in a hidden temporary sibling (same filesystem, so the final move is
-a rename) and moved into place only when everything in it has been written. A single file is
-written to a temporary sibling and moved with :func:`os.replace`.
+a rename) and moved into place only when everything in it has been written. A single file:
+:func:`insproc.fileio.atomic_file` (a lower layer, shared with the kernel cache).
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from ..errors import InsprocError
+from ..fileio import current_umask
 
 
 def prepare_output_dir(outdir: str | Path, force: bool = False, inputs=(),
@@ -166,15 +167,9 @@ def output_dir(outdir: str | Path, force: bool = False) -> Iterator[Path]:
         raise
 
 
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
 def _commit_dir(tmp: Path, outdir: Path) -> None:
     # mkdtemp/mkstemp create private (0700/0600) entries; give the results normal permissions.
-    os.chmod(tmp, 0o777 & ~_umask())
+    os.chmod(tmp, 0o777 & ~current_umask())
     old = None
     if outdir.exists():
         # Move the old folder aside first: rename cannot replace a non-empty folder. If we are
@@ -186,20 +181,3 @@ def _commit_dir(tmp: Path, outdir: Path) -> None:
     if old is not None:
         shutil.rmtree(old, ignore_errors=True)
 
-
-@contextlib.contextmanager
-def atomic_file(path: str | Path) -> Iterator[Path]:
-    """Context manager yielding a temporary path next to ``path``; on success it replaces
-    ``path`` (os.replace), on any exception it is deleted."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.tmp-", dir=path.parent)
-    os.close(fd)
-    tmp = Path(tmp_name)
-    try:
-        yield tmp
-        os.chmod(tmp, 0o666 & ~_umask())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise

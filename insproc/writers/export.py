@@ -28,8 +28,8 @@ import numpy as np
 
 from .. import __version__
 from ..errors import InsprocError
+from ..fileio import atomic_file
 from ..solution import NavSolution
-from .atomic import atomic_file
 from .csv import solution_table, time_columns
 from .csv_log import append_text_column
 from .textfmt import FIXED, render

@@ -23,10 +23,10 @@ from ..diagnostics import (
     whiten,
     whiteness_lags,
 )
+from ..fileio import atomic_file
 from ..log import Trajectory
 from ..nav.earth import lla_to_ned
 from ..solution import RunResult
-from .atomic import atomic_file
 
 #: at most this many points per plotted line (plots of hour-long 100 Hz runs stay fast)
 MAX_POINTS = 2000
