@@ -35,11 +35,10 @@ from numba import njit
 from scipy.interpolate import CubicHermiteSpline
 from scipy.signal import lfilter
 
-from .config import ImuModel
+from .config import DEG, ImuModel
 from .log import BaroData, GnssData, ImuData, Log, MagData, Trajectory
 from .nav.earth import OMEGA_IE, ecef_to_lla, gravity, lla_to_ecef, radii
 
-DEG = math.pi / 180.0
 #: default starting point: near Zurich, 500 m ellipsoidal height
 DEFAULT_LLA = (47.4 * DEG, 8.5 * DEG, 500.0)
 #: standard gravity used only to shape coordinated-turn bank angles (not physics)

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..config import G0, ImuModel
+from ..config import DEG, G0, ImuModel
 from ..errors import InsprocError
 from ..log import RATE_BLOCK, GnssData, ImuData, Log
 from ..nav import earth
@@ -56,7 +56,6 @@ from .yaw_bank import motion_alignment
 __all__ = ["Alignment", "align", "format_alignment", "detect_stationary", "StationaryPeriod",
            "allan_deviation", "fit_allan", "magnetic_model", "log_date"]
 
-DEG = math.pi / 180.0
 HEADING_SOURCES = ("auto", "gnss-dual", "mag", "gyrocompass", "motion", "course")
 #: the window chosen by default is the first stationary period at least this long, s
 ALIGN_MIN_WINDOW_S = 10.0

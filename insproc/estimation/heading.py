@@ -14,12 +14,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..config import DEG
 from ..log import GnssData, ImuData, Log, MagData
 from ..nav import earth
 from ..nav.attitude import wrap_angle
 from .levelling import level_matrix
 
-DEG = math.pi / 180.0
 #: gyrocompassing is refused when its predicted heading sigma exceeds this, rad
 GYROCOMPASS_MAX_SIGMA = 10.0 * DEG
 

@@ -29,10 +29,10 @@ import dataclasses
 
 import numpy as np
 
+from ..config import DEG
 from ..log import Log
 from ..nav.attitude import rotation_from_euler
 
-DEG = np.pi / 180.0
 #: samples used: faster than this (m/s) at the constraint point (weighted by speed squared,
 #: as the angle of a velocity error shrinks with the speed) ...
 MIN_SPEED_M_S = 0.5

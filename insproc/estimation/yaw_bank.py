@@ -10,7 +10,7 @@ import math
 import numpy as np
 from numba import njit
 
-from ..config import G0, ImuModel
+from ..config import DEG, G0, ImuModel
 from ..log import GnssData, ImuData
 from ..nav import earth
 from ..nav.attitude import (
@@ -26,7 +26,6 @@ from ..nav.attitude import (
 from .heading import MotionResult, Unavailable
 from .stationary import gnss_velocity, runs
 
-DEG = math.pi / 180.0
 #: horizontal speed from which the in-motion alignment counts the vehicle as moving, m/s
 MOTION_MIN_SPEED = 1.0
 #: in-motion alignment is reported once its heading sigma stays below this for MOTION_HOLD_S
