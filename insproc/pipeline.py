@@ -606,10 +606,10 @@ def solve(log: Log, config: Config, options: SolveOptions | None = None) -> RunR
                                  forward, innovations, stats["updates"], warnings)
     stats["coverage"] = backward.coverage_report(joined.span, forward.time_s, joined.report)
     warnings += coverage_warnings(joined.report)
-    stats["yaw_observability"] = yaw_report(smoothed or forward, innovations,
-                                            log.mag is not None and len(log.mag) > 0,
-                                            config.aiding.mag_heading,
-                                            stats.get("reacquisition_boosts"))
+    stats["yaw_observability"] = yaw_report(  # of the solution the summary's sigmas are of
+        forward if smoothed is None else smoothed, innovations,
+        log.mag is not None and len(log.mag) > 0, config.aiding.mag_heading,
+        stats.get("reacquisition_boosts"))
     stats["aiding"] = aiding.summary
     stats["imu_rate_hz"] = imu.rate_hz
     stats["duration_s"] = float(t_imu[-1] - init.time_s)
