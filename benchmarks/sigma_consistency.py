@@ -3,7 +3,11 @@ simulated drives (tests/tuning_grid.py: 600 s racetrack, 60 s GNSS outages every
 IMU grade, solved with the true IMU model and/or by default (noise identified from the log).
 
     /work/venv/bin/python benchmarks/sigma_consistency.py [--grades consumer,industrial]
-        [--seeds 1-12] [--which true,default]
+        [--seeds 1-12] [--which true,default] [--gnss white|correlated] [--save FILE.json]
+
+``--gnss correlated`` adds a 1.5 m / 60 s Gauss-Markov position error to the receiver's white
+noise (the log's sigmas then report the total, as consistency_table's correlated drive);
+``--save`` writes the per-seed NEES and fractions of every component as JSON.
 
 Printed per grade, run kind and component (position N/E/D, velocity N/E/D, roll/pitch/yaw;
 forward and smoothed): the 2-sigma fraction pooled over the seeds, the mean of
@@ -19,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import sys
 import time
 from pathlib import Path
@@ -28,12 +33,16 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
-from tuning_grid import GRADES, OUTAGES, errors, simulate  # noqa: E402
+from tuning_grid import GRADES, OUTAGES, errors  # noqa: E402
 
+from insproc import sim  # noqa: E402
 from insproc.config import load_config  # noqa: E402
 from insproc.pipeline import SolveOptions, solve  # noqa: E402
 
 BAND = (0.85, 0.995)
+#: the receivers: white position noise as the grid's, or with a 1.5 m / 60 s Gauss-Markov part
+GNSS = {"white": sim.GnssModel(),
+        "correlated": sim.GnssModel(pos_gm_sigma_m=(1.5, 1.5, 1.5), pos_gm_tau_s=60.0)}
 
 
 def scores(log, result) -> dict:
@@ -52,7 +61,10 @@ def main() -> int:
     ap.add_argument("--seeds", default="1-12", help="first-last")
     ap.add_argument("--which", default="true,default")
     ap.add_argument("--duration", type=float, default=600.0)
+    ap.add_argument("--gnss", choices=sorted(GNSS), default="white")
+    ap.add_argument("--save", default=None, help="per-seed scores as JSON")
     args = ap.parse_args()
+    saved: dict = {}
     first, last = (int(s) for s in args.seeds.split("-"))
     seeds = range(first, last + 1)
     failed = []
@@ -61,14 +73,19 @@ def main() -> int:
         per = {which: [] for which in args.which.split(",")}
         cpu0 = time.process_time()
         for seed in seeds:
-            log = simulate(model, args.duration, seed)
+            log = sim.simulate(sim.racetrack(args.duration, wait_s=30.0), model,
+                               imu_rate_hz=100.0, gnss_rate_hz=5.0, seed=seed,
+                               gnss=GNSS[args.gnss])
             for which in per:
                 cfg = load_config(None, None)
                 if which == "true":
                     cfg.imu = dataclasses.replace(model)
                 res = solve(log, cfg, SolveOptions(gnss_outages=OUTAGES, tune=which == "default"))
                 per[which].append(scores(log, res))
-        print(f"== grade {name}, seeds {first}-{last} ({time.process_time() - cpu0:.0f} CPU-s)")
+        print(f"== grade {name}, {args.gnss} GNSS, seeds {first}-{last} "
+              f"({time.process_time() - cpu0:.0f} CPU-s)")
+        saved[name] = {which: [{c: [v.tolist() for v in r[c]] for c in r} for r in runs]
+                       for which, runs in per.items()}
         for which, runs in per.items():
             bad = []
             print(f"  {which}: component   2-sigma pooled %      NEES (+- s.e.)"
@@ -91,6 +108,9 @@ def main() -> int:
             if bad:
                 failed.append(f"{name} {which}")
     print("failed:", ", ".join(failed) if failed else "none")
+    if args.save:
+        Path(args.save).write_text(json.dumps({"gnss": args.gnss, "seeds": [first, last],
+                                               "duration_s": args.duration, "scores": saved}))
     return 1 if failed else 0
 
 
