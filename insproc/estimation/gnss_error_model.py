@@ -31,11 +31,17 @@ with correlated data. The correlated share is taken as significant (and the filt
 correlated-error states switched on with the identified sigmas and time) when its horizontal
 sigma is at least SIGNIFICANT_Z jackknife sigmas and SIGNIFICANT_FRACTION of the white share,
 and its correlation time at least MIN_TAU_FIXES fix intervals (faster than that it is white
-noise to a filter) but below half the longest stretch of fixes (a log that short cannot tell
-a slow error from one episode), when the median-based twin of the structure function shows
-the share too, and when a white share is left at all (a receiver that smooths its fixes
-has errors correlated at every lag, which one Gauss-Markov process does not describe: then the
-model is reported, not applied).
+noise to a filter), when the median-based twin of the structure function shows the share too,
+and when a white share is left at all (a receiver that smooths its fixes has errors correlated
+at every lag, which one Gauss-Markov process does not describe: then the model is reported,
+not applied). A correlation time at its bound (half the longest stretch of
+fixes: the log cannot show a slower error) is a slow error or one episode, which a log that
+short cannot tell apart by the mean structure function; the share is then applied, with the
+time at the bound, only when the median-based twin shows at least AT_BOUND_ROBUST_SHARE of
+it (an error spread over the log; an episode in a minority of the fixes moves the median far
+less). Left out, a slow error is averaged down as white noise: 1.5 m / 60 s Gauss-Markov
+errors in a drive whose 60 s GNSS outages cut the fixes into 120 s stretches put the
+correlation time at the bound on 9 of 20 seeds, and the smoothed position NEES was 15-30.
 
 **ZUPT/ZARU noise** (:func:`identify_rest_noise`). The configured ZUPT/ZARU sigmas are set for
 vehicles whose engine runs while they stand. A log's own rest periods show its noise: the
@@ -73,8 +79,18 @@ N_BLOCKS = 10
 #: at least this many fixes and this long a span for an identification
 MIN_FIXES, MIN_SPAN_S = 100, 60.0
 #: the correlated share is significant at this many jackknife sigmas, this share of the white
-#: sigma (horizontal RMS), and a correlation time of this many fix intervals
-SIGNIFICANT_Z, SIGNIFICANT_FRACTION, MIN_TAU_FIXES = 3.0, 0.3, 5.0
+#: sigma (horizontal RMS), and a correlation time of this many fix intervals. Two sigmas, not
+#: three: a slow error left out is averaged down as white (position NEES 15-30), one taken in
+#: wrongly costs a little caution, and the share-of-white test is what keeps a white receiver
+#: out (0 of 40 simulated white receivers taken at 2 sigmas; 1.5 m / 60 s and 120 s Gauss-Markov
+#: errors in 120 s stretches taken on 18 and 17 of 20 seeds instead of 16 and 11 at 3 sigmas)
+SIGNIFICANT_Z, SIGNIFICANT_FRACTION, MIN_TAU_FIXES = 2.0, 0.3, 5.0
+#: a correlated share whose correlation time is at its bound is applied when the robust
+#: (median-based) structure function shows at least this share of it: 1.5 m Gauss-Markov
+#: errors of 60 or 120 s cut into 120 s stretches show 0.91-1.06 on 16 of 20 seeds at the bound
+#: (0.53-0.71 on the others), a 14 m, 26 s multipath episode in a 200 s log 0.52-0.57 (10 seeds,
+#: tests/test_gnss_multipath.py)
+AT_BOUND_ROBUST_SHARE = 0.8
 #: lag (s) of the regression that finds a position/velocity time offset, and the velocity
 #: change (m/s RMS) it needs
 OFFSET_LAG_S, OFFSET_MIN_DV = 5.0, 0.5
@@ -284,7 +300,7 @@ def identify(time_s, lla, vel_ned, reported_sigma_ned=None) -> dict:
     significant = bool(sc_h >= SIGNIFICANT_Z * sc_h_jack and sc_h >= SIGNIFICANT_FRACTION * sw_h
                        and tau >= MIN_TAU_FIXES * fix_dt and not white_at_bound
                        and sc_h_robust >= SIGNIFICANT_FRACTION * sw_h_robust
-                       and not at_bound)
+                       and (not at_bound or sc_h_robust >= AT_BOUND_ROBUST_SHARE * sc_h))
     rep = {"identified": True, "method": "structure function of position minus integrated "
            "velocity, jackknife uncertainties",
            "fixes": int(len(t)), "span_s": float(t[-1] - t[0]),
@@ -318,9 +334,16 @@ def significance_text(rep: dict) -> str:
     sc, sj, sw = rep["correlated_horizontal_m"], rep["correlated_horizontal_sigma_m"], \
         float(np.sqrt(np.mean(np.square(rep["white_sigma_m"][:2]))))
     if rep.get("correlation_time_at_bound") and not rep.get("white_at_bound"):
-        return (f"correlation time at the longest this log can show "
-                f"({rep['correlation_time_s']:.0f} s, half its longest stretch): a slow error "
-                "cannot be told from one episode or a drift here; not applied")
+        share = rep["correlated_horizontal_robust_m"] / max(sc, 1e-9)
+        head = (f"correlation time at the longest this log can show "
+                f"({rep['correlation_time_s']:.0f} s, half its longest stretch), horizontal "
+                f"correlated sigma {sc:.2f} m (jackknife +/- {sj:.2f} m), {share:.2f} of it in "
+                "the median-based structure function")
+        if rep["significant"]:
+            return head + ": a slow error spread over the log, applied at that time"
+        return (head + f": a slow error cannot be told from one episode or a drift here (needs "
+                f">= {SIGNIFICANT_Z:g} jackknife sigmas and >= {AT_BOUND_ROBUST_SHARE:g} of it "
+                "in the median); not applied")
     if rep.get("white_at_bound"):
         return (f"no fix-to-fix noise left (white sigma {sw:.3f} m) but errors correlated at "
                 "every lag: the receiver smooths its positions, and white noise plus one "
