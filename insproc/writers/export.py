@@ -28,8 +28,8 @@ import numpy as np
 
 from .. import __version__
 from ..errors import InsprocError
+from ..fileio import atomic_file
 from ..solution import NavSolution
-from .atomic import atomic_file
 from .timebase import TimeBase
 
 # the table and number-formatting modules (pandas, numba) are imported where used: `solve`
