@@ -507,6 +507,9 @@ def format_solve_summary(result, outdir, files, wall_s) -> str:
     s_att = [math.degrees(x) for x in best.euler_sigma[-1]]
     lines.append(f"final 1-sigma ({best.label}): position N/E/D {s_pos[0]:.2f}/{s_pos[1]:.2f}/"
                  f"{s_pos[2]:.2f} m, roll/pitch/yaw {s_att[0]:.2f}/{s_att[1]:.2f}/{s_att[2]:.2f} deg")
+    from .estimation.yaw_observability import format_yaw_report
+
+    lines += format_yaw_report(st.get("yaw_observability") or {})
     for w in result.warnings:
         lines.append(f"warning: {w}")
     lines.append(f"wrote {', '.join(p.name for p in files)} to {outdir}/ in {wall_s:.1f} s")
@@ -729,9 +732,10 @@ def align_command(log_path, as_json, output, preset, config_path, heading_source
     from .api import align, alignment_json
     from .config import load_config
     from .estimation.align import format_alignment
+    from .fileio import atomic_file
     from .readers import read_log
     from .startup import announce_compilation, ensure_kernels
-    from .writers.atomic import atomic_file, prepare_output_file
+    from .writers.atomic import prepare_output_file
 
     win = _parse_window(window) if window else None
     if output:
