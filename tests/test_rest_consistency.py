@@ -28,6 +28,8 @@ from insproc.estimation.rest_prior import correlate_rest_alignment
 from insproc.estimation.state_index import ATT, BA, BG
 from insproc.nav.attitude import rotation_from_euler
 
+from .rest_drive import rest_drive_diagnosis
+
 CONSUMER = IMU_PRESETS["consumer"]
 
 
@@ -71,21 +73,8 @@ def test_the_start_covariance_of_a_rest_alignment_holds_its_errors():
     assert np.mean(nees_diag) > 20 * hi, nees_diag  # the diagonal one: about 2000
 
 
-def _quiet_drive_diagnosis():
-    from insproc.diagnostics import diagnose
-    from insproc.pipeline import SolveOptions, solve
-
-    model = sim.GnssModel(pos_sigma_m=(0.5, 0.5, 1.0))
-    log = sim.simulate(sim.racetrack(150.0, wait_s=40.0), CONSUMER, imu_rate_hz=50.0,
-                       gnss_rate_hz=5.0, gnss=model, seed=4)
-    result = solve(log, load_config(None, "consumer"),
-                   SolveOptions(initial_yaw=0.0, initial_yaw_sigma=math.radians(2.0),
-                                tune=False))
-    return diagnose(result, truth=log.truth), result
-
-
 def test_zupt_and_zaru_pass_nis_and_whiteness_on_a_quiet_rest():
-    d, result = _quiet_drive_diagnosis()
+    d, result = rest_drive_diagnosis(CONSUMER)
     rest = result.stats["aiding"]["rest_noise"]
     assert rest["zupt"]["identified"] and max(rest["zupt"]["scatter"]) < rest["zupt"]["floor"]
     checks = {(c["section"], c["name"]): c for c in d["checks"]}

@@ -17,8 +17,9 @@ import pytest
 
 from insproc import pipeline, sim
 from insproc.config import IMU_PRESETS, load_config
-from insproc.diagnostics import diagnose
 from insproc.pipeline import SolveOptions, solve
+
+from .rest_drive import rest_drive_diagnosis
 
 CONSUMER = IMU_PRESETS["consumer"]
 
@@ -71,13 +72,7 @@ def test_rest_after_a_touchdown_the_imu_missed_is_reacquired(landing, monkeypatc
 def _noisy_rest(seed=4):
     noisy = dataclasses.replace(CONSUMER, accel_vrw=6.0 * CONSUMER.accel_vrw,
                                 gyro_arw=4.0 * CONSUMER.gyro_arw)
-    log = sim.simulate(sim.racetrack(150.0, wait_s=40.0), noisy, imu_rate_hz=50.0,
-                       gnss_rate_hz=5.0, gnss=sim.GnssModel(pos_sigma_m=(0.5, 0.5, 1.0)),
-                       seed=seed)
-    result = solve(log, load_config(None, "consumer"),
-                   SolveOptions(initial_yaw=0.0, initial_yaw_sigma=math.radians(2.0),
-                                tune=False))
-    return diagnose(result, truth=log.truth), result
+    return rest_drive_diagnosis(noisy, seed)
 
 
 def test_an_imu_noisier_than_its_preset_passes_zupt_and_zaru_consistency():
