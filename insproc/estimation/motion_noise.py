@@ -27,6 +27,7 @@ import math
 import numpy as np
 
 from ..config import DEG, SQRT_HOUR
+from ..sanity import GAP_FACTOR
 
 #: length of one window, s
 WINDOW_S = 2.0
@@ -67,8 +68,8 @@ def in_motion_noise_per_axis(imu, t0: float, t1: float, rest=None,
     keep = np.ones(w, bool)
     if rest is not None:
         keep &= ~((starts <= rest[1]) & (ends >= rest[0]))
-    # a window across a logging gap holds a step, not noise
-    gaps = np.diff(t[:w * n]) > 2.5 * dt
+    # a window across a logging gap (as sanity.find_gaps counts one) holds a step, not noise
+    gaps = np.diff(t[:w * n]) > GAP_FACTOR * dt
     keep &= ~np.add.reduceat(np.concatenate([gaps, [False]]), np.arange(0, w * n, n)).astype(bool)
     if keep.sum() < MIN_WINDOWS:
         return None
